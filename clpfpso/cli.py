@@ -1,0 +1,55 @@
+"""Command line: ``clpfpso <command> ...``.
+
+Each command lives in its own module, which provides ``add_arguments(parser)`` and ``run(args) -> int``;
+this file only lists them, so adding a command is one line in ``COMMANDS``.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# (command, module, one-line help)
+COMMANDS = [
+    ("devices", "clpfpso.commands.devices", "list OpenCL platforms/devices and self-test each"),
+    ("demo", "clpfpso.commands.demo", "synthesise a short walk and track it with PF-PSO (the main job)"),
+    ("track", "clpfpso.commands.track", "track a sequence folder"),
+    ("evaluate", "clpfpso.commands.evaluate", "error of a poses.csv against a sequence's ground truth"),
+]
+
+
+class UserError(Exception):
+    """An error whose message is meant for the user (no traceback)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from clpfpso import __version__
+    p = argparse.ArgumentParser(prog="clpfpso", description="Multi-camera 3D human pose tracking (PF, PSO, PF-PSO) in OpenCL")
+    p.add_argument("--version", action="version", version=f"clpfpso {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module, help_ in COMMANDS:
+        sp = sub.add_parser(name, help=help_, description=help_)
+        sp.set_defaults(_module=module)
+        importlib.import_module(module).add_arguments(sp)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_module", None):
+        parser.print_help()
+        return 2
+    from clpfpso.errors import ClpfpsoError
+    try:
+        return int(importlib.import_module(args._module).run(args) or 0)
+    except (ClpfpsoError, UserError) as e:
+        print(f"clpfpso {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"clpfpso {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,22 @@
+"""Error types whose messages are meant for users: the CLI prints them without a traceback.
+
+Every user-facing error derives from :class:`ClpfpsoError`, and says which file and which field is wrong.
+"""
+from __future__ import annotations
+
+
+class ClpfpsoError(Exception):
+    """Base of every error clpfpso raises for bad input or an unusable setup."""
+
+
+class InputError(ClpfpsoError, ValueError):
+    """Bad user input: a file, field or argument that is missing, malformed or inconsistent."""
+
+    def __init__(self, message: str, path=None, field: str | None = None):
+        self.path, self.field = path, field
+        where = []
+        if path is not None:
+            where.append(str(path))
+        if field:
+            where.append(f"field '{field}'")
+        super().__init__((": ".join([", ".join(where), message])) if where else message)

@@ -1,0 +1,62 @@
+"""Every numeric tolerance the tests use, in one place, each with the reason it is what it is.
+
+Bit-exact comparisons (Philox words, integer scans, resampled indices, search indices) use no tolerance
+and are not listed here.
+"""
+# ---- primitives -------------------------------------------------------------------------------------------
+# Box-Muller normals (philox.cl) vs the float64 twin computed from the same (bit-exact) uniforms.  OpenCL C
+# allows log 3 ulp, sqrt 3 ulp, cospi/sinpi 4 ulp (2*u1 is exact, so no argument error); r = sqrt(-2 log u0)
+# is then within ~5.4e-7 relative, the product r*cos adds 4 ulp + 1 rounding: ~1.2e-6 relative in all.
+# NORMAL_ATOL covers results near 0 where cos(2 pi u1) ~ 0 and device cospi may be only absolutely accurate.
+NORMAL_RTOL = 2e-6
+NORMAL_ATOL = 1e-6
+# Statistical tests use a two-sided z bound of STAT_Z standard errors: false-failure rate 5.7e-7 per bound
+# for a fresh seed (the tests use fixed seeds, so a pass is reproducible).  KS tests: p > STAT_KS_P, which a
+# correct generator violates with probability STAT_KS_P.  Chi-square: p > STAT_CHI2_P (same meaning).
+STAT_Z = 5.0
+STAT_KS_P = 1e-6
+STAT_CHI2_P = 1e-6
+# Portable weight exponential (reduce.cl clpfpso_exp_weight) vs float64 exp on [-87, 0]: degree-7 Taylor on
+# |r| <= ln2/2 (truncation 5e-9) plus ~10 float32 roundings; measured max 1.6 * 2^-24 relative over 3e6 points.
+EXP_WEIGHT_RTOL = 2.0 ** -22
+# ESS (float32 sums of w and w^2 on the device) vs float64 twin from the same weights: each sum passes through
+# at most n/W + log2(W * groups) ~ 260 roundings for the test sizes (n <= 4097, W >= 4): gamma ~ 1.6e-5 per
+# sum, s1^2 / s2 about three times that.
+ESS_RTOL = 1e-4
+# Segmented log-sum-exp (built-in exp/log, float32 sums of <= 1024 terms, values within +-60):
+# exp 3 ulp + summation <= 1.7e-5 relative on s -> absolute on log s; log 3 ulp of <= 7; final add 0.5 ulp.
+LSE_ATOL = 2e-5
+LSE_RTOL = 1e-6
+# float32 scans have no tuned tolerance: they are bit-exact vs reference.blelloch_scan, and the accuracy test
+# uses the proved bound reference.scan_error_bound ((2 ceil(log2 n) + 1) 2^-24 sum|x|).
+
+# ---- body (kinematics.cl vs clpfpso.body.forward_packed) --------------------------------------------------
+# The kernel works in float32 on the same float32 states and body; the oracle in float64.  Errors come from
+# (a) rounding of world coordinates: up to 20 m from the origin one float32 ulp is 2^-9 mm ~ 0.002 mm, and the
+# endpoint of a limb is a sum of ~8 rounded terms; (b) ~10 chained rotations, each ~2 ulp relative, applied to
+# lever arms up to ~1.5 m (~1e-4 mm); (c) sin/cos of float32 angles up to 4 pi (<= 4 ulp, OpenCL spec).
+# Bound: 0.004 mm + 2e-6 * |coordinate| (measured worst case over random states at +-20 m is well inside).
+BODY_FORWARD_ATOL_MM = 0.004
+BODY_FORWARD_RTOL = 2e-6
+
+# ---- trackers ---------------------------------------------------------------------------------------------
+# propagate adds sigma * Box-Muller normals; the device's float32 log/sqrt/cospi differ from numpy's float64
+# reference by a few ulp (|N| <= 5.8, sigma <= 0.5): 1e-5 absolute covers that with room.
+TRK_NORMAL_ATOL = 1e-5
+# weighted mean: float32 tree sums of up to 10^3 terms vs float64 numpy: relative error ~ log2(n) * eps.
+TRK_MEAN_RTOL = 2e-5
+# apf_beta: float32 bisection (40 steps on log beta) vs float64: relative 1e-3 of beta.
+TRK_APF_BETA_RTOL = 1e-3
+
+# ---- camera (project.cl vs reference.project_points / Camera.project) ---------------------------------------
+# The kernel computes R X + t, x/z, the distortion polynomial and K in float32 from float32 points; the oracle
+# does the same in float64 from the same float32 block.  Camera coordinates of points up to ~10 m carry
+# ~1e-3 mm of rounding (a few ulp of 1e4), i.e. ~3e-7 relative to the depth; x/z adds 1-2 ulp; with focal
+# lengths up to ~2500 px that is < 1e-3 px near the principal point.  Away from it the error scales with
+# |uv| (one float32 ulp of 2000 px is 1.2e-4), and Tsai's Newton steps add a few ulp of w.  Measured worst
+# case over 40 random cameras x 4096 points: 3e-4 px near the image, 5e-6 relative for far-off pixels.
+# Points compared are those whose image lies within one image size of the image; farther ones (r^2 up to
+# R2_CAP, where the float32 polynomial may lose relative accuracy to cancellation) are checked for
+# validity agreement and finiteness only.
+CAMERA_UV_ATOL_PX = 2e-3
+CAMERA_UV_RTOL = 1e-5
