@@ -1,0 +1,142 @@
+// project.cl: device twin of clpfpso.camera.Camera.project (OpenCV and Tsai models), float32.
+//
+// The camera is the CLPFPSO_CAMERA_FLOATS (32) float block written by Camera.packed(); its layout is in the
+// docstring of clpfpso/camera.py (model id, width, height, R row-major, t, near plane, intrinsics, r2_max,
+// center, focal lengths in pixels).  Validity is the host's: finite camera coordinates, z_cam > near plane,
+// r^2 <= r2_max (the one-to-one field of the lens model), finite pixels.  An invalid point gets uv =
+// (CLPFPSO_UV_INVALID, CLPFPSO_UV_INVALID), a finite number far outside every image, and the return value 0,
+// so nothing non-finite ever leaves these functions.  (Build without -cl-finite-math-only /
+// -cl-fast-relaxed-math if inputs may hold NaN/inf: those options let the compiler drop isfinite().)
+//
+// Fusing: list this file before a kernel file in one program.  Kernels that project many points with one
+// camera should load it once (camera_load_constant / camera_load_global) and call camera_project; the
+// plain project_point(cam, X, &uv) wrapper loads on every call.
+#ifndef CLPFPSO_PROJECT_CL
+#define CLPFPSO_PROJECT_CL
+
+// Newton steps of the Tsai undistorted -> distorted inversion; must equal camera.TSAI_NEWTON_ITERS.
+#ifndef CLPFPSO_TSAI_NEWTON_ITERS
+#define CLPFPSO_TSAI_NEWTON_ITERS 6
+#endif
+
+#define CLPFPSO_CAMERA_FLOATS 32
+#define CLPFPSO_UV_INVALID (-1.0e6f)
+#define CLPFPSO_MODEL_OPENCV 0
+#define CLPFPSO_MODEL_TSAI 1
+
+// slots of the packed block (camera.py SLOT_*)
+#define CAM_SLOT_MODEL 0
+#define CAM_SLOT_WIDTH 1
+#define CAM_SLOT_HEIGHT 2
+#define CAM_SLOT_R 3
+#define CAM_SLOT_T 12
+#define CAM_SLOT_NEAR 15
+#define CAM_SLOT_INTR 16
+#define CAM_SLOT_R2MAX 26
+#define CAM_SLOT_CENTER 27
+#define CAM_SLOT_FOCAL 30
+
+typedef struct {
+    int model;
+    float width, height;
+    float3 r0, r1, r2;   // rows of R
+    float3 t;
+    float near_z;
+    float p[10];         // opencv: fx fy cx cy skew k1 k2 p1 p2 k3; tsai: f kappa1 cx cy sx dx dy sx/dx 1/dy 0
+    float r2max;
+    float3 center;       // world position of the camera (mm)
+    float fx, fy;        // effective focal lengths in pixels
+} clpfpso_camera;
+
+#define CLPFPSO_CAMERA_LOAD_BODY(c)                                                              \
+    clpfpso_camera k;                                                                            \
+    k.model = (int)c[CAM_SLOT_MODEL];                                                            \
+    k.width = c[CAM_SLOT_WIDTH];                                                                 \
+    k.height = c[CAM_SLOT_HEIGHT];                                                               \
+    k.r0 = (float3)(c[CAM_SLOT_R + 0], c[CAM_SLOT_R + 1], c[CAM_SLOT_R + 2]);                    \
+    k.r1 = (float3)(c[CAM_SLOT_R + 3], c[CAM_SLOT_R + 4], c[CAM_SLOT_R + 5]);                    \
+    k.r2 = (float3)(c[CAM_SLOT_R + 6], c[CAM_SLOT_R + 7], c[CAM_SLOT_R + 8]);                    \
+    k.t = (float3)(c[CAM_SLOT_T + 0], c[CAM_SLOT_T + 1], c[CAM_SLOT_T + 2]);                     \
+    k.near_z = c[CAM_SLOT_NEAR];                                                                 \
+    for (int i = 0; i < 10; ++i) k.p[i] = c[CAM_SLOT_INTR + i];                                  \
+    k.r2max = c[CAM_SLOT_R2MAX];                                                                 \
+    k.center = (float3)(c[CAM_SLOT_CENTER + 0], c[CAM_SLOT_CENTER + 1], c[CAM_SLOT_CENTER + 2]); \
+    k.fx = c[CAM_SLOT_FOCAL + 0];                                                                \
+    k.fy = c[CAM_SLOT_FOCAL + 1];                                                                \
+    return k;
+
+clpfpso_camera camera_load_constant(__constant const float *c) { CLPFPSO_CAMERA_LOAD_BODY(c) }
+clpfpso_camera camera_load_global(__global const float *c) { CLPFPSO_CAMERA_LOAD_BODY(c) }
+
+// Camera coordinates R Xw + t (mm).
+float3 camera_transform(const clpfpso_camera *k, float3 Xw) {
+    return (float3)(dot(k->r0, Xw) + k->t.x, dot(k->r1, Xw) + k->t.y, dot(k->r2, Xw) + k->t.z);
+}
+
+// w with s w^3 + w - 1 = 0 (Tsai: xd = w xu for s = kappa1 ru^2); same start and steps as
+// camera.tsai_distort_factor.  s < 0: start 1 - s + 3 s^2 below the root of a concave function; s >= 0:
+// start min(1, s^(-1/3)) above the root of a convex one, so Newton is monotone and never overshoots.
+float tsai_distort_factor(float s) {
+    float w = (s < 0.0f) ? (1.0f - s + 3.0f * s * s) : ((s > 1.0f) ? cbrt(1.0f / s) : 1.0f);
+    for (int i = 0; i < CLPFPSO_TSAI_NEWTON_ITERS; ++i) {
+        float w2 = w * w;
+        w -= (s * w2 * w + w - 1.0f) / (3.0f * s * w2 + 1.0f);
+    }
+    return w;
+}
+
+// 1 and the pixel coordinates of world point Xw (mm) if it is valid, else 0 and the finite sentinel.
+int camera_project(const clpfpso_camera *k, float3 Xw, float2 *uv) {
+    float3 Xc = camera_transform(k, Xw);
+    int ok = isfinite(Xc.x) && isfinite(Xc.y) && isfinite(Xc.z) && (Xc.z > k->near_z);
+    float zs = ok ? Xc.z : 1.0f;  // keep the arithmetic below finite for rejected points
+    float x = ok ? Xc.x / zs : 0.0f;
+    float y = ok ? Xc.y / zs : 0.0f;
+    float u, v;
+    if (k->model == CLPFPSO_MODEL_TSAI) {
+        float xu = k->p[0] * x, yu = k->p[0] * y;
+        float ru2 = xu * xu + yu * yu;
+        ok = ok && (ru2 <= k->r2max);
+        float w = tsai_distort_factor(ok ? k->p[1] * ru2 : 0.0f);
+        u = k->p[7] * (w * xu) + k->p[2];
+        v = k->p[8] * (w * yu) + k->p[3];
+    } else {
+        float r2 = x * x + y * y;
+        ok = ok && (r2 <= k->r2max);
+        if (!ok) r2 = 0.0f;
+        float k1 = k->p[5], k2 = k->p[6], p1 = k->p[7], p2 = k->p[8], k3 = k->p[9];
+        float radial = 1.0f + r2 * (k1 + r2 * (k2 + r2 * k3));
+        float xd = x * radial + 2.0f * p1 * x * y + p2 * (r2 + 2.0f * x * x);
+        float yd = y * radial + p1 * (r2 + 2.0f * y * y) + 2.0f * p2 * x * y;
+        u = k->p[0] * xd + k->p[4] * yd + k->p[2];
+        v = k->p[1] * yd + k->p[3];
+    }
+    ok = ok && isfinite(u) && isfinite(v);
+    *uv = ok ? (float2)(u, v) : (float2)(CLPFPSO_UV_INVALID, CLPFPSO_UV_INVALID);
+    return ok;
+}
+
+int project_point(__constant const float *cam, float3 Xw, float2 *uv) {
+    clpfpso_camera k = camera_load_constant(cam);
+    return camera_project(&k, Xw, uv);
+}
+
+int project_point_global(__global const float *cam, float3 Xw, float2 *uv) {
+    clpfpso_camera k = camera_load_global(cam);
+    return camera_project(&k, Xw, uv);
+}
+
+// Test kernel: pts (n, 3) float32, uv (n, 2), valid (n); one work-item per point.
+__kernel void project_points_kernel(__global const float *pts, __constant const float *cam,
+                                    __global float *uv, __global int *valid, const uint n) {
+    uint i = get_global_id(0);
+    if (i >= n) return;
+    float3 X = (float3)(pts[3 * i], pts[3 * i + 1], pts[3 * i + 2]);
+    float2 q;
+    int ok = project_point(cam, X, &q);
+    uv[2 * i] = q.x;
+    uv[2 * i + 1] = q.y;
+    valid[i] = ok;
+}
+
+#endif  // CLPFPSO_PROJECT_CL

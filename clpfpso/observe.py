@@ -1,0 +1,437 @@
+"""Image observations (host, OpenCV): silhouettes, edges inside them, and normalised edge distance maps.
+
+Pipeline of :meth:`Observer.observe` (one full-resolution frame per camera, BGR or grey uint8):
+
+1. **Resize** to the working resolution: width ``working_width`` (480 by default, as in the paper's
+   1920x1080 -> 480x270), height ``round(height * working_width / width)``, ``cv2.INTER_AREA``.  The cameras
+   in :attr:`Observer.cameras` are the calibration's cameras :meth:`~clpfpso.camera.Camera.resized` to it.
+2. **Foreground**, one of
+
+   * a static background per camera (``background={name: image}`` or ``"median"`` fitted by
+     :meth:`Observer.fit_background` from frames, see :func:`median_background`).  Both images are blurred
+     (Gaussian, ``blur_px``) against sensor noise, a global gain ``median(frame_L / background_L)`` is
+     divided out (automatic exposure and slow lighting changes), and the difference is measured in CIE Lab
+     with the lightness term weighted by ``luma_weight`` (0.5: shadows and shading change L far more than
+     they change a, b) -- grey frames use the lightness difference alone.  A pixel is foreground when the
+     difference exceeds ``max(threshold, noise_k * sigma)``, ``sigma`` a robust noise scale of this
+     frame's difference image, ``median(d) / 0.6745`` (the median of ``|N(0, sigma)|``; valid while the
+     person covers less than half the image), so a noisier camera gets a higher threshold by itself;
+   * ``background="mog2"``: one ``cv2.createBackgroundSubtractorMOG2`` per camera (shadow detection on,
+     shadows count as background), fed every observed frame;
+   * ready-made masks via :meth:`Observer.observe_masks` (any nonzero pixel is foreground).
+3. **Clean-up**: morphological opening (``open_px``) then closing (``close_px``) with elliptic kernels, keep
+   connected components of at least ``min_area_frac`` of the image and ``keep_frac`` of the largest one,
+   fill holes smaller than ``max_hole_frac`` of the image.  Result: ``silhouettes`` in {0, 1}.
+4. **Edges**: Canny (``canny_low``, ``canny_high``) on the blurred grey working image, kept only inside the
+   silhouette dilated by ``edge_margin_px``, united with the silhouette's own contour (its inner boundary
+   pixels), so the edge map is never empty when a silhouette exists.  Edges are {0, 1}.
+5. **Edge distance map**: ``cv2.distanceTransform`` (exact Euclidean, ``DIST_MASK_PRECISE``) to the nearest
+   edge pixel, normalised as ``min(d, d_max) / d_max``: 0 on edges, 1 at ``d_max`` pixels and beyond.
+   ``d_max`` defaults to 16 px at a working width of 480 and scales with it.
+
+An **empty silhouette** gives empty edges and an edge distance map of all ones (as far from an edge as the
+map can say), so a model projected anywhere scores as badly as possible rather than crashing.
+
+Every pixel-size parameter left ``None`` is its 480-wide default scaled by ``working_width / 480``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable, Mapping, Sequence
+
+import cv2
+import numpy as np
+
+from clpfpso.camera import Camera
+from clpfpso.errors import InputError
+
+__all__ = ["Observation", "Observer", "median_background"]
+
+_REF_WIDTH = 480.0
+
+
+@dataclass
+class Observation:
+    """What the fitness reads for one time step, all at the working resolution ``H x W``.
+
+    ``silhouettes`` (C, H, W) uint8 in {0, 1}; ``edges`` (C, H, W) uint8 in {0, 1}; ``edge_dist`` (C, H, W)
+    float32 in [0, 1] (normalised distance to the nearest edge pixel); ``images`` (C, H, W) uint8 grey
+    working-resolution frames when frames were observed (for overlays), else None.
+    """
+
+    silhouettes: np.ndarray
+    edge_dist: np.ndarray
+    edges: np.ndarray
+    images: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        s, d, e = self.silhouettes, self.edge_dist, self.edges
+        if s.ndim != 3 or s.dtype != np.uint8:
+            raise InputError(f"silhouettes must be (C, H, W) uint8, got {s.shape} {s.dtype}", field="silhouettes")
+        if d.shape != s.shape or d.dtype != np.float32:
+            raise InputError(f"edge_dist must be {s.shape} float32, got {d.shape} {d.dtype}", field="edge_dist")
+        if e.shape != s.shape or e.dtype != np.uint8:
+            raise InputError(f"edges must be {s.shape} uint8, got {e.shape} {e.dtype}", field="edges")
+        if self.images is not None and (self.images.shape != s.shape or self.images.dtype != np.uint8):
+            raise InputError(f"images must be {s.shape} uint8, got {self.images.shape} {self.images.dtype}",
+                             field="images")
+
+    @property
+    def n_cameras(self) -> int:
+        return int(self.silhouettes.shape[0])
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the working resolution."""
+        return int(self.silhouettes.shape[2]), int(self.silhouettes.shape[1])
+
+    width = property(lambda self: int(self.silhouettes.shape[2]))
+    height = property(lambda self: int(self.silhouettes.shape[1]))
+
+
+def median_background(frames: Iterable[np.ndarray], max_frames: int | None = None, stride: int = 1) -> np.ndarray:
+    """Per-pixel temporal median of ``frames`` (same shape, uint8): a background while the person moves.
+
+    Takes every ``stride``-th frame, at most ``max_frames`` of them (memory is frames x image size).
+    """
+    if stride < 1:
+        raise InputError(f"stride must be >= 1, got {stride}", field="stride")
+    stack, shape = [], None
+    for i, f in enumerate(frames):
+        if i % stride:
+            continue
+        a = np.asarray(f)
+        if a.dtype != np.uint8:
+            raise InputError(f"frame {i} must be uint8, got {a.dtype}", field="frames")
+        if shape is None:
+            shape = a.shape
+        elif a.shape != shape:
+            raise InputError(f"frame {i} has shape {a.shape}, the first had {shape}", field="frames")
+        stack.append(a)
+        if max_frames is not None and len(stack) >= max_frames:
+            break
+    if not stack:
+        raise InputError("no frames to take a median of", field="frames")
+    # np.median of uint8 gives float (the mean of the two middle values for even counts): round back
+    return np.clip(np.rint(np.median(np.stack(stack), axis=0)), 0, 255).astype(np.uint8)
+
+
+def _ellipse(px: int) -> np.ndarray:
+    # odd sizes only: an even kernel has an off-centre anchor, and OpenCV's erode/dilate do not reflect it,
+    # so an opening with it would shift the mask by a pixel
+    px = _odd(px)
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (px, px))
+
+
+def _odd(x: float) -> int:
+    k = max(1, int(round(x)))
+    return k if k % 2 else k + 1
+
+
+class Observer:
+    """Turns full-resolution frames (or masks) of calibrated cameras into :class:`Observation` objects.
+
+    Parameters (pixel sizes in working-resolution pixels; ``None`` = the 480-wide default scaled):
+    ``cameras`` full-resolution calibration; ``working_width`` (None keeps the full width);
+    ``background`` None (set later with :meth:`fit_background`, or use :meth:`observe_masks`), a dict
+    camera name -> full-resolution background image, ``"median"`` (fit with :meth:`fit_background`) or
+    ``"mog2"``; ``threshold`` minimum colour difference (Lab units of 8-bit images); ``noise_k`` multiple
+    of the robust noise scale the difference must also exceed; ``luma_weight`` weight of the lightness
+    difference; ``blur_px`` (default 3) Gaussian kernel; ``open_px`` (3) / ``close_px`` (7) morphology (kernel sizes
+    are rounded to odd numbers);
+    ``min_area_frac`` (0.001), ``keep_frac`` (0.1) component filter; ``max_hole_frac`` (0.002) hole fill;
+    ``canny_low``, ``canny_high`` (30, 90); ``edge_margin_px`` (3); ``d_max`` (16); ``mog2_history`` (300),
+    ``mog2_var_threshold`` (16).
+    """
+
+    def __init__(self, cameras: Sequence[Camera], working_width: int | None = 480, background=None,
+                 threshold: float = 18.0, *, noise_k: float = 4.0, luma_weight: float = 0.5,
+                 blur_px: int | None = None, open_px: int | None = None, close_px: int | None = None,
+                 min_area_frac: float = 0.001, keep_frac: float = 0.1, max_hole_frac: float = 0.002,
+                 canny_low: float = 30.0, canny_high: float = 90.0, edge_margin_px: int | None = None,
+                 d_max: float | None = None, mog2_history: int = 300, mog2_var_threshold: float = 16.0):
+        cams = list(cameras)
+        if not cams:
+            raise InputError("an Observer needs at least one camera", field="cameras")
+        names = [c.name for c in cams]
+        if len(set(names)) != len(names):
+            raise InputError(f"camera names must be unique, got {names}", field="cameras")
+        self.full_cameras = cams
+        sizes = set()
+        work = []
+        for i, c in enumerate(cams):
+            if working_width is None:
+                ww, wh = c.width, c.height
+            else:
+                if int(working_width) <= 0:
+                    raise InputError(f"must be > 0, got {working_width}", field="working_width")
+                ww = int(working_width)
+                wh = max(1, int(round(c.height * ww / c.width)))
+            sizes.add((ww, wh))
+            if len(sizes) > 1:
+                raise InputError(f"camera '{c.name}' (#{i}) gives working size {ww}x{wh}, camera "
+                                 f"'{cams[0].name}' gives {work[0].width}x{work[0].height}: all cameras must "
+                                 "share one working resolution (same aspect ratio)", field="cameras")
+            work.append(c if (ww, wh) == (c.width, c.height) else c.resized(ww, wh))
+        self.cameras: list[Camera] = work
+        self.working_size = (work[0].width, work[0].height)
+        q = self.working_size[0] / _REF_WIDTH
+        self.threshold, self.noise_k, self.luma_weight = float(threshold), float(noise_k), float(luma_weight)
+        self.blur_px = _odd(3 * q) if blur_px is None else _odd(blur_px)
+        self.open_px = _odd(3 * q) if open_px is None else _odd(open_px)
+        self.close_px = _odd(7 * q) if close_px is None else _odd(close_px)
+        self.min_area_frac, self.keep_frac, self.max_hole_frac = min_area_frac, keep_frac, max_hole_frac
+        self.canny_low, self.canny_high = float(canny_low), float(canny_high)
+        self.edge_margin_px = max(1, round(3 * q)) if edge_margin_px is None else int(edge_margin_px)
+        self.d_max = 16.0 * q if d_max is None else float(d_max)
+        if self.d_max <= 0:
+            raise InputError(f"must be > 0, got {self.d_max}", field="d_max")
+        self._mog2_args = (int(mog2_history), float(mog2_var_threshold))
+        self._backgrounds: list[np.ndarray] | None = None
+        self._mog2: list | None = None
+        self.mode: str | None
+        if background is None:
+            self.mode = None
+        elif isinstance(background, str):
+            if background not in ("median", "mog2"):
+                raise InputError(f"unknown background mode {background!r} (None, a dict, 'median', 'mog2')",
+                                 field="background")
+            self.mode = background
+            if background == "mog2":
+                self._mog2 = [self._new_mog2() for _ in cams]
+        elif isinstance(background, Mapping):
+            self.mode = "static"
+            self.set_backgrounds(background)
+        else:
+            raise InputError(f"background must be None, a dict name -> image, 'median' or 'mog2', got "
+                             f"{type(background).__name__}", field="background")
+
+    # ----- background -------------------------------------------------------------------------------------
+    def _new_mog2(self):
+        history, var_threshold = self._mog2_args
+        return cv2.createBackgroundSubtractorMOG2(history=history, varThreshold=var_threshold, detectShadows=True)
+
+    def set_backgrounds(self, backgrounds: Mapping[str, np.ndarray]) -> None:
+        """Static full-resolution background images, one per camera name (BGR or grey uint8)."""
+        missing = [c.name for c in self.full_cameras if c.name not in backgrounds]
+        if missing:
+            raise InputError(f"no background image for camera(s) {missing}", field="background")
+        self._backgrounds = [self._prepare(backgrounds[c.name], i, "background") for i, c in
+                             enumerate(self.full_cameras)]
+        self.mode = "static"
+
+    def fit_background(self, frame_sets: Iterable[Sequence[np.ndarray] | Mapping[str, np.ndarray]],
+                       max_frames: int | None = 200) -> None:
+        """Learn the background from frames (an iterable of per-camera frame sets).
+
+        Mode None, "median" or a static background: per-camera temporal median of the resized frames of at
+        most ``max_frames`` sets, which becomes (or replaces) the static background.  Mode "mog2": every
+        frame set trains the subtractors.
+        """
+        if self.mode == "mog2":
+            n = 0
+            for fs in frame_sets:
+                for i, small in enumerate(self._frames(fs)):
+                    self._mog2[i].apply(small)
+                n += 1
+            if n == 0:
+                raise InputError("no frames to fit the background", field="frames")
+            return
+        per_cam: list[list[np.ndarray]] = [[] for _ in self.full_cameras]
+        for t, fs in enumerate(frame_sets):
+            for i, small in enumerate(self._frames(fs)):
+                per_cam[i].append(small)
+            if max_frames is not None and t + 1 >= max_frames:
+                break
+        if not per_cam[0]:
+            raise InputError("no frames to fit the background", field="frames")
+        self._backgrounds = [median_background(p) for p in per_cam]
+        self.mode = "static"
+
+    @property
+    def backgrounds(self) -> list[np.ndarray] | None:
+        """Working-resolution static backgrounds (None unless a static background is set)."""
+        return None if self._backgrounds is None else list(self._backgrounds)
+
+    # ----- inputs -----------------------------------------------------------------------------------------
+    def _resize(self, img: np.ndarray, interp_down=cv2.INTER_AREA) -> np.ndarray:
+        w, h = self.working_size
+        if img.shape[1] == w and img.shape[0] == h:
+            return img
+        interp = interp_down if w < img.shape[1] else cv2.INTER_LINEAR
+        return cv2.resize(img, (w, h), interpolation=interp)
+
+    def _prepare(self, img, i: int, what: str) -> np.ndarray:
+        """Validate one full-resolution image of camera ``i`` and resize it to the working resolution."""
+        cam = self.full_cameras[i]
+        a = np.asarray(img)
+        where = f"camera '{cam.name}' (#{i})"
+        if a.dtype != np.uint8:
+            raise InputError(f"{where}: {what} must be uint8, got {a.dtype}", field=what)
+        if a.ndim == 3 and a.shape[2] == 1:
+            a = a[:, :, 0]
+        if a.ndim == 3 and a.shape[2] == 4:
+            a = cv2.cvtColor(a, cv2.COLOR_BGRA2BGR)
+        if not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 3)):
+            raise InputError(f"{where}: {what} must be (H, W) grey or (H, W, 3) BGR, got shape {a.shape}", field=what)
+        if (a.shape[1], a.shape[0]) != (cam.width, cam.height):
+            raise InputError(f"{where}: {what} is {a.shape[1]}x{a.shape[0]}, the calibration says "
+                             f"{cam.width}x{cam.height}", field=what)
+        return self._resize(np.ascontiguousarray(a))
+
+    def _per_camera(self, items, what: str) -> list:
+        n = len(self.full_cameras)
+        if isinstance(items, Mapping):
+            missing = [c.name for c in self.full_cameras if c.name not in items]
+            if missing:
+                raise InputError(f"no {what} for camera(s) {missing}", field=what)
+            return [items[c.name] for c in self.full_cameras]
+        if isinstance(items, np.ndarray):
+            # a stacked array (C, H, W[, 3]): one image per camera along axis 0
+            if items.ndim not in (3, 4):
+                raise InputError(f"{what} as one array must be (C, H, W) or (C, H, W, 3), got shape {items.shape}",
+                                 field=what)
+        items = list(items)
+        if len(items) != n:
+            raise InputError(f"expected {n} {what} (one per camera: {[c.name for c in self.full_cameras]}), "
+                             f"got {len(items)}", field=what)
+        return items
+
+    def _frames(self, frames) -> list[np.ndarray]:
+        return [self._prepare(f, i, "frames") for i, f in enumerate(self._per_camera(frames, "frames"))]
+
+    # ----- observation ------------------------------------------------------------------------------------
+    def observe(self, frames) -> Observation:
+        """An :class:`Observation` from one full-resolution frame per camera (a sequence in camera order
+        or a dict name -> frame; BGR or grey uint8)."""
+        smalls = self._frames(frames)
+        if self.mode is None or (self.mode == "median" and self._backgrounds is None):
+            raise InputError("no background model: give background=..., call fit_background(frames) first, "
+                             "or use observe_masks()", field="background")
+        sils, greys = [], []
+        for i, small in enumerate(smalls):
+            grey = small if small.ndim == 2 else cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+            if self.mode == "mog2":
+                m = self._mog2[i].apply(small)
+                fg = (m == 255).astype(np.uint8)  # 127 = shadow: background
+            else:
+                fg = self._difference_mask(small, self._backgrounds[i])
+            sils.append(self.clean(fg))
+            greys.append(grey)
+        return self._finish(sils, greys)
+
+    def observe_masks(self, masks, frames=None) -> Observation:
+        """An :class:`Observation` from ready-made foreground masks (any nonzero pixel is foreground), at full
+        or working resolution; with ``frames`` the Canny edges of the frames are used too, else the
+        silhouette contours alone.  Masks get the same clean-up as computed ones."""
+        masks = self._per_camera(masks, "masks")
+        greys = None
+        if frames is not None:
+            greys = [f if f.ndim == 2 else cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in self._frames(frames)]
+        sils = []
+        for i, m in enumerate(masks):
+            cam = self.full_cameras[i]
+            a = np.asarray(m)
+            if a.ndim == 3 and a.shape[2] in (1, 3, 4):
+                a = a.max(axis=2)
+            if a.ndim != 2:
+                raise InputError(f"camera '{cam.name}' (#{i}): mask must be (H, W), got shape {a.shape}", field="masks")
+            if a.dtype == bool:
+                a = a.astype(np.uint8)
+            if not np.issubdtype(a.dtype, np.number):
+                raise InputError(f"camera '{cam.name}' (#{i}): mask must be numeric, got {a.dtype}", field="masks")
+            wsz = self.working_size
+            if (a.shape[1], a.shape[0]) not in ((cam.width, cam.height), wsz):
+                raise InputError(f"camera '{cam.name}' (#{i}): mask is {a.shape[1]}x{a.shape[0]}, expected the "
+                                 f"calibration's {cam.width}x{cam.height} or the working {wsz[0]}x{wsz[1]}",
+                                 field="masks")
+            fg = ((a != 0) * np.uint8(255)).astype(np.uint8)
+            # area averaging then majority: a working pixel is foreground when most of its area is
+            fg = (self._resize(fg) >= 128).astype(np.uint8)
+            sils.append(self.clean(fg))
+        return self._finish(sils, greys)
+
+    # ----- steps (public so callers and tests can run them alone) -----------------------------------------
+    def _difference_mask(self, small: np.ndarray, bg: np.ndarray) -> np.ndarray:
+        k = (self.blur_px, self.blur_px)
+        if small.ndim == 2 or bg.ndim == 2:
+            f = small if small.ndim == 2 else cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+            b = bg if bg.ndim == 2 else cv2.cvtColor(bg, cv2.COLOR_BGR2GRAY)
+            f = cv2.GaussianBlur(f, k, 0).astype(np.float32)
+            b = cv2.GaussianBlur(b, k, 0).astype(np.float32)
+            b *= self._gain(f, b)
+            d = np.abs(f - b)
+        else:
+            f = cv2.cvtColor(cv2.GaussianBlur(small, k, 0), cv2.COLOR_BGR2LAB).astype(np.float32)
+            b = cv2.cvtColor(cv2.GaussianBlur(bg, k, 0), cv2.COLOR_BGR2LAB).astype(np.float32)
+            b[..., 0] *= self._gain(f[..., 0], b[..., 0])
+            diff = f - b
+            diff[..., 0] *= self.luma_weight
+            d = np.sqrt(np.sum(diff * diff, axis=2))
+        return (d > self.threshold_for(d)).astype(np.uint8)
+
+    @staticmethod
+    def _gain(f: np.ndarray, b: np.ndarray) -> float:
+        # median ratio: the person is a minority of pixels, so it barely moves the median
+        g = float(np.median((f + 1.0) / (b + 1.0)))
+        return g if np.isfinite(g) and g > 0 else 1.0
+
+    def threshold_for(self, d: np.ndarray) -> float:
+        """The foreground threshold for difference image ``d``: ``max(threshold, noise_k * median(d)/0.6745)``."""
+        sigma = float(np.median(d)) / 0.6745
+        return max(self.threshold, self.noise_k * sigma)
+
+    def clean(self, fg: np.ndarray) -> np.ndarray:
+        """Morphological clean-up of a {0, 1} uint8 foreground mask (module docstring step 3)."""
+        m = (fg > 0).astype(np.uint8)
+        if self.open_px > 1:
+            m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _ellipse(self.open_px))
+        if self.close_px > 1:
+            m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _ellipse(self.close_px))
+        h, w = m.shape
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        if n > 1:
+            areas = stats[1:, cv2.CC_STAT_AREA]
+            keep_min = max(self.min_area_frac * h * w, self.keep_frac * float(areas.max()))
+            keep = np.zeros(n, dtype=np.uint8)
+            keep[1:] = areas >= keep_min
+            m = keep[labels]
+        # holes: background components that do not touch the border
+        inv = (1 - m).astype(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(inv, connectivity=4)
+        if n > 1:
+            border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+            fill = np.zeros(n, dtype=bool)
+            fill[1:] = stats[1:, cv2.CC_STAT_AREA] <= self.max_hole_frac * h * w
+            fill[border] = False
+            fill[0] = False
+            m = m | fill[labels].astype(np.uint8)
+        return m
+
+    def edges_for(self, sil: np.ndarray, grey: np.ndarray | None) -> np.ndarray:
+        """{0, 1} edges: Canny of ``grey`` inside the dilated silhouette, plus the silhouette contour."""
+        if not sil.any():
+            return np.zeros_like(sil)
+        contour = sil & (1 - cv2.erode(sil, cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)),
+                                       borderType=cv2.BORDER_CONSTANT, borderValue=0))
+        e = contour.astype(np.uint8)
+        if grey is not None:
+            g = cv2.GaussianBlur(grey, (self.blur_px, self.blur_px), 0)
+            canny = cv2.Canny(g, self.canny_low, self.canny_high) > 0
+            near = cv2.dilate(sil, _ellipse(2 * self.edge_margin_px + 1)) > 0
+            e |= (canny & near).astype(np.uint8)
+        return e
+
+    def edge_distance(self, edges: np.ndarray) -> np.ndarray:
+        """``min(d, d_max) / d_max`` with ``d`` the Euclidean distance to the nearest edge; all 1 if none."""
+        if not edges.any():
+            return np.ones(edges.shape, dtype=np.float32)
+        d = cv2.distanceTransform((edges == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        return (np.minimum(d, self.d_max) / self.d_max).astype(np.float32)
+
+    def _finish(self, sils: list[np.ndarray], greys: list[np.ndarray] | None) -> Observation:
+        edges = [self.edges_for(s, None if greys is None else greys[i]) for i, s in enumerate(sils)]
+        dist = [self.edge_distance(e) for e in edges]
+        return Observation(silhouettes=np.stack(sils).astype(np.uint8), edge_dist=np.stack(dist),
+                           edges=np.stack(edges).astype(np.uint8),
+                           images=None if greys is None else np.stack(greys).astype(np.uint8))
