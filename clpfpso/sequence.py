@@ -1,0 +1,547 @@
+"""Sequence folders: loading and validating everything up front, and the joint CSV format.
+
+Sequence folder
+---------------
+A folder holding ``sequence.json``; every path in it is relative to the folder::
+
+    {"fps": 25,
+     "calibration": "calibration.json",
+     "views": [{"camera": "c1", "video": "c1.mp4"}, {"camera": "c2", "frames": "c2/%06d.png"}, ...],
+     "masks": [...],                                  optional
+     "background": {"c1": "bg/c1.png", ...},          optional
+     "body": "body.json",                             optional
+     "init": {"frame": 0, "joints": "init.csv"},      optional
+     "ground_truth": "joints.csv",                    optional
+     "meta": {...}}                                   optional, free-form (provenance), not read
+
+* ``fps`` (number > 0, optional, default 25): frame rate of the views.
+* ``calibration``: a calibration JSON (:mod:`clpfpso.camera`); cameras keep their full resolution.
+* ``views``: one entry per camera used, ``"camera"`` naming a camera of the calibration (each at most once) and
+  either ``"video"`` (any file OpenCV's ``VideoCapture`` reads) or ``"frames"``, a printf-style pattern with
+  one ``%d`` / ``%0Nd`` field (``%%`` is a literal ``%``).  Frame ``i`` of the sequence is file number
+  ``first + i``, where ``first`` is the lowest number present (0 for files written by clpfpso); the numbers must
+  be contiguous.  Images are read in colour: :meth:`Sequence.frames` gives ``(H, W, 3)`` uint8 BGR
+  (a grey file gives three equal channels).
+* ``masks`` (optional): ready-made foreground masks instead of background subtraction, the same shape as
+  ``views`` (one entry per view camera, matched by name); a pixel is foreground when its grey value > 127.
+* ``background`` (optional): a clean background image per view camera (every view camera listed); without it
+  backgrounds are estimated from the frames by the observation code.
+* ``body`` (optional): a body.json (:meth:`clpfpso.body.BodyModel.save`); without it the body is sized from the
+  initial joints (``BodyModel.from_joints``).
+* ``init`` (optional): the initial pose, the 15 joints at ``frame`` read from the joint CSV ``joints`` (rows of
+  other frames in that file are ignored).  Without it the initial pose is the first ground-truth frame that has
+  all 15 joints.
+* ``ground_truth`` (optional): a joint CSV.
+* Unknown keys are ignored with a warning that names them (a misspelt optional key is then visible, and a
+  sequence written by a newer or other tool with extra fields still loads).
+
+Validation (:func:`load_sequence`) happens before any tracking: missing files, cameras not in the calibration,
+frame counts that differ between views (or masks), image sizes that disagree with the calibration, unreadable
+or malformed joint files, an init frame outside the sequence.  Every problem raises :class:`SequenceError`
+(an :class:`~clpfpso.errors.InputError`) naming the file and the field or line.  Only the first image of each
+frame pattern (and each video's header) is read up front; a later image that is unreadable or has another size
+raises :class:`SequenceError` when it is read.
+
+Joint CSV
+---------
+Header ``frame,joint,x,y,z`` (exactly these columns, in this order), then one row per (frame, joint):
+``frame`` an integer >= 0 (the sequence frame index), ``joint`` one of the 15 names of
+:attr:`clpfpso.body.BodyModel.joint_names` (``pelvis, thorax, head, lshoulder, lelbow, lwrist, rshoulder,
+relbow, rwrist, lhip, lknee, lankle, rhip, rknee, rankle``), ``x, y, z`` finite numbers in mm, world frame,
+z up.  A file may hold any subset of frames and of joints per frame: a missing (frame, joint) is NaN in the
+arrays returned; a missing value must be a missing row (``nan`` is rejected).  A duplicate (frame, joint)
+row, an unknown joint name, a non-numeric or non-finite value, a wrong column count or a missing header is an
+error naming the file and line.  Blank lines are ignored.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from clpfpso.errors import InputError
+
+__all__ = ["SequenceError", "Sequence", "View", "load_sequence", "read_joints_csv", "write_joints_csv",
+           "JOINT_NAMES", "CSV_HEADER", "DEFAULT_FPS"]
+
+JOINT_NAMES = ("pelvis", "thorax", "head", "lshoulder", "lelbow", "lwrist", "rshoulder", "relbow", "rwrist",
+               "lhip", "lknee", "lankle", "rhip", "rknee", "rankle")
+CSV_HEADER = ("frame", "joint", "x", "y", "z")
+DEFAULT_FPS = 25.0
+_KEYS = {"fps", "calibration", "views", "masks", "background", "body", "init", "ground_truth", "meta"}
+_JOINT_INDEX = {n: i for i, n in enumerate(JOINT_NAMES)}
+
+
+def _warn_unknown(keys, seq_path, where, hint: str = "") -> None:
+    import warnings
+    at = f" in '{where}'" if where else ""
+    warnings.warn(f"{seq_path}: ignoring unknown key(s) {', '.join(map(str, keys))}{at}{hint}", UserWarning,
+                  stacklevel=3)
+
+
+class SequenceError(InputError):
+    """A sequence folder or one of its files is missing, malformed or inconsistent."""
+
+
+# ----- joint CSV -------------------------------------------------------------------------------------------
+def read_joints_csv(path) -> tuple[np.ndarray, np.ndarray]:
+    """``(frames, joints)``: sorted distinct frame numbers ``(n,)`` int64 and ``(n, 15, 3)`` float64 mm with
+    NaN for joints absent in a frame.  Format and errors: module docstring."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise SequenceError("joint file not found", path=path) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise SequenceError(f"cannot read joint file: {e}", path=path) from None
+    rows = csv.reader(io.StringIO(text))
+    header = None
+    data: dict[tuple[int, int], tuple[float, float, float]] = {}
+    for lineno, row in enumerate(rows, start=1):
+        if not row or all(not c.strip() for c in row):
+            continue
+        cells = [c.strip() for c in row]
+        if header is None:
+            if tuple(c.lower() for c in cells) != CSV_HEADER:
+                raise SequenceError(f"line {lineno}: expected the header '{','.join(CSV_HEADER)}', got "
+                                    f"'{','.join(cells)[:80]}'", path=path, field="header")
+            header = cells
+            continue
+        if len(cells) != 5:
+            raise SequenceError(f"line {lineno}: expected 5 columns (frame,joint,x,y,z), got {len(cells)}",
+                                path=path)
+        try:
+            frame = int(cells[0])
+        except ValueError:
+            raise SequenceError(f"line {lineno}: frame must be an integer, got {cells[0]!r}", path=path,
+                                field="frame") from None
+        if frame < 0:
+            raise SequenceError(f"line {lineno}: frame must be >= 0, got {frame}", path=path, field="frame")
+        j = _JOINT_INDEX.get(cells[1])
+        if j is None:
+            raise SequenceError(f"line {lineno}: unknown joint {cells[1]!r} (known: {', '.join(JOINT_NAMES)})",
+                                path=path, field="joint")
+        xyz = []
+        for name, c in zip("xyz", cells[2:]):
+            try:
+                v = float(c)
+            except ValueError:
+                raise SequenceError(f"line {lineno}: {name} must be a number, got {c!r}", path=path,
+                                    field=name) from None
+            if not math.isfinite(v):
+                raise SequenceError(f"line {lineno}: {name} must be finite, got {c!r} (leave the row out "
+                                    "for a missing joint)", path=path, field=name)
+            xyz.append(v)
+        if (frame, j) in data:
+            raise SequenceError(f"line {lineno}: duplicate row for frame {frame}, joint {cells[1]}", path=path)
+        data[(frame, j)] = tuple(xyz)
+    if header is None:
+        raise SequenceError(f"empty joint file (expected the header '{','.join(CSV_HEADER)}')", path=path,
+                            field="header")
+    frames = np.array(sorted({f for f, _ in data}), dtype=np.int64)
+    out = np.full((len(frames), len(JOINT_NAMES), 3), np.nan)
+    index = {int(f): i for i, f in enumerate(frames)}
+    for (f, j), xyz in data.items():
+        out[index[f], j] = xyz
+    return frames, out
+
+
+def write_joints_csv(path, frames, joints) -> Path:
+    """Write joints ``(n, 15, 3)`` (mm) for frame numbers ``frames`` ``(n,)`` as a joint CSV.
+
+    Non-finite joints are left out (that is how the format says "missing"); values get 3 decimals (um).
+    """
+    frames = np.asarray(frames).reshape(-1)
+    J = np.asarray(joints, dtype=np.float64)
+    if J.ndim == 2:
+        J = J[None]
+    if J.shape != (len(frames), len(JOINT_NAMES), 3):
+        raise InputError(f"joints must have shape ({len(frames)}, {len(JOINT_NAMES)}, 3), got {J.shape}",
+                         field="joints")
+    if len(set(int(f) for f in frames)) != len(frames) or np.any(frames < 0):
+        raise InputError("frame numbers must be distinct and >= 0", field="frames")
+    path = Path(path)
+    lines = [",".join(CSV_HEADER)]
+    for f, Jf in zip(frames, J):
+        for name, p in zip(JOINT_NAMES, Jf):
+            if np.all(np.isfinite(p)):
+                lines.append(f"{int(f)},{name},{p[0]:.3f},{p[1]:.3f},{p[2]:.3f}")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+# ----- image sources ---------------------------------------------------------------------------------------
+_PATTERN = re.compile(r"%(0?)(\d*)d")
+
+
+def _pattern_regex(pattern: str, where: str, path) -> tuple[str, re.Pattern]:
+    """Directory part and a regex (one group: the number) of a printf-style frame pattern."""
+    dirname, base = os.path.split(pattern)
+    if "%" in dirname.replace("%%", ""):
+        raise SequenceError("the frame number may appear only in the file name, not in a folder name", path,
+                            where)
+    fields = _PATTERN.findall(base.replace("%%", ""))
+    if len(fields) != 1 or "%" in _PATTERN.sub("", base.replace("%%", "")):
+        raise SequenceError(f"a frame pattern needs exactly one %d or %0Nd field, got {pattern!r}", path, where)
+    out = ""
+    b = base
+    i = 0
+    while i < len(b):
+        if b.startswith("%%", i):
+            out += re.escape("%")
+            i += 2
+            continue
+        m = _PATTERN.match(b, i)
+        if m:
+            width = int(m.group(2)) if m.group(2) else 0
+            out += r"(\d{%d,})" % max(width, 1) if m.group(1) else r"(\d+)"
+            i = m.end()
+            continue
+        out += re.escape(b[i])
+        i += 1
+    return dirname, re.compile(out + r"\Z")
+
+
+class View:
+    """One camera's images: a frame pattern or a video file.  Frames are read on demand."""
+
+    def __init__(self, camera: str, kind: str, spec: str, root: Path, where: str, seq_path: Path,
+                 grey: bool = False):
+        self.camera, self.kind, self.spec, self.where, self.grey = camera, kind, spec, where, grey
+        self._seq = seq_path
+        self._cap = None
+        self._cap_next = 0
+        if kind == "frames":
+            dirname, rx = _pattern_regex(spec, where, seq_path)
+            folder = root / dirname
+            if not folder.is_dir():
+                raise SequenceError(f"folder '{dirname}' of frame pattern {spec!r} not found", seq_path, where)
+            numbered = {}
+            for name in os.listdir(folder):
+                m = rx.match(name)
+                if m:
+                    numbered[int(m.group(1))] = folder / name
+            if not numbered:
+                raise SequenceError(f"no files match frame pattern {spec!r} in {folder}", seq_path, where)
+            nums = sorted(numbered)
+            self.first = nums[0]
+            gaps = [n for n in range(nums[0], nums[-1] + 1) if n not in numbered]
+            if gaps:
+                raise SequenceError(f"frame pattern {spec!r}: file for number {gaps[0]} is missing (frames must be "
+                                    f"contiguous from {nums[0]})", seq_path, where)
+            self.files = [numbered[n] for n in nums]
+            self.n_frames = len(nums)
+            img = self._imread(self.files[0])
+            self.height, self.width = img.shape[:2]
+        else:
+            import cv2
+            self.file = root / spec
+            if not self.file.is_file():
+                raise SequenceError(f"video file '{spec}' not found", seq_path, where)
+            cap = cv2.VideoCapture(str(self.file))
+            if not cap.isOpened():
+                raise SequenceError(f"OpenCV cannot open video '{spec}' (codec or container not supported)",
+                                    seq_path, where)
+            self.width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+            self.height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+            n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+            if n <= 0:  # some containers do not store a count: decode to count
+                n = 0
+                while cap.grab():
+                    n += 1
+            cap.release()
+            if n <= 0:
+                raise SequenceError(f"video '{spec}' has no frames", seq_path, where)
+            self.n_frames, self.first = n, 0
+
+    def _imread(self, file: Path) -> np.ndarray:
+        import cv2
+        img = cv2.imread(str(file), cv2.IMREAD_GRAYSCALE if self.grey else cv2.IMREAD_COLOR)
+        if img is None:
+            raise SequenceError(f"cannot read image '{file}'", self._seq, self.where)
+        return img
+
+    def _check(self, img: np.ndarray, i: int) -> np.ndarray:
+        if img.shape[:2] != (self.height, self.width):
+            raise SequenceError(f"frame {i} is {img.shape[1]}x{img.shape[0]}, the first frame is "
+                                f"{self.width}x{self.height}", self._seq, self.where)
+        return img
+
+    def read(self, i: int) -> np.ndarray:
+        """Frame ``i`` (0-based).  Videos seek only when ``i`` is not the next frame."""
+        if not 0 <= i < self.n_frames:
+            raise IndexError(f"frame {i} outside 0..{self.n_frames - 1}")
+        if self.kind == "frames":
+            return self._check(self._imread(self.files[i]), i)
+        import cv2
+        if self._cap is None:
+            self._cap = cv2.VideoCapture(str(self.file))
+            self._cap_next = 0
+        if i != self._cap_next:
+            self._cap.set(cv2.CAP_PROP_POS_FRAMES, i)
+        ok, img = self._cap.read()
+        if not ok or img is None:
+            raise SequenceError(f"cannot decode frame {i} of video '{self.spec}'", self._seq, self.where)
+        self._cap_next = i + 1
+        if self.grey:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        return self._check(img, i)
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+
+# ----- the sequence ----------------------------------------------------------------------------------------
+@dataclass
+class Sequence:
+    """A validated sequence (see the module docstring).
+
+    ``cameras``: the view cameras in ``views`` order (full resolution); ``fps``; ``n_frames``; ``body``
+    (BodyModel or None); ``init_frame`` and ``init_joints`` ``(15, 3)`` (None only when neither ``init`` nor a
+    complete ground-truth frame exists and ``require_init=False`` was passed); ``ground_truth``
+    ``(n_frames, 15, 3)`` with NaN where absent, or None; ``backgrounds``: list of BGR images (views order) or
+    None; ``has_masks``.
+    """
+
+    path: Path
+    fps: float
+    cameras: list
+    views: list
+    mask_views: list | None
+    backgrounds: list | None
+    body: object
+    init_frame: int | None
+    init_joints: np.ndarray | None
+    ground_truth: np.ndarray | None
+    meta: dict
+
+    @property
+    def n_frames(self) -> int:
+        return self.views[0].n_frames
+
+    @property
+    def camera_names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+    @property
+    def has_masks(self) -> bool:
+        return self.mask_views is not None
+
+    def frames(self, i: int) -> list[np.ndarray]:
+        """The ``(H, W, 3)`` uint8 BGR image of every view at frame ``i``, in views order."""
+        self._index(i)
+        return [v.read(i) for v in self.views]
+
+    def masks(self, i: int) -> list[np.ndarray] | None:
+        """Foreground masks ``(H, W)`` bool of every view at frame ``i``, or None without masks."""
+        if self.mask_views is None:
+            return None
+        self._index(i)
+        return [v.read(i) > 127 for v in self.mask_views]
+
+    def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, list[np.ndarray]]]:
+        """``(i, frames(i))`` for ``start <= i < stop`` (default: to the end); videos decode sequentially
+        (one seek at ``start``)."""
+        stop = self.n_frames if stop is None else min(int(stop), self.n_frames)
+        if start < 0 or start > self.n_frames:
+            raise IndexError(f"start {start} outside 0..{self.n_frames}")
+        for i in range(int(start), stop):
+            yield i, [v.read(i) for v in self.views]
+
+    def _index(self, i: int) -> None:
+        if not 0 <= int(i) < self.n_frames:
+            raise IndexError(f"frame {i} outside 0..{self.n_frames - 1}")
+
+    def close(self) -> None:
+        for v in self.views + (self.mask_views or []):
+            v.close()
+
+
+def _rel_file(root: Path, value, seq_path: Path, field: str, what: str) -> Path:
+    if not isinstance(value, str) or not value.strip():
+        raise SequenceError(f"must be a relative file path (string), got {value!r}", seq_path, field)
+    p = root / value
+    if not p.is_file():
+        raise SequenceError(f"{what} '{value}' not found", seq_path, field)
+    return p
+
+
+def _parse_views(obj, field: str, root: Path, seq_path: Path, cams: dict, grey: bool) -> list[View]:
+    if not isinstance(obj, list) or not obj:
+        raise SequenceError("must be a non-empty list of {\"camera\": ..., \"video\"|\"frames\": ...}", seq_path,
+                            field)
+    out, seen = [], set()
+    for k, v in enumerate(obj):
+        where = f"{field}[{k}]"
+        if not isinstance(v, dict):
+            raise SequenceError(f"must be an object, got {v!r}", seq_path, where)
+        extra = sorted(set(v) - {"camera", "video", "frames"})
+        if extra:
+            _warn_unknown(extra, seq_path, where)
+        cam = v.get("camera")
+        if not isinstance(cam, str):
+            raise SequenceError("'camera' (a camera name) is missing", seq_path, where + ".camera")
+        if cam not in cams:
+            raise SequenceError(f"camera {cam!r} is not in the calibration (cameras: {', '.join(cams)})",
+                                seq_path, where + ".camera")
+        if cam in seen:
+            raise SequenceError(f"camera {cam!r} is listed twice", seq_path, where + ".camera")
+        seen.add(cam)
+        kinds = [x for x in ("video", "frames") if x in v]
+        if len(kinds) != 1:
+            raise SequenceError("give exactly one of 'video' or 'frames'", seq_path, where)
+        spec = v[kinds[0]]
+        if not isinstance(spec, str) or not spec:
+            raise SequenceError("must be a relative path (string)", seq_path, f"{where}.{kinds[0]}")
+        view = View(cam, kinds[0], spec, root, f"{where}.{kinds[0]}", seq_path, grey=grey)
+        c = cams[cam]
+        if (view.width, view.height) != (c.width, c.height):
+            raise SequenceError(f"images are {view.width}x{view.height} but calibration camera {cam!r} is "
+                                f"{c.width}x{c.height}", seq_path, f"{where}.{kinds[0]}")
+        out.append(view)
+    return out
+
+
+def load_sequence(path, require_init: bool = True) -> Sequence:
+    """Load and validate a sequence folder (or its ``sequence.json``); see the module docstring.
+
+    With ``require_init`` (default) a sequence without an initial pose (no ``init`` and no complete
+    ground-truth frame) is an error.
+    """
+    import cv2
+
+    from clpfpso.camera import CalibrationError, load_calibration
+
+    p = Path(path)
+    seq_path = p / "sequence.json" if p.is_dir() else p
+    root = seq_path.parent
+    if not seq_path.is_file():
+        raise SequenceError("sequence.json not found", seq_path)
+    try:
+        obj = json.loads(seq_path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise SequenceError(f"not valid JSON: {e.msg} at line {e.lineno} column {e.colno}", seq_path) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise SequenceError(f"cannot read: {e}", seq_path) from None
+    if not isinstance(obj, dict):
+        raise SequenceError("must be a JSON object", seq_path)
+    unknown = sorted(set(obj) - _KEYS)
+    if unknown:
+        _warn_unknown(unknown, seq_path, None, f" (known: {', '.join(sorted(_KEYS))})")
+    fps = obj.get("fps", DEFAULT_FPS)
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
+        raise SequenceError(f"must be a number > 0, got {fps!r}", seq_path, "fps")
+    if "calibration" not in obj:
+        raise SequenceError("missing", seq_path, "calibration")
+    calib_path = _rel_file(root, obj["calibration"], seq_path, "calibration", "calibration file")
+    try:
+        cams = {c.name: c for c in load_calibration(calib_path)}
+    except CalibrationError:
+        raise
+    if "views" not in obj:
+        raise SequenceError("missing", seq_path, "views")
+    views = _parse_views(obj["views"], "views", root, seq_path, cams, grey=False)
+    n = views[0].n_frames
+    for k, v in enumerate(views[1:], start=1):
+        if v.n_frames != n:
+            raise SequenceError(f"camera {v.camera!r} has {v.n_frames} frames, camera {views[0].camera!r} has {n}",
+                                seq_path, f"views[{k}]")
+    order = [v.camera for v in views]
+    masks = None
+    if obj.get("masks") is not None:
+        mlist = _parse_views(obj["masks"], "masks", root, seq_path, cams, grey=True)
+        by_cam = {m.camera: m for m in mlist}
+        missing = [c for c in order if c not in by_cam]
+        extra = [c for c in by_cam if c not in order]
+        if missing or extra:
+            raise SequenceError(f"masks must cover exactly the view cameras; missing {missing}, extra {extra}",
+                                seq_path, "masks")
+        masks = [by_cam[c] for c in order]
+        for k, m in enumerate(masks):
+            if m.n_frames != n:
+                raise SequenceError(f"camera {m.camera!r} has {m.n_frames} mask frames but {n} view frames",
+                                    seq_path, "masks")
+    backgrounds = None
+    if obj.get("background") is not None:
+        bg = obj["background"]
+        if not isinstance(bg, dict):
+            raise SequenceError("must be an object {camera: image path}", seq_path, "background")
+        missing = [c for c in order if c not in bg]
+        extra = [c for c in bg if c not in order]
+        if missing or extra:
+            raise SequenceError(f"must give one image per view camera; missing {missing}, extra {extra}",
+                                seq_path, "background")
+        backgrounds = []
+        for c in order:
+            f = _rel_file(root, bg[c], seq_path, f"background.{c}", "background image")
+            img = cv2.imread(str(f), cv2.IMREAD_COLOR)
+            if img is None:
+                raise SequenceError(f"cannot read image '{bg[c]}'", seq_path, f"background.{c}")
+            if (img.shape[1], img.shape[0]) != (cams[c].width, cams[c].height):
+                raise SequenceError(f"image is {img.shape[1]}x{img.shape[0]} but calibration camera {c!r} is "
+                                    f"{cams[c].width}x{cams[c].height}", seq_path, f"background.{c}")
+            backgrounds.append(img)
+    body = None
+    if obj.get("body") is not None:
+        from clpfpso.body import BodyModel
+        bpath = _rel_file(root, obj["body"], seq_path, "body", "body file")
+        try:
+            body = BodyModel.load(bpath)
+        except SequenceError:
+            raise
+        except InputError as e:
+            raise SequenceError(str(e), None) from None
+    gt = None
+    if obj.get("ground_truth") is not None:
+        gpath = _rel_file(root, obj["ground_truth"], seq_path, "ground_truth", "ground-truth file")
+        frames, J = read_joints_csv(gpath)
+        if len(frames) and frames[-1] >= n:
+            raise SequenceError(f"frame {int(frames[-1])} is outside the sequence's {n} frames (0..{n - 1})",
+                                gpath, "frame")
+        gt = np.full((n, len(JOINT_NAMES), 3), np.nan)
+        gt[frames] = J
+    init_frame, init_joints = None, None
+    if obj.get("init") is not None:
+        ini = obj["init"]
+        if not isinstance(ini, dict) or "joints" not in ini:
+            raise SequenceError("must be {\"frame\": F, \"joints\": \"init.csv\"}", seq_path, "init")
+        extra = sorted(set(ini) - {"frame", "joints"})
+        if extra:
+            _warn_unknown(extra, seq_path, "init")
+        f = ini.get("frame", 0)
+        if isinstance(f, bool) or not isinstance(f, int) or not 0 <= f < n:
+            raise SequenceError(f"must be an integer frame in 0..{n - 1}, got {f!r}", seq_path, "init.frame")
+        ipath = _rel_file(root, ini["joints"], seq_path, "init.joints", "init joint file")
+        frames, J = read_joints_csv(ipath)
+        hit = np.nonzero(frames == f)[0]
+        if not len(hit):
+            raise SequenceError(f"has no rows for the init frame {f}", ipath, "frame")
+        Jf = J[hit[0]]
+        absent = [JOINT_NAMES[k] for k in range(len(JOINT_NAMES)) if not np.all(np.isfinite(Jf[k]))]
+        if absent:
+            raise SequenceError(f"init frame {f} lacks joint(s) {', '.join(absent)}; the initial pose needs all 15",
+                                ipath, "joint")
+        init_frame, init_joints = int(f), Jf
+    elif gt is not None:
+        complete = np.nonzero(np.all(np.isfinite(gt), axis=(1, 2)))[0]
+        if len(complete):
+            init_frame, init_joints = int(complete[0]), gt[complete[0]].copy()
+    if init_joints is None and require_init:
+        raise SequenceError("no initial pose: give 'init' or a 'ground_truth' with a frame holding all 15 joints",
+                            seq_path, "init")
+    meta = obj.get("meta") or {}
+    if not isinstance(meta, dict):
+        raise SequenceError("must be an object", seq_path, "meta")
+    return Sequence(path=root, fps=float(fps), cameras=[cams[c] for c in order], views=views, mask_views=masks,
+                    backgrounds=backgrounds, body=body, init_frame=init_frame, init_joints=init_joints,
+                    ground_truth=gt, meta=meta)

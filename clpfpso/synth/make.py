@@ -1,0 +1,177 @@
+"""Write a synthetic sequence folder (clpfpso.sequence format) rendered from real motion capture.
+
+Output folder::
+
+    sequence.json        fps, calibration, views, background, body, ground_truth, meta (what was made, how)
+    calibration.json     the four cameras (perturbed when calib_error is given: the images use the true ones)
+    c1..c4               video ``cN.mp4`` (mp4v) or PNG frames ``cN/%06d.png``
+    bg/cN.png            the same scene without the person, with its own sensor noise
+    body.json            clpfpso body sized from the mocap skeleton, radii matched to the renderer
+    joints.csv           ground truth: the 15 joints of every frame (mm, world, z up)
+
+Frames are PNG (lossless, exact) unless the sequence is large: ``video=None`` picks PNG when
+``width * height * frames <= AUTO_PNG_PIXELS`` (60 Mpixel: e.g. 200 frames at 640x360 or 30 at 1920x1080)
+and video otherwise.  If OpenCV cannot open an mp4v writer the frames fall back to PNG and
+``meta.video_fallback`` says so (a warning is printed too).  There is no ``init`` entry: the initial pose is
+the ground truth at frame 0.  Same arguments and seed give byte-identical files (PNG output).
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from clpfpso.errors import InputError
+from clpfpso.synth import deepmimic, render, rig
+
+__all__ = ["make_sequence", "AUTO_PNG_PIXELS", "SENSOR_NOISE_DN"]
+
+AUTO_PNG_PIXELS = 60e6
+SENSOR_NOISE_DN = 2.5
+
+
+def _place_occluder(cams, pelvis_xy: np.ndarray, rng) -> render.Occluder:
+    """A 0.6 x 0.6 x 1.3 m box on the line from camera c1 to the room centre, as far from c1 as it can be
+    while staying 0.3 m clear of the walker's path."""
+    size = np.array([600.0, 600.0, 1300.0])
+    c1 = np.asarray(cams[0].center[:2])
+    clear = 0.5 * math.hypot(size[0], size[1]) + 300.0 + 250.0      # box half-diagonal + gap + body half-width
+    for frac in np.linspace(0.6, 0.2, 21):
+        c = c1 * frac
+        if np.min(np.linalg.norm(pelvis_xy - c, axis=1)) > clear:
+            break
+    return render.Occluder(center=c, size=size, color=np.array([60.0, 110.0, 150.0]) + rng.normal(0, 10, 3))
+
+
+def make_sequence(out_dir, clip: str = "walk", frames: int = 200, width: int = 1920, height: int = 1080,
+                  seed: int = 0, fps: float = 25.0, video: bool | None = None, shadows: bool = False,
+                  holes: bool = False, occluder: bool = False, calib_error=None, tsai: bool = False,
+                  progress: bool = False) -> Path:
+    """Render a synthetic 4-camera sequence into ``out_dir`` (created; existing files are overwritten).
+
+    ``clip``: "walk" or "turn" (:func:`clpfpso.synth.deepmimic.plan_motion`); ``video``: True (mp4v),
+    False (PNG) or None (auto, module docstring); ``shadows``: a soft dark blob on the floor under the person;
+    ``holes``: a few background-coloured patches on the torso and thighs each frame (silhouette holes);
+    ``occluder``: a static box between camera c1 and the subject; ``calib_error``: "5mm", "0.5deg",
+    "5mm,0.5deg" or a number (mm), applied to the *saved* calibration only; ``tsai``: Tsai-model cameras
+    instead of OpenCV ones.  Returns the folder path.
+    """
+    frames, width, height = int(frames), int(width), int(height)
+    if frames < 1:
+        raise InputError(f"must be >= 1, got {frames}", field="frames")
+    if width < 16 or height < 16:
+        raise InputError(f"image size must be at least 16x16, got {width}x{height}", field="width")
+    mm_err, deg_err = rig.parse_calib_error(calib_error)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cams = rig.default_rig(width, height, seed, tsai=tsai)
+    hum = deepmimic.load_humanoid()
+    motion = deepmimic.plan_motion(clip, frames, fps)
+    fk = deepmimic.forward_kinematics(hum, motion.poses)
+    J = deepmimic.joints15(hum, fk)
+    rng = np.random.default_rng([int(seed), 0xB0D1])
+    look = render.random_appearance(rng)
+    box = _place_occluder(cams, fk["root"][1][:, :2], rng) if occluder else None
+
+    if video is None:
+        video = width * height * frames > AUTO_PNG_PIXELS
+    fallback = None
+    writers = {}
+    if video:
+        for c in cams:
+            w = cv2.VideoWriter(str(out / f"{c.name}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), float(fps),
+                                (width, height))
+            if not w.isOpened():
+                fallback = "OpenCV could not open an mp4v VideoWriter; frames were written as PNG"
+                for ww in writers.values():
+                    ww.release()
+                writers = {}
+                warnings.warn(f"clpfpso synth: {fallback}", RuntimeWarning, stacklevel=2)
+                video = False
+                break
+            writers[c.name] = w
+    png = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    (out / "bg").mkdir(exist_ok=True)
+    rooms, banks = [], []
+    for k, c in enumerate(cams):
+        room = render.room_image(c, seed)
+        crng = np.random.default_rng([int(seed), 0xC0, k])
+        bank = render.NoiseBank(width, height, SENSOR_NOISE_DN, crng)
+        bg = room.copy()
+        render.draw_scene(bg, c, [], look, box)
+        cv2.imwrite(str(out / "bg" / f"{c.name}.png"), bank.apply(bg, crng), png)
+        rooms.append(room)
+        banks.append((bank, crng))
+        if not video:
+            (out / c.name).mkdir(exist_ok=True)
+    lrng = np.random.default_rng([int(seed), 0x11])
+    phase = lrng.uniform(0, 2 * math.pi)
+    gains = 1.0 + 0.015 * np.sin(2 * math.pi * np.arange(frames) / (3.1 * fps) + phase) \
+        + lrng.normal(0.0, 0.006, frames)
+    hrng = np.random.default_rng([int(seed), 0x401E])
+    hole_parts = [n for n, *_ in render.BODY_SHAPES if n in ("chest", "abdomen", "pelvis", "luleg", "ruleg")]
+    for i in range(frames):
+        prims = render.person_primitives(fk, i)
+        hole_pts = []
+        if holes:
+            by_name = {p[0]: p for p in prims}
+            for _ in range(3):
+                name, kind, params, _m = by_name[hole_parts[int(hrng.integers(len(hole_parts)))]]
+                c0 = params[0] if kind == "ellipsoid" else params[0] + hrng.uniform(0.2, 0.8) * (params[1] - params[0])
+                r = (np.linalg.norm(params[1], axis=0).mean() if kind == "ellipsoid" else params[2])
+                hole_pts.append((c0 + hrng.normal(0.0, 0.3 * r, 3), hrng.uniform(0.25, 0.45) * r))
+        for k, c in enumerate(cams):
+            base = cv2.convertScaleAbs(rooms[k], alpha=float(gains[i]))
+            img = base.copy()
+            if shadows:
+                render.draw_shadow(img, c, fk, i)
+            pmask = np.zeros((height, width), np.uint8) if holes else None
+            render.draw_scene(img, c, prims, look, box, light_gain=float(gains[i]), person_mask=pmask)
+            if holes:
+                hm = np.zeros_like(pmask)
+                for p3, r in hole_pts:
+                    uv = c.project(p3[None])[0]
+                    if np.all(np.isfinite(uv)):
+                        rad = c.fx * r / max(float(c.depth(p3[None])[0]), 1.0)
+                        cv2.circle(hm, (int(round(uv[0])), int(round(uv[1]))), max(1, int(round(rad))), 255, -1)
+                sel = (hm > 0) & (pmask > 0)
+                img[sel] = base[sel]
+            bank, crng = banks[k]
+            img = bank.apply(img, crng)
+            if video:
+                writers[c.name].write(img)
+            else:
+                cv2.imwrite(str(out / c.name / f"{i:06d}.png"), img, png)
+        if progress and (i % 25 == 0 or i == frames - 1):
+            print(f"  frame {i + 1}/{frames}", file=sys.stderr, flush=True)
+    for w in writers.values():
+        w.release()
+
+    from clpfpso.body import BodyModel
+    from clpfpso.camera import save_calibration
+    from clpfpso.sequence import write_joints_csv
+    saved = rig.perturb_cameras(cams, mm_err, deg_err, seed) if (mm_err or deg_err) else cams
+    save_calibration(saved, out / "calibration.json")
+    BodyModel.from_joints(J[0], radii=render.RENDER_RADII_MM).save(out / "body.json")
+    write_joints_csv(out / "joints.csv", np.arange(frames), J)
+    views = [{"camera": c.name, "video": f"{c.name}.mp4"} if video else
+             {"camera": c.name, "frames": f"{c.name}/%06d.png"} for c in cams]
+    meta = {"generator": "clpfpso synth", "clip": clip, "clip_segments": [
+                {"clip": n, "start_s": round(t0, 4), "clip_time_s": round(s0, 4)} for n, t0, s0 in motion.segments],
+            "seed": int(seed), "width": width, "height": height, "camera_model": "tsai" if tsai else "opencv",
+            "shadows": bool(shadows), "holes": bool(holes), "occluder": None if box is None else {
+                "center_mm": [round(float(v), 1) for v in box.center], "size_mm": box.size.tolist()},
+            "calibration_error": {"mm": mm_err, "deg": deg_err}, "sensor_noise_dn": SENSOR_NOISE_DN,
+            "motion_source": "DeepMimic clips from pybullet 3.2.7 (zlib), see clpfpso/data/PROVENANCE.md"}
+    if fallback:
+        meta["video_fallback"] = fallback
+    seq = {"fps": float(fps), "calibration": "calibration.json", "views": views,
+           "background": {c.name: f"bg/{c.name}.png" for c in cams}, "body": "body.json",
+           "ground_truth": "joints.csv", "meta": meta}
+    (out / "sequence.json").write_text(json.dumps(seq, indent=2) + "\n", encoding="utf-8")
+    return out
