@@ -368,7 +368,7 @@ class Observer:
             diff = f - b
             diff[..., 0] *= self.luma_weight
             d = np.sqrt(np.sum(diff * diff, axis=2))
-        return (d > self.threshold_for(d)).astype(np.uint8)
+        return (d > self.threshold_for(d, 1 if small.ndim == 2 or bg.ndim == 2 else 3)).astype(np.uint8)
 
     @staticmethod
     def _gain(f: np.ndarray, b: np.ndarray) -> float:
@@ -376,9 +376,16 @@ class Observer:
         g = float(np.median((f + 1.0) / (b + 1.0)))
         return g if np.isfinite(g) and g > 0 else 1.0
 
-    def threshold_for(self, d: np.ndarray) -> float:
-        """The foreground threshold for difference image ``d``: ``max(threshold, noise_k * median(d)/0.6745)``."""
-        sigma = float(np.median(d)) / 0.6745
+    def threshold_for(self, d: np.ndarray, channels: int = 1) -> float:
+        """The foreground threshold for difference image ``d``: ``max(threshold, noise_k * sigma)``.
+
+        ``sigma`` is the per-channel noise scale estimated robustly from the median of ``d``: for one channel
+        ``d = |N(0, sigma)|`` whose median is 0.6745 sigma; for the 3-channel colour distance ``d`` is chi
+        distributed with 3 degrees of freedom, whose median is 1.5382 sigma.  (Dividing the colour median by
+        0.6745 would overestimate sigma 2.3 times and lose low-contrast limbs.)
+        """
+        med = {1: 0.6745, 3: 1.5382}[channels]
+        sigma = float(np.median(d)) / med
         return max(self.threshold, self.noise_k * sigma)
 
     def clean(self, fg: np.ndarray) -> np.ndarray:
