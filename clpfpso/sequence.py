@@ -23,7 +23,8 @@ A folder holding ``sequence.json``; every path in it is relative to the folder::
   be contiguous.  Images are read in colour: :meth:`Sequence.frames` gives ``(H, W, 3)`` uint8 BGR
   (a grey file gives three equal channels).
 * ``masks`` (optional): ready-made foreground masks instead of background subtraction, the same shape as
-  ``views`` (one entry per view camera, matched by name); a pixel is foreground when its grey value > 127.
+  ``views`` (one entry per view camera, matched by name); a pixel is foreground when its grey value > 127, or,
+  for a mask image whose values are only 0 and 1 (some tools write those), when it is 1.
 * ``background`` (optional): a clean background image per view camera (every view camera listed); without it
   backgrounds are estimated from the frames by the observation code.
 * ``body`` (optional): a body.json (:meth:`clpfpso.body.BodyModel.save`); without it the body is sized from the
@@ -78,6 +79,12 @@ CSV_HEADER = ("frame", "joint", "x", "y", "z")
 DEFAULT_FPS = 25.0
 _KEYS = {"fps", "calibration", "views", "masks", "background", "body", "init", "ground_truth", "meta"}
 _JOINT_INDEX = {n: i for i, n in enumerate(JOINT_NAMES)}
+
+
+def _foreground(img: np.ndarray) -> np.ndarray:
+    """Foreground of a mask image: > 127 (0/255 masks, tolerant of compression noise), or == 1 for 0/1 masks."""
+    g = img if img.ndim == 2 else img.max(axis=2)
+    return g > 127 if g.max() > 1 else g > 0
 
 
 def _warn_unknown(keys, seq_path, where, hint: str = "") -> None:
@@ -347,7 +354,7 @@ class Sequence:
         if self.mask_views is None:
             return None
         self._index(i)
-        return [v.read(i) > 127 for v in self.mask_views]
+        return [_foreground(v.read(i)) for v in self.mask_views]
 
     def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, list[np.ndarray]]]:
         """``(i, frames(i))`` for ``start <= i < stop`` (default: to the end); videos decode sequentially
