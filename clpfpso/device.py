@@ -29,6 +29,8 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 import pyopencl as cl
 
+from .errors import ClpfpsoError
+
 __all__ = [
     "DeviceInfo", "Device", "DeviceSet", "DeviceError", "BuildError",
     "list_devices", "open_device", "open_devices", "load_source",
@@ -42,11 +44,11 @@ HOW_TO_GET_A_DEVICE = (
 )
 
 
-class DeviceError(RuntimeError):
+class DeviceError(ClpfpsoError, RuntimeError):
     """No device matches, or a device cannot be used."""
 
 
-class BuildError(RuntimeError):
+class BuildError(ClpfpsoError, RuntimeError):
     """An OpenCL program failed to build; the message names files, options, device and the build log."""
 
     def __init__(self, files: Sequence[str], options: Sequence[str], device: str, log: str):
@@ -135,6 +137,32 @@ def load_source(name: str) -> str:
         raise FileNotFoundError(f"kernel source clpfpso/cl/{name} is not in the installed package") from None
 
 
+_REQUIRES = re.compile(r"^//\s*clpfpso-requires:(.*)$", re.M)
+
+
+def requirements(name: str) -> list[str]:
+    """Files that ``name`` declares it needs before it (a ``// clpfpso-requires: a.cl b.cl`` line)."""
+    return [r for m in _REQUIRES.finditer(load_source(name)) for r in m.group(1).split()]
+
+
+def with_requirements(files: Sequence[str]) -> list[str]:
+    """``files`` with every declared requirement placed before its first user, each file once, in order."""
+    out: list[str] = []
+
+    def add(f: str, stack: tuple) -> None:
+        if f in out:
+            return
+        if f in stack:
+            raise ValueError(f"kernel files require each other in a cycle: {' -> '.join(stack + (f,))}")
+        for r in requirements(f):
+            add(r, stack + (f,))
+        out.append(f)
+
+    for f in files:
+        add(f, ())
+    return out
+
+
 def kernel_files() -> list[str]:
     """Names of every .cl file shipped with the package."""
     return sorted(p.name for p in resources.files("clpfpso.cl").iterdir() if p.name.endswith(".cl"))
@@ -196,7 +224,8 @@ class Device:
     # ----- programs ----------------------------------------------------------------------------------------
     def program(self, files: str | Sequence[str], defines: Mapping[str, object] | None = None,
                 extra_options: Sequence[str] = ()) -> cl.Program:
-        """Built program from the concatenation of ``files`` with ``-D`` ``defines``; cached."""
+        """Built program from the concatenation of ``files`` (each preceded by the files it declares with
+        ``// clpfpso-requires:``) with ``-D`` ``defines``; cached."""
         files = (files,) if isinstance(files, str) else tuple(files)
         options = _define_options(defines) + tuple(extra_options)
         key = (files, options)
@@ -204,7 +233,7 @@ class Device:
             prg = self._programs.get(key)
             if prg is not None:
                 return prg
-            src = "\n".join(f"// ---- {f} ----\n#line 1\n" + load_source(f) for f in files)
+            src = "\n".join(f"// ---- {f} ----\n#line 1\n" + load_source(f) for f in with_requirements(files))
             prg = self._build(src, files, options)
             self._programs[key] = prg
             return prg

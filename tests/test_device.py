@@ -115,3 +115,9 @@ def test_cli_devices(capsys):
     assert main(["devices"]) == 0
     out = capsys.readouterr().out
     assert "self-test: PASS" in out and "compute_units=" in out and "local_mem=" in out
+
+
+def test_requirements_are_prepended_once_in_order():
+    assert D.with_requirements(["trackers.cl"]) == ["philox.cl", "trackers.cl"]
+    got = D.with_requirements(["philox.cl", "fitness_project.cl", "trackers.cl"])
+    assert got == ["philox.cl", "kinematics.cl", "project.cl", "fitness_project.cl", "trackers.cl"]
