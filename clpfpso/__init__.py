@@ -17,7 +17,7 @@ _EXPORTS = {
     "Camera": "clpfpso.camera", "load_calibration": "clpfpso.camera", "save_calibration": "clpfpso.camera",
     "CalibrationError": "clpfpso.camera",
     "FitnessEvaluator": "clpfpso.fitness",
-    "Observation": "clpfpso.observe",
+    "Observation": "clpfpso.observe", "Observer": "clpfpso.observe",
     "load_sequence": "clpfpso.sequence", "Sequence": "clpfpso.sequence", "SequenceError": "clpfpso.sequence",
     "Tracker": "clpfpso.trackers", "track": "clpfpso.trackers",
 }

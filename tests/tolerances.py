@@ -35,7 +35,8 @@ LSE_RTOL = 1e-6
 # (a) rounding of world coordinates: up to 20 m from the origin one float32 ulp is 2^-9 mm ~ 0.002 mm, and the
 # endpoint of a limb is a sum of ~8 rounded terms; (b) ~10 chained rotations, each ~2 ulp relative, applied to
 # lever arms up to ~1.5 m (~1e-4 mm); (c) sin/cos of float32 angles up to 4 pi (<= 4 ulp, OpenCL spec).
-# Bound: 0.004 mm + 2e-6 * |coordinate| (measured worst case over random states at +-20 m is well inside).
+# Bound: 0.004 mm + 2e-6 * |coordinate|.  Measured on PoCL (CPU), 20000 random states within the limits:
+# 0.0006 mm worst within +-3 m, 0.0044 mm worst over +-20 m, i.e. <= 0.12 of the bound.
 BODY_FORWARD_ATOL_MM = 0.004
 BODY_FORWARD_RTOL = 2e-6
 
@@ -60,3 +61,26 @@ TRK_APF_BETA_RTOL = 1e-3
 # validity agreement and finiteness only.
 CAMERA_UV_ATOL_PX = 2e-3
 CAMERA_UV_RTOL = 1e-5
+
+# ---- fitness (fitness_project.cl + raster.cl vs reference "fitness" section) -------------------------------
+# Trapezoid corners: float32 kinematics (BODY_FORWARD_*) and projection (CAMERA_UV_*) on the device vs the
+# float64 oracle (body.forward + Camera.project); the normal n = AB x AC adds a few ulp of the radius.
+# Measured 1.7e-5 px at 160 px width (focal 128 px, 3.5 m); the bound is the camera one with room.
+FITNESS_UV_ATOL_PX = 2e-3
+# Masks: a pixel whose centre lies within FITNESS_UV_ATOL_PX of a trapezoid edge may fall on either side
+# between kernel and oracle (expected count ~ perimeter * 2 * error ~ 0.01 per mask at the test sizes).
+# Painting the *same* float32 corners differs only where the kernel's float32 edge bound and the oracle's
+# float64 cross product round differently (centre within ~1e-5 px of an edge).  Either way a few pixels.
+FITNESS_MASK_MISMATCH_PX = 2
+# Per-camera fitness from identical masks: the integer terms are exact; f1, f2 are float32 ratios (a few ulp)
+# and the edge sum is a float32 tree reduction of <= ~1000 terms in [0, 1] (relative error <= ~1e-6 * log2).
+FITNESS_SAME_MASK_ATOL = 1e-5
+# Whole pipeline vs oracle (masks may differ by FITNESS_MASK_MISMATCH_PX): one pixel moves f1 by at most
+# ~1/|M| and f2 by ~1/|O|; the test models have |M| >= ~100 and |O| >= ~80 pixels, so 2 pixels -> < 0.03.
+# Most cases are identical masks and agree to FITNESS_SAME_MASK_ATOL; this bound is for the rare others.
+FITNESS_PIPELINE_ATOL = 0.03
+# cv2.fillConvexPoly is inclusive (it also draws the polygon's outline), so it is run on a grid supersampled
+# FITNESS_CV2_SUPERSAMPLE (odd) times and read at the pixel centres: its boundary band shrinks to ~0.5/127 px,
+# worth ~1 pixel per model at the test sizes; the IoU bound is the one the design asks for.
+FITNESS_CV2_SUPERSAMPLE = 127
+FITNESS_CV2_MIN_IOU = 0.99

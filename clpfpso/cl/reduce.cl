@@ -1,0 +1,209 @@
+/* reduce.cl -- segmented reductions: argmin (PSO g_best per swarm), max with input flags (log-weight
+ * normalisation), sums of weights (effective sample size), log-sum-exp; plus the portable weight exponential.
+ *
+ * Segments: n values split into consecutive segments of S values (the last may be shorter); one work-group per
+ * segment, work-items stride over the segment, then a tree in local memory.  Work-group size W must be a power
+ * of two; launch global = n_segments * W, local = W.
+ *
+ * Functions for other files:
+ *   float clpfpso_exp_weight(float x)  exp(x) for x <= 0 using only correctly rounded float32 + and * (no FMA
+ *       contraction, no built-in exp), so the same bits come out on every device and in
+ *       clpfpso.reference.exp_weight.  Results below FLT_MIN (x < -87) are returned as exactly 0, so no device
+ *       that flushes denormals disagrees.  Relative error <= 4 ulp vs exp (tests/tolerances.py).
+ *   float clpfpso_weight(float lw, float lw_max, uint flags)  w = exp(lw - lw_max) of one log-weight:
+ *       NaN -> 0; when flags says the set is unusable (+inf present or no finite weight) every w is 1.
+ *
+ * Flag bits (written by segmented_max, read by the weight users; the same values are in primitives.py):
+ */
+#ifndef CLPFPSO_REDUCE_CL
+#define CLPFPSO_REDUCE_CL
+
+#define REDUCE_FLAG_NAN 1u        /* some value was NaN (it was treated as -inf / weight 0) */
+#define REDUCE_FLAG_POSINF 2u     /* some value was +inf */
+#define REDUCE_FLAG_ALL_NEGINF 4u /* no value above -inf (all -inf or NaN); set by the finalising pass */
+#define REDUCE_FLAG_UNUSABLE (REDUCE_FLAG_POSINF | REDUCE_FLAG_ALL_NEGINF)
+
+inline float clpfpso_exp_weight(float x)
+{
+#pragma OPENCL FP_CONTRACT OFF
+    /* Cody-Waite: x = k ln2 + r, |r| <= ln2/2; e^r by degree-7 Taylor/Horner; times 2^k built from bits.
+     * LN2_HI has 9 significant bits so k * LN2_HI is exact for |k| <= 127.  Every step is one IEEE-rounded
+     * op (FP_CONTRACT OFF forbids fusing p * r + c), mirrored op for op in clpfpso.reference.exp_weight. */
+    if (!(x >= -87.0f)) return 0.0f; /* also NaN */
+    x = fmin(x, 0.0f);
+    const float k = rint(x * 0x1.715476p+0f);
+    float r = x - k * 0x1.63p-1f;
+    r = r - k * -0x1.bd0106p-13f;
+    float p = 0x1.a01a02p-13f; /* 1/7! */
+    p = p * r + 0x1.6c16c2p-10f; /* 1/6! */
+    p = p * r + 0x1.111112p-7f; /* 1/5! */
+    p = p * r + 0x1.555556p-5f; /* 1/4! */
+    p = p * r + 0x1.555556p-3f; /* 1/3! */
+    p = p * r + 0.5f;
+    p = p * r + 1.0f;
+    p = p * r + 1.0f;
+    return p * as_float((uint)((int)k + 127) << 23); /* k in [-126, 0]: 2^k is a normal float */
+}
+
+inline float clpfpso_weight(float lw, float lw_max, uint flags)
+{
+    if (flags & REDUCE_FLAG_UNUSABLE) return 1.0f;
+    return isnan(lw) ? 0.0f : clpfpso_exp_weight(lw - lw_max);
+}
+
+inline uint reduce_segment_bounds(uint n, uint segment, uint *lo)
+{
+    *lo = get_group_id(0) * segment;
+    return min(n, *lo + segment);
+}
+
+/* out_max[g] = max of non-NaN values of segment g (-inf if none); out_flags[g] = NAN/POSINF bits, OR-ed with
+ * in_flags[j] of the segment's elements when use_in_flags (second pass over first-pass partials); finalize
+ * adds ALL_NEGINF when the maximum is -inf. */
+__kernel void segmented_max(__global const float *values, const uint n, const uint segment,
+                            __global const uint *in_flags, const uint use_in_flags, const uint finalize,
+                            __global float *out_max, __global uint *out_flags,
+                            __local float *lmax, __local uint *lflags)
+{
+    const uint l = get_local_id(0), W = get_local_size(0);
+    uint lo, hi = reduce_segment_bounds(n, segment, &lo);
+    float m = -INFINITY;
+    uint f = 0;
+    for (uint j = lo + l; j < hi; j += W) {
+        float v = values[j];
+        if (isnan(v)) f |= REDUCE_FLAG_NAN;
+        else m = fmax(m, v);
+        if (use_in_flags) f |= in_flags[j];
+    }
+    if (m == INFINITY) f |= REDUCE_FLAG_POSINF;
+    lmax[l] = m;
+    lflags[l] = f;
+    for (uint s = W >> 1; s > 0; s >>= 1) {
+        barrier(CLK_LOCAL_MEM_FENCE);
+        if (l < s) {
+            lmax[l] = fmax(lmax[l], lmax[l + s]);
+            lflags[l] |= lflags[l + s];
+        }
+    }
+    if (l == 0) {
+        float mm = lmax[0];
+        uint ff = lflags[0];
+        if (finalize && mm == -INFINITY) ff |= REDUCE_FLAG_ALL_NEGINF;
+        out_max[get_group_id(0)] = mm;
+        out_flags[get_group_id(0)] = ff;
+    }
+}
+
+/* Per segment: index (into values, not into the segment) of the minimum and the minimum; NaN counts as +inf,
+ * ties go to the lowest index (so the result does not depend on W or on the device). */
+__kernel void segmented_argmin(__global const float *values, const uint n, const uint segment,
+                               __global int *out_index, __global float *out_value,
+                               __local float *lval, __local uint *lidx)
+{
+    const uint l = get_local_id(0), W = get_local_size(0);
+    uint lo, hi = reduce_segment_bounds(n, segment, &lo);
+    float bv = INFINITY;
+    uint bi = 0xffffffffu;
+    for (uint j = lo + l; j < hi; j += W) {
+        float v = values[j];
+        v = isnan(v) ? INFINITY : v;
+        /* strided j grows, so '<' keeps the lowest index among equal values of this work-item */
+        if (v < bv || bi == 0xffffffffu) { bv = v; bi = j; }
+    }
+    lval[l] = bv;
+    lidx[l] = bi;
+    for (uint s = W >> 1; s > 0; s >>= 1) {
+        barrier(CLK_LOCAL_MEM_FENCE);
+        if (l < s) {
+            float v2 = lval[l + s];
+            uint i2 = lidx[l + s];
+            float v1 = lval[l];
+            uint i1 = lidx[l];
+            /* empty slots carry index 0xffffffff and lose every tie */
+            if (v2 < v1 || (v2 == v1 && i2 < i1)) { lval[l] = v2; lidx[l] = i2; }
+        }
+    }
+    if (l == 0) {
+        out_index[get_group_id(0)] = (int)lidx[0];
+        out_value[get_group_id(0)] = lval[0];
+    }
+}
+
+/* Partial sums of w and w^2 per segment, w = clpfpso_weight(lw, *lw_max, *flags). */
+__kernel void weight_sums(__global const float *lw, const uint n, const uint segment,
+                          __global const float *lw_max, __global const uint *flags,
+                          __global float *out_s1, __global float *out_s2,
+                          __local float *l1, __local float *l2)
+{
+    const uint l = get_local_id(0), W = get_local_size(0);
+    uint lo, hi = reduce_segment_bounds(n, segment, &lo);
+    const float m = lw_max[0];
+    const uint f = flags[0];
+    float s1 = 0.0f, s2 = 0.0f;
+    for (uint j = lo + l; j < hi; j += W) {
+        float w = clpfpso_weight(lw[j], m, f);
+        s1 += w;
+        s2 += w * w;
+    }
+    l1[l] = s1;
+    l2[l] = s2;
+    for (uint s = W >> 1; s > 0; s >>= 1) {
+        barrier(CLK_LOCAL_MEM_FENCE);
+        if (l < s) { l1[l] += l1[l + s]; l2[l] += l2[l + s]; }
+    }
+    if (l == 0) { out_s1[get_group_id(0)] = l1[0]; out_s2[get_group_id(0)] = l2[0]; }
+}
+
+/* One work-group: ESS = (sum s1)^2 / sum s2 over n_part partial sums.  sum s2 >= 1 (the largest weight is
+ * exactly 1, or every weight is 1), so the result is finite and in [1, n]. */
+__kernel void ess_final(__global const float *s1, __global const float *s2, const uint n_part,
+                        __global float *out, __local float *l1, __local float *l2)
+{
+    const uint l = get_local_id(0), W = get_local_size(0);
+    float a = 0.0f, b = 0.0f;
+    for (uint j = l; j < n_part; j += W) { a += s1[j]; b += s2[j]; }
+    l1[l] = a;
+    l2[l] = b;
+    for (uint s = W >> 1; s > 0; s >>= 1) {
+        barrier(CLK_LOCAL_MEM_FENCE);
+        if (l < s) { l1[l] += l1[l + s]; l2[l] += l2[l + s]; }
+    }
+    if (l == 0) out[0] = l1[0] * (l1[0] / l2[0]);
+}
+
+/* Per segment: log(sum exp(v)) = m + log(sum exp(v - m)), m the segment max; NaN counts as -inf; an all -inf
+ * segment gives -inf, a segment holding +inf gives +inf.  Built-in exp/log: see tests/tolerances.py. */
+__kernel void segmented_logsumexp(__global const float *values, const uint n, const uint segment,
+                                  __global float *out, __local float *lbuf)
+{
+    const uint l = get_local_id(0), W = get_local_size(0);
+    uint lo, hi = reduce_segment_bounds(n, segment, &lo);
+    float m = -INFINITY;
+    for (uint j = lo + l; j < hi; j += W) {
+        float v = values[j];
+        if (!isnan(v)) m = fmax(m, v);
+    }
+    lbuf[l] = m;
+    for (uint s = W >> 1; s > 0; s >>= 1) {
+        barrier(CLK_LOCAL_MEM_FENCE);
+        if (l < s) lbuf[l] = fmax(lbuf[l], lbuf[l + s]);
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    m = lbuf[0];
+    barrier(CLK_LOCAL_MEM_FENCE);
+    float s1 = 0.0f;
+    if (isfinite(m)) {
+        for (uint j = lo + l; j < hi; j += W) {
+            float v = values[j];
+            if (!isnan(v)) s1 += exp(v - m);
+        }
+    }
+    lbuf[l] = s1;
+    for (uint s = W >> 1; s > 0; s >>= 1) {
+        barrier(CLK_LOCAL_MEM_FENCE);
+        if (l < s) lbuf[l] += lbuf[l + s];
+    }
+    if (l == 0) out[get_group_id(0)] = isfinite(m) ? m + log(lbuf[0]) : m;
+}
+
+#endif /* CLPFPSO_REDUCE_CL */

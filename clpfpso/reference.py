@@ -1,0 +1,574 @@
+"""Plain numpy oracles of the OpenCL kernels: each section is the numpy twin of one ``clpfpso/cl/*.cl`` file.
+
+The tests compare every kernel with its twin here.  Where the kernel's arithmetic is fully specified (integer
+work, exact float steps, correctly rounded float + - * / in a fixed order) the twin reproduces the same float32
+operations in the same order and the tests demand identical bits; where the kernel uses transcendental
+built-ins whose ulp error differs per device, the twin computes in float64 and the test uses a tolerance from
+``tests/tolerances.py``.  These functions are slow-but-obvious by design; nothing in the package calls them on
+a hot path.
+
+Sections: philox.cl, scan.cl, reduce.cl, search.cl (more are appended by the modules that own them).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+_F32 = np.float32
+_U32 = np.uint32
+_M32 = np.uint64(0xFFFFFFFF)
+
+
+def _f32(hexfloat: str) -> np.float32:
+    """A float32 constant given as a C99 hex float, so the twin uses exactly the bits the kernel uses."""
+    v = _F32(float.fromhex(hexfloat))
+    assert float(v) == float.fromhex(hexfloat), hexfloat  # representable: no rounding happened
+    return v
+
+
+# =============================================================================================================
+# philox.cl -- Philox4x32-10 (Random123 constants), uniforms, Box-Muller normals
+# =============================================================================================================
+PHILOX_M0, PHILOX_M1 = np.uint64(0xD2511F53), np.uint64(0xCD9E8D57)
+PHILOX_W0, PHILOX_W1 = np.uint64(0x9E3779B9), np.uint64(0xBB67AE85)
+
+
+def philox4x32_10(counters, keys) -> np.ndarray:
+    """Philox4x32-10 of ``counters`` (n, 4) uint32 under ``keys`` (n, 2) or (2,) uint32 -> (n, 4) uint32."""
+    ctr = np.asarray(counters, dtype=_U32).reshape(-1, 4).astype(np.uint64)
+    key = np.broadcast_to(np.asarray(keys, dtype=_U32).reshape(-1, 2), (ctr.shape[0], 2)).astype(np.uint64)
+    c0, c1, c2, c3 = ctr[:, 0], ctr[:, 1], ctr[:, 2], ctr[:, 3]
+    k0, k1 = key[:, 0].copy(), key[:, 1].copy()
+    for r in range(10):
+        if r:
+            k0 = (k0 + PHILOX_W0) & _M32
+            k1 = (k1 + PHILOX_W1) & _M32
+        p0 = PHILOX_M0 * c0  # 32 x 32 -> 64 bits: exact in uint64
+        p1 = PHILOX_M1 * c2
+        c0, c1, c2, c3 = (p1 >> np.uint64(32)) ^ c1 ^ k0, p1 & _M32, (p0 >> np.uint64(32)) ^ c3 ^ k1, p0 & _M32
+    return np.stack([c0, c1, c2, c3], axis=1).astype(_U32)
+
+
+def seed_key(seed: int) -> np.ndarray:
+    """Philox key of a 64-bit seed: (seed & 0xffffffff, seed >> 32) as uint32."""
+    seed = int(seed)
+    return np.array([seed & 0xFFFFFFFF, (seed >> 32) & 0xFFFFFFFF], dtype=_U32)
+
+
+def u01_from_u32(w) -> np.ndarray:
+    """((w >> 9) + 0.5) * 2^-23 in float32: exact, strictly inside (0, 1)."""
+    w = np.asarray(w, dtype=_U32)
+    return ((w >> _U32(9)).astype(_F32) + _F32(0.5)) * _F32(2.0 ** -23)
+
+
+def box_muller(u) -> np.ndarray:
+    """Normals from uniforms taken in consecutive pairs (u0, u1): r = sqrt(-2 ln u0), (r cos 2pi u1, r sin 2pi u1).
+
+    Computed in float64 from the exact float32 uniforms and rounded once: the reference value the device's
+    float32 transcendentals are compared with (tolerance NORMAL_* in tests/tolerances.py).
+    """
+    u = np.asarray(u, dtype=np.float64).reshape(-1, 2)
+    r = np.sqrt(-2.0 * np.log(u[:, 0]))
+    t = 2.0 * np.pi * u[:, 1]
+    return np.stack([r * np.cos(t), r * np.sin(t)], axis=1).reshape(-1).astype(_F32)
+
+
+def flat_counters(n: int, counter: int = 0, stream: int = 0) -> np.ndarray:
+    """Counters of flat generation: element i is word i % 4 of block b = i // 4, ctr = (b lo32, b hi32, counter,
+    stream)."""
+    b = np.arange((int(n) + 3) // 4, dtype=np.uint64)
+    ctr = np.empty((b.size, 4), dtype=_U32)
+    ctr[:, 0] = (b & _M32).astype(_U32)
+    ctr[:, 1] = (b >> np.uint64(32)).astype(_U32)
+    ctr[:, 2] = counter
+    ctr[:, 3] = stream
+    return ctr
+
+
+def uniform(n: int, seed: int, stream: int = 0, counter: int = 0) -> np.ndarray:
+    """Twin of primitives.uniform: n float32 uniforms in (0, 1), bit-exact."""
+    words = philox4x32_10(flat_counters(n, counter, stream), seed_key(seed)).reshape(-1)[:n]
+    return u01_from_u32(words)
+
+
+def normal(n: int, seed: int, stream: int = 0, counter: int = 0) -> np.ndarray:
+    """Twin of primitives.normal (float64 Box-Muller of the same uniforms, rounded to float32)."""
+    nb = (int(n) + 3) // 4
+    return box_muller(uniform(4 * nb, seed, stream, counter))[:n]
+
+
+# =============================================================================================================
+# scan.cl -- Blelloch tree prefix sums
+# =============================================================================================================
+def blelloch_scan(x, inclusive: bool = True, op: str = "add") -> np.ndarray:
+    """Prefix sums in exactly the kernel's order: one Blelloch tree over x zero-padded to a power of two.
+
+    ``op="max"`` (uint32 only, identity 0) is the twin of scan.cl built with SCAN_OP_MAX=1.
+
+    float32: every addition is a float32 addition of the same two operands as in scan.cl, so the result is
+    bit-identical to the kernel for every power-of-two work-group size.  int32 / uint32: computed on the uint32
+    bit pattern, wrapping modulo 2^32 (equal to ``np.cumsum(x, dtype=x.dtype)``).
+
+    Error bound (float32).  Let m = ceil(log2 n).  An element in a tree node of height h passes through h
+    roundings while that node's sum is formed, one when the node joins the running value of the down-sweep and
+    at most h more there (the running value is only added to at lower heights), so <= 2h + 1 <= 2m - 1; the
+    inclusive add makes it 2m.  The standard bound gives |err_i| <= gamma_2m * sum_{j<=i} |x_j| with
+    gamma_k = k u / (1 - k u), u = 2^-24, and gamma_2m <= (2m + 1) u for any n <= 2^22.
+    """
+    x = np.asarray(x)
+    if x.ndim != 1:
+        raise ValueError("blelloch_scan takes a 1-D array")
+    n = x.size
+    if x.dtype == np.float32:
+        work_dtype = _F32
+        a_in = x
+    elif x.dtype in (np.int32, np.uint32):
+        work_dtype = _U32
+        a_in = x.view(_U32)
+    else:
+        raise ValueError(f"blelloch_scan: dtype {x.dtype} is not float32, int32 or uint32")
+    if op == "max" and x.dtype != np.uint32:
+        raise ValueError("blelloch_scan: op='max' needs uint32")
+    comb = np.maximum if op == "max" else np.add
+    if n == 0:
+        return x.copy()
+    big = 1 << max(0, (n - 1).bit_length())
+    a = np.zeros(big, dtype=work_dtype)
+    a[:n] = a_in
+    step = 1
+    while step < big:  # up-sweep: a[right] += a[left]
+        a[2 * step - 1::2 * step] = comb(a[2 * step - 1::2 * step], a[step - 1::2 * step])
+        step *= 2
+    a[big - 1] = 0
+    while step > 1:  # down-sweep: left <- parent, right <- parent + left
+        step //= 2
+        left = a[step - 1::2 * step].copy()
+        a[step - 1::2 * step] = a[2 * step - 1::2 * step]
+        a[2 * step - 1::2 * step] = comb(a[2 * step - 1::2 * step], left)
+    out = a[:n]
+    if inclusive:
+        out = comb(out, a_in)
+    out = np.ascontiguousarray(out, dtype=work_dtype)
+    return out.view(x.dtype) if work_dtype is _U32 else out
+
+
+def scan_error_bound(x) -> np.ndarray:
+    """Per-element bound (float64) on |inclusive float32 scan - exact prefix sum|, see blelloch_scan."""
+    x = np.asarray(x, dtype=np.float64)
+    m = max(0, (x.size - 1).bit_length())
+    return (2 * m + 1) * 2.0 ** -24 * np.cumsum(np.abs(x))
+
+
+# =============================================================================================================
+# reduce.cl -- portable weight exponential, segmented max / argmin / weight sums / log-sum-exp
+# =============================================================================================================
+REDUCE_FLAG_NAN, REDUCE_FLAG_POSINF, REDUCE_FLAG_ALL_NEGINF = 1, 2, 4
+REDUCE_FLAG_UNUSABLE = REDUCE_FLAG_POSINF | REDUCE_FLAG_ALL_NEGINF
+
+_EXP_L2E = _f32("0x1.715476p+0")
+_EXP_LN2_HI = _f32("0x1.63p-1")
+_EXP_LN2_LO = _f32("-0x1.bd0106p-13")
+_EXP_C = [_f32(h) for h in ("0x1.a01a02p-13", "0x1.6c16c2p-10", "0x1.111112p-7", "0x1.555556p-5",
+                            "0x1.555556p-3", "0x1.0p-1", "0x1.0p+0", "0x1.0p+0")]
+
+
+def exp_weight(x) -> np.ndarray:
+    """Twin of clpfpso_exp_weight (reduce.cl): exp(x) for x <= 0, bit-identical to the kernel.
+
+    x < -87 (and NaN) -> 0; x > 0 is clamped to 0.  Same float32 operations in the same order.
+    """
+    x = np.asarray(x, dtype=_F32)
+    with np.errstate(invalid="ignore", over="ignore"):
+        keep = x >= _F32(-87.0)
+        xc = np.where(keep, np.minimum(x, _F32(0.0)), _F32(0.0)).astype(_F32)
+        k = np.rint(xc * _EXP_L2E).astype(_F32)
+        r = (xc - k * _EXP_LN2_HI).astype(_F32)
+        r = (r - k * _EXP_LN2_LO).astype(_F32)
+        p = _EXP_C[0]
+        for c in _EXP_C[1:]:
+            p = (p * r).astype(_F32) + c
+        scale = ((k.astype(np.int32) + 127).astype(_U32) << _U32(23)).view(_F32)
+        y = (p * scale).astype(_F32)
+    return np.where(keep, y, _F32(0.0)).astype(_F32)
+
+
+def segmented_max(values, segment: int):
+    """Per segment: max of non-NaN values (-inf if none) and flags (NAN, POSINF bits)."""
+    v = np.asarray(values, dtype=_F32)
+    out_m, out_f = [], []
+    for lo in range(0, v.size, segment):
+        s = v[lo:lo + segment]
+        nan = np.isnan(s)
+        m = _F32(s[~nan].max()) if (~nan).any() else _F32(-np.inf)
+        out_m.append(m)
+        out_f.append((REDUCE_FLAG_NAN if nan.any() else 0) | (REDUCE_FLAG_POSINF if m == np.inf else 0))
+    return np.array(out_m, dtype=_F32), np.array(out_f, dtype=_U32)
+
+
+def weight_max_flags(log_weights):
+    """(max, flags) of a whole log-weight set as the two-pass device reduction gives them."""
+    m, f = segmented_max(log_weights, max(1, np.asarray(log_weights).size))
+    flags = int(f[0]) | (REDUCE_FLAG_ALL_NEGINF if m[0] == -np.inf else 0)
+    return m[0], flags
+
+
+def weights(log_weights) -> np.ndarray:
+    """Twin of clpfpso_weight over a set: w = exp_weight(lw - max), NaN -> 0; all ones when unusable."""
+    lw = np.asarray(log_weights, dtype=_F32)
+    m, flags = weight_max_flags(lw)
+    if flags & REDUCE_FLAG_UNUSABLE:
+        return np.ones(lw.size, dtype=_F32)
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isnan(lw), _F32(0.0), exp_weight((lw - m).astype(_F32))).astype(_F32)
+
+
+def segmented_argmin(values, segment: int):
+    """Per segment: global index of the minimum (NaN as +inf, ties -> lowest index) and that minimum."""
+    v = np.asarray(values, dtype=_F32)
+    v = np.where(np.isnan(v), _F32(np.inf), v)
+    idx, val = [], []
+    for lo in range(0, v.size, segment):
+        j = lo + int(np.argmin(v[lo:lo + segment]))  # argmin returns the first occurrence
+        idx.append(j)
+        val.append(v[j])
+    return np.array(idx, dtype=np.int32), np.array(val, dtype=_F32)
+
+
+def ess(log_weights) -> float:
+    """Effective sample size (sum w)^2 / sum w^2 of the kernel's weights, summed in float64."""
+    w = weights(log_weights).astype(np.float64)
+    return float(w.sum() ** 2 / np.square(w).sum())
+
+
+def segmented_logsumexp(values, segment: int) -> np.ndarray:
+    """Per segment log(sum exp(v)) in float64 (NaN as -inf; all -inf -> -inf; +inf -> +inf), as float32."""
+    v = np.asarray(values, dtype=np.float64)
+    out = []
+    for lo in range(0, v.size, segment):
+        s = v[lo:lo + segment]
+        s = s[~np.isnan(s)]
+        m = s.max() if s.size else -np.inf
+        out.append(m if not np.isfinite(m) else m + np.log(np.exp(s - m).sum()))
+    return np.array(out, dtype=_F32)
+
+
+# =============================================================================================================
+# search.cl -- binary search and resampling
+# =============================================================================================================
+RESAMPLE_SCHEMES = {"multinomial": 0, "stratified": 1, "systematic": 2}
+
+
+def upper_bound(a, v) -> np.ndarray:
+    """The kernel's binary search, vectorised: the same probes as std::upper_bound (count of a[j] <= v).
+
+    For sorted ``a`` this equals ``np.searchsorted(a, v, side="right")``; for an unsorted array it still equals
+    the kernel's answer, which matters only for float CDFs that dip by an ulp.
+    """
+    a = np.asarray(a)
+    v = np.asarray(v)
+    lo = np.zeros(v.shape, dtype=np.int64)
+    length = np.full(v.shape, a.size, dtype=np.int64)
+    while True:
+        active = length > 0
+        if not active.any():
+            return lo
+        half = length >> 1
+        mid = lo + half
+        go_right = active & (a[np.minimum(mid, a.size - 1)] <= v)
+        lo = np.where(go_right, mid + 1, lo)
+        length = np.where(active, np.where(go_right, length - half - 1, half), 0)
+
+
+def searchsorted_clamped(a, v) -> np.ndarray:
+    """Twin of search_sorted: upper_bound clamped to n - 1, int32."""
+    return np.minimum(upper_bound(a, v), np.asarray(a).size - 1).astype(np.int32)
+
+
+def resample_cdf(w) -> np.ndarray:
+    """Twin of scan + resample_normalise: inclusive Blelloch scan of w, / last entry (last = 1), < FLT_MIN -> 0."""
+    cdf = blelloch_scan(np.asarray(w, dtype=_F32), inclusive=True)
+    c = (cdf / cdf[-1]).astype(_F32)  # IEEE division, as the kernel built with correctly rounded divide
+    c[-1] = _F32(1.0)
+    c[c < np.finfo(_F32).tiny] = _F32(0.0)
+    return c
+
+
+def resample_uniforms(seed: int, n_out: int, scheme: str, counter: int = 0, stream: int = 1) -> np.ndarray:
+    """The raw uniforms U the kernel draws: U_i from ctr (0, i, counter, stream) word x; systematic: only U_0."""
+    m = 1 if scheme == "systematic" else int(n_out)
+    ctr = np.zeros((m, 4), dtype=_U32)
+    ctr[:, 1] = np.arange(m, dtype=_U32)
+    ctr[:, 2] = counter
+    ctr[:, 3] = stream
+    return u01_from_u32(philox4x32_10(ctr, seed_key(seed))[:, 0])
+
+
+def resample_positions(uniforms, scheme: str, n_out: int) -> np.ndarray:
+    """Search positions from raw uniforms: multinomial U_i; stratified (i + U_i)/M; systematic (i + U_0)/M."""
+    u = np.asarray(uniforms, dtype=_F32).reshape(-1)
+    if scheme == "multinomial":
+        return u[:n_out].copy()
+    i = np.arange(n_out, dtype=_F32)
+    base = np.full(n_out, u[0], dtype=_F32) if scheme == "systematic" else u[:n_out]
+    return ((i + base).astype(_F32) / _F32(n_out)).astype(_F32)
+
+
+def resample(log_weights, scheme: str, uniforms, n_out: int | None = None) -> np.ndarray:
+    """Twin of primitives.Resampler: indices (int32) for the given raw uniforms (see resample_uniforms).
+
+    Same float32 steps as the device: portable exp weights, Blelloch CDF, IEEE division, kernel binary search,
+    then a pick of weight 0 (a rounding sliver of the CDF) moves to the previous non-zero-weight particle.
+    """
+    lw = np.asarray(log_weights, dtype=_F32)
+    n_out = lw.size if n_out is None else int(n_out)
+    w = weights(lw)
+    c = resample_cdf(w)
+    j = searchsorted_clamped(c, resample_positions(uniforms, scheme, n_out))
+    prev = np.maximum.accumulate(np.where(w > 0, np.arange(1, w.size + 1), 0))  # = the device's max-scan
+    zero = (w[j] == 0) & (prev[j] > 0)
+    return np.where(zero, prev[j] - 1, j).astype(np.int32)
+
+
+# =============================================================================================================
+# fitness_project.cl + raster.cl -- trapezoid projection, rasterisation, fitness terms (clpfpso/fitness.py)
+# =============================================================================================================
+import warnings  # noqa: E402  (this section's own import; the top of the file belongs to its owner)
+
+FITNESS_NSEG = 11
+
+
+def fitness_trapezoids(body, cameras, states, width: int, height: int) -> dict:
+    """Twin of fitness_project.cl in float64: the projected trapezoids of every (particle, camera, segment).
+
+    Returns a dict of arrays with leading shape ``(n, C, 11)`` in segment order (not sorted):
+    ``corners`` ``(..., 4, 2)`` pixels of ``A + r1 n, A - r1 n, B - r2 n, B + r2 n`` (NaN where a corner is
+    invalid), ``ok`` (every corner valid for the camera), ``x0``, ``x1`` (column range; x0 > x1 when empty),
+    ``drawable`` (ok and the corners' bounding box holds a pixel centre of the image), ``depth`` (camera z of
+    (A + B) / 2), and ``order`` ``(n, C, 11)``: the segment indices front to back as the record stores them
+    (drawable by depth, ties by index, then the others in segment order).
+    """
+    with np.errstate(invalid="ignore", over="ignore"):  # non-finite states give NaN endpoints
+        E = np.asarray(body.forward(states), dtype=np.float64)  # (n, 11, 2, 3)
+    A, B = E[:, :, 0], E[:, :, 1]
+    r = np.asarray(body.radii, dtype=np.float64)
+    n = E.shape[0]
+    C = len(cameras)
+    out = {k: np.zeros((n, C, FITNESS_NSEG) + s, dtype=dt) for k, s, dt in (
+        ("corners", (4, 2), np.float64), ("ok", (), bool), ("x0", (), np.int64), ("x1", (), np.int64),
+        ("drawable", (), bool), ("depth", (), np.float64), ("order", (), np.int64))}
+    ab = B - A
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN corners of a non-finite state
+        for c, cam in enumerate(cameras):
+            ac = np.asarray(cam.center, dtype=np.float64) - A
+            nn = np.cross(ab, ac)
+            deg = ~(np.sum(nn * nn, -1) > 1e-12 * np.sum(ab * ab, -1) * np.sum(ac * ac, -1))
+            if deg.any():  # cone pointing at the camera: n along AC x (world axis least aligned with AC)
+                m = np.abs(ac)
+                axis = np.where(m[..., 0] <= np.minimum(m[..., 1], m[..., 2]), 0,
+                                np.where(m[..., 1] <= m[..., 2], 1, 2))
+                e = np.eye(3)[axis]
+                nn = np.where(deg[..., None], np.cross(ac, e), nn)
+            nrm = nn / np.linalg.norm(nn, axis=-1, keepdims=True)
+            r1, r2 = r[None, :, 0:1], r[None, :, 1:2]
+            P = np.stack([A + r1 * nrm, A - r1 * nrm, B - r2 * nrm, B + r2 * nrm], axis=-2)  # (n, 11, 4, 3)
+            uv, valid = cam.project(P, return_valid=True)
+            ok = valid.all(-1)
+            umin, umax = np.nanmin(uv[..., 0], -1), np.nanmax(uv[..., 0], -1)
+            vmin, vmax = np.nanmin(uv[..., 1], -1), np.nanmax(uv[..., 1], -1)
+            x0 = np.maximum(np.ceil(np.clip(umin, -1, width)), 0)
+            x1 = np.minimum(np.floor(np.clip(umax, -1, width)), width - 1)
+            y0 = np.maximum(np.ceil(np.clip(vmin, -1, height)), 0)
+            y1 = np.minimum(np.floor(np.clip(vmax, -1, height)), height - 1)
+            drawable = ok & (x0 <= x1) & (y0 <= y1)
+            depth = cam.depth(0.5 * (A + B))
+            out["corners"][:, c] = uv
+            out["ok"][:, c] = ok
+            out["x0"][:, c] = np.where(drawable, x0, 0)
+            out["x1"][:, c] = np.where(drawable, x1, -1)
+            out["drawable"][:, c] = drawable
+            out["depth"][:, c] = np.where(np.isfinite(depth), depth, 0.0)
+            key = np.where(drawable, depth, np.inf)
+            out["order"][:, c] = np.argsort(key, axis=-1, kind="stable")
+    return out
+
+
+def fitness_rasterize(corners, width: int, height: int) -> np.ndarray:
+    """Model mask ``(H, W)`` bool of quads ``corners`` ``(k, 4, 2)`` (pixels; pixel centres at integers).
+
+    Pixel ``(x, y)`` is set when the point ``(x, y)`` lies inside or on the boundary of triangle
+    ``(q0, q1, q2)`` or ``(q0, q2, q3)`` of a quad: a per-pixel sign test of the three edge cross products.
+    """
+    mask = np.zeros((height, width), dtype=bool)
+    for q in np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2):
+        if not np.all(np.isfinite(q)):
+            continue
+        xa = max(int(np.ceil(q[:, 0].min())), 0)
+        xb = min(int(np.floor(q[:, 0].max())), width - 1)
+        ya = max(int(np.ceil(q[:, 1].min())), 0)
+        yb = min(int(np.floor(q[:, 1].max())), height - 1)
+        if xa > xb or ya > yb:
+            continue
+        py, px = np.mgrid[ya:yb + 1, xa:xb + 1].astype(np.float64)
+        hit = np.zeros(px.shape, dtype=bool)
+        for tri in ((0, 1, 2), (0, 2, 3)):
+            d = []
+            for i in range(3):
+                a, b = q[tri[i]], q[tri[(i + 1) % 3]]
+                d.append((b[0] - a[0]) * (py - a[1]) - (b[1] - a[1]) * (px - a[0]))
+            d = np.stack(d)
+            hit |= np.all(d >= 0, axis=0) | np.all(d <= 0, axis=0)
+        mask[ya:yb + 1, xa:xb + 1] |= hit
+    return mask
+
+
+def fitness_outline(mask) -> np.ndarray:
+    """Outline ``(..., H, W)`` bool of model masks: model pixels with a 4-neighbour inside the image that is
+    not a model pixel (pixels outside the image count as model)."""
+    m = np.asarray(mask, dtype=bool)
+    pad = np.pad(m, [(0, 0)] * (m.ndim - 2) + [(1, 1), (1, 1)], constant_values=True)
+    interior = (pad[..., :-2, 1:-1] & pad[..., 2:, 1:-1] & pad[..., 1:-1, :-2] & pad[..., 1:-1, 2:])
+    return m & ~interior
+
+
+def fitness_terms(masks, silhouettes, edge_dist) -> dict:
+    """Terms of masks ``(n, C, H, W)`` against silhouettes / edge_dist ``(C, H, W)``: ``area``, ``overlap``,
+    ``outline`` (int64, (n, C)) and ``edge`` (float64 sum of edge_dist over the outline)."""
+    m = np.asarray(masks, dtype=bool)
+    s = np.asarray(silhouettes) != 0
+    e = np.asarray(edge_dist, dtype=np.float64)
+    o = fitness_outline(m)
+    return {"area": m.sum((-2, -1)).astype(np.int64), "overlap": (m & s[None]).sum((-2, -1)).astype(np.int64),
+            "outline": o.sum((-2, -1)).astype(np.int64), "edge": (o * e[None]).sum((-2, -1))}
+
+
+def fitness_from_terms(area, overlap, outline, edge, silhouette_area, w1: float = 1.0, w2: float = 1.0):
+    """f_cam = 1 - f1^w1 f2^w2 (float64) with the edge cases of clpfpso/fitness.py: |M| = 0 -> 1; |S| = 0 ->
+    f1 = 0; |O| = 0 -> f2 = 0; x^0 = 1."""
+    area, overlap, outline = (np.asarray(a, dtype=np.float64) for a in (area, overlap, outline))
+    edge = np.asarray(edge, dtype=np.float64)
+    S = np.asarray(silhouette_area, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f1 = np.where(S > 0, 0.5 * (overlap / np.maximum(area, 1) + overlap / np.maximum(S, 1)), 0.0)
+        f2 = np.where(outline > 0, np.clip(1.0 - edge / np.maximum(outline, 1), 0.0, 1.0), 0.0)
+    p1 = np.ones_like(f1) if w1 == 0 else f1 ** w1
+    p2 = np.ones_like(f2) if w2 == 0 else f2 ** w2
+    return np.where(area > 0, 1.0 - p1 * p2, 1.0)
+
+
+def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float = 1.0, w2: float = 1.0,
+                      mean_over: int | None = None) -> dict:
+    """The whole fitness in numpy: trapezoids (Camera.project), per-pixel rasterisation, terms, f_cam, f.
+
+    Returns ``fitness`` (n,), ``fcam`` (n, C), ``masks`` (n, C, H, W) bool, the ``terms`` and the
+    ``trapezoids`` of :func:`fitness_trapezoids`.  ``mean_over`` defaults to the number of cameras."""
+    sil = np.asarray(silhouettes)
+    C, H, W = sil.shape
+    tz = fitness_trapezoids(body, cameras, states, W, H)
+    n = tz["corners"].shape[0]
+    masks = np.zeros((n, C, H, W), dtype=bool)
+    for p in range(n):
+        for c in range(C):
+            d = tz["drawable"][p, c]
+            masks[p, c] = fitness_rasterize(tz["corners"][p, c][d], W, H)
+    t = fitness_terms(masks, sil, edge_dist)
+    S = (sil != 0).reshape(C, -1).sum(1)
+    fcam = fitness_from_terms(t["area"], t["overlap"], t["outline"], t["edge"], S[None, :], w1, w2)
+    fit = fcam.sum(1) / (C if mean_over is None else mean_over)
+    return {"fitness": fit, "fcam": fcam, "masks": masks, "terms": t, "trapezoids": tz}
+
+
+# =============================================================================================================
+# trackers.cl -- particle moves of PF, PSO, PF-PSO and APF
+# =============================================================================================================
+TRK_ITER_STRIDE = 64
+
+
+def trk_randoms(n: int, ndof: int, seed: int, frame: int, iteration: int, stream: int, block0: int = 0,
+                normal: bool = False) -> np.ndarray:
+    """(n, ndof) randoms of trackers.cl: particle i, DOF d uses word d % 4 of counter
+    (block0 + d // 4, i, frame * 64 + iteration, stream); uniforms exact, normals by Box-Muller."""
+    nb = (ndof + 3) // 4
+    ctr = np.zeros((n, nb, 4), dtype=_U32)
+    ctr[:, :, 0] = np.arange(nb, dtype=_U32)[None, :] + _U32(block0)
+    ctr[:, :, 1] = np.arange(n, dtype=_U32)[:, None]
+    ctr[:, :, 2] = _U32(frame * TRK_ITER_STRIDE + iteration)
+    ctr[:, :, 3] = _U32(stream)
+    u = u01_from_u32(philox4x32_10(ctr.reshape(-1, 4), seed_key(seed))).reshape(n, nb * 4)
+    if normal:
+        u = box_muller(u.reshape(-1)).reshape(n, nb * 4)
+    return u[:, :ndof]
+
+
+def trk_propagate(src, idx, sigma, scale, lower, upper, seed, frame, iteration, stream, n) -> np.ndarray:
+    """Twin of ``propagate``: x[i] = clamp(src[idx[i]] + scale * sigma * N(0, 1)) (idx None: row i % rows)."""
+    src = np.asarray(src, _F32).reshape(-1, len(sigma))
+    rows = np.arange(n) % len(src) if idx is None else np.asarray(idx)
+    g = trk_randoms(n, len(sigma), seed, frame, iteration, stream, normal=True)
+    x = src[rows] + _F32(scale) * np.asarray(sigma, _F32) * g
+    return np.clip(x, np.asarray(lower, _F32), np.asarray(upper, _F32)).astype(_F32)
+
+
+def trk_pso_update(x, v, pbest, gbest_idx, swarm_size, w, c1, c2, vmax, lower, upper, seed, frame, iteration,
+                   stream):
+    """Twin of ``pso_update`` (eq. 1-2, velocity clamp, absorbing limits) -> (x, v)."""
+    x = np.asarray(x, _F32)
+    n, ndof = x.shape
+    nb = (ndof + 3) // 4
+    r1 = trk_randoms(n, ndof, seed, frame, iteration, stream, 0)
+    r2 = trk_randoms(n, ndof, seed, frame, iteration, stream, nb)
+    g = np.asarray(pbest, _F32)[np.asarray(gbest_idx)[np.arange(n) // swarm_size]]
+    vn = _F32(w) * v + _F32(c1) * r1 * (pbest - x) + _F32(c2) * r2 * (g - x)
+    vn = np.clip(vn, -np.asarray(vmax, _F32), np.asarray(vmax, _F32))
+    xn = x + vn
+    lo, hi = np.asarray(lower, _F32), np.asarray(upper, _F32)
+    hit = (xn < lo) | (xn > hi)
+    return np.clip(xn, lo, hi).astype(_F32), np.where(hit, _F32(0), vn).astype(_F32)
+
+
+def trk_weighted_mean(states, lw, f) -> np.ndarray:
+    """Twin of ``weighted_mean``: [mean state..., mean f, ESS, max lw] with w = exp(lw - max lw)."""
+    lw = np.asarray(lw, np.float64)
+    mx = lw.max()
+    w = np.ones_like(lw) if not np.isfinite(mx) else np.exp(lw - mx)
+    f = np.asarray(f, np.float64)
+    s = w.sum()
+    return np.concatenate([(w[:, None] * np.asarray(states, np.float64)).sum(0) / s,
+                           [np.nansum(w * f) / s, s * s / (w * w).sum(), mx]])
+
+
+def trk_apf_beta(f, survival: float, beta_max: float) -> float:
+    """Twin of ``apf_beta``: beta with ESS(exp(-beta (f - min f))) / n = survival (bisection on log beta)."""
+    f = np.asarray(f, np.float64)
+    f = f[np.isfinite(f)]
+    lo, hi = -12.0, np.log(beta_max)
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        w = np.exp(-np.exp(mid) * (f - f.min()))
+        ess = w.sum() ** 2 / (w * w).sum()
+        if ess > survival * len(f):
+            lo = mid
+        else:
+            hi = mid
+    return float(np.exp(0.5 * (lo + hi)))
+
+
+# =============================================================================================================
+# project.cl -- camera projection (OpenCV and Tsai models) from the packed camera block (clpfpso/camera.py)
+# =============================================================================================================
+def project_points(cam_block, points):
+    """Twin of project.cl's ``project_points_kernel`` in float64: ``(uv (n, 2), valid (n,) bool)``.
+
+    Reads the same float32 packed block the kernel reads (so parameter rounding is shared) and projects with
+    :meth:`clpfpso.camera.Camera.project`; invalid rows are NaN here, the kernel's finite sentinel there.
+    """
+    from clpfpso.camera import Camera  # local import: reference.py stays importable on its own
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    return Camera.from_packed(np.asarray(cam_block, dtype=np.float32)).project(pts, return_valid=True)
+
+
+# ---- kinematics.cl ----------------------------------------------------------------------------------------------
+def body_forward(states: np.ndarray, packed_body: np.ndarray) -> np.ndarray:
+    """Oracle of ``forward_kernel``/``body_forward``: ``(n, 26)`` states and ``BodyModel.packed()`` ->
+    float64 endpoints ``(n, 11, 2, 3)`` (rows with a non-finite value all-NaN)."""
+    from clpfpso.body import forward_packed
+    return forward_packed(np.asarray(states, dtype=np.float64), np.asarray(packed_body, dtype=np.float64))
