@@ -1,0 +1,194 @@
+// clpfpso-requires: kinematics.cl project.cl
+/* fitness_project.cl -- projection stage of the fitness: per particle the 11 truncated cones -> per camera the
+ * 11 image trapezoids, sorted front to back, with their column ranges and the model's bounding-box columns.
+ *
+ * Program: list kinematics.cl and project.cl before this file (it calls body_forward and camera_project).
+ *
+ * Geometry (paper sec. 3): cone s has base centre A, top centre B, radii r1 (at A) and r2 (at B).  With the
+ * camera centre C, n = normalize(AB x AC) is normal to the plane through A, B and C; the trapezoid
+ *     P0 = A + r1 n,  P1 = A - r1 n,  P2 = B - r2 n,  P3 = B + r2 n
+ * (corners in this cyclic order) is projected corner by corner with the camera model and drawn as its two
+ * triangles (P0 P1 P2) and (P0 P2 P3); raster.cl fills the pair as one convex quad.  When AB is (nearly)
+ * parallel to AC (the cone points at the camera, |AB x AC| <= 1e-6 |AB| |AC|) n is taken perpendicular to AC
+ * instead, along AC x e with e the world axis least aligned with AC; the trapezoid then degenerates to a
+ * sliver, a limitation of the trapezoid model itself.
+ *
+ * Dropping: a trapezoid with any corner that the camera cannot image (project.cl returns 0: at or behind the
+ * near plane, outside the lens model's one-to-one field, or non-finite -- e.g. a non-finite state) is dropped
+ * whole, and so is one whose corners' bounding box holds no pixel centre of the image.  Dropped trapezoids
+ * never draw; everything written stays finite.
+ *
+ * Depth: the camera z of the trapezoid's centre (A + B) / 2, used only for the front-to-back order (ties keep
+ * segment order).
+ *
+ * Column range of a drawable trapezoid: the image columns x in [0, W-1] with min u <= x <= max u (pixel
+ * centres at integer coordinates, camera.py's convention), i.e. x0 = max(ceil(min u), 0),
+ * x1 = min(floor(max u), W - 1): the constrained rasterisation area of the paper.
+ *
+ * Record per (particle, camera), FIT_REC_FLOATS floats (whole numbers stored exactly as float):
+ *   [0] nvalid (drawable trapezoids, stored first), [1] bx0, [2] bx1 (model bounding-box columns: min x0 and
+ *   max x1 over the drawable ones; 0 and -1 when there is none), [3] ndropped (trapezoids dropped for a
+ *   corner the camera cannot image), [4] by0, [5] by1 (bounding-box rows, the same way from the corners'
+ *   rows clipped to the image), [6], [7] 0 (padding: trapezoids start 16-byte aligned)
+ *   then FIT_NSEG trapezoids of FIT_TRAP_FLOATS: u0 v0 u1 v1 u2 v2 u3 v3, x0, x1, depth, segment index,
+ *   drawable ones sorted by depth ascending, then the others in segment order with x0 = 0, x1 = -1 (their
+ *   corners may be the finite sentinel CLPFPSO_UV_INVALID and their depth 0 when not finite).
+ *
+ * Functions for fusing into other kernels
+ *   void fit_project_camera(const float3 *A, const float3 *B, __constant const float *body,
+ *                           __constant const float *cam, __global float *rec)
+ *   void project_particle(const float *x, __constant const float *body, __constant const float *cams,
+ *                         uint ncam, __global float *out)   out = the ncam records of this particle
+ * Kernels (same arguments, same records)
+ *   fitness_project(states (n, 26), n, body, cams (ncam, 32), ncam, rec (n * ncam, FIT_REC_FLOATS)):
+ *   one work-item per (particle, camera) (the kinematics is recomputed per camera: more parallel work, for
+ *   GPUs);  fitness_project_particles: one work-item per particle (kinematics once, for CPUs).
+ */
+#ifndef CLPFPSO_FITNESS_PROJECT_CL
+#define CLPFPSO_FITNESS_PROJECT_CL
+
+#ifndef FIT_IMG_W
+#define FIT_IMG_W 480
+#endif
+#ifndef FIT_IMG_H
+#define FIT_IMG_H 270
+#endif
+/* record layout: the same defaults as raster.cl and clpfpso/fitness.py */
+#ifndef FIT_NSEG
+#define FIT_NSEG 11
+#endif
+#ifndef FIT_HDR_FLOATS
+#define FIT_HDR_FLOATS 8
+#endif
+#ifndef FIT_TRAP_FLOATS
+#define FIT_TRAP_FLOATS 12
+#endif
+#ifndef FIT_REC_FLOATS
+#define FIT_REC_FLOATS (FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS)
+#endif
+#ifndef FIT_NDOF
+#define FIT_NDOF 26
+#endif
+#ifndef FIT_CAMERA_FLOATS
+#define FIT_CAMERA_FLOATS 32
+#endif
+
+void fit_project_camera(const float3 *A, const float3 *B, __constant const float *body,
+                        __constant const float *cam, __global float *rec)
+{
+    const clpfpso_camera k = camera_load_constant(cam);
+    float2 q[FIT_NSEG][4];
+    float key[FIT_NSEG], depth[FIT_NSEG];
+    int cx0[FIT_NSEG], cx1[FIT_NSEG], cy0[FIT_NSEG], cy1[FIT_NSEG];
+    int ndropped = 0;
+
+    for (int s = 0; s < FIT_NSEG; ++s) {
+        const float3 a = A[s], b = B[s];
+        const float r1 = body[BODY_R1(s)], r2 = body[BODY_R2(s)];  /* kinematics.cl's packed layout */
+        const float3 ab = b - a, ac = k.center - a;
+        float3 nn = cross(ab, ac);
+        if (!(dot(nn, nn) > 1e-12f * dot(ab, ab) * dot(ac, ac))) {
+            const float3 m = fabs(ac);
+            const float3 e = (m.x <= m.y && m.x <= m.z) ? (float3)(1.0f, 0.0f, 0.0f)
+                           : ((m.y <= m.z) ? (float3)(0.0f, 1.0f, 0.0f) : (float3)(0.0f, 0.0f, 1.0f));
+            nn = cross(ac, e);
+        }
+        const float3 n = nn * rsqrt(dot(nn, nn));  /* non-finite only for non-finite input: then dropped */
+        int ok = camera_project(&k, a + r1 * n, &q[s][0]);
+        ok &= camera_project(&k, a - r1 * n, &q[s][1]);
+        ok &= camera_project(&k, b - r2 * n, &q[s][2]);
+        ok &= camera_project(&k, b + r2 * n, &q[s][3]);
+        const float3 mid = 0.5f * (a + b);
+        float d = dot(k.r2, mid) + k.t.z;
+        depth[s] = isfinite(d) ? d : 0.0f;
+        int x0 = 0, x1 = -1, y0 = 0, y1 = -1;
+        if (ok) {
+            const float umin = fmin(fmin(q[s][0].x, q[s][1].x), fmin(q[s][2].x, q[s][3].x));
+            const float umax = fmax(fmax(q[s][0].x, q[s][1].x), fmax(q[s][2].x, q[s][3].x));
+            const float vmin = fmin(fmin(q[s][0].y, q[s][1].y), fmin(q[s][2].y, q[s][3].y));
+            const float vmax = fmax(fmax(q[s][0].y, q[s][1].y), fmax(q[s][2].y, q[s][3].y));
+            /* clamp in float before converting (valid pixels can be far outside the image) */
+            x0 = max((int)ceil(clamp(umin, -1.0f, (float)FIT_IMG_W)), 0);
+            x1 = min((int)floor(clamp(umax, -1.0f, (float)FIT_IMG_W)), FIT_IMG_W - 1);
+            y0 = max((int)ceil(clamp(vmin, -1.0f, (float)FIT_IMG_H)), 0);
+            y1 = min((int)floor(clamp(vmax, -1.0f, (float)FIT_IMG_H)), FIT_IMG_H - 1);
+            if (x0 > x1 || y0 > y1) { x0 = 0; x1 = -1; y0 = 0; y1 = -1; }
+        } else {
+            ++ndropped;
+        }
+        cx0[s] = x0;
+        cx1[s] = x1;
+        cy0[s] = y0;
+        cy1[s] = y1;
+        key[s] = (x0 <= x1) ? depth[s] : INFINITY;
+    }
+
+    int nvalid = 0, bx0 = FIT_IMG_W, bx1 = -1, by0 = FIT_IMG_H, by1 = -1;
+    for (int s = 0; s < FIT_NSEG; ++s) {
+        /* rank = number of trapezoids that come before s: smaller key, or equal key and lower index */
+        int rank = 0;
+        for (int t = 0; t < FIT_NSEG; ++t)
+            rank += (key[t] < key[s]) || (key[t] == key[s] && t < s);
+        __global float *o = rec + FIT_HDR_FLOATS + rank * FIT_TRAP_FLOATS;
+        for (int j = 0; j < 4; ++j) {
+            o[2 * j] = q[s][j].x;
+            o[2 * j + 1] = q[s][j].y;
+        }
+        o[8] = (float)cx0[s];
+        o[9] = (float)cx1[s];
+        o[10] = depth[s];
+        o[11] = (float)s;
+        if (cx0[s] <= cx1[s]) {
+            ++nvalid;
+            bx0 = min(bx0, cx0[s]);
+            bx1 = max(bx1, cx1[s]);
+            by0 = min(by0, cy0[s]);
+            by1 = max(by1, cy1[s]);
+        }
+    }
+    if (nvalid == 0) { bx0 = 0; by0 = 0; }
+    rec[0] = (float)nvalid;
+    rec[1] = (float)bx0;
+    rec[2] = (float)bx1;
+    rec[3] = (float)ndropped;
+    rec[4] = (float)by0;
+    rec[5] = (float)by1;
+    rec[6] = 0.0f;
+    rec[7] = 0.0f;
+}
+
+void project_particle(const float *x, __constant const float *body, __constant const float *cams, uint ncam,
+                      __global float *out)
+{
+    float3 A[FIT_NSEG], B[FIT_NSEG];
+    body_forward(x, body, A, B);
+    for (uint c = 0; c < ncam; ++c)
+        fit_project_camera(A, B, body, cams + c * FIT_CAMERA_FLOATS, out + (size_t)c * FIT_REC_FLOATS);
+}
+
+__kernel void fitness_project(__global const float *states, const uint n, __constant const float *body,
+                              __constant const float *cams, const uint ncam, __global float *rec)
+{
+    const uint gid = get_global_id(0);
+    if (gid >= n * ncam) return;
+    const uint p = gid / ncam, c = gid % ncam;
+    float x[FIT_NDOF];
+    for (int i = 0; i < FIT_NDOF; ++i) x[i] = states[(size_t)p * FIT_NDOF + i];
+    float3 A[FIT_NSEG], B[FIT_NSEG];
+    body_forward(x, body, A, B);
+    fit_project_camera(A, B, body, cams + c * FIT_CAMERA_FLOATS, rec + (size_t)gid * FIT_REC_FLOATS);
+}
+
+/* The same records with one work-item per particle (kinematics once for all cameras: less work, less
+ * parallelism; the better choice on CPUs). */
+__kernel void fitness_project_particles(__global const float *states, const uint n, __constant const float *body,
+                                        __constant const float *cams, const uint ncam, __global float *rec)
+{
+    const uint p = get_global_id(0);
+    if (p >= n) return;
+    float x[FIT_NDOF];
+    for (int i = 0; i < FIT_NDOF; ++i) x[i] = states[(size_t)p * FIT_NDOF + i];
+    project_particle(x, body, cams, ncam, rec + (size_t)p * ncam * FIT_REC_FLOATS);
+}
+
+#endif /* CLPFPSO_FITNESS_PROJECT_CL */

@@ -1,0 +1,388 @@
+/* raster.cl -- column rasteriser + fitness terms, one work-group per (particle, camera).
+ *
+ * Input: the per-(particle, camera) records written by fitness_project.cl (layout below), the silhouettes as
+ * per-column bitmasks, the edge distance maps, and the silhouette area of each camera.
+ *
+ * Work decomposition (paper sec. 3.2, with the "constrained rasterisation area" of the model's bounding box):
+ * one work-group per (particle, camera) record; work-item i owns one image column of the model's bounding-box
+ * columns [bx0, bx1]; when the box is wider than the group, the group loops over chunks of FIT_WG - 2 columns.
+ * In every chunk all FIT_WG work-items paint a column (the first and last are the chunk's halo columns, needed
+ * only for the horizontal neighbours of the outline test), then the FIT_WG - 2 owners count.
+ *
+ * Painting: the column's model mask lives in local memory as FIT_NWORDS 32-bit words (bit b of word w = row
+ * 32 w + b); only the words of the model's bounding-box rows [by0, by1] are touched, the others are empty.
+ * For every trapezoid whose column range holds the column, the column crosses the (convex) quad in exactly
+ * one span [ylo, yhi] (from the quad's edge half-planes, see raster_setup_trapezoid); the rows y whose pixel
+ * centre lies in [ylo, yhi] (closed) are painted a word at a time.  Trapezoids come sorted front to back;
+ * each span only adds the rows not already painted by a nearer one (new = span & ~painted), which for the
+ * union used here gives the same mask in any order.
+ *
+ * Pixel rule: pixel (x, y) is covered when its centre lies inside or on the boundary of one of the projected
+ * trapezoids.  Pixel coordinates are those of clpfpso/camera.py (OpenCV's): pixel centres at integers, so the
+ * centre of pixel (x, y) is the point (x, y) -- the same rule as "(x + 0.5, y + 0.5)" in coordinates whose
+ * integers are pixel corners.
+ *
+ * Terms per (particle, camera), exact integer popcounts except the edge sum:
+ *   area     |M|       model pixels
+ *   overlap  |M & S|   model pixels that are silhouette pixels
+ *   outline  |O|       model pixels with at least one 4-neighbour (left, right, up, down) inside the image that
+ *                      is not a model pixel.  Neighbours outside the image count as model pixels: the image
+ *                      border is not an edge of the model, so a model cut by the border has no outline there.
+ *   edge     sum of edge_dist over O (edge_dist in [0, 1], distance to the nearest image edge, normalised),
+ *            summed one run of consecutive outline rows at a time from per-word inclusive prefix sums of the
+ *            map, P[c, x, w, b] = sum of edge_dist[c, 32 w .. 32 w + b, x] (made on the host once per frame;
+ *            rows past H are 0): a vertical edge costs two loads per word instead of one per pixel, and the
+ *            prefix values stay <= 32, so the float32 differences are accurate to ~2e-6 per run
+ * The sums are reduced over the group in local memory (tree reduction), then work-item 0 writes the fitness
+ * of this camera (fitness.py documents f1, f2 and the edge cases; reference.py holds the same formula):
+ *   |M| = 0                 -> f_cam = 1                                  (no model: worst)
+ *   f1 = |S| > 0 ? 0.5 (|M&S|/|M| + |M&S|/|S|) : 0                        (empty silhouette: f1 = 0 -> f_cam = 1)
+ *   f2 = |O| > 0 ? clamp(1 - edge / |O|, 0, 1) : 0
+ *   f_cam = 1 - f1^w1 f2^w2,  with x^0 = 1 (also for x = 0)
+ *
+ * Kernels
+ *   fitness_raster   rec, silbits, edp, silarea, ncam, w1, w2 -> fcam (n*ncam) [, terms (n*ncam, 4)]
+ *                    [, masks (n*ncam, NWORDS, W), outlines (n*ncam, NWORDS, W)]     (FIT_TERMS / FIT_RENDER)
+ *   fitness_combine  fcam (n, ncam) -> fitness (n) = scale * sum over cameras
+ *
+ * Macros: FIT_IMG_W, FIT_IMG_H (working image size), FIT_WG (work-group size, >= 3; the kernel requires it),
+ * FIT_TERMS (also write the 4 raw terms), FIT_RENDER (also write the painted and outline masks),
+ * FIT_VECTOR_SPANS (1: all spans of a column in one float16 computation, for CPUs; 0: one overlapping
+ * trapezoid at a time, for GPUs; the same results).
+ */
+#ifndef CLPFPSO_RASTER_CL
+#define CLPFPSO_RASTER_CL
+
+#ifndef FIT_IMG_W
+#define FIT_IMG_W 480
+#endif
+#ifndef FIT_IMG_H
+#define FIT_IMG_H 270
+#endif
+#ifndef FIT_WG
+#define FIT_WG 64
+#endif
+#ifndef FIT_TERMS
+#define FIT_TERMS 0
+#endif
+#ifndef FIT_RENDER
+#define FIT_RENDER 0
+#endif
+#ifndef FIT_VECTOR_SPANS
+#define FIT_VECTOR_SPANS 0
+#endif
+
+/* ---- record layout (same defaults in fitness_project.cl and clpfpso/fitness.py) -------------------------- */
+#ifndef FIT_NSEG
+#define FIT_NSEG 11
+#endif
+#ifndef FIT_HDR_FLOATS
+#define FIT_HDR_FLOATS 8     /* nvalid, bx0, bx1, ndropped, by0, by1, 0, 0 (fitness_project.cl) */
+#endif
+#ifndef FIT_TRAP_FLOATS
+#define FIT_TRAP_FLOATS 12   /* u0 v0 u1 v1 u2 v2 u3 v3, x0, x1 (column range), depth, segment */
+#endif
+#ifndef FIT_REC_FLOATS
+#define FIT_REC_FLOATS (FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS)
+#endif
+
+#define FIT_NWORDS ((FIT_IMG_H + 31) / 32)
+#if FIT_WG < 3
+#error "FIT_WG must be at least 3 (two halo columns + one owner)"
+#endif
+
+/* Bits of the last word that lie below the image (rows >= FIT_IMG_H): treated as model pixels for the
+ * outline test, like everything outside the image. */
+#if (FIT_IMG_H % 32) == 0
+#define FIT_BELOW_MASK 0u
+#else
+#define FIT_BELOW_MASK (0xffffffffu << (FIT_IMG_H % 32))
+#endif
+
+/* Rows [r0, r1] (0 <= r0 <= r1 < 32 * NWORDS) of the column at local slot `slot`, painted where not painted. */
+inline void raster_paint_span(__local uint *lmask, int slot, int r0, int r1)
+{
+    int w0 = r0 >> 5, w1 = r1 >> 5;
+    for (int w = w0; w <= w1; ++w) {
+        int lo = max(r0 - 32 * w, 0), hi = min(r1 - 32 * w, 31);
+        uint bits = (0xffffffffu >> (31 - hi)) & (0xffffffffu << lo);
+        uint old = lmask[w * FIT_WG + slot];
+        lmask[w * FIT_WG + slot] = old | (bits & ~old);  /* "already painted" rows are not painted over */
+    }
+}
+
+/* Per-trapezoid edge constraints in local memory, FIT_EDGE_FLOATS floats:
+ *   [0] x0, [1] x1 (column range, x1 < x0 when empty),
+ *   [2 + 3 i .. 4 + 3 i]   lower-bound edge i < 3: (px, py, b): y >= py + b (x - px)
+ *   [11 + 3 i .. 13 + 3 i] upper-bound edge i < 3: (px, py, b): y <= py + b (x - px)
+ * A convex quad is the intersection of the half-planes of its 4 edges.  With the orientation o of the quad
+ * (sign of its shoelace area), an interior point X satisfies o ((Q - P) x (X - P)) >= 0 for every edge P -> Q,
+ * i.e. y >= py + (dy/dx)(x - px) when o dx > 0 (a lower bound) and y <= ... when o dx < 0 (an upper bound).
+ * Edges with dx = 0 constrain x only, which the column range [x0, x1] already does.  As the x extents of a
+ * closed polygon sum to zero, at most 3 edges are of each kind; unused slots hold bounds that never bind.
+ * So within the column range the column's span is [max of the lower bounds, min of the upper bounds]: 6 fma,
+ * no division and no branch per column.  The point-slope form keeps the rounding error of each bound
+ * relative to |dy| (no cancellation for steep edges).  A quad of zero area draws nothing. */
+#define FIT_EDGE_FLOATS 20
+#define FIT_NO_BOUND 1.0e30f
+/* FIT_VECTOR_SPANS = 1: the constraints are stored transposed (slot k of trapezoid t at [16 k + t]) and every
+ * column computes the spans of all (up to 16) trapezoids at once in float16 arithmetic, then each mask word
+ * as the OR of all spans' bits in it (int16 shifts and a lane OR-reduction) -- a few SIMD instructions per
+ * step on CPUs, where PoCL does not vectorise across work-items, and no data-dependent branch (measured 1.7x
+ * faster painting than the scalar loop on one Xeon core).  The result is the union of the spans, which is
+ * what the front-to-back painting of the scalar path gives too (only the union is scored).  GPUs run the
+ * scalar loop (0), which only computes the trapezoids whose column range holds the column.  Same
+ * operations on the same operands: the same masks. */
+#define FIT_VLANES 16
+
+/* Writes the constraints of trapezoid tp (or, for tp == 0, of an empty slot) to e[k * stride], k < 20. */
+inline void raster_setup_trapezoid(__global const float *tp, __local float *e, const int stride)
+{
+    if (!tp) {
+        e[0] = 1.0f;
+        e[stride] = 0.0f;
+        for (int i = 0; i < 3; ++i) {
+            e[(2 + 3 * i) * stride] = 0.0f; e[(3 + 3 * i) * stride] = -FIT_NO_BOUND; e[(4 + 3 * i) * stride] = 0.0f;
+            e[(11 + 3 * i) * stride] = 0.0f; e[(12 + 3 * i) * stride] = FIT_NO_BOUND; e[(13 + 3 * i) * stride] = 0.0f;
+        }
+        return;
+    }
+    float2 q[4];
+    for (int j = 0; j < 4; ++j) q[j] = (float2)(tp[2 * j], tp[2 * j + 1]);
+    float area2 = 0.0f;
+    for (int j = 0; j < 4; ++j) area2 += q[j].x * q[(j + 1) & 3].y - q[(j + 1) & 3].x * q[j].y;
+    e[0] = tp[8];
+    e[stride] = (area2 != 0.0f) ? tp[9] : tp[8] - 1.0f;
+    for (int i = 0; i < 3; ++i) {
+        e[(2 + 3 * i) * stride] = 0.0f; e[(3 + 3 * i) * stride] = -FIT_NO_BOUND; e[(4 + 3 * i) * stride] = 0.0f;
+        e[(11 + 3 * i) * stride] = 0.0f; e[(12 + 3 * i) * stride] = FIT_NO_BOUND; e[(13 + 3 * i) * stride] = 0.0f;
+    }
+    const float o = (area2 > 0.0f) ? 1.0f : -1.0f;
+    int nl = 0, nu = 0;
+    for (int j = 0; j < 4; ++j) {
+        const float2 P = q[j], Q = q[(j + 1) & 3];
+        const float dx = Q.x - P.x, dy = Q.y - P.y;
+        const float b = dy / dx;
+        if (dx == 0.0f || !isfinite(b)) continue;  /* vertical: the column range bounds it */
+        int k;
+        if (o * dx > 0.0f) { if (nl >= 3) continue; k = 2 + 3 * nl++; }
+        else               { if (nu >= 3) continue; k = 11 + 3 * nu++; }
+        e[k * stride] = P.x; e[(k + 1) * stride] = P.y; e[(k + 2) * stride] = b;
+    }
+}
+
+/* [ylo, yhi] of the trapezoid with constraints e at column x = xc (meaningful inside its column range). */
+inline float2 raster_column_span(__local const float *e, float xc)
+{
+    const float lo = fmax(fmax(fma(e[4], xc - e[2], e[3]), fma(e[7], xc - e[5], e[6])),
+                          fma(e[10], xc - e[8], e[9]));
+    const float hi = fmin(fmin(fma(e[13], xc - e[11], e[12]), fma(e[16], xc - e[14], e[15])),
+                          fma(e[19], xc - e[17], e[18]));
+    return (float2)(lo, hi);
+}
+
+inline float raster_pow01(float x, float w)
+{
+    /* x in [0, 1], w >= 0; x^0 = 1 for every x (OpenCL powr(0, 0) is NaN). */
+    return (w == 0.0f) ? 1.0f : ((x <= 0.0f) ? 0.0f : powr(x, w));
+}
+
+/* Fitness of one camera from its terms (the formula of the header comment). */
+inline float raster_camera_fitness(uint area, uint overlap, uint outline, float edge, float silarea,
+                                   float w1, float w2)
+{
+    if (area == 0u) return 1.0f;
+    float f1 = (silarea > 0.0f) ? 0.5f * ((float)overlap / (float)area + (float)overlap / silarea) : 0.0f;
+    float f2 = (outline > 0u) ? clamp(1.0f - edge / (float)outline, 0.0f, 1.0f) : 0.0f;
+    return 1.0f - raster_pow01(f1, w1) * raster_pow01(f2, w2);
+}
+
+__kernel __attribute__((reqd_work_group_size(FIT_WG, 1, 1)))
+void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS) */
+                    __global const uint *silbits,   /* (ncam, FIT_NWORDS, W): bit b of [c, w, x] = S[c, 32w+b, x] */
+                    __global const float *edp,      /* (ncam, W, NWORDS, 32): edge distance prefix sums per word */
+                    __global const float *silarea,  /* (ncam) silhouette pixel counts */
+                    const uint ncam, const float w1, const float w2,
+                    __global float *fcam            /* (n * ncam) */
+#if FIT_TERMS
+                    , __global float *terms         /* (n * ncam, 4): area, overlap, outline, edge */
+#endif
+#if FIT_RENDER
+                    , __global uint *masks          /* (n * ncam, FIT_NWORDS, W) painted model masks */
+                    , __global uint *outlines       /* (n * ncam, FIT_NWORDS, W) outline masks */
+#endif
+                    )
+{
+#if FIT_VECTOR_SPANS
+    __local float ltrap[FIT_EDGE_FLOATS * FIT_VLANES];
+#else
+    __local float ltrap[FIT_NSEG * FIT_EDGE_FLOATS];
+#endif
+    __local uint lmask[FIT_NWORDS * FIT_WG];
+    __local uint lred_u[3 * FIT_WG];
+    __local float lred_f[FIT_WG];
+
+    const int lid = (int)get_local_id(0);
+    const uint g = get_group_id(0);
+    const uint c = g % ncam;
+    __global const float *r = rec + (size_t)g * FIT_REC_FLOATS;
+
+    /* Header values are whole numbers stored as float; clamp before converting so a corrupt record cannot
+     * make an out-of-range conversion or loop. */
+    const int nvalid = (int)clamp(r[0], 0.0f, (float)FIT_NSEG);
+    const int bx0 = (int)clamp(r[1], 0.0f, (float)FIT_IMG_W);
+    const int bx1 = (int)clamp(r[2], -1.0f, (float)(FIT_IMG_W - 1));
+    const int by0 = (int)clamp(r[4], 0.0f, (float)(FIT_IMG_H - 1));
+    const int by1 = (int)clamp(r[5], (float)by0, (float)(FIT_IMG_H - 1));
+    /* only the words of the model's bounding-box rows are painted and counted; the others are empty */
+    const int wlo = by0 >> 5, whi = by1 >> 5;
+
+#if FIT_VECTOR_SPANS
+    for (int t = lid; t < FIT_VLANES; t += FIT_WG)
+        raster_setup_trapezoid(t < nvalid ? r + FIT_HDR_FLOATS + t * FIT_TRAP_FLOATS : 0, ltrap + t, FIT_VLANES);
+#else
+    for (int t = lid; t < nvalid; t += FIT_WG)
+        raster_setup_trapezoid(r + FIT_HDR_FLOATS + t * FIT_TRAP_FLOATS, ltrap + t * FIT_EDGE_FLOATS, 1);
+#endif
+    barrier(CLK_LOCAL_MEM_FENCE);
+
+    uint acc_area = 0u, acc_ov = 0u, acc_out = 0u;
+    float acc_edge = 0.0f;
+    __global const uint *sil = silbits + (size_t)c * FIT_NWORDS * FIT_IMG_W;
+    __global const float *ed = edp + (size_t)c * FIT_IMG_W * FIT_NWORDS * 32;
+
+    if (nvalid > 0 && bx0 <= bx1) {  /* uniform over the group */
+        for (int start = bx0; start <= bx1; start += FIT_WG - 2) {
+            const int x = start - 1 + lid;
+            /* ---- paint column x into slot lid ---- */
+            if (x > bx1 + 1) {
+                /* past the box and its right halo column: nobody reads this slot */
+            } else if (x < 0 || x >= FIT_IMG_W) {
+                for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0xffffffffu;  /* outside = model */
+            } else {
+                const float xc = (float)x;
+#if FIT_VECTOR_SPANS
+                const float16 xv = (float16)(xc);
+                const int16 inr = (vload16(0, ltrap) <= xv) & (xv <= vload16(1, ltrap));
+                float16 lo = fma(vload16(4, ltrap), xv - vload16(2, ltrap), vload16(3, ltrap));
+                lo = fmax(lo, fma(vload16(7, ltrap), xv - vload16(5, ltrap), vload16(6, ltrap)));
+                lo = fmax(lo, fma(vload16(10, ltrap), xv - vload16(8, ltrap), vload16(9, ltrap)));
+                float16 hi = fma(vload16(13, ltrap), xv - vload16(11, ltrap), vload16(12, ltrap));
+                hi = fmin(hi, fma(vload16(16, ltrap), xv - vload16(14, ltrap), vload16(15, ltrap)));
+                hi = fmin(hi, fma(vload16(19, ltrap), xv - vload16(17, ltrap), vload16(18, ltrap)));
+                const int16 r0 = max(convert_int16(ceil(clamp(lo, -1.0f, (float)FIT_IMG_H))), by0);
+                int16 r1 = min(convert_int16(floor(clamp(hi, -1.0f, (float)FIT_IMG_H))), by1);
+                r1 = select(r0 - 1, r1, inr);  /* lanes out of their column range: empty */
+                /* each word is the OR of the bits of all spans, computed for all lanes at once (the union,
+                 * which any painting order gives) */
+                for (int w = wlo; w <= whi; ++w) {
+                    const int16 b0 = clamp(r0 - 32 * w, 0, 32);
+                    const int16 len = clamp(r1 - 32 * w + 1, 0, 32) - b0;
+                    const uint16 bits = select((uint16)(0u),
+                                               ((uint16)(0xffffffffu) >> convert_uint16(32 - len)) << convert_uint16(b0),
+                                               len > 0);
+                    const uint8 o8 = bits.lo | bits.hi;
+                    const uint4 o4 = o8.lo | o8.hi;
+                    const uint2 o2 = o4.lo | o4.hi;
+                    lmask[w * FIT_WG + lid] = o2.x | o2.y;
+                }
+#else
+                for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0u;
+                for (int t = 0; t < nvalid; ++t) {
+                    __local const float *tp = ltrap + t * FIT_EDGE_FLOATS;
+                    if (xc < tp[0] || xc > tp[1]) continue;  /* constrained rasterisation area */
+                    const float2 span = raster_column_span(tp, xc);
+                    /* rows y with ylo <= y <= yhi, clipped to the image (clamp first: finite ints) */
+                    int r0 = (int)ceil(clamp(span.x, -1.0f, (float)FIT_IMG_H));
+                    int r1 = (int)floor(clamp(span.y, -1.0f, (float)FIT_IMG_H));
+                    r0 = max(r0, by0);  /* = max(r0, 0) up to float rounding at a corner */
+                    r1 = min(r1, by1);
+                    if (r0 <= r1) raster_paint_span(lmask, lid, r0, r1);
+                }
+#endif
+            }
+            barrier(CLK_LOCAL_MEM_FENCE);
+            /* ---- owners count their column ---- */
+            if (lid >= 1 && lid <= FIT_WG - 2 && x <= bx1) {
+                /* rows above / below the box rows are empty, or outside the image (= model) at its border */
+                uint prev = (wlo == 0) ? 0xffffffffu : 0u;
+                for (int w = wlo; w <= whi; ++w) {
+                    const uint m = lmask[w * FIT_WG + lid];
+                    const uint next = (w < whi) ? lmask[(w + 1) * FIT_WG + lid]
+                                               : ((w + 1 == FIT_NWORDS) ? 0xffffffffu : 0u);
+                    const uint below = (w + 1 == FIT_NWORDS) ? FIT_BELOW_MASK : 0u;
+                    uint outl = 0u;
+                    if (m) {
+                        const uint left = lmask[w * FIT_WG + lid - 1], right = lmask[w * FIT_WG + lid + 1];
+                        const uint up = (m << 1) | (prev >> 31);               /* row - 1 */
+                        const uint down = ((m | below) >> 1) | (next << 31);   /* row + 1 */
+                        outl = m & ~(left & right & up & down);
+                        acc_area += popcount(m);
+                        acc_ov += popcount(m & sil[w * FIT_IMG_W + x]);
+                        acc_out += popcount(outl);
+                        /* edge sum over the outline bits, one run of consecutive rows at a time, from the
+                         * word's prefix sums: sum of rows b0..b1 = P[b1] - P[b0 - 1] */
+                        __global const float *ep = ed + ((size_t)x * FIT_NWORDS + w) * 32;
+                        uint o = outl;
+                        while (o) {
+                            const uint low = o & (0u - o);
+                            const uint run = o & ~(o + low);  /* the lowest run of set bits */
+                            const int b0 = (int)popcount(low - 1u);
+                            const int b1 = b0 + (int)popcount(run) - 1;
+                            acc_edge += ep[b1] - ((b0 > 0) ? ep[b0 - 1] : 0.0f);
+                            o &= ~run;
+                        }
+                    }
+#if FIT_RENDER
+                    masks[((size_t)g * FIT_NWORDS + w) * FIT_IMG_W + x] = m;
+                    outlines[((size_t)g * FIT_NWORDS + w) * FIT_IMG_W + x] = outl;
+#endif
+                    prev = m;
+                }
+            }
+            barrier(CLK_LOCAL_MEM_FENCE);  /* the next chunk reuses lmask */
+        }
+    }
+
+    /* ---- tree reduction over the group (any FIT_WG, not only powers of two) ---- */
+    lred_u[lid] = acc_area;
+    lred_u[FIT_WG + lid] = acc_ov;
+    lred_u[2 * FIT_WG + lid] = acc_out;
+    lred_f[lid] = acc_edge;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    int p2 = 1;
+    while (p2 < FIT_WG) p2 <<= 1;
+    for (int s = p2 >> 1; s > 0; s >>= 1) {
+        if (lid < s && lid + s < FIT_WG) {
+            lred_u[lid] += lred_u[lid + s];
+            lred_u[FIT_WG + lid] += lred_u[FIT_WG + lid + s];
+            lred_u[2 * FIT_WG + lid] += lred_u[2 * FIT_WG + lid + s];
+            lred_f[lid] += lred_f[lid + s];
+        }
+        barrier(CLK_LOCAL_MEM_FENCE);
+    }
+    if (lid == 0) {
+        const uint area = lred_u[0], ov = lred_u[FIT_WG], outl = lred_u[2 * FIT_WG];
+        const float edge = lred_f[0];
+        fcam[g] = raster_camera_fitness(area, ov, outl, edge, silarea[c], w1, w2);
+#if FIT_TERMS
+        terms[4 * (size_t)g + 0] = (float)area;
+        terms[4 * (size_t)g + 1] = (float)ov;
+        terms[4 * (size_t)g + 2] = (float)outl;
+        terms[4 * (size_t)g + 3] = edge;
+#endif
+    }
+}
+
+/* fitness[p] = scale * sum_c fcam[p, c]; scale = 1 / (number of cameras the mean is over). */
+__kernel void fitness_combine(__global const float *fcam, const uint n, const uint ncam, const float scale,
+                              __global float *fitness)
+{
+    const uint p = get_global_id(0);
+    if (p >= n) return;
+    float s = 0.0f;
+    for (uint c = 0; c < ncam; ++c) s += fcam[(size_t)p * ncam + c];
+    fitness[p] = s * scale;
+}
+
+#endif /* CLPFPSO_RASTER_CL */

@@ -1,0 +1,511 @@
+"""Fitness of body poses against multi-camera observations, on the device (paper sec. 3-3.2, 4.1).
+
+Pipeline per evaluation (3 launches, arguments set once):
+
+1. ``fitness_project`` (clpfpso/cl/fitness_project.cl, fused with kinematics.cl and project.cl): one work-item
+   per (particle, camera) on GPUs, per particle elsewhere (``fitness_project_particles``), computes the 11
+   cone endpoints and projects every cone to an image trapezoid (corners ``A +- r1 n``, ``B -+ r2 n`` with
+   ``n = normalize(AB x AC)``, ``C`` the camera centre), sorted front to back, with per-trapezoid column
+   ranges and the model's bounding box; a trapezoid with a corner the camera cannot image (at/behind its near
+   plane, or outside the lens model's one-to-one field) is dropped.  The record layout is documented in
+   fitness_project.cl (:data:`REC_FLOATS` floats); trackers may write the same records from their own
+   kernels with the device function ``project_particle`` and call :meth:`FitnessEvaluator.enqueue_raster`.
+2. ``fitness_raster`` (clpfpso/cl/raster.cl): one work-group per (particle, camera), one work-item per image
+   column of the model's bounding box (looping in chunks when the box is wider than the group), column masks
+   painted a 32-bit word at a time in local memory, only over the box's rows; model area, model/silhouette
+   overlap and outline counts are popcounts against the silhouette stored as per-column bitmasks, the edge
+   term is summed one run of outline rows at a time from per-word prefix sums of the edge map; the sums are
+   tree-reduced in local memory and the group writes the camera's fitness.  On CPUs every trapezoid's span
+   in a column is computed at once in float16 arithmetic and OR-ed into the words (``vector_spans``); GPUs
+   compute only the overlapping trapezoids, front to back.  Both give the same masks.
+3. ``fitness_combine``: the mean over cameras.
+
+Definitions (the oracle is :func:`clpfpso.reference.fitness_reference`, section "fitness")
+-----------------------------------------------------------------------------------------
+* Pixel rule: pixel ``(x, y)`` belongs to the model ``M`` when its centre lies inside or on the boundary of a
+  projected trapezoid.  Pixel centres are at integer coordinates (camera.py's / OpenCV's convention), so the
+  centre of pixel ``(x, y)`` is the point ``(x, y)`` (the "(x + 0.5, y + 0.5)" of corner-based coordinates).
+* ``S``: the silhouette (non-zero pixels of ``Observation.silhouettes``); ``|S|`` is counted on the host once
+  per frame.
+* Outline ``O``: model pixels with at least one 4-neighbour (left, right, up, down) *inside the image* that is
+  not a model pixel.  Pixels outside the image count as model pixels, so the image border is not an outline.
+* ``f1 = 0.5 * (|M & S| / |M| + |M & S| / |S|)``: the two-way overlap (model -> silhouette and silhouette ->
+  model), in [0, 1].
+* ``f2 = 1 - mean(edge_dist over O)``: edge_dist is the normalised distance to the nearest image edge, in
+  [0, 1]; 1 when every outline pixel lies on an image edge.
+* ``f_cam = 1 - f1^w1 * f2^w2`` (paper sec. 4.1), in [0, 1], lower is better; ``x^0 = 1``.
+* ``f(x) = mean over cameras of f_cam`` (``sum / mean_over``, see below).
+
+Edge cases (all finite, never NaN):
+
+* empty model in a camera (every trapezoid dropped or outside the image, or a non-finite state) -> ``f_cam = 1``
+  (worst);
+* empty silhouette in a camera -> ``f1 = 0``, so ``f_cam = 1`` for every pose: that camera adds the same
+  constant to every particle and cannot change their order (the mean keeps its denominator, so fitness values
+  stay comparable between frames);
+* a model with pixels but no outline (it covers the whole image) -> ``f2 = 0``, so ``f_cam = 1`` unless ``w2 = 0``.
+
+Defaults ``w1 = w2 = 1`` (:data:`DEFAULT_W1`, :data:`DEFAULT_W2`): equal weight on both cues; the paper's
+experimentally chosen values are not published.
+
+Splitting cameras over devices: build one evaluator per device with that device's cameras, ``camera_index``
+= their positions in the observation, and ``mean_over`` = the total number of cameras; each evaluator's
+output is then its partial sum ``sum_c f_cam / mean_over`` and the host adds the partial results.
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+import pyopencl as cl
+
+from clpfpso.errors import InputError
+
+__all__ = [
+    "FitnessEvaluator", "DEFAULT_W1", "DEFAULT_W2", "NSEG", "HDR_FLOATS", "TRAP_FLOATS", "REC_FLOATS",
+    "words_per_column", "pack_columns", "unpack_columns", "edge_prefix", "default_work_group_size",
+]
+
+DEFAULT_W1 = 1.0
+DEFAULT_W2 = 1.0
+
+# record layout of fitness_project.cl / raster.cl (their FIT_* defaults)
+NSEG = 11
+HDR_FLOATS = 8
+TRAP_FLOATS = 12
+REC_FLOATS = HDR_FLOATS + NSEG * TRAP_FLOATS
+N_DOF = 26
+CAMERA_FLOATS = 32
+
+PROJECT_FILES = ("kinematics.cl", "project.cl", "fitness_project.cl")
+RASTER_FILES = ("raster.cl",)
+
+
+def words_per_column(height: int) -> int:
+    """32-bit words per image column of a bitmask: ``ceil(height / 32)``."""
+    return (int(height) + 31) // 32
+
+
+def pack_columns(masks: np.ndarray) -> np.ndarray:
+    """Per-column bitmasks of ``masks`` ``(..., H, W)`` (non-zero = set) -> ``(..., ceil(H/32), W)`` uint32.
+
+    Bit ``b`` of word ``[..., w, x]`` is pixel ``(x, y = 32 w + b)``; rows past ``H`` are 0."""
+    m = np.asarray(masks) != 0
+    *lead, H, W = m.shape
+    nw = words_per_column(H)
+    pad = np.zeros(tuple(lead) + (nw * 32, W), dtype=bool)
+    pad[..., :H, :] = m
+    bits = pad.reshape(tuple(lead) + (nw, 32, W)).astype(np.uint32)
+    shifts = np.arange(32, dtype=np.uint32).reshape(32, 1)
+    return np.bitwise_or.reduce(bits << shifts, axis=-2).astype(np.uint32)
+
+
+def unpack_columns(words: np.ndarray, height: int) -> np.ndarray:
+    """Inverse of :func:`pack_columns`: ``(..., NW, W)`` uint32 -> ``(..., height, W)`` uint8 in {0, 1}."""
+    w = np.asarray(words, dtype=np.uint32)
+    *lead, nw, W = w.shape
+    shifts = np.arange(32, dtype=np.uint32).reshape(32, 1)
+    bits = (w[..., :, None, :] >> shifts) & np.uint32(1)
+    return bits.reshape(tuple(lead) + (nw * 32, W))[..., :height, :].astype(np.uint8)
+
+
+def edge_prefix(edge_dist: np.ndarray) -> np.ndarray:
+    """Per-word inclusive prefix sums of edge distance maps ``(C, H, W)`` -> ``(C, W, ceil(H/32), 32)`` float32:
+    ``P[c, x, w, b] = sum(edge_dist[c, 32 w : 32 w + b + 1, x])`` (rows past ``H`` count 0), summed in float64.
+    raster.cl sums the map over a run of outline rows ``b0..b1`` of one word as ``P[b1] - P[b0 - 1]``."""
+    e = np.asarray(edge_dist, dtype=np.float64)
+    C, H, W = e.shape
+    nw = words_per_column(H)
+    pad = np.zeros((C, W, nw * 32))
+    pad[:, :, :H] = e.transpose(0, 2, 1)
+    return np.ascontiguousarray(np.cumsum(pad.reshape(C, W, nw, 32), axis=-1), dtype=np.float32)
+
+
+def _local_bytes(wg: int, height: int) -> int:
+    """Local memory of one raster work-group: trapezoid constraints (at most 20 x 16 floats), the column
+    masks and the 4 reduction arrays."""
+    return 4 * (20 * 16 + words_per_column(height) * wg + 4 * wg)
+
+
+def default_work_group_size(dev, width: int, height: int) -> int:
+    """The raster work-group size used when none is forced.
+
+    GPUs: 64 (two warps / one wavefront; bounding boxes of a person at 480 px are ~50-200 columns, so wider
+    groups mostly idle).  CPUs (PoCL runs a group's work-items as a loop on one core): 32, measured ~10 %
+    faster than 64 and 25 % faster than 128 per core at 480x270 (bench/fitness.py).  Shrunk until the group's
+    local memory fits the device."""
+    wg = 64 if dev.is_gpu else 32
+    wg = min(wg, max(3, int(dev.max_work_group_size)))
+    while wg > 3 and _local_bytes(wg, height) > dev.local_mem_size:
+        wg //= 2
+    return max(wg, 3)
+
+
+class FitnessEvaluator:
+    """Fitness of ``(n, 26)`` states against one frame's observation, on one device.
+
+    ``FitnessEvaluator(dev, body, cameras, size=None, w1=DEFAULT_W1, w2=DEFAULT_W2, max_particles=4096,
+    work_group_size=None, mean_over=None, camera_index=None, project_per_camera=None, vector_spans=None)``
+
+    * ``cameras``: :class:`clpfpso.camera.Camera` objects at the working resolution ``size = (W, H)`` (default:
+      their common size; use ``Camera.resized`` to get there).
+    * ``max_particles``: capacity of the device buffers for :meth:`enqueue` (host calls with more particles are
+      processed in chunks).
+    * ``work_group_size``: force the raster work-group size (>= 3; tests use small and odd sizes).
+    * ``project_per_camera``: projection work-items per (particle, camera) (default on GPUs) or per particle
+      (default elsewhere); the records are the same.  ``vector_spans``: compute every trapezoid's column span
+      at once in float16 arithmetic (default on CPUs) or only the overlapping ones, one by one (default on
+      GPUs); the results are the same.
+    * ``mean_over``: the fitness is ``sum over these cameras of f_cam / mean_over`` (default: the number of
+      cameras, i.e. the mean); ``camera_index``: which cameras of the observation these are (default: all of
+      them, in order).  See the module docstring for splitting cameras over devices.
+
+    Host API: :meth:`set_observation` once per frame, then :meth:`evaluate` / :meth:`evaluate_per_camera` /
+    :meth:`render` / :meth:`terms` / :meth:`records`.  Device API (no host round trip): :meth:`enqueue`,
+    :meth:`enqueue_per_camera`, and for trackers that fuse ``project_particle`` into their own kernels
+    :meth:`enqueue_raster` and :meth:`enqueue_combine`.
+    """
+
+    def __init__(self, dev, body, cameras, size: tuple[int, int] | None = None, w1: float = DEFAULT_W1,
+                 w2: float = DEFAULT_W2, max_particles: int = 4096, work_group_size: int | None = None,
+                 mean_over: int | None = None, camera_index: Sequence[int] | None = None,
+                 project_per_camera: bool | None = None, vector_spans: bool | None = None):
+        from clpfpso.device import open_device
+
+        self.dev = open_device(dev)
+        self.body = body
+        cams = list(cameras) if cameras is not None else []
+        if not cams:
+            raise InputError("at least one camera is needed", field="cameras")
+        if size is None:
+            size = cams[0].size
+        try:
+            W, H = (int(v) for v in size)
+        except (TypeError, ValueError):
+            raise InputError(f"size must be (width, height), got {size!r}", field="size") from None
+        if W < 1 or H < 1:
+            raise InputError(f"size must be positive, got {size!r}", field="size")
+        for i, c in enumerate(cams):
+            if tuple(c.size) != (W, H):
+                raise InputError(f"camera {c.name!r} is {c.size[0]}x{c.size[1]} but the working size is {W}x{H}; "
+                                 f"pass camera.resized({W}, {H})", field=f"cameras[{i}]")
+        self.cameras = cams
+        self.width, self.height = W, H
+        self.ncam = len(cams)
+        self.nwords = words_per_column(H)
+        self.w1, self.w2 = self._weight(w1, "w1"), self._weight(w2, "w2")
+        if isinstance(max_particles, bool) or int(max_particles) != max_particles or int(max_particles) < 1:
+            raise InputError(f"must be a positive integer, got {max_particles!r}", field="max_particles")
+        self.max_particles = int(max_particles)
+        if mean_over is None:
+            mean_over = self.ncam
+        if isinstance(mean_over, bool) or int(mean_over) != mean_over or int(mean_over) < self.ncam:
+            raise InputError(f"must be an integer >= the number of cameras ({self.ncam}), got {mean_over!r}",
+                             field="mean_over")
+        self.mean_over = int(mean_over)
+        if camera_index is None:
+            camera_index = range(self.ncam)
+        ci = [int(i) for i in camera_index]
+        if len(ci) != self.ncam or min(ci) < 0 or len(set(ci)) != len(ci):
+            raise InputError(f"needs {self.ncam} distinct non-negative indices, got {list(camera_index)!r}",
+                             field="camera_index")
+        self.camera_index = ci
+
+        dev_ = self.dev
+        if work_group_size is None:
+            wg = default_work_group_size(dev_, W, H)
+        else:
+            if isinstance(work_group_size, bool) or int(work_group_size) != work_group_size or work_group_size < 3:
+                raise InputError(f"must be an integer >= 3, got {work_group_size!r}", field="work_group_size")
+            wg = int(work_group_size)
+            if wg > dev_.max_work_group_size or _local_bytes(wg, H) > dev_.local_mem_size:
+                raise InputError(f"{wg} does not fit device '{dev_.name}' (max work-group "
+                                 f"{dev_.max_work_group_size}, local memory {dev_.local_mem_size} B, needed "
+                                 f"{_local_bytes(wg, H)} B)", field="work_group_size")
+        self.work_group_size = wg
+        self._size_defines = {"FIT_IMG_W": W, "FIT_IMG_H": H}
+        # float16 span arithmetic for all trapezoids at once on CPUs, scalar per overlapping trapezoid on
+        # GPUs (raster.cl FIT_VECTOR_SPANS; identical results)
+        self.vector_spans = (not dev_.is_gpu) if vector_spans is None else bool(vector_spans)
+        self._raster_defines = dict(self._size_defines, FIT_WG=wg, FIT_VECTOR_SPANS=int(self.vector_spans))
+
+        # one projection work-item per (particle, camera) on GPUs (parallelism), per particle elsewhere
+        # (kinematics once for all cameras); both write the same records
+        self.project_per_camera = dev_.is_gpu if project_per_camera is None else bool(project_per_camera)
+        self._k_project = dev_.kernel(PROJECT_FILES, "fitness_project" if self.project_per_camera
+                                      else "fitness_project_particles", self._size_defines)
+        self._k_raster = dev_.kernel(RASTER_FILES, "fitness_raster", self._raster_defines)
+        self._k_raster_pc = dev_.kernel(RASTER_FILES, "fitness_raster", self._raster_defines)
+        self._k_combine_ext = dev_.kernel(RASTER_FILES, "fitness_combine", self._raster_defines)
+        kwg = self._k_raster.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, dev_.cl_device)
+        if wg > kwg:
+            raise InputError(f"the raster kernel runs at most {kwg} work-items per group on '{dev_.name}', "
+                             f"{wg} requested", field="work_group_size")
+
+        mp = self.max_particles
+        self._d_body = dev_.to_device(np.ascontiguousarray(body.packed(), dtype=np.float32), read_only=True)
+        cam_block = np.stack([np.asarray(c.packed(), dtype=np.float32) for c in cams])
+        if cam_block.shape[1] != CAMERA_FLOATS:
+            raise InputError(f"camera blocks have {cam_block.shape[1]} floats, fitness_project.cl reads "
+                             f"{CAMERA_FLOATS}", field="cameras")
+        self._d_cams = dev_.to_device(cam_block, read_only=True)
+        self._d_states = dev_.empty(mp * N_DOF * 4)
+        self._d_rec = dev_.empty(mp * self.ncam * REC_FLOATS * 4)
+        self._d_fcam = dev_.empty(mp * self.ncam * 4)
+        self._d_fit = dev_.empty(mp * 4)
+        self._d_sil = dev_.empty(self.ncam * self.nwords * W * 4)
+        self._d_edt = dev_.empty(self.ncam * W * self.nwords * 32 * 4)
+        self._d_silarea = dev_.empty(self.ncam * 4)
+        self.silhouette_area = None  # (ncam,) int64 once an observation is set
+
+        self._k_project.set_args(self._d_states, np.uint32(0), self._d_body, self._d_cams, np.uint32(self.ncam),
+                                 self._d_rec)
+        raster_args = (self._d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(self.ncam),
+                       np.float32(self.w1), np.float32(self.w2))
+        self._k_raster.set_args(*raster_args, self._d_fcam)
+        self._k_raster_pc.set_args(*raster_args, self._d_fcam)
+        scale = np.float32(1.0 / self.mean_over)
+        self._k_combine_ext.set_args(self._d_fcam, np.uint32(0), np.uint32(self.ncam), scale, self._d_fit)
+        self._bound: dict = {}
+        self._has_obs = False
+        self.last_events: tuple = ()  # events of the last enqueue / enqueue_per_camera (profiling)
+
+    # ----- helpers -----------------------------------------------------------------------------------------
+    @staticmethod
+    def _weight(w, field):
+        try:
+            v = float(w)
+        except (TypeError, ValueError):
+            raise InputError(f"must be a number, got {w!r}", field=field) from None
+        if not (math.isfinite(v) and v >= 0.0):
+            raise InputError(f"must be finite and >= 0, got {w!r}", field=field)
+        return v
+
+    def _bind(self, kernel, index: int, buf) -> None:
+        """Set a buffer argument only when it changed (a reference is kept, so identity is reliable)."""
+        key = (id(kernel), index)
+        if self._bound.get(key) is not buf:
+            kernel.set_arg(index, buf)
+            self._bound[key] = buf
+
+    def _check_n(self, n: int) -> int:
+        n = int(n)
+        if n < 0 or n > self.max_particles:
+            raise InputError(f"n = {n} is outside 0..max_particles ({self.max_particles})", field="n")
+        return n
+
+    def _need_obs(self):
+        if not self._has_obs:
+            raise RuntimeError("FitnessEvaluator: call set_observation() before evaluating")
+
+    def _launch_raster(self, kernel, n: int, wait_for):
+        wg = self.work_group_size
+        return cl.enqueue_nd_range_kernel(self.dev.queue, kernel, (n * self.ncam * wg,), (wg,), wait_for=wait_for)
+
+    def _launch_project(self, n: int, wait_for):
+        self._k_project.set_arg(1, np.uint32(n))
+        items = n * self.ncam if self.project_per_camera else n
+        ls = 64
+        return cl.enqueue_nd_range_kernel(self.dev.queue, self._k_project, (((items + ls - 1) // ls) * ls,),
+                                          (ls,) if self.dev.max_work_group_size >= ls else None,
+                                          wait_for=wait_for)
+
+    def _launch_combine(self, kernel, n: int, wait_for):
+        kernel.set_arg(1, np.uint32(n))
+        ls = 64 if self.dev.max_work_group_size >= 64 else 1
+        return cl.enqueue_nd_range_kernel(self.dev.queue, kernel, (((n + ls - 1) // ls) * ls,), (ls,),
+                                          wait_for=wait_for)
+
+    # ----- observation -------------------------------------------------------------------------------------
+    def set_observation(self, obs) -> None:
+        """Upload one frame: ``obs.silhouettes`` ``(C, H, W)`` (non-zero = person) and ``obs.edge_dist``
+        ``(C, H, W)`` float in [0, 1], at the working size (an :class:`clpfpso.observe.Observation`, or a
+        ``(silhouettes, edge_dist)`` tuple); this evaluator uses cameras ``camera_index`` of them.
+        Silhouettes are packed to per-column bitmasks and the edge maps to per-word prefix sums
+        (:func:`edge_prefix`) on the host, and the silhouette areas are counted once."""
+        sil = np.asarray(getattr(obs, "silhouettes", None) if not isinstance(obs, tuple) else obs[0])
+        edt = np.asarray(getattr(obs, "edge_dist", None) if not isinstance(obs, tuple) else obs[1])
+        W, H = self.width, self.height
+        need = max(self.camera_index) + 1
+        for name, a in (("silhouettes", sil), ("edge_dist", edt)):
+            if a.ndim != 3 or a.shape[1:] != (H, W) or a.shape[0] < need:
+                raise InputError(f"expected shape (>= {need}, {H}, {W}) (cameras, height, width), got "
+                                 f"{a.shape}", field=name)
+            if a.dtype.kind not in "biuf":
+                raise InputError(f"expected numbers, got dtype {a.dtype}", field=name)
+        sil = sil[self.camera_index]
+        edt = np.asarray(edt[self.camera_index], dtype=np.float32)
+        if not np.all(np.isfinite(edt)) or edt.min() < 0.0 or edt.max() > 1.0:
+            raise InputError("must be finite and within [0, 1] (normalised edge distance)", field="edge_dist")
+        bits = pack_columns(sil)
+        self.silhouette_area = np.count_nonzero(sil.reshape(self.ncam, -1), axis=1).astype(np.int64)
+        q = self.dev.queue
+        cl.enqueue_copy(q, self._d_sil, np.ascontiguousarray(bits))
+        cl.enqueue_copy(q, self._d_edt, edge_prefix(edt))
+        cl.enqueue_copy(q, self._d_silarea, self.silhouette_area.astype(np.float32))
+        self._has_obs = True
+
+    # ----- device API --------------------------------------------------------------------------------------
+    def enqueue(self, states_buf, n: int, out_fitness_buf, wait_for=None):
+        """Fitness of the ``n`` states in ``states_buf`` (``(n, 26)`` float32) into ``out_fitness_buf``
+        (``(n,)`` float32).  Three launches on ``dev.queue``; returns the last event."""
+        n = self._check_n(n)
+        self._need_obs()
+        if n == 0:
+            return cl.enqueue_marker(self.dev.queue, wait_for=wait_for)
+        self._bind(self._k_project, 0, states_buf)
+        self._bind(self._k_combine_ext, 4, out_fitness_buf)
+        e1 = self._launch_project(n, wait_for)
+        e2 = self._launch_raster(self._k_raster, n, [e1])
+        e3 = self._launch_combine(self._k_combine_ext, n, [e2])
+        self.last_events = (e1, e2, e3)
+        return e3
+
+    def enqueue_per_camera(self, states_buf, n: int, out_buf, wait_for=None):
+        """Per-camera fitness ``f_cam`` of the ``n`` states into ``out_buf`` (``(n, ncam)`` float32)."""
+        n = self._check_n(n)
+        self._need_obs()
+        if n == 0:
+            return cl.enqueue_marker(self.dev.queue, wait_for=wait_for)
+        self._bind(self._k_project, 0, states_buf)
+        self._bind(self._k_raster_pc, 7, out_buf)
+        e1 = self._launch_project(n, wait_for)
+        e2 = self._launch_raster(self._k_raster_pc, n, [e1])
+        self.last_events = (e1, e2)
+        return e2
+
+    def enqueue_raster(self, records_buf, n: int, out_per_camera_buf, wait_for=None):
+        """Raster stage only, for trackers that write the records themselves with ``project_particle``
+        (``(n, ncam, REC_FLOATS)`` float32, program defines :attr:`project_defines`) -> ``(n, ncam)``."""
+        n = self._check_n(n)
+        self._need_obs()
+        if n == 0:
+            return cl.enqueue_marker(self.dev.queue, wait_for=wait_for)
+        k = self._k_raster_pc
+        self._bind(k, 0, records_buf)
+        self._bind(k, 7, out_per_camera_buf)
+        e = self._launch_raster(k, n, wait_for)
+        self._bind(k, 0, self._d_rec)
+        return e
+
+    def enqueue_combine(self, per_camera_buf, n: int, out_fitness_buf, wait_for=None):
+        """``out[p] = sum_c per_camera[p, c] / mean_over`` for ``p < n``."""
+        n = self._check_n(n)
+        if n == 0:
+            return cl.enqueue_marker(self.dev.queue, wait_for=wait_for)
+        k = self._k_combine_ext
+        self._bind(k, 0, per_camera_buf)
+        self._bind(k, 4, out_fitness_buf)
+        e = self._launch_combine(k, n, wait_for)
+        self._bind(k, 0, self._d_fcam)
+        return e
+
+    @property
+    def project_defines(self) -> dict:
+        """The -D defines a fused program needs for ``project_particle`` (list PROJECT_FILES before the
+        caller's file); the camera block is ``camera_blocks``, the body block ``body.packed()``."""
+        return dict(self._size_defines)
+
+    @property
+    def camera_blocks(self) -> np.ndarray:
+        """``(ncam, 32)`` float32 camera blocks in this evaluator's order (the ``cams`` argument)."""
+        return np.stack([np.asarray(c.packed(), dtype=np.float32) for c in self.cameras])
+
+    # ----- host API ----------------------------------------------------------------------------------------
+    def _as_states(self, states) -> np.ndarray:
+        x = np.asarray(states, dtype=np.float32)
+        if x.ndim == 1:
+            x = x[None, :]
+        if x.ndim != 2 or x.shape[1] != N_DOF:
+            raise InputError(f"states must have shape (n, {N_DOF}), got {np.shape(states)}", field="states")
+        return np.ascontiguousarray(x)
+
+    def _chunks(self, x):
+        for i in range(0, x.shape[0], self.max_particles):
+            yield x[i:i + self.max_particles]
+
+    def evaluate(self, states) -> np.ndarray:
+        """Fitness ``(n,)`` float32 of ``(n, 26)`` states (lower is better; in [0, 1])."""
+        x = self._as_states(states)
+        out = np.empty(x.shape[0], dtype=np.float32)
+        q, i = self.dev.queue, 0
+        for xc in self._chunks(x):
+            m = xc.shape[0]
+            cl.enqueue_copy(q, self._d_states, xc)
+            e = self.enqueue(self._d_states, m, self._d_fit)
+            cl.enqueue_copy(q, out[i:i + m], self._d_fit, wait_for=[e])
+            i += m
+        return out
+
+    def evaluate_per_camera(self, states) -> np.ndarray:
+        """Per-camera fitness ``f_cam`` ``(n, ncam)`` float32."""
+        x = self._as_states(states)
+        out = np.empty((x.shape[0], self.ncam), dtype=np.float32)
+        q, i = self.dev.queue, 0
+        for xc in self._chunks(x):
+            m = xc.shape[0]
+            cl.enqueue_copy(q, self._d_states, xc)
+            e = self.enqueue_per_camera(self._d_states, m, self._d_fcam)
+            cl.enqueue_copy(q, out[i:i + m], self._d_fcam, wait_for=[e])
+            i += m
+        return out
+
+    def records(self, states) -> np.ndarray:
+        """The projection records ``(n, ncam, REC_FLOATS)`` float32 (layout in fitness_project.cl)."""
+        x = self._as_states(states)
+        out = np.empty((x.shape[0], self.ncam, REC_FLOATS), dtype=np.float32)
+        q, i = self.dev.queue, 0
+        for xc in self._chunks(x):
+            m = xc.shape[0]
+            cl.enqueue_copy(q, self._d_states, xc)
+            self._bind(self._k_project, 0, self._d_states)
+            e = self._launch_project(m, None)
+            cl.enqueue_copy(q, out[i:i + m], self._d_rec, wait_for=[e])
+            i += m
+        return out
+
+    def _debug(self, states=None, records=None, batch: int = 64) -> dict:
+        """Run the debug raster variant (terms + painted and outline masks) on states or on given records."""
+        self._need_obs()
+        dev, q, W, H, C = self.dev, self.dev.queue, self.width, self.height, self.ncam
+        if records is None:
+            records = self.records(states)
+        rec = np.ascontiguousarray(records, dtype=np.float32).reshape(-1, C, REC_FLOATS)
+        n = rec.shape[0]
+        defines = dict(self._raster_defines, FIT_TERMS=1, FIT_RENDER=1)
+        k = dev.kernel(RASTER_FILES, "fitness_raster", defines)
+        out = {"fcam": np.empty((n, C), np.float32), "terms": np.empty((n, C, 4), np.float32),
+               "masks": np.empty((n, C, H, W), np.uint8), "outlines": np.empty((n, C, H, W), np.uint8)}
+        for i in range(0, n, batch):
+            m = min(batch, n - i)
+            words = m * C * self.nwords * W
+            d_rec = dev.to_device(rec[i:i + m], read_only=True)
+            d_f, d_t = dev.empty(m * C * 4), dev.empty(m * C * 16)
+            d_m, d_o = dev.empty(words * 4), dev.empty(words * 4)
+            zero = np.zeros(1, np.uint32)
+            cl.enqueue_fill_buffer(q, d_m, zero, 0, words * 4)
+            cl.enqueue_fill_buffer(q, d_o, zero, 0, words * 4)
+            k.set_args(d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(C), np.float32(self.w1),
+                       np.float32(self.w2), d_f, d_t, d_m, d_o)
+            e = self._launch_raster(k, m, None)
+            out["fcam"][i:i + m] = dev.from_device(d_f, (m, C), np.float32, wait_for=[e])
+            out["terms"][i:i + m] = dev.from_device(d_t, (m, C, 4), np.float32)
+            out["masks"][i:i + m] = unpack_columns(dev.from_device(d_m, (m, C, self.nwords, W), np.uint32), H)
+            out["outlines"][i:i + m] = unpack_columns(dev.from_device(d_o, (m, C, self.nwords, W), np.uint32), H)
+        return out
+
+    def render(self, states, outline: bool = False) -> np.ndarray:
+        """Model masks ``(n, ncam, H, W)`` uint8 in {0, 1} as the raster kernel paints them (debug kernel;
+        needs an observation only because it shares the fitness kernel); ``outline=True`` gives the outline
+        pixels instead."""
+        d = self._debug(states)
+        return d["outlines"] if outline else d["masks"]
+
+    def terms(self, states) -> dict:
+        """The raw per-camera terms ``(n, ncam)``: ``area`` |M|, ``overlap`` |M & S|, ``outline`` |O| (int64),
+        ``edge`` (sum of edge_dist over O, float64) and ``fcam`` (float32)."""
+        d = self._debug(states)
+        t = d["terms"].astype(np.float64)
+        return {"area": t[..., 0].astype(np.int64), "overlap": t[..., 1].astype(np.int64),
+                "outline": t[..., 2].astype(np.int64), "edge": t[..., 3], "fcam": d["fcam"]}

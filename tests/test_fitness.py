@@ -1,0 +1,420 @@
+"""Device fitness (fitness_project.cl + raster.cl + clpfpso.fitness) vs the numpy oracle and cv2."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pyopencl as cl
+import pytest
+
+from clpfpso import reference as ref
+from clpfpso.body import LOWER, UPPER, BodyModel
+from clpfpso.camera import Camera
+from clpfpso.errors import InputError
+from clpfpso.fitness import (HDR_FLOATS, REC_FLOATS, TRAP_FLOATS, FitnessEvaluator, pack_columns,
+                             unpack_columns)
+from tolerances import (FITNESS_CV2_MIN_IOU, FITNESS_CV2_SUPERSAMPLE, FITNESS_MASK_MISMATCH_PX,
+                        FITNESS_PIPELINE_ATOL, FITNESS_SAME_MASK_ATOL, FITNESS_UV_ATOL_PX)
+
+SEED = 20240611
+BODY = BodyModel()
+
+
+class Obs:
+    """The two maps the evaluator reads (clpfpso.observe.Observation has more)."""
+
+    def __init__(self, silhouettes, edge_dist):
+        self.silhouettes, self.edge_dist = silhouettes, edge_dist
+
+
+def cameras(W, H, n=3, radius=3500.0):
+    """Cameras around the subject: plain, radially distorted, and a Tsai camera (when n >= 3)."""
+    out = []
+    dists = [(0, 0, 0, 0, 0), (-0.12, 0.02, 0.001, -0.001, 0.0)]
+    for i in range(n):
+        a = 0.3 + 2.0 * np.pi * i / n
+        eye = (radius * np.cos(a), radius * np.sin(a), 1400.0)
+        c = Camera.look_at(f"c{i}", W, H, eye=eye, target=(0, 0, 900), focal_px=0.8 * W, dist=dists[i % 2])
+        if i == 2:  # same pose, Tsai model: f = 8 mm, pitch so that f/dx = 0.8 W px, mild kappa1
+            px = 8.0 / (0.8 * W)
+            c = Camera.tsai(f"c{i}", W, H, 8.0, 2e-4, (W - 1) / 2, (H - 1) / 2, 1.0, px, px, c.R, c.t)
+        out.append(c)
+    return out
+
+
+def poses(rng, n, spread=200.0):
+    """Random valid poses near the origin (angles within the limits, moderate range)."""
+    x = np.tile(BODY.neutral_state((0.0, 0.0)), (n, 1))
+    x[:, 6:] = rng.uniform(np.maximum(LOWER[6:], -1.2), np.minimum(UPPER[6:], 1.5), (n, 20))
+    x[:, 3] = rng.uniform(-np.pi, np.pi, n)
+    x[:, 4:6] = rng.uniform(-0.2, 0.2, (n, 2))
+    x[:, :3] += rng.normal(0.0, spread, (n, 3))
+    return x
+
+
+def observation(cams, W, H, rng, empty=()):
+    """Silhouettes = oracle masks of one pose plus a blob; edge_dist random in [0, 1] (catches any mix-up of
+    pixel indices); cameras in `empty` get an empty silhouette."""
+    C = len(cams)
+    r = ref.fitness_reference(BODY, cams, poses(rng, 1), np.zeros((C, H, W), np.uint8),
+                              np.zeros((C, H, W), np.float32))
+    sil = r["masks"][0].astype(np.uint8)
+    for c in range(C):
+        cv2.circle(sil[c], (int(rng.integers(0, W)), int(rng.integers(0, H))), max(2, W // 16), 1, -1)
+    for c in empty:
+        sil[c] = 0
+    edt = rng.random((C, H, W)).astype(np.float32)
+    edt[:, ::7] = 0.0  # exact zeros and ones occur in real maps
+    edt[:, 3::11] = 1.0
+    return Obs(sil, edt)
+
+
+def drawable_corners(rec_pc):
+    """(k, 4, 2) corners of the drawable trapezoids of one record."""
+    nv = int(rec_pc[0])
+    t = rec_pc[HDR_FLOATS:HDR_FLOATS + nv * TRAP_FLOATS].reshape(nv, TRAP_FLOATS)
+    return t[:, :8].reshape(nv, 4, 2).astype(np.float64)
+
+
+def oracle_on_records(rec, obs, W, H, w1=1.0, w2=1.0):
+    """Oracle masks and f_cam from the kernel's own corners (isolates the raster stage)."""
+    n, C = rec.shape[:2]
+    masks = np.zeros((n, C, H, W), bool)
+    for p in range(n):
+        for c in range(C):
+            masks[p, c] = ref.fitness_rasterize(drawable_corners(rec[p, c]), W, H)
+    t = ref.fitness_terms(masks, obs.silhouettes, obs.edge_dist)
+    S = (obs.silhouettes != 0).reshape(C, -1).sum(1)
+    fcam = ref.fitness_from_terms(t["area"], t["overlap"], t["outline"], t["edge"], S[None], w1, w2)
+    return masks, t, fcam
+
+
+# ---------------------------------------------------------------------------------------------------------
+def test_pack_columns_layout_and_roundtrip():
+    rng = np.random.default_rng(SEED)
+    for H in (1, 31, 32, 33, 65):
+        m = (rng.random((2, H, 7)) < 0.4).astype(np.uint8)
+        w = pack_columns(m)
+        assert w.shape == (2, (H + 31) // 32, 7) and w.dtype == np.uint32
+        np.testing.assert_array_equal(unpack_columns(w, H), m)
+        c, y, x = 1, H - 1, 3
+        m2 = np.zeros_like(m)
+        m2[c, y, x] = 1
+        w2 = pack_columns(m2)
+        assert w2[c, y // 32, x] == np.uint32(1 << (y % 32)) and int(w2.sum()) == 1 << (y % 32)
+
+
+@pytest.mark.parametrize("per_camera", [False, True])
+def test_projection_records_match_oracle(dev, per_camera):
+    W, H = 160, 90
+    rng = np.random.default_rng(SEED + 1)
+    cams = cameras(W, H)
+    st = poses(rng, 9)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), project_per_camera=per_camera)
+    rec = ev.records(st)
+    assert rec.shape == (9, 3, REC_FLOATS) and np.all(np.isfinite(rec))
+    tz = ref.fitness_trapezoids(BODY, cams, st, W, H)
+    checked = 0
+    for p in range(9):
+        for c in range(3):
+            r = rec[p, c]
+            draw = tz["drawable"][p, c]
+            nv = int(r[0])
+            assert nv == draw.sum()
+            assert int(r[3]) == int((~tz["ok"][p, c]).sum())
+            t = r[HDR_FLOATS:].reshape(11, TRAP_FLOATS)
+            segs = t[:, 11].astype(int)
+            assert sorted(segs) == list(range(11))
+            # drawable first, sorted front to back (depth non-decreasing), then the rest in segment order
+            assert set(segs[:nv]) == set(np.nonzero(draw)[0])
+            assert np.all(np.diff(t[:nv, 10]) >= 0)
+            assert list(segs[nv:]) == sorted(segs[nv:])
+            for k in range(nv):
+                s = segs[k]
+                np.testing.assert_allclose(t[k, :8].reshape(4, 2), tz["corners"][p, c, s], rtol=0,
+                                           atol=FITNESS_UV_ATOL_PX)
+                np.testing.assert_allclose(t[k, 10], tz["depth"][p, c, s], rtol=1e-5)
+                # column ranges agree unless a corner lies within the tolerance of a pixel centre column
+                u = tz["corners"][p, c, s, :, 0]
+                if np.min(np.abs(u - np.round(u))) > FITNESS_UV_ATOL_PX:
+                    assert (t[k, 8], t[k, 9]) == (tz["x0"][p, c, s], tz["x1"][p, c, s])
+                    checked += 1
+            if nv:
+                assert r[1] == t[:nv, 8].min() and r[2] == t[:nv, 9].max()
+                assert 0 <= r[4] <= r[5] <= H - 1
+            else:
+                assert (r[1], r[2]) == (0, -1)
+    assert checked > 100
+
+
+def test_raster_masks_match_cv2_fill(dev):
+    """Kernel masks vs an independent rasterisation of the same projected trapezoids with cv2.fillConvexPoly.
+
+    cv2 puts pixel centres at integers like clpfpso but its fill is inclusive (it also draws the edges), so it
+    is run on a grid FITNESS_CV2_SUPERSAMPLE (odd) times finer and read at the pixel centres."""
+    W, H = 160, 90
+    k = FITNESS_CV2_SUPERSAMPLE
+    rng = np.random.default_rng(SEED + 2)
+    cams = cameras(W, H)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=16)
+    ev.set_observation(observation(cams, W, H, rng))
+    st = poses(rng, 6)
+    masks = ev.render(st)
+    rec = ev.records(st)
+    for p in range(6):
+        for c in range(3):
+            want = np.zeros((H, W), np.uint8)
+            for q in drawable_corners(rec[p, c]):
+                x0, x1 = max(int(np.floor(q[:, 0].min())), 0), min(int(np.ceil(q[:, 0].max())) + 1, W)
+                y0, y1 = max(int(np.floor(q[:, 1].min())), 0), min(int(np.ceil(q[:, 1].max())) + 1, H)
+                big = np.zeros(((y1 - y0) * k, (x1 - x0) * k), np.uint8)
+                # fine pixel j has its centre at coarse coordinate (j - (k - 1) / 2) / k
+                pts = np.round(((q - [x0, y0]) * k + (k - 1) / 2) * 256).astype(np.int32)
+                cv2.fillConvexPoly(big, pts, 1, lineType=cv2.LINE_8, shift=8)
+                want[y0:y1, x0:x1] |= big[k // 2::k, k // 2::k]
+            got = masks[p, c]
+            union = np.count_nonzero(got | want)
+            assert union > 50, "the test pose must be visible"
+            iou = np.count_nonzero(got & want) / union
+            assert iou >= FITNESS_CV2_MIN_IOU, (p, c, iou)
+
+
+def test_raster_and_terms_match_oracle_on_kernel_trapezoids(dev):
+    W, H = 160, 90
+    rng = np.random.default_rng(SEED + 3)
+    cams = cameras(W, H)
+    obs = observation(cams, W, H, rng)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=32, w1=1.5, w2=0.7)
+    ev.set_observation(obs)
+    st = poses(rng, 8)
+    rec = ev.records(st)
+    masks, terms, fcam = oracle_on_records(rec, obs, W, H, 1.5, 0.7)
+    got = ev.terms(st)
+    gm = ev.render(st)
+    go = ev.render(st, outline=True)
+    np.testing.assert_array_equal(got["area"], gm.sum((2, 3)))
+    for p in range(8):
+        for c in range(3):
+            bad = np.count_nonzero(gm[p, c] != masks[p, c])
+            assert bad <= FITNESS_MASK_MISMATCH_PX, (p, c, bad)
+            if bad == 0:
+                np.testing.assert_array_equal(go[p, c], ref.fitness_outline(masks[p, c]))
+                for key in ("area", "overlap", "outline"):
+                    assert got[key][p, c] == terms[key][p, c], key
+                np.testing.assert_allclose(got["edge"][p, c], terms["edge"][p, c], rtol=2e-6, atol=1e-4)
+                np.testing.assert_allclose(got["fcam"][p, c], fcam[p, c], atol=FITNESS_SAME_MASK_ATOL)
+    assert np.all((got["fcam"] >= 0) & (got["fcam"] <= 1))
+    # the cheap path (no debug outputs) gives the same per-camera fitness
+    np.testing.assert_array_equal(ev.evaluate_per_camera(st), got["fcam"])
+
+
+def test_fitness_matches_full_numpy_oracle(dev):
+    W, H = 160, 90
+    rng = np.random.default_rng(SEED + 4)
+    cams = cameras(W, H)
+    obs = observation(cams, W, H, rng)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H))
+    ev.set_observation(obs)
+    st = poses(rng, 8)
+    r = ref.fitness_reference(BODY, cams, st, obs.silhouettes, obs.edge_dist)
+    fcam = ev.evaluate_per_camera(st)
+    fit = ev.evaluate(st)
+    masks = ev.render(st)
+    mism = np.count_nonzero(masks != r["masks"], axis=(2, 3))
+    assert mism.max() <= FITNESS_MASK_MISMATCH_PX
+    same = mism == 0
+    np.testing.assert_allclose(fcam[same], r["fcam"][same], atol=FITNESS_SAME_MASK_ATOL)
+    np.testing.assert_allclose(fcam, r["fcam"], atol=FITNESS_PIPELINE_ATOL)
+    np.testing.assert_allclose(fit, fcam.mean(1), rtol=1e-6, atol=1e-7)
+    assert fit.dtype == np.float32 and fit.shape == (8,)
+    # the fitness ranks: the silhouette's own pose is far better than random ones
+    assert r["fcam"].std() > 0.01
+
+
+# (W, H, variants (work-group size, vector_spans, project_per_camera)); two variants per size keep the number
+# of program builds (the slow part on a cold PoCL cache) down while every variant meets several sizes
+WG_CASES = [(63, 48, ((3, False, True), (64, True, True))),
+            (64, 32, ((5, True, False), (16, False, False))),
+            (65, 33, ((3, False, True), (16, True, False)))]
+
+
+@pytest.mark.parametrize("W,H,variants", WG_CASES)
+def test_work_group_sizes_and_widths(dev, W, H, variants):
+    """Identical masks and terms for work-group sizes that do and do not divide the width, a box wider than
+    the group (loop over chunks), both span code paths and both projection kernels; widths 2^k - 1, 2^k,
+    2^k + 1 and heights that are and are not whole words."""
+    rng = np.random.default_rng(SEED + 5 + W)
+    cams = cameras(W, H, n=2, radius=2200.0 * max(1.0, 48.0 / H))  # close: the model spans most of the width
+    obs = observation(cams, W, H, rng)
+    st = poses(rng, 4, spread=150.0)
+    results = []
+    for wg, vec, ppc in variants:
+        ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=wg, vector_spans=vec,
+                              project_per_camera=ppc)
+        ev.set_observation(obs)
+        t = ev.terms(st)
+        results.append((wg, ev.render(st), t, ev.evaluate(st)))
+    _, m0, t0, f0 = results[0]
+    assert m0.any()
+    for wg, m, t, f in results[1:]:
+        np.testing.assert_array_equal(m, m0, err_msg=f"wg {wg}")
+        for key in ("area", "overlap", "outline"):
+            np.testing.assert_array_equal(t[key], t0[key], err_msg=f"wg {wg} {key}")
+        np.testing.assert_allclose(t["edge"], t0["edge"], rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(f, f0, atol=FITNESS_SAME_MASK_ATOL)
+    rec = FitnessEvaluator(dev, BODY, cams, (W, H)).records(st)
+    masks, terms, fcam = oracle_on_records(rec, obs, W, H)
+    assert np.count_nonzero(m0 != masks, axis=(2, 3)).max() <= FITNESS_MASK_MISMATCH_PX
+    assert (rec[:, :, 2] - rec[:, :, 1] + 1).max() > 16 - 2, "a box wider than the small groups (chunk loop)"
+
+
+def test_partly_outside_behind_and_nonfinite(dev):
+    W, H = 64, 48
+    rng = np.random.default_rng(SEED + 6)
+    cams = cameras(W, H, n=2)
+    # a third camera inside the scene, between the body's legs: some cones are behind it, some in front
+    cams.append(Camera.look_at("inside", W, H, eye=(0.0, 0.0, 600.0), target=(3000.0, 0.0, 600.0),
+                               focal_px=40.0))
+    obs = observation(cams, W, H, rng)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=8)
+    ev.set_observation(obs)
+    st = poses(rng, 6, spread=100.0)
+    st[0, :2] = (1200.0, 0.0)      # far to one side: partly outside some images
+    st[1, :3] = (0.0, 0.0, 5000.0)  # far above: outside (or barely in) the images
+    st[2, :2] = (-4000.0, -4000.0)  # behind camera 0's image plane / far off
+    st[3, 0] = np.nan               # a non-finite state: nothing is drawn
+    st[4, 5] = np.inf
+    fcam = ev.evaluate_per_camera(st)
+    fit = ev.evaluate(st)
+    assert np.all(np.isfinite(fcam)) and np.all(np.isfinite(fit))
+    assert np.all((fcam >= 0) & (fcam <= 1))
+    np.testing.assert_array_equal(fcam[3:5], 1.0)
+    rec = ev.records(st)
+    assert np.all(np.isfinite(rec))
+    assert rec[:, 2, 3].max() > 0, "some cones must be dropped for the camera inside the scene"
+    assert rec[:, 2, 0].max() > 0, "and some drawn"
+    r = ref.fitness_reference(BODY, cams, st, obs.silhouettes, obs.edge_dist)
+    masks = ev.render(st)
+    mism = np.count_nonzero(masks != r["masks"], axis=(2, 3))
+    assert mism.max() <= FITNESS_MASK_MISMATCH_PX
+    np.testing.assert_allclose(fcam[mism == 0], r["fcam"][mism == 0], atol=FITNESS_SAME_MASK_ATOL)
+    # an empty model is the worst score
+    empty = r["terms"]["area"] == 0
+    assert empty.any()
+    np.testing.assert_array_equal(fcam[empty], 1.0)
+
+
+def test_empty_silhouette_camera(dev):
+    W, H = 64, 48
+    rng = np.random.default_rng(SEED + 7)
+    cams = cameras(W, H)
+    obs = observation(cams, W, H, rng, empty=(1,))
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H))
+    ev.set_observation(obs)
+    assert ev.silhouette_area[1] == 0 and ev.silhouette_area[0] > 0
+    st = poses(rng, 5)
+    fcam = ev.evaluate_per_camera(st)
+    np.testing.assert_array_equal(fcam[:, 1], 1.0)  # documented: f1 = 0 -> f_cam = 1 for every pose
+    r = ref.fitness_reference(BODY, cams, st, obs.silhouettes, obs.edge_dist)
+    np.testing.assert_array_equal(r["fcam"][:, 1], 1.0)
+    np.testing.assert_allclose(fcam, r["fcam"], atol=FITNESS_PIPELINE_ATOL)
+    assert np.all(np.isfinite(ev.evaluate(st)))
+    # all silhouettes empty: still finite, every camera 1
+    ev.set_observation(Obs(np.zeros_like(obs.silhouettes), np.ones_like(obs.edge_dist)))
+    np.testing.assert_array_equal(ev.evaluate(st), 1.0)
+
+
+@pytest.mark.parametrize("w1,w2", [(0.0, 1.0), (1.0, 0.0), (2.0, 0.5)])
+def test_weights(dev, w1, w2):
+    W, H = 64, 48
+    rng = np.random.default_rng(SEED + 8)
+    cams = cameras(W, H, n=2)
+    obs = observation(cams, W, H, rng)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), w1=w1, w2=w2)
+    ev.set_observation(obs)
+    st = poses(rng, 4)
+    rec = ev.records(st)
+    masks, terms, fcam = oracle_on_records(rec, obs, W, H, w1, w2)
+    got = ev.evaluate_per_camera(st)
+    same = np.count_nonzero(ev.render(st) != masks, axis=(2, 3)) == 0
+    np.testing.assert_allclose(got[same], fcam[same], atol=FITNESS_SAME_MASK_ATOL)
+
+
+def test_device_api_and_chunking(dev):
+    W, H = 64, 48
+    rng = np.random.default_rng(SEED + 9)
+    cams = cameras(W, H)
+    obs = observation(cams, W, H, rng)
+    st = poses(rng, 12).astype(np.float32)
+    big = FitnessEvaluator(dev, BODY, cams, (W, H), max_particles=16)
+    big.set_observation(obs)
+    small = FitnessEvaluator(dev, BODY, cams, (W, H), max_particles=5)  # host calls go in chunks of 5
+    small.set_observation(obs)
+    want = big.evaluate(st)
+    np.testing.assert_array_equal(small.evaluate(st), want)
+    np.testing.assert_array_equal(small.evaluate_per_camera(st), big.evaluate_per_camera(st))
+    # enqueue on user buffers, twice with different buffers (arguments re-bound), no host sync in between
+    d_st = dev.to_device(st)
+    outs = [dev.empty(12 * 4), dev.empty(12 * 4)]
+    e1 = big.enqueue(d_st, 12, outs[0])
+    e2 = big.enqueue(d_st, 7, outs[1], wait_for=[e1])
+    np.testing.assert_array_equal(dev.from_device(outs[0], 12, np.float32, wait_for=[e2]), want)
+    np.testing.assert_array_equal(dev.from_device(outs[1], 7, np.float32), want[:7])
+    d_pc = dev.empty(12 * 3 * 4)
+    e = big.enqueue_per_camera(d_st, 12, d_pc)
+    pc = dev.from_device(d_pc, (12, 3), np.float32, wait_for=[e])
+    np.testing.assert_array_equal(pc, big.evaluate_per_camera(st))
+    # the fused path: records written elsewhere (here: records()) -> raster -> combine
+    d_rec = dev.to_device(big.records(st))
+    d_pc2, d_f = dev.empty(12 * 3 * 4), dev.empty(12 * 4)
+    e = big.enqueue_raster(d_rec, 12, d_pc2)
+    e = big.enqueue_combine(d_pc2, 12, d_f, wait_for=[e])
+    np.testing.assert_array_equal(dev.from_device(d_pc2, (12, 3), np.float32, wait_for=[e]), pc)
+    np.testing.assert_array_equal(dev.from_device(d_f, 12, np.float32), want)
+    # n = 0 is a no-op event; too many is an error
+    big.enqueue(d_st, 0, outs[0]).wait()
+    with pytest.raises(InputError, match="max_particles"):
+        big.enqueue(d_st, 17, outs[0])
+    assert small.evaluate(np.zeros((0, 26))).shape == (0,)
+
+
+def test_camera_subsets_sum_to_the_whole(dev):
+    """Cameras spread over evaluators (devices): partial sums with mean_over add up to the full fitness."""
+    W, H = 64, 48
+    rng = np.random.default_rng(SEED + 10)
+    cams = cameras(W, H)
+    obs = observation(cams, W, H, rng)
+    st = poses(rng, 6)
+    full = FitnessEvaluator(dev, BODY, cams, (W, H))
+    full.set_observation(obs)
+    a = FitnessEvaluator(dev, BODY, cams[:1], (W, H), mean_over=3, camera_index=[0])
+    b = FitnessEvaluator(dev, BODY, cams[1:], (W, H), mean_over=3, camera_index=[1, 2])
+    a.set_observation(obs)
+    b.set_observation(obs)
+    np.testing.assert_allclose(a.evaluate(st) + b.evaluate(st), full.evaluate(st), rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(b.evaluate_per_camera(st), full.evaluate_per_camera(st)[:, 1:])
+
+
+def test_bad_input(dev):
+    W, H = 64, 48
+    cams = cameras(W, H, n=2)
+    with pytest.raises(InputError, match="resized"):
+        FitnessEvaluator(dev, BODY, cams, (80, 48))
+    with pytest.raises(InputError, match="w1"):
+        FitnessEvaluator(dev, BODY, cams, (W, H), w1=-1.0)
+    with pytest.raises(InputError, match="work_group_size"):
+        FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=2)
+    with pytest.raises(InputError, match="camera_index"):
+        FitnessEvaluator(dev, BODY, cams, (W, H), camera_index=[0, 0])
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H))
+    with pytest.raises(RuntimeError, match="set_observation"):
+        ev.evaluate(np.zeros((1, 26)))
+    sil = np.zeros((2, H, W), np.uint8)
+    with pytest.raises(InputError, match="edge_dist"):
+        ev.set_observation(Obs(sil, np.full((2, H, W), 1.5, np.float32)))
+    with pytest.raises(InputError, match="edge_dist"):
+        ev.set_observation(Obs(sil, np.full((2, H, W), np.nan, np.float32)))
+    with pytest.raises(InputError, match="silhouettes"):
+        ev.set_observation(Obs(np.zeros((2, H, W + 1), np.uint8), np.zeros((2, H, W), np.float32)))
+    ev.set_observation(Obs(sil, np.zeros((2, H, W), np.float32)))
+    with pytest.raises(InputError, match="states"):
+        ev.evaluate(np.zeros((3, 25)))
