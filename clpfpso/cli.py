@@ -15,6 +15,9 @@ COMMANDS = [
     ("demo", "clpfpso.commands.demo", "synthesise a short walk and track it with PF-PSO (the main job)"),
     ("track", "clpfpso.commands.track", "track a sequence folder"),
     ("evaluate", "clpfpso.commands.evaluate", "error of a poses.csv against a sequence's ground truth"),
+    ("bench", "clpfpso.commands.bench", "a short Table 1 (time per frame) on this machine's devices"),
+    ("synth", "clpfpso.commands.synth", "render a synthetic 4-camera sequence from real motion capture"),
+    ("import-parsec", "clpfpso.commands.import_parsec", "convert a PARSEC bodytrack sequence to a sequence folder"),
 ]
 
 

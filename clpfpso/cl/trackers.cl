@@ -1,0 +1,302 @@
+// clpfpso-requires: philox.cl
+/* trackers.cl -- particle moves of PF, PSO, PF-PSO and APF (paper, sections 4-6).
+ *
+ * Listed after philox.cl in one program. Every kernel is one work-item per particle (or per (particle, DOF))
+ * unless it says otherwise, and reads its random numbers by counter, so results do not depend on the
+ * work-group size or the device:  ctr = (dimension block, particle, frame * ITER_STRIDE + iteration, stream).
+ * The numpy twins are in clpfpso/reference.py, section "trackers".
+ *
+ * The frame number is read from a one-element device buffer (``framep``) that the host writes once per frame,
+ * so the kernels' arguments are set once and a launch costs only its enqueue.
+ *
+ * Boundary handling (documented in clpfpso/trackers/base.py): positions are clamped into [lower, upper];
+ * a PSO velocity component that pushed a particle through a wall is set to zero ("absorbing walls").
+ */
+#ifndef CLPFPSO_TRACKERS_CL
+#define CLPFPSO_TRACKERS_CL
+
+#ifndef NDOF
+#define NDOF 26
+#endif
+#ifndef ITER_STRIDE
+#define ITER_STRIDE 64
+#endif
+/* number of 4-wide counter blocks that cover NDOF values */
+#define NBLOCK ((NDOF + 3) / 4)
+
+inline float pick4(float4 v, int j) { return j == 0 ? v.x : (j == 1 ? v.y : (j == 2 ? v.z : v.w)); }
+
+inline uint4 trk_ctr(uint block, uint particle, uint frame, uint iter, uint stream)
+{
+    return (uint4)(block, particle, frame * (uint)ITER_STRIDE + iter, stream);
+}
+
+/* x[i] = clamp(src[idx[i]] + scale * sigma * N(0,1)); idx may be NULL-like (use_idx = 0 -> identity). Used for
+ * the PF motion model, PSO initialisation around the previous estimate (src = 1 row, all idx 0) and the PF-PSO
+ * propagation to the next frame. */
+__kernel void propagate(__global float *x, __global const float *src, __global const int *idx, const int use_idx,
+                        const int src_rows, __constant const float *sigma, const float scale,
+                        __constant const float *lower, __constant const float *upper,
+                        const uint key_lo, const uint key_hi, __global const uint *framep, const uint iter,
+                        const uint stream, const uint n)
+{
+    const uint i = get_global_id(0);
+    if (i >= n) return;
+    const uint2 key = (uint2)(key_lo, key_hi);
+    const uint frame = framep[0];
+    int s = use_idx ? idx[i] : (int)(i % (uint)src_rows);
+    __global const float *xs = src + (size_t)s * NDOF;
+    __global float *xd = x + (size_t)i * NDOF;
+    for (int b = 0; b < NBLOCK; ++b) {
+        float4 g = philox_normal4(key, trk_ctr((uint)b, i, frame, iter, stream));
+        for (int j = 0; j < 4; ++j) {
+            int d = 4 * b + j;
+            if (d >= NDOF) break;
+            float v = xs[d] + scale * sigma[d] * pick4(g, j);
+            xd[d] = clamp(v, lower[d], upper[d]);
+        }
+    }
+}
+
+/* gather rows: dst[i] = src[idx[i]] for states (NDOF floats) and optionally one float per row. */
+__kernel void gather_rows(__global float *dst, __global const float *src, __global float *dstf,
+                          __global const float *srcf, __global const int *idx, const int with_f, const uint n)
+{
+    const uint i = get_global_id(0);
+    if (i >= n) return;
+    const int s = idx[i];
+    for (int d = 0; d < NDOF; ++d) dst[(size_t)i * NDOF + d] = src[(size_t)s * NDOF + d];
+    if (with_f) dstf[i] = srcf[s];
+}
+
+/* PSO start of a frame: pbest = x, pbest_f = f; v = vscale * sigma * N(0,1) (vscale = 0 -> v = 0).
+ * In PF-PSO the random velocity is the paper's "diversification" after resampling. */
+__kernel void pso_start(__global const float *x, __global const float *f, __global float *v,
+                        __global float *pbest, __global float *pbest_f, __constant const float *sigma,
+                        const float vscale, const uint key_lo, const uint key_hi, __global const uint *framep,
+                        const uint stream, const uint n)
+{
+    const uint i = get_global_id(0);
+    if (i >= n) return;
+    const uint2 key = (uint2)(key_lo, key_hi);
+    const uint frame = framep[0];
+    for (int b = 0; b < NBLOCK; ++b) {
+        float4 g = vscale != 0.0f ? philox_normal4(key, trk_ctr((uint)b, i, frame, 0u, stream)) : (float4)(0.0f);
+        for (int j = 0; j < 4; ++j) {
+            int d = 4 * b + j;
+            if (d >= NDOF) break;
+            size_t k = (size_t)i * NDOF + d;
+            pbest[k] = x[k];
+            v[k] = vscale * sigma[d] * pick4(g, j);
+        }
+    }
+    float fi = f[i];
+    pbest_f[i] = isnan(fi) ? INFINITY : fi;
+}
+
+/* Synchronous PSO update (paper eq. 1-2) for particle i of swarm i / swarm_size, whose best is
+ * gbest_idx[swarm]:  v <- w v + c1 r1 (p - x) + c2 r2 (g - x);  |v_d| <= vmax_d;  x <- clamp(x + v).
+ * r1 uses counter blocks [0, NBLOCK), r2 blocks [NBLOCK, 2 NBLOCK) of the same (particle, frame, iter). */
+__kernel void pso_update(__global float *x, __global float *v, __global const float *pbest,
+                         __global const int *gbest_idx, const uint swarm_size,
+                         const float w, const float c1, const float c2, __constant const float *vmax,
+                         __constant const float *lower, __constant const float *upper,
+                         const uint key_lo, const uint key_hi, __global const uint *framep, const uint iter,
+                         const uint stream, const uint n)
+{
+    const uint i = get_global_id(0);
+    if (i >= n) return;
+    const uint2 key = (uint2)(key_lo, key_hi);
+    const uint frame = framep[0];
+    const int g = gbest_idx[i / swarm_size];
+    for (int b = 0; b < NBLOCK; ++b) {
+        float4 r1 = philox_uniform4(key, trk_ctr((uint)b, i, frame, iter, stream));
+        float4 r2 = philox_uniform4(key, trk_ctr((uint)(b + NBLOCK), i, frame, iter, stream));
+        for (int j = 0; j < 4; ++j) {
+            int d = 4 * b + j;
+            if (d >= NDOF) break;
+            size_t k = (size_t)i * NDOF + d;
+            float xi = x[k];
+            float vi = w * v[k] + c1 * pick4(r1, j) * (pbest[k] - xi)
+                     + c2 * pick4(r2, j) * (pbest[(size_t)g * NDOF + d] - xi);
+            vi = clamp(vi, -vmax[d], vmax[d]);
+            float xn = xi + vi;
+            if (xn < lower[d]) { xn = lower[d]; vi = 0.0f; }
+            if (xn > upper[d]) { xn = upper[d]; vi = 0.0f; }
+            x[k] = xn;
+            v[k] = vi;
+        }
+    }
+}
+
+/* p_best: keep the better of (pbest, x). Ties keep the old best, NaN fitness never wins. */
+__kernel void pso_pbest(__global const float *x, __global const float *f, __global float *pbest,
+                        __global float *pbest_f, const uint n)
+{
+    const uint i = get_global_id(0);
+    if (i >= n) return;
+    float fi = f[i];
+    if (fi < pbest_f[i]) {
+        pbest_f[i] = fi;
+        for (int d = 0; d < NDOF; ++d) pbest[(size_t)i * NDOF + d] = x[(size_t)i * NDOF + d];
+    }
+}
+
+/* Copy the state of the best of nswarm swarm bests (gbest_idx, gbest_f) into out[0..NDOF), its fitness into
+ * out[NDOF] and the index of the winning particle into out_idx[0]. One work-item. Ties -> lowest swarm. */
+__kernel void select_best(__global const float *states, __global const int *gbest_idx,
+                          __global const float *gbest_f, const uint nswarm, __global float *out)
+{
+    if (get_global_id(0) != 0) return;
+    uint best = 0;
+    float bf = gbest_f[0];
+    for (uint s = 1; s < nswarm; ++s) {
+        float fs = gbest_f[s];
+        if (fs < bf || (isnan(bf) && !isnan(fs))) { bf = fs; best = s; }
+    }
+    int p = gbest_idx[best];
+    for (int d = 0; d < NDOF; ++d) out[d] = states[(size_t)p * NDOF + d];
+    out[NDOF] = bf;
+    out[NDOF + 1] = (float)p;
+}
+
+/* Log-weights of the particle filter: lw[i] = (accumulate ? lw[i] : 0) - beta * g(f_i), where g(f) = f^2 / 2
+ * for the PF likelihood exp(-f^2 / (2 sigma^2)) with beta = 1 / sigma^2, and g(f) = f for APF layers
+ * (w = exp(-beta f), Deutscher et al.). mode: 0 -> f^2/2, 1 -> f. NaN fitness gives -inf (weight 0). */
+__kernel void log_weights(__global float *lw, __global const float *f, const float beta, const int mode,
+                          const int accumulate, const uint n)
+{
+    const uint i = get_global_id(0);
+    if (i >= n) return;
+    float fi = f[i];
+    float g = mode == 0 ? 0.5f * fi * fi : fi;
+    float v = isnan(fi) ? -INFINITY : -beta * g;
+    lw[i] = accumulate ? lw[i] + v : v;
+}
+
+/* APF layer weights: lw[i] = -beta[0] * f[i], beta from apf_beta (stays on the device). */
+__kernel void apf_log_weights(__global float *lw, __global const float *f, __global const float *beta, const uint n)
+{
+    const uint i = get_global_id(0);
+    if (i >= n) return;
+    float fi = f[i];
+    lw[i] = isnan(fi) ? -INFINITY : -beta[0] * fi;
+}
+
+#ifndef RED_WG
+#define RED_WG 256
+#endif
+
+/* Weighted mean of the states with normalised weights exp(lw - max lw) (one work-group of RED_WG items).
+ * out[0..NDOF) = mean state, out[NDOF] = weighted mean fitness, out[NDOF+1] = effective sample size,
+ * out[NDOF+2] = max lw. Fixed reduction order: deterministic. All lw = -inf gives the plain mean (never NaN). */
+__kernel __attribute__((reqd_work_group_size(RED_WG, 1, 1)))
+void weighted_mean(__global const float *states, __global const float *lw, __global const float *f,
+                   __global float *out, const uint n)
+{
+    __local float red[RED_WG];
+    __local float s_max;
+    const uint t = get_local_id(0);
+    float m = -INFINITY;
+    for (uint i = t; i < n; i += RED_WG) m = fmax(m, lw[i]);
+    red[t] = m;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    for (uint s = RED_WG / 2; s > 0; s >>= 1) {
+        if (t < s) red[t] = fmax(red[t], red[t + s]);
+        barrier(CLK_LOCAL_MEM_FENCE);
+    }
+    if (t == 0) s_max = red[0];
+    barrier(CLK_LOCAL_MEM_FENCE);
+    const float mx = s_max;
+    const int flat = !(mx > -INFINITY);  /* all weights zero: fall back to equal weights */
+    /* pass 1: sum w, sum w^2, sum w f */
+    float sw = 0.0f, sw2 = 0.0f, swf = 0.0f;
+    for (uint i = t; i < n; i += RED_WG) {
+        float wi = flat ? 1.0f : exp(lw[i] - mx);
+        sw += wi; sw2 += wi * wi;
+        float fi = f[i];
+        swf += isnan(fi) ? 0.0f : wi * fi;
+    }
+    float acc[3] = {sw, sw2, swf};
+    float tot[3];
+    for (int q = 0; q < 3; ++q) {
+        red[t] = acc[q];
+        barrier(CLK_LOCAL_MEM_FENCE);
+        for (uint s = RED_WG / 2; s > 0; s >>= 1) {
+            if (t < s) red[t] += red[t + s];
+            barrier(CLK_LOCAL_MEM_FENCE);
+        }
+        tot[q] = red[0];
+        barrier(CLK_LOCAL_MEM_FENCE);
+    }
+    const float inv = 1.0f / tot[0];
+    /* pass 2: per DOF weighted sums */
+    for (int d = 0; d < NDOF; ++d) {
+        float s = 0.0f;
+        for (uint i = t; i < n; i += RED_WG) {
+            float wi = flat ? 1.0f : exp(lw[i] - mx);
+            s += wi * states[(size_t)i * NDOF + d];
+        }
+        red[t] = s;
+        barrier(CLK_LOCAL_MEM_FENCE);
+        for (uint q = RED_WG / 2; q > 0; q >>= 1) {
+            if (t < q) red[t] += red[t + q];
+            barrier(CLK_LOCAL_MEM_FENCE);
+        }
+        if (t == 0) out[d] = red[0] * inv;
+        barrier(CLK_LOCAL_MEM_FENCE);
+    }
+    if (t == 0) {
+        out[NDOF] = tot[2] * inv;
+        out[NDOF + 1] = tot[0] * tot[0] / tot[1];
+        out[NDOF + 2] = mx;
+    }
+}
+
+/* APF annealing rate (Deutscher et al.): find beta >= 0 with ESS(beta) / n = survival for weights
+ * exp(-beta (f - f_min)), by bisection on log(beta) (ESS falls monotonically as beta grows). One work-group.
+ * out[0] = beta. A population with no spread in f gives beta = beta_max. */
+#ifndef APF_BISECT
+#define APF_BISECT 40
+#endif
+__kernel __attribute__((reqd_work_group_size(RED_WG, 1, 1)))
+void apf_beta(__global const float *f, const float survival, const float beta_max, __global float *out,
+              const uint n)
+{
+    __local float red[RED_WG];
+    __local float red2[RED_WG];
+    const uint t = get_local_id(0);
+    float m = INFINITY;
+    for (uint i = t; i < n; i += RED_WG) { float fi = f[i]; if (!isnan(fi)) m = fmin(m, fi); }
+    red[t] = m;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    for (uint s = RED_WG / 2; s > 0; s >>= 1) {
+        if (t < s) red[t] = fmin(red[t], red[t + s]);
+        barrier(CLK_LOCAL_MEM_FENCE);
+    }
+    const float fmin_all = red[0];
+    barrier(CLK_LOCAL_MEM_FENCE);
+    float lo = -12.0f, hi = log(beta_max);   /* log beta */
+    for (int it = 0; it < APF_BISECT; ++it) {
+        const float mid = 0.5f * (lo + hi);
+        const float beta = exp(mid);
+        float sw = 0.0f, sw2 = 0.0f;
+        for (uint i = t; i < n; i += RED_WG) {
+            float fi = f[i];
+            float wi = isnan(fi) ? 0.0f : exp(-beta * (fi - fmin_all));
+            sw += wi; sw2 += wi * wi;
+        }
+        red[t] = sw; red2[t] = sw2;
+        barrier(CLK_LOCAL_MEM_FENCE);
+        for (uint s = RED_WG / 2; s > 0; s >>= 1) {
+            if (t < s) { red[t] += red[t + s]; red2[t] += red2[t + s]; }
+            barrier(CLK_LOCAL_MEM_FENCE);
+        }
+        const float ess = red[0] * red[0] / red2[0];
+        barrier(CLK_LOCAL_MEM_FENCE);
+        if (ess > survival * (float)n) lo = mid; else hi = mid;
+    }
+    if (t == 0) out[0] = exp(0.5f * (lo + hi));
+}
+
+#endif /* CLPFPSO_TRACKERS_CL */

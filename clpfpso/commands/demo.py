@@ -1,0 +1,43 @@
+"""``clpfpso demo``: synthesise a short 4-camera sequence from the packaged walk clip, track it with PF-PSO on
+the best available device, print frames/s and the error in mm, and say where the results are."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--out", default="demo-out", help="folder for the sequence and the results (default demo-out)")
+    p.add_argument("--frames", type=int, default=30, help="frames to synthesise and track (default 30)")
+    p.add_argument("--particles", type=int, default=300)
+    p.add_argument("--iterations", type=int, default=10)
+    p.add_argument("--device", default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--width", type=int, default=480, help="working width (default 480; frames are 4x that)")
+
+
+def run(args) -> int:
+    from clpfpso.commands.track import Progress
+    from clpfpso.synth import make_sequence
+    from clpfpso.trackers.run import track
+    out = Path(args.out)
+    seq_dir, res_dir = out / "sequence", out / "result"
+    t0 = time.perf_counter()
+    w = args.width * 4
+    h = int(round(w * 9 / 16))
+    print(f"synthesising {args.frames} frames of the packaged walk clip, 4 cameras at {w}x{h} -> {seq_dir}")
+    make_sequence(seq_dir, clip="walk", frames=args.frames, width=w, height=h, seed=args.seed)
+    print(f"  done in {time.perf_counter() - t0:.1f} s; tracking with PF-PSO "
+          f"{args.particles} particles x {args.iterations} iterations")
+    res = track(seq_dir, algorithm="pfpso", particles=args.particles, iterations=args.iterations,
+                seed=args.seed, device=args.device, out=res_dir, working_width=args.width, progress=Progress())
+    rep = res.report
+    e = res.error
+    dev = rep["settings"]["device"]["name"]
+    print(f"device: {dev}")
+    print(f"tracking: {rep['time']['frames_per_second']:.2f} frames/s "
+          f"({1000 * rep['time']['median_seconds_per_frame']:.1f} ms per frame, median)")
+    if e["mean_mm"] is not None:
+        print(f"15-joint error: mean {e['mean_mm']:.1f} mm, std {e['std_mm']:.1f} mm over {e['frames']} frames")
+    print(f"results: {res_dir} (poses.csv, states.csv, report.json, overlay videos, error.png)")
+    return 0

@@ -1,0 +1,56 @@
+"""``clpfpso evaluate OUT SEQ``: error of OUT/poses.csv against the sequence's ground truth."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def add_arguments(p) -> None:
+    p.add_argument("out", help="tracking output folder (with poses.csv) or a poses.csv file")
+    p.add_argument("sequence", help="sequence folder with ground truth")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def evaluate(poses_path, sequence) -> dict:
+    from clpfpso.errors import InputError
+    from clpfpso.output import error_summary, joint_error
+    from clpfpso.sequence import Sequence, load_sequence, read_joints_csv
+    seq = sequence if isinstance(sequence, Sequence) else load_sequence(sequence)
+    if seq.ground_truth is None:
+        raise InputError("the sequence has no ground truth", path=seq.path, field="ground_truth")
+    p = Path(poses_path)
+    if p.is_dir():
+        p = p / "poses.csv"
+    frames, joints = read_joints_csv(p)
+    per = {}
+    for f, j in zip(frames, joints):
+        if 0 <= f < len(seq.ground_truth):
+            per[int(f)] = joint_error(j, seq.ground_truth[f])
+    if not per:
+        raise InputError("no frame of the poses overlaps the ground truth", path=p)
+    summary = error_summary(list(per.values()))
+    per_joint = {}
+    from clpfpso.body import JOINT_NAMES as names
+    for f, j in zip(frames, joints):
+        if 0 <= f < len(seq.ground_truth):
+            d = np.linalg.norm(j - seq.ground_truth[f], axis=-1)
+            for n_, v in zip(names, d):
+                if np.isfinite(v):
+                    per_joint.setdefault(n_, []).append(float(v))
+    summary["per_joint_mean_mm"] = {k: float(np.mean(v)) for k, v in per_joint.items()}
+    summary["per_frame_mm"] = per
+    return summary
+
+
+def run(args) -> int:
+    s = evaluate(args.out, args.sequence)
+    if args.json:
+        print(json.dumps(s, indent=1))
+        return 0
+    print(f"frames: {s['frames']}  mean {s['mean_mm']:.1f} mm  std {s['std_mm']:.1f} mm  "
+          f"median {s['median_mm']:.1f} mm  max {s['max_mm']:.1f} mm")
+    for k, v in s["per_joint_mean_mm"].items():
+        print(f"  {k:10s} {v:7.1f} mm")
+    return 0

@@ -1,0 +1,48 @@
+"""Trackers over shared device state: PF, PSO, PF-PSO (the paper) and APF (Deutscher et al.).
+
+``Tracker(body, cameras, algorithm="pfpso", particles=300, iterations=10, swarms=4, seed=0, device=None,
+**tuning)`` returns the tracker object of that algorithm; ``tracker.initialize(state | joints)`` then
+``tracker.step(observation) -> Estimate`` per frame. ``track(sequence, ...)`` runs a whole sequence
+(clpfpso.trackers.run). Same seed and device -> bit-identical output.
+
+Equal budgets as in the paper's tables: PF with 10 N particles vs PSO and PF-PSO with N particles and 10
+iterations; APF with L layers of 10 N / L particles.
+"""
+from __future__ import annotations
+
+from .base import Estimate, TrackerBase
+from .apf import APFTracker
+from .pf import PFTracker
+from .pfpso import PFPSOTracker
+from .pso import PSOTracker
+
+ALGORITHMS = {"pf": PFTracker, "pso": PSOTracker, "pfpso": PFPSOTracker, "apf": APFTracker}
+
+
+def Tracker(body, cameras, algorithm: str = "pfpso", particles: int = 300, iterations: int = 10, swarms: int | None = None,
+            seed: int = 0, device=None, **tuning) -> TrackerBase:
+    """Make a tracker. ``iterations``/``swarms`` apply to PSO/PF-PSO (PSO uses one swarm unless given);
+    ``swarms`` defaults to 4 for PF-PSO and 1 for PSO; APF takes ``layers`` (default 5); PF ignores both."""
+    from ..errors import InputError
+    algo = str(algorithm).lower().replace("-", "")
+    cls = ALGORITHMS.get(algo)
+    if cls is None:
+        raise InputError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}",
+                         field="algorithm")
+    if algo == "pf":
+        return cls(body, cameras, particles=particles, iterations=1, swarms=1, seed=seed, device=device, **tuning)
+    if algo == "apf":
+        return cls(body, cameras, particles=particles, iterations=1, swarms=1, seed=seed, device=device, **tuning)
+    if swarms is None:
+        swarms = 4 if algo == "pfpso" else 1
+    return cls(body, cameras, particles=particles, iterations=iterations, swarms=swarms, seed=seed, device=device,
+               **tuning)
+
+
+def track(sequence, **kw):
+    """Track a whole sequence; see :func:`clpfpso.trackers.run.track`."""
+    from .run import track as _track
+    return _track(sequence, **kw)
+
+
+__all__ = ["Tracker", "track", "Estimate", "ALGORITHMS", "PFTracker", "PSOTracker", "PFPSOTracker", "APFTracker"]

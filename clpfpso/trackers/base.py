@@ -1,0 +1,249 @@
+"""Shared device state and kernels of the trackers (PF, PSO, PF-PSO, APF).
+
+The model (body, cameras, fitness, motion noise) is kept apart from the algorithms: an algorithm subclass
+only orchestrates kernels over the buffers owned here. Contract common to all trackers:
+
+* Everything per particle stays on the device. Per frame the host enqueues kernels without waiting and reads
+  back one small estimate record (state, fitness) at the end: one synchronisation per frame.
+* Randomness is Philox only, addressed by counter (dimension block, particle, frame * 64 + iteration, stream),
+  key = the 64-bit ``seed``: the same seed on the same device gives bit-identical output.
+* Fitness ``f`` is in [0, 1], 0 = perfect match (clpfpso.fitness). Lower is better everywhere.
+* Positions always lie within the body's joint limits: moves are clamped into ``[lower, upper]``; a PSO
+  velocity component that pushed a particle through a limit is set to zero (absorbing walls).
+* The state of frame ``k`` is predicted from frame ``k-1`` with the random-walk motion model
+  ``x_k = x_{k-1} + N(0, diag(sigma))``, ``sigma = body.motion_sigma(fps) * noise_scale``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyopencl as cl
+
+from ..device import Device, DeviceSet, open_device
+from ..errors import InputError
+from .. import primitives as P
+
+NDOF = 26
+ITER_STRIDE = 64  # counter z = frame * ITER_STRIDE + iteration (see trackers.cl)
+_PROGRAM = ("philox.cl", "trackers.cl")
+
+
+class _Call:
+    """One kernel launch with its arguments set once (pyopencl's set_args costs ~5 us per argument, an enqueue
+    ~5 us): calling it only enqueues. Keeps references to its buffers (set_args does not)."""
+
+    __slots__ = ("queue", "kernel", "gsize", "lsize", "args")
+
+    def __init__(self, dev, prg, name: str, n: int, *args, local: int | None = None):
+        self.queue = dev.queue
+        self.kernel = cl.Kernel(prg, name)
+        self.args = args
+        self.kernel.set_args(*args)
+        ls = local or max(1, min(64, dev.max_work_group_size))
+        self.gsize, self.lsize = (-(-int(n) // ls) * ls,), (ls,)
+
+    def __call__(self):
+        return cl.enqueue_nd_range_kernel(self.queue, self.kernel, self.gsize, self.lsize)
+
+
+@dataclass
+class Estimate:
+    """The tracker's answer for one frame."""
+
+    frame: int
+    state: np.ndarray          # (26,) float64
+    joints: np.ndarray         # (15, 3) mm
+    fitness: float             # fitness of ``state`` (0 best, 1 worst)
+    info: dict = field(default_factory=dict)
+
+
+class TrackerBase:
+    """Device buffers, kernels and the frame loop skeleton shared by every algorithm.
+
+    Subclasses set ``algorithm`` and implement ``_enqueue_frame(k)`` (enqueue everything for frame ``k``,
+    leaving the estimate record in ``self.d_est``) and ``_reset(state)``.
+    """
+
+    algorithm = "base"
+
+    def __init__(self, body, cameras, *, particles: int, iterations: int = 1, swarms: int = 1, seed: int = 0,
+                 device=None, fps: float = 25.0, size=None, noise_scale: float = 1.0, fitness=None,
+                 w1: float | None = None, w2: float | None = None, **tuning):
+        if particles < 1:
+            raise InputError(f"particles must be >= 1, got {particles}", field="particles")
+        if iterations < 1 or iterations >= ITER_STRIDE:
+            raise InputError(f"iterations must be in 1..{ITER_STRIDE - 1}, got {iterations}", field="iterations")
+        if swarms < 1 or swarms > particles:
+            raise InputError(f"swarms must be in 1..particles, got {swarms}", field="swarms")
+        if not (0 <= int(seed) < 2**64):
+            raise InputError(f"seed must be in 0..2^64-1, got {seed}", field="seed")
+        self.body, self.cameras = body, list(cameras)
+        self.n, self.iterations, self.swarms, self.seed = int(particles), int(iterations), int(swarms), int(seed)
+        self.key = (np.uint32(self.seed & 0xFFFFFFFF), np.uint32(self.seed >> 32))
+        self.tuning = dict(tuning)
+        if isinstance(device, DeviceSet):
+            self.devices = device
+            self.dev = device[0]
+        else:
+            self.dev = open_device(device)
+            self.devices = None
+        if fitness is None:
+            fitness = make_fitness(self.dev if self.devices is None else self.devices, body, self.cameras,
+                                   size=size, max_particles=self.n, w1=w1, w2=w2)
+        self.fitness = fitness
+        self.lower = np.asarray(body.lower, np.float32)
+        self.upper = np.asarray(body.upper, np.float32)
+        self.sigma = (np.asarray(body.motion_sigma(fps), np.float64) * noise_scale).astype(np.float32)
+        self.frame = 0
+        self.initialized = False
+        self._build()
+
+    # ----- construction ------------------------------------------------------------------------------------
+    def _build(self) -> None:
+        dev, n = self.dev, self.n
+        self._prg = dev.program(_PROGRAM, {"NDOF": NDOF, "ITER_STRIDE": ITER_STRIDE})
+        f4 = 4
+        self.d_x = dev.empty(n * NDOF * f4)
+        self.d_x2 = dev.empty(n * NDOF * f4)      # scratch states (prediction / resampling gathers)
+        self.d_f = dev.empty(n * f4)
+        self.d_f2 = dev.empty(n * f4)
+        self.d_lw = dev.empty(n * f4)
+        self.d_idx = dev.empty(n * 4)
+        self.d_est = dev.empty((NDOF + 3) * f4)
+        self.d_center = dev.empty(NDOF * f4)
+        self.d_frame = dev.empty(4)
+        ro = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+        self.d_sigma = cl.Buffer(dev.ctx, ro, hostbuf=self.sigma)
+        self.d_lower = cl.Buffer(dev.ctx, ro, hostbuf=self.lower)
+        self.d_upper = cl.Buffer(dev.ctx, ro, hostbuf=self.upper)
+        self.d_zero_idx = dev.to_device(np.zeros(1, np.int32))
+        self._build_algorithm()
+
+    def _build_algorithm(self) -> None:
+        """Allocate algorithm-specific buffers, primitives and launches."""
+
+    # ----- launches (arguments set once) -------------------------------------------------------------------
+    def _call(self, name: str, n: int, *args, local=None) -> _Call:
+        return _Call(self.dev, self._prg, name, n, *args, local=local)
+
+    def _propagate_call(self, dst, src, idx, src_rows: int, scale: float, iteration: int, stream: int) -> _Call:
+        """x_dst[i] = clamp(src[idx[i] or i % src_rows] + scale * sigma * N(0,1)), frame from d_frame."""
+        use_idx = idx is not None
+        return self._call("propagate", self.n, dst, src, idx if use_idx else self.d_zero_idx, np.int32(use_idx),
+                          np.int32(src_rows), self.d_sigma, np.float32(scale), self.d_lower, self.d_upper,
+                          self.key[0], self.key[1], self.d_frame, np.uint32(iteration), np.uint32(stream),
+                          np.uint32(self.n))
+
+    def _gather_call(self, dst, src, dstf, srcf, idx) -> _Call:
+        return self._call("gather_rows", self.n, dst, src, dstf, srcf, idx, np.int32(1), np.uint32(self.n))
+
+    def _log_weights_call(self, f_buf, beta: float, mode: int, accumulate: bool) -> _Call:
+        return self._call("log_weights", self.n, self.d_lw, f_buf, np.float32(beta), np.int32(mode),
+                          np.int32(accumulate), np.uint32(self.n))
+
+    def _weighted_mean_call(self, states_buf) -> _Call:
+        return self._call("weighted_mean", 256, states_buf, self.d_lw, self.d_f, self.d_est, np.uint32(self.n),
+                          local=256)
+
+    def _copy_states(self, dst, src):
+        return cl.enqueue_copy(self.dev.queue, dst, src, byte_count=self.n * NDOF * 4)
+
+    def _evaluate(self, states_buf, out_buf):
+        return self.fitness.enqueue(states_buf, self.n, out_buf)
+
+    # ----- public API --------------------------------------------------------------------------------------
+    def initialize(self, state=None, joints=None, frame: int = 0) -> np.ndarray:
+        """Start tracking from a known pose: a 26-D ``state`` or 15 3D ``joints`` (mm), at ``frame``."""
+        if state is None and joints is None:
+            raise InputError("initialize() needs a state or joints")
+        if state is None:
+            joints = np.asarray(joints, np.float64)
+            if joints.shape != (15, 3) or not np.all(np.isfinite(joints)):
+                raise InputError(f"initial joints must be a finite (15, 3) array, got shape {joints.shape}",
+                                 field="joints")
+            state = self.body.fit_state(joints)
+        state = np.asarray(state, np.float64).reshape(-1)
+        if state.shape != (NDOF,) or not np.all(np.isfinite(state)):
+            raise InputError(f"initial state must be 26 finite numbers, got shape {state.shape}", field="state")
+        state = np.clip(state, self.body.lower, self.body.upper)
+        self.frame = int(frame)
+        self.state = state
+        self.dev.write(self.d_center, state.astype(np.float32))
+        self.dev.write(self.d_frame, np.array([self.frame], np.uint32))
+        self._reset(state)
+        self.initialized = True
+        return state
+
+    def step(self, observation) -> Estimate:
+        """Track one frame: upload ``observation``, run the algorithm, return the estimate."""
+        if not self.initialized:
+            raise InputError("call initialize() before step()")
+        self.fitness.set_observation(observation)
+        return self.track_frame()
+
+    def track_frame(self) -> Estimate:
+        """Run the algorithm on the observation already uploaded (``fitness.set_observation``).
+
+        Enqueues every kernel of the frame without waiting, then reads back the estimate record: the one
+        synchronisation of the frame. ``self.last_frame_events`` = (the frame-number write that starts the frame, read-back event),
+        whose profiling times give the device time of the frame.
+        """
+        if not self.initialized:
+            raise InputError("call initialize() before step()")
+        q = self.dev.queue
+        start = cl.enqueue_copy(q, self.d_frame, np.array([self.frame], np.uint32), is_blocking=False)
+        self._enqueue_frame(self.frame)
+        rec = np.empty(NDOF + 3, np.float32)
+        done = cl.enqueue_copy(q, rec, self.d_est, is_blocking=False)
+        done.wait()
+        self.last_frame_events = (start, done)
+        state = rec[:NDOF].astype(np.float64)
+        if not np.all(np.isfinite(state)):
+            raise FloatingPointError(f"{self.algorithm}: non-finite estimate at frame {self.frame}")
+        self.state = state
+        est = Estimate(frame=self.frame, state=state, joints=self.body.joints(state)[0],
+                       fitness=float(rec[NDOF]), info=self._frame_info(rec))
+        self.frame += 1
+        return est
+
+    def device_seconds_of_last_frame(self) -> float:
+        """Device time of the last frame from OpenCL profiling events (first command's start to read-back end)."""
+        start, done = self.last_frame_events
+        return (done.profile.end - start.profile.start) * 1e-9
+
+    def _frame_info(self, rec) -> dict:
+        return {}
+
+    def settings(self) -> dict:
+        return {"algorithm": self.algorithm, "particles": self.n, "iterations": self.iterations,
+                "swarms": self.swarms, "seed": self.seed, "evaluations_per_frame": self.evaluations_per_frame,
+                **{k: v for k, v in self.tuning.items()}}
+
+    @property
+    def evaluations_per_frame(self) -> int:
+        return self.n * self.iterations
+
+    # ----- to implement ------------------------------------------------------------------------------------
+    def _reset(self, state: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _enqueue_frame(self, k: int) -> None:
+        raise NotImplementedError
+
+
+def make_fitness(device, body, cameras, *, size=None, max_particles: int, w1=None, w2=None):
+    """A fitness evaluator on one device, or spread over a DeviceSet (cameras split between devices)."""
+    from ..fitness import FitnessEvaluator
+    kw = {}
+    if w1 is not None:
+        kw["w1"] = w1
+    if w2 is not None:
+        kw["w2"] = w2
+    if size is None:
+        size = (cameras[0].width, cameras[0].height)
+    if isinstance(device, DeviceSet) and len(device) > 1:
+        from .multi import MultiDeviceFitness
+        return MultiDeviceFitness(device, body, cameras, size=size, max_particles=max_particles, **kw)
+    dev = device[0] if isinstance(device, DeviceSet) else device
+    return FitnessEvaluator(dev, body, cameras, size=size, max_particles=max_particles, **kw)

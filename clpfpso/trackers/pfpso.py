@@ -1,0 +1,55 @@
+"""PF-PSO (paper section 6, Fig. 4): a particle filter step with parallel resampling, diversification,
+then S swarms (default 4) each running its own PSO; the estimate is the best swarm's g_best, and the swarms'
+p_best particles are propagated to the next frame.
+
+Per frame, with N particles and K iterations (K fitness evaluations per particle, the same budget as PSO):
+  1. prediction: x = clamp(p_best_prev + sigma * N(0, 1)) (the PF motion model; at the first frame p_best is
+     the initial pose);
+  2. evaluation (the PSO's first iteration) and PF weights  log w = -f^2 / (2 sigma_l^2);
+  3. parallel resampling (scan + binary search, scheme selectable; systematic by default);
+  4. diversification: each resampled particle gets a random initial velocity div_scale * sigma * N(0, 1),
+     and its p_best is its (already evaluated) resampled position;
+  5. the particles are split into S contiguous swarms; systematic/stratified resampling returns sorted
+     ancestor indices, so a swarm holds the descendants of neighbouring ancestors and different swarms can
+     follow different modes; each swarm runs K-1 PSO iterations with its own g_best;
+  6. estimate = best g_best over the swarms.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pyopencl as cl
+
+from .. import primitives as P
+from .base import NDOF
+from .pso import PSOTracker
+
+
+class PFPSOTracker(PSOTracker):
+    algorithm = "pfpso"
+
+    def _build_algorithm(self) -> None:
+        t = self.tuning
+        self.sigma_l = float(t.setdefault("sigma_l", 0.1))
+        self.div_scale = float(t.setdefault("div_scale", 0.5))
+        self.scheme = str(t.setdefault("resample", "systematic"))
+        super()._build_algorithm()
+        self.resampler = P.Resampler(self.dev, self.n, self.scheme)
+        # prediction into d_x2 from last frame's p_best; resampled particles gathered into d_x (the swarms')
+        self._c_init = self._propagate_call(self.d_x2, self.d_pbest, None, self.n, 1.0, 0, P.STREAM_PF_NOISE)
+        self._c_lw = self._log_weights_call(self.d_f, 1.0 / self.sigma_l ** 2, 0, False)
+        self._c_gather = self._gather_call(self.d_x, self.d_x2, self.d_f2, self.d_f, self.d_idx)
+        self._c_start = self._start_call(self.d_f2, self.div_scale, P.STREAM_DIVERSIFY)
+
+    def _reset(self, state) -> None:
+        # every particle starts at the initial pose; the first prediction spreads them
+        self._propagate_call(self.d_pbest, self.d_center, None, 1, 0.0, 0, P.STREAM_PF_NOISE)()
+
+    def _enqueue_frame(self, k: int) -> None:
+        self._c_init()
+        self._evaluate(self.d_x2, self.d_f)
+        self._c_lw()
+        self.resampler.enqueue(self.d_lw, self.d_idx, self.seed, k)
+        self._c_gather()
+        self._c_start()
+        self.argmin.enqueue(self.d_pbest_f, self.d_gidx, self.d_gf)
+        self._iterate()

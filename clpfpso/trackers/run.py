@@ -1,0 +1,173 @@
+"""A whole sequence, end to end: sequence folder -> observations -> tracker -> results on disk.
+
+``track(sequence, algorithm="pfpso", particles=300, iterations=10, swarms=None, seed=0, device=None,
+frames=None, out=None, working_width=480, overlays=True, progress=None, **tuning) -> TrackResult``
+
+* ``sequence``: a folder path or a loaded :class:`clpfpso.sequence.Sequence`.
+* The initial pose: the sequence's ``init`` joints, else its ground truth at the first tracked frame; the body:
+  the sequence's body.json, else sized from those joints (BodyModel.from_joints).
+* Observations: the sequence's masks when it ships them, else background subtraction against its
+  background images, else a per-camera median background estimated from (up to 100 of) its frames.
+* ``frames``: ``(start, stop)`` half-open, or None for all. Tracking starts at ``start`` from the initial pose
+  (which must then be given for that frame: init at ``start`` or ground truth there).
+* With ``out``, results are written frame by frame (clpfpso.output.ResultWriter).
+* ``prefetch``: decode and observe frame i+1 in a host thread while the device tracks frame i (OpenCV releases
+  the GIL); the report's ``seconds_per_frame_by_stage`` then sums more than the wall time per frame.
+"""
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError
+from ..output import ResultWriter, error_summary, joint_error
+
+
+@dataclass
+class TrackResult:
+    frames: list = field(default_factory=list)
+    states: np.ndarray | None = None       # (F, 26)
+    joints: np.ndarray | None = None       # (F, 15, 3)
+    fitness: np.ndarray | None = None      # (F,)
+    seconds: np.ndarray | None = None      # (F,) wall time of tracking (observation excluded)
+    errors: np.ndarray | None = None       # (F,) mm, NaN without ground truth
+    report: dict = field(default_factory=dict)
+
+    @property
+    def error(self) -> dict:
+        return error_summary(self.errors if self.errors is not None else [])
+
+
+def _initial_joints(seq, start: int):
+    if seq.init_joints is not None and seq.init_frame == start:
+        return seq.init_joints, "init"
+    if seq.ground_truth is not None and start < len(seq.ground_truth):
+        gt = seq.ground_truth[start]
+        if np.all(np.isfinite(gt)):
+            return gt, "ground_truth"
+    if seq.init_joints is not None:
+        raise InputError(f"the initial pose is given for frame {seq.init_frame}, but tracking starts at frame "
+                         f"{start} and there is no complete ground truth there", path=seq.path, field="init")
+    raise InputError("no initial pose: the sequence has neither 'init' joints nor ground truth at frame "
+                     f"{start}", path=seq.path, field="init")
+
+
+def make_observer(seq, working_width: int | None = 480, **observer_kw):
+    """An Observer for the sequence: masks, given backgrounds, or a median of its frames."""
+    from ..observe import Observer
+    if seq.has_masks:
+        return Observer(seq.cameras, working_width=working_width, **observer_kw)
+    if seq.backgrounds is not None:
+        return Observer(seq.cameras, working_width=working_width,
+                        background=dict(zip(seq.camera_names, seq.backgrounds)), **observer_kw)
+    obs = Observer(seq.cameras, working_width=working_width, background="median", **observer_kw)
+    step = max(1, seq.n_frames // 100)
+    obs.fit_background((seq.frames(i) for i in range(0, seq.n_frames, step)), max_frames=100)
+    return obs
+
+
+def observe_frame(seq, observer, i: int, frames=None):
+    frames = seq.frames(i) if frames is None else frames
+    if seq.has_masks:
+        return observer.observe_masks(seq.masks(i), frames=frames)
+    return observer.observe(frames)
+
+
+def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: int = 10, swarms=None,
+          seed: int = 0, device=None, frames=None, out=None, working_width: int | None = 480,
+          overlays: bool = True, progress=None, observer_kw: dict | None = None, prefetch: bool = True,
+          **tuning) -> TrackResult:
+    from ..body import BodyModel
+    from ..sequence import Sequence, load_sequence
+    from . import Tracker
+
+    seq = sequence if isinstance(sequence, Sequence) else load_sequence(sequence)
+    start, stop = (0, seq.n_frames) if frames is None else frames
+    start = int(start)
+    stop = seq.n_frames if stop is None else min(int(stop), seq.n_frames)
+    if not (0 <= start < stop):
+        raise InputError(f"frame range {start}:{stop} is empty or outside 0:{seq.n_frames}", field="frames")
+    init_joints, init_source = _initial_joints(seq, start)
+    body = seq.body if seq.body is not None else BodyModel.from_joints(init_joints)
+    observer = make_observer(seq, working_width, **(observer_kw or {}))
+    size = observer.working_size
+    tracker = Tracker(body, observer.cameras, algorithm=algorithm, particles=particles, iterations=iterations,
+                      swarms=swarms, seed=seed, device=device, fps=seq.fps, size=size, **tuning)
+    tracker.initialize(joints=init_joints, frame=start)
+    settings = {**tracker.settings(), "sequence": str(seq.path), "frames": [start, stop], "fps": seq.fps,
+                "working_size": list(size), "cameras": [c.name for c in seq.cameras], "init": init_source,
+                "device": tracker.dev.describe(),
+                "observation": "masks" if seq.has_masks else ("background images" if seq.backgrounds is not None
+                                                              else "median background")}
+    writer = None
+    if out is not None:
+        writer = ResultWriter(out, body.joint_names, body.dof_names, [c.name for c in observer.cameras], size,
+                              seq.fps, settings, overlays=overlays)
+    res = TrackResult()
+    states, joints, fits, secs, errs = [], [], [], [], []
+    t_all = time.perf_counter()
+    stages = {"decode": 0.0, "observe": 0.0, "track": 0.0, "write": 0.0}
+    completed = False
+    pool = None
+    try:
+        def prepare(i):
+            ta = time.perf_counter()
+            frames_i = seq.frames(i)
+            tb = time.perf_counter()
+            o = observe_frame(seq, observer, i, frames_i)
+            return o, tb - ta, time.perf_counter() - tb
+
+        pool = ThreadPoolExecutor(max_workers=1) if prefetch else None
+        nxt = pool.submit(prepare, start) if pool else None
+        for i in range(start, stop):
+            if pool:
+                obs, t_dec, t_obs = nxt.result()
+                if i + 1 < stop:  # decode + observe frame i+1 on the host while the device tracks frame i
+                    nxt = pool.submit(prepare, i + 1)
+            else:
+                obs, t_dec, t_obs = prepare(i)
+            t0 = time.perf_counter()
+            est = tracker.step(obs)
+            dt = time.perf_counter() - t0
+            stages["decode"] += t_dec
+            stages["observe"] += t_obs
+            stages["track"] += dt
+            err = None
+            if seq.ground_truth is not None:
+                err = joint_error(est.joints, seq.ground_truth[i])
+            states.append(est.state)
+            joints.append(est.joints)
+            fits.append(est.fitness)
+            secs.append(dt)
+            errs.append(np.nan if err is None else err)
+            res.frames.append(i)
+            if writer is not None:
+                masks = tracker.fitness.render(est.state[None].astype(np.float32))[0] if overlays else None
+                images = obs.images if obs.images is not None else None
+                if images is None and overlays:
+                    images = [(s * 255).astype(np.uint8) for s in obs.silhouettes]
+                writer.add(i, est.state, est.joints, est.fitness, dt, err, images=images, masks=masks,
+                           info=est.info)
+            stages["write"] += time.perf_counter() - t0 - dt
+            if progress is not None:
+                progress(i - start + 1, stop - start, dt, err)
+        completed = True
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+        res.states = np.asarray(states).reshape(-1, 26)
+        res.joints = np.asarray(joints).reshape(-1, 15, 3)
+        res.fitness = np.asarray(fits, float)
+        res.seconds = np.asarray(secs, float)
+        res.errors = np.asarray(errs, float)
+        wall = time.perf_counter() - t_all
+        done = max(len(res.frames), 1)
+        extra = {"wall_seconds": wall, "end_to_end_frames_per_second": len(res.frames) / wall if wall > 0 else None,
+                 "seconds_per_frame_by_stage": {k: v / done for k, v in stages.items()}}
+        res.report = {"settings": settings, "error": res.error, **extra}
+        if writer is not None:
+            res.report = writer.close(extra, complete=completed)
+    return res

@@ -1,0 +1,75 @@
+"""clpfpso track / evaluate / demo on a tiny sequence: the files a user gets, and an interrupted run."""
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from clpfpso.cli import main
+
+
+@pytest.fixture(scope="module")
+def seq_dir(tmp_path_factory):
+    from clpfpso.synth import make_sequence
+    d = tmp_path_factory.mktemp("seq")
+    make_sequence(d, clip="walk", frames=5, width=160, height=90, seed=1, video=False)
+    return d
+
+
+def test_track_writes_every_result_file(dev, seq_dir, tmp_path, capsys):
+    out = tmp_path / "res"
+    rc = main(["track", str(seq_dir), "--out", str(out), "--algorithm", "pso", "--particles", "16",
+               "--iterations", "3", "--width", "160", "--device", dev.info.spec])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "frames/s" in text and "15-joint error" in text
+    rows = list(csv.DictReader(open(out / "poses.csv")))
+    assert len(rows) == 5 * 15 and set(rows[0]) == {"frame", "joint", "x", "y", "z"}
+    assert rows[0]["joint"] == "pelvis" and rows[14]["joint"] == "rankle"
+    st = list(csv.reader(open(out / "states.csv")))
+    assert len(st) == 6 and len(st[0]) == 27 and st[0][0] == "frame"
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["complete"] and rep["frames_done"] == 5 and len(rep["frames"]) == 5
+    assert rep["settings"]["algorithm"] == "pso" and rep["settings"]["device"]["name"] == dev.name
+    assert all(np.isfinite(f["fitness"]) and f["seconds"] > 0 and f["error_mm"] > 0 for f in rep["frames"])
+    e = rep["error"]
+    assert e["frames"] == 5 and e["mean_mm"] == pytest.approx(np.mean([f["error_mm"] for f in rep["frames"]]))
+    assert (out / "error.png").stat().st_size > 0
+    assert any(p.name.startswith("overlay_c1") for p in out.iterdir())
+    # evaluate recomputes the same error from poses.csv
+    assert main(["evaluate", str(out), str(seq_dir), "--json"]) == 0
+    ev = json.loads(capsys.readouterr().out)
+    assert ev["mean_mm"] == pytest.approx(e["mean_mm"], abs=0.01)
+
+
+def test_interrupted_run_keeps_finished_frames(dev, seq_dir, tmp_path, monkeypatch):
+    from clpfpso.trackers import base
+    from clpfpso.trackers.run import track
+    real = base.TrackerBase.step
+    calls = {"n": 0}
+
+    def flaky(self, obs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(self, obs)
+
+    monkeypatch.setattr(base.TrackerBase, "step", flaky)
+    out = tmp_path / "res"
+    with pytest.raises(KeyboardInterrupt):
+        track(seq_dir, algorithm="pso", particles=8, iterations=2, device=dev, out=out, working_width=160)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["complete"] is False and rep["frames_done"] == 2
+    assert len(list(csv.DictReader(open(out / "poses.csv")))) == 2 * 15
+
+
+def test_bad_inputs_are_one_line_errors(seq_dir, tmp_path, capsys):
+    assert main(["track", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "error" in err and "Traceback" not in err
+    assert main(["track", str(seq_dir), "--out", str(tmp_path / "o"), "--frames", "x:y"]) == 2
+    assert "--frames" in capsys.readouterr().err
+    assert main(["track", str(seq_dir), "--out", str(tmp_path / "o"), "--device", "no-such-device"]) == 2
+    assert "no OpenCL device matches" in capsys.readouterr().err

@@ -1,0 +1,149 @@
+"""Trackers end to end on a tiny synthetic sequence (2 cameras, 10 frames, 160x90), and their invariants."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyopencl as cl
+import pytest
+
+import clpfpso
+from clpfpso.trackers import Tracker
+from clpfpso.trackers.run import make_observer, observe_frame, track
+
+FRAMES = 10
+WORK = 160
+SMALL = {  # small budgets so CI stays fast; each still beats standing still
+    "pf": dict(particles=256),
+    "pso": dict(particles=32, iterations=6),
+    "pfpso": dict(particles=32, iterations=6, swarms=2),
+    "apf": dict(particles=64, layers=3),
+}
+
+
+@pytest.fixture(scope="module")
+def tiny_sequence(tmp_path_factory):
+    """A 10-frame walk by the independent synthetic renderer, cut to 2 of its 4 views; rendered at 640x360 and
+    tracked at a working resolution of 160x90 (WORK), as real 1920x1080 video is tracked at 480x270."""
+    from clpfpso.synth import make_sequence
+    d = tmp_path_factory.mktemp("tiny")
+    make_sequence(d, clip="walk", frames=FRAMES, width=640, height=360, seed=3, video=False)
+    meta = json.loads((d / "sequence.json").read_text())
+    meta["views"] = meta["views"][:2]
+    if isinstance(meta.get("background"), dict):
+        keep = {v["camera"] for v in meta["views"]}
+        meta["background"] = {k: v for k, v in meta["background"].items() if k in keep}
+    (d / "sequence.json").write_text(json.dumps(meta))
+    return clpfpso.load_sequence(d)
+
+
+def _standing_still_error(seq) -> float:
+    gt = seq.ground_truth
+    return float(np.mean(np.linalg.norm(gt[1:] - gt[0][None], axis=-1)))
+
+
+@pytest.mark.parametrize("algorithm", ["pf", "pso", "pfpso", "apf"])
+def test_each_algorithm_beats_standing_still(dev, tiny_sequence, algorithm):
+    res = track(tiny_sequence, algorithm=algorithm, seed=1, device=dev, working_width=WORK, **SMALL[algorithm])
+    assert res.states.shape == (FRAMES, 26) and np.all(np.isfinite(res.states))
+    assert np.all(np.isfinite(res.fitness)) and np.all((res.fitness >= 0) & (res.fitness <= 1))
+    still = _standing_still_error(tiny_sequence)
+    err = float(np.mean(res.errors[1:]))
+    print(f"{algorithm}: {err:.1f} mm vs {still:.1f} mm standing still")
+    assert err < 0.6 * still, f"{algorithm}: {err:.1f} mm vs {still:.1f} mm standing still"
+
+
+@pytest.mark.parametrize("algorithm", ["pf", "pfpso"])
+def test_same_seed_same_result_other_seed_differs(dev, tiny_sequence, algorithm):
+    kw = dict(algorithm=algorithm, device=dev, working_width=WORK, frames=(0, 4), **SMALL[algorithm])
+    a = track(tiny_sequence, seed=11, **kw)
+    b = track(tiny_sequence, seed=11, **kw)
+    c = track(tiny_sequence, seed=12, **kw)
+    assert np.array_equal(a.states, b.states) and np.array_equal(a.fitness, b.fitness)
+    assert not np.array_equal(a.states, c.states)
+
+
+def _tracker(dev, seq, algorithm, **kw):
+    obs = make_observer(seq, WORK)
+    t = Tracker(seq.body if seq.body is not None else clpfpso.BodyModel.from_joints(seq.ground_truth[0]),
+                obs.cameras, algorithm=algorithm, device=dev, size=obs.working_size, **kw)
+    t.initialize(joints=seq.ground_truth[0])
+    return t, obs
+
+
+def test_pfpso_resampling_keeps_particles_and_fitness_consistent(dev, tiny_sequence):
+    """After a PF-PSO frame, every p_best fitness on the device is the fitness of its p_best state."""
+    t, obs = _tracker(dev, tiny_sequence, "pfpso", particles=32, iterations=3, swarms=4, seed=5)
+    for i in range(3):
+        o = observe_frame(tiny_sequence, obs, i)
+        est = t.step(o)
+    pb = dev.from_device(t.d_pbest, (t.n, 26), np.float32)
+    pf = dev.from_device(t.d_pbest_f, t.n, np.float32)
+    assert np.all(np.isfinite(pb)) and np.all(np.isfinite(pf))
+    assert np.all(pb >= t.lower) and np.all(pb <= t.upper)
+    again = t.fitness.evaluate(pb)
+    np.testing.assert_allclose(pf, again, atol=1e-6)
+    # the estimate is the best p_best, and each swarm's g_best is its own segment's minimum
+    assert est.fitness == pytest.approx(float(pf.min()), abs=1e-7)
+    gidx = dev.from_device(t.d_gidx, t.swarms, np.int32)
+    for s in range(t.swarms):
+        seg = pf[s * t.swarm_size:(s + 1) * t.swarm_size]
+        assert gidx[s] == s * t.swarm_size + int(np.argmin(seg))
+
+
+def test_pf_resampled_particles_are_copies_of_ancestors(dev, tiny_sequence):
+    t, obs = _tracker(dev, tiny_sequence, "pf", particles=128, seed=2)
+    t.step(observe_frame(tiny_sequence, obs, 0))
+    before = dev.from_device(t.d_x, (t.n, 26), np.float32)
+    lw = dev.from_device(t.d_lw, t.n, np.float32)
+    assert np.all(np.isfinite(lw)) and lw.max() <= 0
+    t.step(observe_frame(tiny_sequence, obs, 1))   # resamples (every frame) then predicts
+    idx = dev.from_device(t.d_idx, t.n, np.int32)
+    assert idx.min() >= 0 and idx.max() < t.n and np.all(np.diff(idx) >= 0)  # systematic: sorted
+    # the resampled ancestors were the heavier particles: their mean log-weight beats the population's
+    assert lw[idx].mean() >= lw.mean()
+    after = dev.from_device(t.d_x, (t.n, 26), np.float32)
+    # prediction moves each particle from its ancestor by at most ~6 sigma
+    assert np.all(np.abs(after - before[idx]) <= 6 * t.sigma + 1e-4)
+
+
+def test_empty_view_in_some_frames_gives_finite_results(dev, tiny_sequence):
+    t, obs = _tracker(dev, tiny_sequence, "pfpso", particles=16, iterations=3, swarms=2, seed=0)
+    for i in range(4):
+        o = observe_frame(tiny_sequence, obs, i)
+        if i in (1, 2):
+            o.silhouettes[0][:] = 0
+            o.edge_dist[0][:] = 1.0
+        est = t.step(o)
+        assert np.all(np.isfinite(est.state)) and np.isfinite(est.fitness)
+
+
+def test_bad_arguments_are_clear_errors(dev, tiny_sequence):
+    from clpfpso.errors import InputError
+    body = clpfpso.BodyModel()
+    cams = make_observer(tiny_sequence, WORK).cameras
+    with pytest.raises(InputError, match="unknown algorithm"):
+        Tracker(body, cams, algorithm="kalman", device=dev)
+    with pytest.raises(InputError, match="swarms"):
+        Tracker(body, cams, algorithm="pfpso", particles=4, swarms=8, device=dev)
+    t = Tracker(body, cams, algorithm="pso", particles=8, iterations=2, device=dev)
+    with pytest.raises(InputError, match="initialize"):
+        t.step(None)
+    with pytest.raises(InputError, match="15, 3"):
+        t.initialize(joints=np.zeros((14, 3)))
+
+
+def test_cameras_spread_over_two_contexts_match_one_device(dev, tiny_sequence):
+    """A DeviceSet of two contexts on the same device gives the same fitness as one evaluator."""
+    from clpfpso.device import open_devices
+    t1, obs = _tracker(dev, tiny_sequence, "pso", particles=16, iterations=2, seed=4)
+    t2, _ = _tracker(open_devices([dev.info.spec, dev.info.spec]), tiny_sequence, "pso", particles=16,
+                     iterations=2, seed=4)
+    o = observe_frame(tiny_sequence, obs, 0)
+    t1.fitness.set_observation(o)
+    t2.fitness.set_observation(o)
+    states = np.repeat(t1.state[None], 16, 0).astype(np.float32)
+    states[:, :3] += np.random.default_rng(0).normal(0, 30, (16, 3)).astype(np.float32)
+    np.testing.assert_allclose(t2.fitness.evaluate(states), t1.fitness.evaluate(states), atol=1e-6)
+    e1, e2 = t1.step(o), t2.step(o)
+    np.testing.assert_allclose(e2.state, e1.state, atol=1e-3)
