@@ -50,7 +50,8 @@ Header ``frame,joint,x,y,z`` (exactly these columns, in this order), then one ro
 :attr:`clpfpso.body.BodyModel.joint_names` (``pelvis, thorax, head, lshoulder, lelbow, lwrist, rshoulder,
 relbow, rwrist, lhip, lknee, lankle, rhip, rknee, rankle``), ``x, y, z`` finite numbers in mm, world frame,
 z up.  A file may hold any subset of frames and of joints per frame: a missing (frame, joint) is NaN in the
-arrays returned; a missing value must be a missing row (``nan`` is rejected).  A duplicate (frame, joint)
+arrays returned, and so is a row whose x, y and z are all ``nan`` (how some mocap exports mark an occluded
+marker); any other non-finite value is rejected.  A duplicate (frame, joint)
 row, an unknown joint name, a non-numeric or non-finite value, a wrong column count or a missing header is an
 error naming the file and line.  Blank lines are ignored.
 """
@@ -137,6 +138,8 @@ def read_joints_csv(path) -> tuple[np.ndarray, np.ndarray]:
             raise SequenceError(f"line {lineno}: unknown joint {cells[1]!r} (known: {', '.join(JOINT_NAMES)})",
                                 path=path, field="joint")
         xyz = []
+        if all(c.lower() == "nan" for c in cells[2:]):
+            continue  # an occluded / unlabelled marker written as nan,nan,nan: the joint is missing
         for name, c in zip("xyz", cells[2:]):
             try:
                 v = float(c)

@@ -236,3 +236,10 @@ def test_unknown_keys_warn_and_are_ignored(tmp_path):
     with pytest.warns(UserWarning, match="unknown key.*ground_truh"):
         s = load_sequence(folder)
     assert s.n_frames == N
+
+
+def test_all_nan_row_is_a_missing_joint(tmp_path):
+    p = tmp_path / "j.csv"
+    p.write_text("frame,joint,x,y,z\n0,head,nan,nan,nan\n0,pelvis,1,2,3\n")
+    frames, J = read_joints_csv(p)
+    assert list(frames) == [0] and np.isnan(J[0, 2]).all() and np.allclose(J[0, 0], [1, 2, 3])
