@@ -268,6 +268,7 @@ class FitnessEvaluator:
         scale = np.float32(1.0 / self.mean_over)
         self._k_combine_ext.set_args(self._d_fcam, np.uint32(0), np.uint32(self.ncam), scale, self._d_fit)
         self._bound: dict = {}
+        self._counts: dict = {}
         self._has_obs = False
         self.last_events: tuple = ()  # events of the last enqueue / enqueue_per_camera (profiling)
 
@@ -303,8 +304,15 @@ class FitnessEvaluator:
         wg = self.work_group_size
         return cl.enqueue_nd_range_kernel(self.dev.queue, kernel, (n * self.ncam * wg,), (wg,), wait_for=wait_for)
 
+    def _set_count(self, kernel, index: int, n: int) -> None:
+        """Set a particle-count argument only when it changed (set_arg costs several us per call)."""
+        key = (id(kernel), index)
+        if self._counts.get(key) != n:
+            kernel.set_arg(index, np.uint32(n))
+            self._counts[key] = n
+
     def _launch_project(self, n: int, wait_for):
-        self._k_project.set_arg(1, np.uint32(n))
+        self._set_count(self._k_project, 1, n)
         items = n * self.ncam if self.project_per_camera else n
         ls = 64
         return cl.enqueue_nd_range_kernel(self.dev.queue, self._k_project, (((items + ls - 1) // ls) * ls,),
@@ -312,7 +320,7 @@ class FitnessEvaluator:
                                           wait_for=wait_for)
 
     def _launch_combine(self, kernel, n: int, wait_for):
-        kernel.set_arg(1, np.uint32(n))
+        self._set_count(kernel, 1, n)
         ls = 64 if self.dev.max_work_group_size >= 64 else 1
         return cl.enqueue_nd_range_kernel(self.dev.queue, kernel, (((n + ls - 1) // ls) * ls,), (ls,),
                                           wait_for=wait_for)

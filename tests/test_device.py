@@ -121,3 +121,26 @@ def test_requirements_are_prepended_once_in_order():
     assert D.with_requirements(["trackers.cl"]) == ["philox.cl", "trackers.cl"]
     got = D.with_requirements(["philox.cl", "fitness_project.cl", "trackers.cl"])
     assert got == ["philox.cl", "kinematics.cl", "project.cl", "fitness_project.cl", "trackers.cl"]
+
+
+_OPENCL_BUILTIN_MACROS = {"INFINITY", "NAN", "FLT_MIN", "FLT_MAX", "FLT_EPSILON", "CLK_LOCAL_MEM_FENCE",
+                          "CLK_GLOBAL_MEM_FENCE", "FP_CONTRACT", "OFF", "ON", "OPENCL", "M_PI_F", "MAXFLOAT"}
+
+
+def test_every_macro_a_kernel_file_uses_is_defined_in_it():
+    """Each .cl file (with its declared prerequisites) builds with no -D at all: every macro it uses is
+    #define'd in it, so each -D the host passes overrides an '#ifndef' default (checked by a build without
+    defines in test_every_kernel_file_builds_from_the_installed_package, and here for macros only read by
+    '#if', which a build would not catch)."""
+    import re
+    for f in D.kernel_files():
+        src = "\n".join(D.load_source(x) for x in D.with_requirements([f]))
+        code = re.sub(r"//[^\n]*", " ", re.sub(r"/\*.*?\*/", " ", src, flags=re.S))
+        defined = set(re.findall(r"#\s*define\s+(\w+)", code))
+        used = set(re.findall(r"\b([A-Z][A-Z0-9_]+)\b", code))
+        missing = sorted(used - defined - _OPENCL_BUILTIN_MACROS)
+        assert not missing, f"{f}: macros used but never defined: {missing}"
+        # a macro the host may pass with -D must be defaulted under #ifndef, not #define'd unconditionally
+        for m in re.findall(r"#\s*if\s+(\w+)", code):
+            if m in defined and not m.startswith("CLPFPSO_"):
+                assert re.search(rf"#ifndef\s+{m}\s*\n\s*#define\s+{m}\b", code), f"{f}: {m} has no #ifndef default"
