@@ -9,7 +9,8 @@ Per frame, with N particles and K iterations (K fitness evaluations per particle
   3. parallel resampling (scan + binary search, scheme selectable; systematic by default);
   4. diversification: each resampled particle gets a random initial velocity div_scale * sigma * N(0, 1),
      and its p_best is its (already evaluated) resampled position;
-  5. the particles are split into S contiguous swarms; systematic/stratified resampling returns sorted
+  5. the particles are split into S contiguous swarms (velocity clamp ``vmax_scale`` = 4 sigma by default,
+     wider than plain PSO's 2: see _build_algorithm); systematic/stratified resampling returns sorted
      ancestor indices, so a swarm holds the descendants of neighbouring ancestors and different swarms can
      follow different modes; each swarm runs K-1 PSO iterations with its own g_best;
   6. estimate = best g_best over the swarms.
@@ -32,6 +33,10 @@ class PFPSOTracker(PSOTracker):
         self.sigma_l = float(t.setdefault("sigma_l", 0.1))
         self.div_scale = float(t.setdefault("div_scale", 0.5))
         self.scheme = str(t.setdefault("resample", "systematic"))
+        # Swarms of N/S particles seeded from resampled (mostly similar) particles need room to spread: with
+        # the PSO's clamp of 2 sigma they stalled in the previous frame's mode (measured on frames 0-99 of the
+        # synthetic walk, 4 seeds: 49 mm mean error at 2 sigma, 42 at 3, 36 at 4, 40 at 5; PSO alone is best at 2).
+        t.setdefault("vmax_scale", 4.0)
         super()._build_algorithm()
         self.resampler = P.Resampler(self.dev, self.n, self.scheme)
         # prediction into d_x2 from last frame's p_best; resampled particles gathered into d_x (the swarms')
