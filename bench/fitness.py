@@ -25,7 +25,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pyopencl as cl
 
 import clpfpso
 from clpfpso.body import BodyModel

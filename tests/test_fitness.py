@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-import pyopencl as cl
 import pytest
 
 from clpfpso import reference as ref
