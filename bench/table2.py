@@ -54,11 +54,13 @@ def main(argv=None) -> int:
                    "run_means_mm": R.mean(1).tolist(), "max_mm": float(R.max()),
                    "per_frame_mm": R.mean(0).tolist(), "seconds": time.perf_counter() - t0}
             rows.append(row)
+            out["sequences"][sname] = rows
+            save_json(f"table2-{device_slug(dev)}.json", {**out, "complete": False})  # partial, in case of a stop
             print(f"  {a:6s} {n:5d} x {k:2d}: {row['mean_mm']:6.1f} +- {row['std_mm']:5.1f} mm "
                   f"(runs {', '.join(f'{m:.1f}' for m in row['run_means_mm'])}) {row['seconds']:.1f} s")
         out["sequences"][sname] = rows
     slug = device_slug(dev)
-    save_json(f"table2-{slug}.json", out)
+    save_json(f"table2-{slug}.json", {**out, "complete": True})
     # Markdown in the paper's layout
     names = list(out["sequences"])
     lines = [f"Table 2: mean 15-joint error and its std over frames (mm), mean of {args.seeds} seeds, "
