@@ -251,8 +251,12 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     __global const uint *sil = silbits + (size_t)c * FIT_NWORDS * FIT_IMG_W;
     __global const float *ed = edp + (size_t)c * FIT_IMG_W * FIT_NWORDS * 32;
 
-    if (nvalid > 0 && bx0 <= bx1) {  /* uniform over the group */
-        for (int start = bx0; start <= bx1; start += FIT_WG - 2) {
+    /* The chunk loop carries barriers, so its trip count must be uniform over the group: it is (nvalid and the
+     * box come from the record).  It is written as one loop with no enclosing if: a barrier inside a
+     * conditional region around a loop is what PoCL 5.0's work-group compiler was seen aborting on. */
+    const int nchunk = (nvalid > 0 && bx0 <= bx1) ? (bx1 - bx0) / (FIT_WG - 2) + 1 : 0;
+    {
+        for (int ci = 0, start = bx0; ci < nchunk; ++ci, start += FIT_WG - 2) {
             const int x = start - 1 + lid;
             /* ---- paint column x into slot lid ---- */
             if (x > bx1 + 1) {
