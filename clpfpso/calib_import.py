@@ -40,6 +40,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from clpfpso.errors import read_text
+
 from clpfpso.camera import (Camera, CalibrationError, ORTHONORMAL_TOL, _Ctx, _check_unique, cameras_from_json,
                             rodrigues, rotation_to_rvec)
 
@@ -79,12 +81,7 @@ def units_to_mm(units) -> float:
 
 
 def _read_text(path: Path) -> str:
-    try:
-        return path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise CalibrationError("file not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise CalibrationError(f"cannot read: {e}", path=path) from None
+    return read_text(path, "file", CalibrationError)
 
 
 # ----- dispatcher ------------------------------------------------------------------------------------------

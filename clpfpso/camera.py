@@ -85,7 +85,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from clpfpso.errors import InputError
+from clpfpso.errors import InputError, read_text
 
 __all__ = [
     "Camera", "CalibrationError", "load_calibration", "save_calibration", "cameras_from_json",
@@ -650,12 +650,7 @@ def _check_unique(cams: Sequence[Camera], path=None) -> None:
 def load_calibration(path) -> list[Camera]:
     """Cameras of a calibration JSON file (module docstring), in file order; raises :class:`CalibrationError`."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise CalibrationError("file not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise CalibrationError(f"cannot read: {e}", path=path) from None
+    text = read_text(path, "file", CalibrationError)
     try:
         obj = json.loads(text)
     except json.JSONDecodeError as e:

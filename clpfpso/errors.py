@@ -20,3 +20,16 @@ class InputError(ClpfpsoError, ValueError):
         if field:
             where.append(f"field '{field}'")
         super().__init__((": ".join([", ".join(where), message])) if where else message)
+
+
+def read_text(path, what: str = "file", error: type = InputError, encoding: str = "utf-8") -> str:
+    """Text of ``path``; a missing or unreadable file raises ``error`` naming it ("<what> not found",
+    "cannot read <what>: ...") instead of an OSError from deep inside."""
+    from pathlib import Path
+    p = Path(path)
+    try:
+        return p.read_text(encoding=encoding, errors="strict")
+    except FileNotFoundError:
+        raise error(f"{what} not found", path=p) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise error(f"cannot read {what}: {e}", path=p) from None

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from clpfpso.errors import InputError
+from clpfpso.errors import InputError, read_text
 from clpfpso.sequence import JOINT_NAMES, write_joints_csv
 
 __all__ = ["read_body_shape", "read_pose", "bodytrack_joints", "bodytrack_cylinders", "import_parsec",
@@ -47,12 +47,7 @@ _ZROT180 = np.array([[-1, 0, 0], [0, -1, 0], [0, 0, 1]], float)
 
 
 def _numbers(path: Path, n: int, what: str) -> np.ndarray:
-    try:
-        text = path.read_text(encoding="utf-8", errors="strict")
-    except FileNotFoundError:
-        raise InputError(f"{what} not found", path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read {what}: {e}", path) from None
+    text = read_text(path, what)
     vals = []
     for k, tok in enumerate(text.split()):
         try:

@@ -69,7 +69,7 @@ from typing import Iterator
 
 import numpy as np
 
-from clpfpso.errors import InputError
+from clpfpso.errors import InputError, read_text
 
 __all__ = ["SequenceError", "Sequence", "View", "load_sequence", "read_joints_csv", "write_joints_csv",
            "JOINT_NAMES", "CSV_HEADER", "DEFAULT_FPS"]
@@ -104,12 +104,7 @@ def read_joints_csv(path) -> tuple[np.ndarray, np.ndarray]:
     """``(frames, joints)``: sorted distinct frame numbers ``(n,)`` int64 and ``(n, 15, 3)`` float64 mm with
     NaN for joints absent in a frame.  Format and errors: module docstring."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise SequenceError("joint file not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise SequenceError(f"cannot read joint file: {e}", path=path) from None
+    text = read_text(path, "joint file", SequenceError, encoding="utf-8-sig")
     rows = csv.reader(io.StringIO(text))
     header = None
     data: dict[tuple[int, int], tuple[float, float, float]] = {}
