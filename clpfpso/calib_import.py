@@ -40,10 +40,9 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from clpfpso.errors import read_text
-
 from clpfpso.camera import (Camera, CalibrationError, ORTHONORMAL_TOL, _Ctx, _check_unique, cameras_from_json,
                             rodrigues, rotation_to_rvec)
+from clpfpso.errors import read_text
 
 if sys.version_info >= (3, 11):
     import tomllib
