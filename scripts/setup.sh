@@ -17,7 +17,9 @@ as_root() {
 if [ ! -x .venv/bin/python ]; then
     if ! "$PY" -m venv .venv 2>/dev/null; then
         echo "setup: '$PY -m venv' failed; installing python3-venv" >&2
-        as_root apt-get install -y python3-venv 2>/dev/null || true
+        rm -rf .venv
+        as_root apt-get update -qq || true
+        as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-venv python3-pip || true
         "$PY" -m venv .venv
     fi
 fi
