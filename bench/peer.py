@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 import common  # noqa: F401
-from common import CACHE, RESULTS, device_slug, environment, save_json
+from common import CACHE, device_slug, environment, save_json
 
 BODYTRACK_2CORE = {"threads_2_s_per_frame": 0.11, "threads_1_s_per_frame": 0.195, "particles": 4000, "layers": 5}
 

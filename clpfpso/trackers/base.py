@@ -20,9 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyopencl as cl
 
-from ..device import Device, DeviceSet, open_device
+from ..device import DeviceSet, open_device
 from ..errors import InputError
-from .. import primitives as P
 
 NDOF = 26
 ITER_STRIDE = 64  # counter z = frame * ITER_STRIDE + iteration (see trackers.cl)

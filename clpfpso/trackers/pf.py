@@ -13,8 +13,6 @@ The estimate's fitness is the weighted mean fitness of the particles (the mean s
 """
 from __future__ import annotations
 
-import numpy as np
-
 from .. import primitives as P
 from .base import NDOF, TrackerBase
 

@@ -17,11 +17,7 @@ Per frame, with N particles and K iterations (K fitness evaluations per particle
 """
 from __future__ import annotations
 
-import numpy as np
-import pyopencl as cl
-
 from .. import primitives as P
-from .base import NDOF
 from .pso import PSOTracker
 
 
