@@ -125,6 +125,8 @@ def test_bad_arguments_are_clear_errors(dev, tiny_sequence):
         Tracker(body, cams, algorithm="kalman", device=dev)
     with pytest.raises(InputError, match="swarms"):
         Tracker(body, cams, algorithm="pfpso", particles=4, swarms=8, device=dev)
+    with pytest.raises(InputError, match="unknown setting.*sigmal"):
+        Tracker(body, cams, algorithm="pf", particles=8, device=dev, sigmal=0.2)
     t = Tracker(body, cams, algorithm="pso", particles=8, iterations=2, device=dev)
     with pytest.raises(InputError, match="initialize"):
         t.step(None)

@@ -57,6 +57,18 @@ class Estimate:
     info: dict = field(default_factory=dict)
 
 
+class _Tuning(dict):
+    """The ``**tuning`` keywords; remembers which keys an algorithm read, so unknown ones can be reported."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.used: set = set()
+
+    def setdefault(self, key, default=None):
+        self.used.add(key)
+        return super().setdefault(key, default)
+
+
 class TrackerBase:
     """Device buffers, kernels and the frame loop skeleton shared by every algorithm.
 
@@ -80,7 +92,7 @@ class TrackerBase:
         self.body, self.cameras = body, list(cameras)
         self.n, self.iterations, self.swarms, self.seed = int(particles), int(iterations), int(swarms), int(seed)
         self.key = (np.uint32(self.seed & 0xFFFFFFFF), np.uint32(self.seed >> 32))
-        self.tuning = dict(tuning)
+        self.tuning = _Tuning(tuning)
         if isinstance(device, DeviceSet):
             self.devices = device
             self.dev = device[0]
@@ -97,6 +109,10 @@ class TrackerBase:
         self.frame = 0
         self.initialized = False
         self._build()
+        unknown = sorted(set(tuning) - self.tuning.used)
+        if unknown:
+            raise InputError(f"unknown setting(s) {', '.join(unknown)} for {self.algorithm}; it takes "
+                             f"{', '.join(sorted(self.tuning.used)) or 'none'}", field=unknown[0])
 
     # ----- construction ------------------------------------------------------------------------------------
     def _build(self) -> None:
