@@ -18,8 +18,10 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from clpfpso.commands.track import Progress
+    from clpfpso.device import open_device
     from clpfpso.synth import make_sequence
     from clpfpso.trackers.run import track
+    dev = open_device(args.device)  # fail before synthesising anything when there is no working device
     out = Path(args.out)
     seq_dir, res_dir = out / "sequence", out / "result"
     t0 = time.perf_counter()
@@ -30,7 +32,7 @@ def run(args) -> int:
     print(f"  done in {time.perf_counter() - t0:.1f} s; tracking with PF-PSO "
           f"{args.particles} particles x {args.iterations} iterations")
     res = track(seq_dir, algorithm="pfpso", particles=args.particles, iterations=args.iterations,
-                seed=args.seed, device=args.device, out=res_dir, working_width=args.width, progress=Progress())
+                seed=args.seed, device=dev, out=res_dir, working_width=args.width, progress=Progress())
     rep = res.report
     e = res.error
     dev = rep["settings"]["device"]["name"]
