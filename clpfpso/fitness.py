@@ -429,49 +429,35 @@ class FitnessEvaluator:
             raise InputError(f"states must have shape (n, {N_DOF}), got {np.shape(states)}", field="states")
         return np.ascontiguousarray(x)
 
-    def _chunks(self, x):
+    def _per_chunk(self, states, row_shape: tuple, out_buf, enqueue) -> np.ndarray:
+        """Host API driver: upload ``states`` in chunks of ``max_particles``, run ``enqueue(m) -> event``
+        (which writes ``out_buf``), read ``out_buf`` back into ``(n, *row_shape)`` float32."""
+        x = self._as_states(states)
+        out = np.empty((x.shape[0],) + row_shape, dtype=np.float32)
+        q = self.dev.queue
         for i in range(0, x.shape[0], self.max_particles):
-            yield x[i:i + self.max_particles]
+            xc = x[i:i + self.max_particles]
+            m = xc.shape[0]
+            cl.enqueue_copy(q, self._d_states, xc)
+            e = enqueue(m)
+            cl.enqueue_copy(q, out[i:i + m], out_buf, wait_for=[e])
+        return out
 
     def evaluate(self, states) -> np.ndarray:
         """Fitness ``(n,)`` float32 of ``(n, 26)`` states (lower is better; in [0, 1])."""
-        x = self._as_states(states)
-        out = np.empty(x.shape[0], dtype=np.float32)
-        q, i = self.dev.queue, 0
-        for xc in self._chunks(x):
-            m = xc.shape[0]
-            cl.enqueue_copy(q, self._d_states, xc)
-            e = self.enqueue(self._d_states, m, self._d_fit)
-            cl.enqueue_copy(q, out[i:i + m], self._d_fit, wait_for=[e])
-            i += m
-        return out
+        return self._per_chunk(states, (), self._d_fit, lambda m: self.enqueue(self._d_states, m, self._d_fit))
 
     def evaluate_per_camera(self, states) -> np.ndarray:
         """Per-camera fitness ``f_cam`` ``(n, ncam)`` float32."""
-        x = self._as_states(states)
-        out = np.empty((x.shape[0], self.ncam), dtype=np.float32)
-        q, i = self.dev.queue, 0
-        for xc in self._chunks(x):
-            m = xc.shape[0]
-            cl.enqueue_copy(q, self._d_states, xc)
-            e = self.enqueue_per_camera(self._d_states, m, self._d_fcam)
-            cl.enqueue_copy(q, out[i:i + m], self._d_fcam, wait_for=[e])
-            i += m
-        return out
+        return self._per_chunk(states, (self.ncam,), self._d_fcam,
+                               lambda m: self.enqueue_per_camera(self._d_states, m, self._d_fcam))
 
     def records(self, states) -> np.ndarray:
         """The projection records ``(n, ncam, REC_FLOATS)`` float32 (layout in fitness_project.cl)."""
-        x = self._as_states(states)
-        out = np.empty((x.shape[0], self.ncam, REC_FLOATS), dtype=np.float32)
-        q, i = self.dev.queue, 0
-        for xc in self._chunks(x):
-            m = xc.shape[0]
-            cl.enqueue_copy(q, self._d_states, xc)
+        def project(m):
             self._bind(self._k_project, 0, self._d_states)
-            e = self._launch_project(m, None)
-            cl.enqueue_copy(q, out[i:i + m], self._d_rec, wait_for=[e])
-            i += m
-        return out
+            return self._launch_project(m, None)
+        return self._per_chunk(states, (self.ncam, REC_FLOATS), self._d_rec, project)
 
     def _debug(self, states=None, records=None, batch: int = 64) -> dict:
         """Run the debug raster variant (terms + painted and outline masks) on states or on given records."""
