@@ -50,11 +50,8 @@ def time_config(dev, body, cameras, observations, ground_truth, init_joints, alg
     from .output import joint_error
     from .trackers import Tracker
     W, H = cameras[0].width, cameras[0].height
-    kw = dict(tuning)
-    if algorithm == "pfpso":
-        kw.setdefault("swarms", 4)
     tr = Tracker(body, cameras, algorithm=algorithm, particles=particles, iterations=iterations, seed=seed,
-                 device=dev, size=(W, H), **kw)
+                 device=dev, size=(W, H), **tuning)
     tr.initialize(joints=init_joints)
     host, devt, errs = [], [], []
     q = tr.dev.queue

@@ -29,9 +29,7 @@ def Tracker(body, cameras, algorithm: str = "pfpso", particles: int = 300, itera
     if cls is None:
         raise InputError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}",
                          field="algorithm")
-    if algo == "pf":
-        return cls(body, cameras, particles=particles, iterations=1, swarms=1, seed=seed, device=device, **tuning)
-    if algo == "apf":
+    if algo in ("pf", "apf"):  # no PSO iterations or swarms
         return cls(body, cameras, particles=particles, iterations=1, swarms=1, seed=seed, device=device, **tuning)
     if swarms is None:
         swarms = 4 if algo == "pfpso" else 1
