@@ -24,21 +24,16 @@ def evaluate(poses_path, sequence) -> dict:
     if p.is_dir():
         p = p / "poses.csv"
     frames, joints = read_joints_csv(p)
-    per = {}
-    for f, j in zip(frames, joints):
-        if 0 <= f < len(seq.ground_truth):
-            per[int(f)] = joint_error(j, seq.ground_truth[f])
-    if not per:
+    keep = (frames >= 0) & (frames < len(seq.ground_truth))
+    if not keep.any():
         raise InputError("no frame of the poses overlaps the ground truth", path=p)
+    frames, joints = frames[keep], joints[keep]
+    d = np.linalg.norm(joints - seq.ground_truth[frames], axis=-1)  # (frames, 15) mm, NaN where either is absent
+    per = {int(f): joint_error(j, seq.ground_truth[f]) for f, j in zip(frames, joints)}
     summary = error_summary(list(per.values()))
-    per_joint = {}
-    from clpfpso.body import JOINT_NAMES as names
-    for f, j in zip(frames, joints):
-        if 0 <= f < len(seq.ground_truth):
-            d = np.linalg.norm(j - seq.ground_truth[f], axis=-1)
-            for n_, v in zip(names, d):
-                if np.isfinite(v):
-                    per_joint.setdefault(n_, []).append(float(v))
+    from clpfpso.body import JOINT_NAMES
+    per_joint = {name: d[:, k][np.isfinite(d[:, k])] for k, name in enumerate(JOINT_NAMES)}
+    per_joint = {k: v for k, v in per_joint.items() if v.size}
     summary["per_joint_mean_mm"] = {k: float(np.mean(v)) for k, v in per_joint.items()}
     summary["per_frame_mm"] = per
     return summary
