@@ -34,7 +34,8 @@ from .errors import InputError
 
 __all__ = [
     "STREAM_FLAT", "STREAM_RESAMPLE", "STREAM_PF_NOISE", "STREAM_PSO_INIT", "STREAM_PSO_VELOCITY",
-    "STREAM_PSO_R", "STREAM_DIVERSIFY", "STREAM_APF", "STREAM_SYNTH", "STREAMS",
+    "STREAM_PSO_R", "STREAM_DIVERSIFY", "STREAM_APF", "STREAM_SYNTH", "STREAM_SWAP", "STREAM_PSO_STAGE",
+    "STREAMS",
     "MAX_SCAN_LENGTH", "RESAMPLE_SCHEMES", "FLAG_NAN", "FLAG_POSINF", "FLAG_ALL_NEGINF",
     "Scanner", "Resampler", "SegmentedArgmin", "EffectiveSampleSize", "SegmentedLogSumExp",
     "philox4x32", "uniform", "normal", "inclusive_scan", "exclusive_scan", "searchsorted", "resample", "ess",
@@ -51,6 +52,8 @@ STREAM_PSO_R = 5         # PSO r1, r2 uniforms of the velocity update
 STREAM_DIVERSIFY = 6     # diversification after resampling (PF-PSO)
 STREAM_APF = 7           # annealed particle filter layer noise
 STREAM_SYNTH = 8         # synthetic data generation (clpfpso.synth)
+STREAM_SWAP = 9          # left/right limb swaps of predicted particles (trackers.cl swap_sides)
+STREAM_PSO_STAGE = 10    # velocities at the start of a partitioned-search stage
 STREAMS = {k: v for k, v in globals().items() if k.startswith("STREAM_") and isinstance(v, int)}
 
 MAX_SCAN_LENGTH = 1 << 22  # largest n of scans, searches and resampling (stratified i + U stays exact-ish)

@@ -499,30 +499,69 @@ def trk_randoms(n: int, ndof: int, seed: int, frame: int, iteration: int, stream
     return u[:, :ndof]
 
 
-def trk_propagate(src, idx, sigma, scale, lower, upper, seed, frame, iteration, stream, n) -> np.ndarray:
-    """Twin of ``propagate``: x[i] = clamp(src[idx[i]] + scale * sigma * N(0, 1)) (idx None: row i % rows)."""
+def trk_propagate(src, idx, sigma, scale, lower, upper, seed, frame, iteration, stream, n, drift=None) -> np.ndarray:
+    """Twin of ``propagate``: x[i] = clamp(src[idx[i]] + drift + scale * sigma * N(0, 1)) (idx None: row i % rows;
+    drift None: zeros)."""
     src = np.asarray(src, _F32).reshape(-1, len(sigma))
     rows = np.arange(n) % len(src) if idx is None else np.asarray(idx)
     g = trk_randoms(n, len(sigma), seed, frame, iteration, stream, normal=True)
-    x = src[rows] + _F32(scale) * np.asarray(sigma, _F32) * g
+    dr = np.zeros(len(sigma), _F32) if drift is None else np.asarray(drift, _F32)
+    x = (src[rows] + dr) + _F32(scale) * np.asarray(sigma, _F32) * g
     return np.clip(x, np.asarray(lower, _F32), np.asarray(upper, _F32)).astype(_F32)
 
 
-def trk_pso_update(x, v, pbest, gbest_idx, swarm_size, w, c1, c2, vmax, lower, upper, seed, frame, iteration,
-                   stream):
-    """Twin of ``pso_update`` (eq. 1-2, velocity clamp, absorbing limits) -> (x, v)."""
+def trk_motion_update(est, last, vel, sigma, smooth, gain, adapt, cap, lower, upper, boost):
+    """Twin of ``motion_update`` -> dict(last, vel, drift, center, spread) (float32)."""
+    f = lambda a: np.asarray(a, _F32)  # noqa: E731
+    est, last, vel, sigma = f(est), f(last), f(vel), f(sigma)
+    v = _F32(smooth) * vel + (_F32(1) - _F32(smooth)) * (est - last)
+    drift = _F32(gain) * v
+    center = np.clip(est + drift, f(lower), f(upper))
+    av = _F32(adapt) * v
+    spread = _F32(boost) * np.minimum(np.sqrt(sigma * sigma + av * av), _F32(cap) * sigma)
+    return {"last": est.copy(), "vel": v, "drift": drift, "center": center, "spread": spread.astype(_F32)}
+
+
+def trk_swap_sides(x, frac_legs, frac_arms, seed, frame, iteration, stream, limb0=(10, 14, 18, 22), width=4):
+    """Twin of ``swap_sides``: particle i swaps its legs when u.x < frac_legs, its arms when u.y < frac_arms,
+    u = uniforms of counter (0, i, frame * 64 + iteration, stream)."""
+    x = np.array(x, _F32)
+    u = trk_randoms(len(x), 4, seed, frame, iteration, stream)
+    la, ra, ll, rl = limb0
+    for sel, (p, q) in ((u[:, 0] < _F32(frac_legs), (ll, rl)), (u[:, 1] < _F32(frac_arms), (la, ra))):
+        a, b = x[sel, p:p + width].copy(), x[sel, q:q + width].copy()
+        x[sel, p:p + width], x[sel, q:q + width] = b, a
+    return x
+
+
+def trk_pso_adopt(pbest, gbest_idx, swarm_size, masks, iteration):
+    """Twin of ``pso_adopt``: x = own p_best on the stage's DOFs (row ``iteration`` of ``masks`` != 0), the
+    swarm's g_best elsewhere."""
+    pbest = np.asarray(pbest, _F32)
+    g = pbest[np.asarray(gbest_idx)[np.arange(len(pbest)) // swarm_size]]
+    mask = np.asarray(masks, _F32).reshape(-1, pbest.shape[1])[iteration]
+    return np.where(mask[None, :] != 0, pbest, g).astype(_F32)
+
+
+def trk_pso_update(x, v, pbest, gbest_idx, swarm_size, w, c1, c2, sigma, vmax_scale, mask, lower, upper, seed,
+                   frame, iteration, stream):
+    """Twin of ``pso_update`` (eq. 1-2, velocity clamp vmax_scale * sigma, absorbing limits, DOFs outside the
+    stage's ``mask`` row ``iteration`` frozen with v = 0) -> (x, v)."""
     x = np.asarray(x, _F32)
     n, ndof = x.shape
     nb = (ndof + 3) // 4
     r1 = trk_randoms(n, ndof, seed, frame, iteration, stream, 0)
     r2 = trk_randoms(n, ndof, seed, frame, iteration, stream, nb)
     g = np.asarray(pbest, _F32)[np.asarray(gbest_idx)[np.arange(n) // swarm_size]]
+    vmax = _F32(vmax_scale) * np.asarray(sigma, _F32)
     vn = _F32(w) * v + _F32(c1) * r1 * (pbest - x) + _F32(c2) * r2 * (g - x)
-    vn = np.clip(vn, -np.asarray(vmax, _F32), np.asarray(vmax, _F32))
+    vn = np.clip(vn, -vmax, vmax)
     xn = x + vn
     lo, hi = np.asarray(lower, _F32), np.asarray(upper, _F32)
     hit = (xn < lo) | (xn > hi)
-    return np.clip(xn, lo, hi).astype(_F32), np.where(hit, _F32(0), vn).astype(_F32)
+    xn, vn = np.clip(xn, lo, hi).astype(_F32), np.where(hit, _F32(0), vn).astype(_F32)
+    frozen = np.asarray(mask, _F32).reshape(-1, ndof)[iteration] == 0
+    return np.where(frozen[None], x, xn).astype(_F32), np.where(frozen[None], _F32(0), vn).astype(_F32)
 
 
 def trk_weighted_mean(states, lw, f) -> np.ndarray:

@@ -29,19 +29,27 @@ def test_propagate_matches_reference(dev, n, use_idx):
     src = rng.uniform(-0.9, 0.9, (n, NDOF)).astype(np.float32)
     idx = rng.integers(0, n, n).astype(np.int32)
     sigma = rng.uniform(0.01, 0.5, NDOF).astype(np.float32)
+    drift = rng.normal(0, 0.1, NDOF).astype(np.float32) * use_idx
     lo, hi = _limits()
     k = cl.Kernel(_prog(dev), "propagate")
     d_x = dev.empty(n * NDOF * 4)
-    args = [d_x, dev.to_device(src), dev.to_device(idx), np.int32(use_idx), np.int32(n), dev.to_device(sigma),
-            np.float32(0.7), dev.to_device(lo), dev.to_device(hi), np.uint32(12345), np.uint32(6),
-            dev.to_device(np.array([3], np.uint32)),
+    args = [d_x, dev.to_device(src), dev.to_device(idx), np.int32(use_idx), np.int32(n), dev.to_device(drift),
+            dev.to_device(sigma), np.float32(0.7), dev.to_device(lo), dev.to_device(hi), np.uint32(12345),
+            np.uint32(6), dev.to_device(np.array([3, 0], np.uint32)),
             np.uint32(2), np.uint32(5), np.uint32(n)]
     k.set_args(*args)  # the list keeps the buffers alive until the kernel ran
     cl.enqueue_nd_range_kernel(dev.queue, k, (n,), (1,))  # forced work-group of 1
     got = dev.from_device(d_x, (n, NDOF), np.float32)
-    want = R.trk_propagate(src, idx if use_idx else None, sigma, 0.7, lo, hi, (6 << 32) | 12345, 3, 2, 5, n)
+    want = R.trk_propagate(src, idx if use_idx else None, sigma, 0.7, lo, hi, (6 << 32) | 12345, 3, 2, 5, n,
+                           drift=drift)
     np.testing.assert_allclose(got, want, atol=TRK_NORMAL_ATOL, rtol=0)
     assert np.all(got >= lo) and np.all(got <= hi)
+
+
+def _masks(rng, iters):
+    m = (rng.uniform(size=(iters, NDOF)) < 0.6).astype(np.float32)
+    m[0] = 1.0
+    return m
 
 
 @pytest.mark.parametrize("n,swarm", [(1, 1), (63, 16), (64, 16), (65, 16)])
@@ -52,23 +60,92 @@ def test_pso_update_matches_reference(dev, n, swarm):
     pbest = np.clip(x + rng.normal(0, 0.2, (n, NDOF)), -1, 1).astype(np.float32)
     nsw = -(-n // swarm)
     gidx = np.array([rng.integers(s * swarm, min(n, (s + 1) * swarm)) for s in range(nsw)], np.int32)
-    vmax = np.full(NDOF, 0.4, np.float32)
+    sigma = rng.uniform(0.05, 0.2, NDOF).astype(np.float32)
+    masks = _masks(rng, 5)
     lo, hi = _limits()
     k = cl.Kernel(_prog(dev), "pso_update")
-    d_x, d_v = dev.to_device(x), dev.to_device(v)
-    args = [d_x, d_v, dev.to_device(pbest), dev.to_device(gidx), np.uint32(swarm), np.float32(0.7),
-            np.float32(1.5), np.float32(1.5), dev.to_device(vmax), dev.to_device(lo), dev.to_device(hi),
-            np.uint32(99), np.uint32(0), dev.to_device(np.array([4], np.uint32)), np.uint32(3), np.uint32(5),
+    for it in (0, 3):  # all DOFs; a partial stage (frozen DOFs keep x, get v = 0)
+        d_x, d_v = dev.to_device(x), dev.to_device(v)
+        args = [d_x, d_v, dev.to_device(pbest), dev.to_device(gidx), np.uint32(swarm), np.float32(0.7),
+                np.float32(1.5), np.float32(1.5), dev.to_device(sigma), np.float32(2.5), dev.to_device(masks),
+                dev.to_device(lo), dev.to_device(hi), np.uint32(99), np.uint32(0),
+                dev.to_device(np.array([4, 0], np.uint32)), np.uint32(it), np.uint32(5), np.uint32(n)]
+        k.set_args(*args)
+        cl.enqueue_nd_range_kernel(dev.queue, k, (n,), None)
+        gx = dev.from_device(d_x, (n, NDOF), np.float32)
+        gv = dev.from_device(d_v, (n, NDOF), np.float32)
+        wx, wv = R.trk_pso_update(x, v, pbest, gidx, swarm, 0.7, 1.5, 1.5, sigma, 2.5, masks, lo, hi, 99, 4, it, 5)
+        # uniforms are exact; the arithmetic may be contracted to fma on a device: a few ulp
+        np.testing.assert_allclose(gx, wx, atol=1e-6, rtol=1e-5)
+        np.testing.assert_allclose(gv, wv, atol=1e-6, rtol=1e-5)
+        assert np.all(np.abs(gv) <= 2.5 * sigma + 1e-6)
+        frozen = masks[it] == 0
+        assert np.array_equal(gx[:, frozen], x[:, frozen]) and np.all(gv[:, frozen] == 0)
+        if it == 0:
+            assert np.any(gx != x)
+
+
+@pytest.mark.parametrize("n,swarm", [(1, 1), (31, 8), (32, 8), (33, 8)])
+def test_pso_adopt_matches_reference(dev, n, swarm):
+    rng = np.random.default_rng(100 + n)
+    pbest = rng.normal(size=(n, NDOF)).astype(np.float32)
+    nsw = -(-n // swarm)
+    gidx = np.array([rng.integers(s * swarm, min(n, (s + 1) * swarm)) for s in range(nsw)], np.int32)
+    masks = _masks(rng, 4)
+    d_x = dev.empty(n * NDOF * 4)
+    k = cl.Kernel(_prog(dev), "pso_adopt")
+    args = [d_x, dev.to_device(pbest), dev.to_device(gidx), np.uint32(swarm), dev.to_device(masks), np.uint32(2),
             np.uint32(n)]
     k.set_args(*args)
+    cl.enqueue_nd_range_kernel(dev.queue, k, (n,), (1,))
+    got = dev.from_device(d_x, (n, NDOF), np.float32)
+    want = R.trk_pso_adopt(pbest, gidx, swarm, masks, 2)
+    assert np.array_equal(got, want)
+    # each swarm's best particle becomes exactly its g_best
+    assert np.array_equal(got[gidx], pbest[gidx])
+
+
+@pytest.mark.parametrize("boost", [1.0, 2.5])
+def test_motion_update_matches_reference(dev, boost):
+    rng = np.random.default_rng(int(boost * 10))
+    est, last = rng.normal(size=(2, NDOF)).astype(np.float32)
+    vel = rng.normal(0, 0.5, NDOF).astype(np.float32)
+    sigma = rng.uniform(0.01, 0.3, NDOF).astype(np.float32)
+    lo, hi = _limits()
+    bufs = {k: dev.to_device(v) for k, v in dict(last=last, vel=vel).items()}
+    out = {k: dev.empty(NDOF * 4) for k in ("drift", "center", "spread")}
+    k = cl.Kernel(_prog(dev), "motion_update")
+    frame = np.array([7, np.float32(boost).view(np.uint32)], np.uint32)
+    args = [dev.to_device(est), bufs["last"], bufs["vel"], out["drift"], out["center"], out["spread"],
+            dev.to_device(sigma), np.float32(0.3), np.float32(0.8), np.float32(1.5), np.float32(3.0),
+            dev.to_device(lo), dev.to_device(hi), dev.to_device(frame)]
+    k.set_args(*args)
+    cl.enqueue_nd_range_kernel(dev.queue, k, (32,), (32,))  # more work-items than DOFs
+    want = R.trk_motion_update(est, last, vel, sigma, 0.3, 0.8, 1.5, 3.0, lo, hi, boost)
+    for name, buf in {**bufs, **out}.items():
+        np.testing.assert_allclose(dev.from_device(buf, NDOF, np.float32), want[name], rtol=1e-6, atol=1e-7,
+                                   err_msg=name)
+    assert np.all(want["spread"] <= boost * 3.0 * sigma + 1e-7) and np.all(want["spread"] >= boost * sigma - 1e-7)
+
+
+@pytest.mark.parametrize("n", [1, 127, 128, 129])
+def test_swap_sides_matches_reference(dev, n):
+    rng = np.random.default_rng(n)
+    x = rng.normal(size=(n, NDOF)).astype(np.float32)
+    d_x = dev.to_device(x)
+    k = cl.Kernel(_prog(dev), "swap_sides")
+    args = [d_x, np.float32(0.3), np.float32(0.5), np.uint32(5), np.uint32(0), dev.to_device(np.array([2, 0],
+            np.uint32)), np.uint32(0), np.uint32(9), np.uint32(n)]
+    k.set_args(*args)
     cl.enqueue_nd_range_kernel(dev.queue, k, (n,), None)
-    gx = dev.from_device(d_x, (n, NDOF), np.float32)
-    gv = dev.from_device(d_v, (n, NDOF), np.float32)
-    wx, wv = R.trk_pso_update(x, v, pbest, gidx, swarm, 0.7, 1.5, 1.5, vmax, lo, hi, 99, 4, 3, 5)
-    # uniforms are exact; the arithmetic may be contracted to fma on a device: a few ulp
-    np.testing.assert_allclose(gx, wx, atol=1e-6, rtol=1e-5)
-    np.testing.assert_allclose(gv, wv, atol=1e-6, rtol=1e-5)
-    assert np.all(np.abs(gv) <= 0.4 + 1e-7)
+    got = dev.from_device(d_x, (n, NDOF), np.float32)
+    want = R.trk_swap_sides(x, 0.3, 0.5, 5, 2, 0, 9)
+    assert np.array_equal(got, want)
+    assert np.array_equal(got[:, :10], x[:, :10])   # trunk untouched
+    if n > 100:  # the swapped fractions are near 0.3 (legs) and 0.5 (arms): 6 binomial sigma
+        legs = np.mean(np.any(got[:, 18:22] != x[:, 18:22], axis=1))
+        arms = np.mean(np.any(got[:, 10:14] != x[:, 10:14], axis=1))
+        assert abs(legs - 0.3) < 6 * np.sqrt(0.21 / n) and abs(arms - 0.5) < 6 * np.sqrt(0.25 / n)
 
 
 @pytest.mark.parametrize("n", [1, 255, 256, 257, 1000])

@@ -148,3 +148,27 @@ def test_cameras_spread_over_two_contexts_match_one_device(dev, tiny_sequence):
     np.testing.assert_allclose(t2.fitness.evaluate(states), t1.fitness.evaluate(states), atol=1e-6)
     e1, e2 = t1.step(o), t2.step(o)
     np.testing.assert_allclose(e2.state, e1.state, atol=1e-3)
+
+
+@pytest.mark.parametrize("algorithm", ["pso", "pfpso"])
+def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, tiny_sequence, algorithm):
+    """Hierarchical stages (all, arms, legs) and left/right swaps: p_best fitness stays the fitness of p_best, the
+    estimate is the best p_best, and every setting changes the search (none is silently ignored)."""
+    kw = dict(particles=32, iterations=6, swarms=2, seed=5)
+    t, obs = _tracker(dev, tiny_sequence, algorithm, partition="all:2,arms:2,legs:2", swap_legs=0.2,
+                      swap_arms=0.2, **kw)
+    assert [s[2] for s in t.swarm.stages] == [2, 2, 2]
+    for i in range(3):
+        est = t.step(observe_frame(tiny_sequence, obs, i))
+        assert "lost" in est.info
+    pb = dev.from_device(t.d_pbest, (t.n, 26), np.float32)
+    pf = dev.from_device(t.d_pbest_f, t.n, np.float32)
+    np.testing.assert_allclose(pf, t.fitness.evaluate(pb), atol=1e-6)
+    assert est.fitness == pytest.approx(float(pf.min()), abs=1e-7)
+    base, _ = _tracker(dev, tiny_sequence, algorithm, **kw)
+    o = observe_frame(tiny_sequence, obs, 0)
+    ref = base.step(o).state
+    for extra in (dict(partition="hierarchical"), dict(swap_legs=0.5), dict(init_scale=3.0),
+                  dict(motion_adapt=0.0, motion_gain=0.0, noise_scale=2.0)):
+        other, _ = _tracker(dev, tiny_sequence, algorithm, **kw, **extra)
+        assert not np.array_equal(other.step(o).state, ref), extra

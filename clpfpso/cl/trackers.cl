@@ -31,12 +31,13 @@ inline uint4 trk_ctr(uint block, uint particle, uint frame, uint iter, uint stre
     return (uint4)(block, particle, frame * (uint)ITER_STRIDE + iter, stream);
 }
 
-/* x[i] = clamp(src[idx[i]] + scale * sigma * N(0,1)); idx may be NULL-like (use_idx = 0 -> identity). Used for
- * the PF motion model, PSO initialisation around the previous estimate (src = 1 row, all idx 0) and the PF-PSO
- * propagation to the next frame. */
+/* x[i] = clamp(src[idx[i]] + drift + scale * sigma * N(0,1)); idx may be NULL-like (use_idx = 0 -> identity).
+ * Used for the PF motion model, PSO initialisation around the predicted pose (src = 1 row, all idx 0) and the
+ * PF-PSO propagation to the next frame.  ``drift`` (NDOF floats) is the motion model's velocity term
+ * (clpfpso/trackers/model.py; zeros for a random walk); ``sigma`` its per-DOF spread of this frame. */
 __kernel void propagate(__global float *x, __global const float *src, __global const int *idx, const int use_idx,
-                        const int src_rows, __constant const float *sigma, const float scale,
-                        __constant const float *lower, __constant const float *upper,
+                        const int src_rows, __global const float *drift, __global const float *sigma,
+                        const float scale, __constant const float *lower, __constant const float *upper,
                         const uint key_lo, const uint key_hi, __global const uint *framep, const uint iter,
                         const uint stream, const uint n)
 {
@@ -52,9 +53,75 @@ __kernel void propagate(__global float *x, __global const float *src, __global c
         for (int j = 0; j < 4; ++j) {
             int d = 4 * b + j;
             if (d >= NDOF) break;
-            float v = xs[d] + scale * sigma[d] * pick4(g, j);
+            float v = (xs[d] + drift[d]) + scale * sigma[d] * pick4(g, j);
             xd[d] = clamp(v, lower[d], upper[d]);
         }
+    }
+}
+
+/* Motion model update at the start of a frame (one work-item per DOF; clpfpso/trackers/model.py).
+ * est = the previous frame's estimate, last = the one before it (both NDOF floats):
+ *   vel   <- smooth * vel + (1 - smooth) * (est - last)          (per-frame velocity, exponentially smoothed)
+ *   last  <- est
+ *   drift <- gain * vel                                           (added to every predicted particle)
+ *   center <- clamp(est + drift)                                  (the predicted pose: PSO's swarm centre)
+ *   spread <- boost * min(sqrt(sigma^2 + (adapt * vel)^2), cap * sigma)
+ * ``boost`` (>= 1, widened search after a lost frame) is the float in framep[1], written by the host with the
+ * frame number. */
+__kernel void motion_update(__global const float *est, __global float *last, __global float *vel,
+                            __global float *drift, __global float *center, __global float *spread,
+                            __constant const float *sigma, const float smooth, const float gain, const float adapt,
+                            const float cap, __constant const float *lower, __constant const float *upper,
+                            __global const uint *framep)
+{
+    const int d = get_global_id(0);
+    if (d >= NDOF) return;
+    const float boost = as_float(framep[1]);
+    const float e = est[d];
+    const float v = smooth * vel[d] + (1.0f - smooth) * (e - last[d]);
+    vel[d] = v;
+    last[d] = e;
+    const float dr = gain * v;
+    drift[d] = dr;
+    center[d] = clamp(e + dr, lower[d], upper[d]);
+    const float s = sigma[d];
+    const float av = adapt * v;
+    spread[d] = boost * fmin(sqrt(s * s + av * av), cap * s);
+}
+
+/* Swap the left and right limbs of a fraction of the particles (left/right disambiguation, PF-PSO and PSO):
+ * particle i swaps its legs when u.x < frac_legs and its arms when u.y < frac_arms, u = uniforms of counter
+ * (0, i, frame * ITER_STRIDE + iter, stream).  Left and right DOFs are written in anatomical (mirrored) terms
+ * with identical limits (clpfpso/body.py), so a swap is "the left limb does what the right one did": the
+ * leg-crossing and which-knee-is-down ambiguities of silhouettes. */
+#ifndef LARM0
+#define LARM0 10
+#endif
+#ifndef RARM0
+#define RARM0 14
+#endif
+#ifndef LLEG0
+#define LLEG0 18
+#endif
+#ifndef RLEG0
+#define RLEG0 22
+#endif
+#ifndef LIMB_DOF
+#define LIMB_DOF 4
+#endif
+__kernel void swap_sides(__global float *x, const float frac_legs, const float frac_arms, const uint key_lo,
+                         const uint key_hi, __global const uint *framep, const uint iter, const uint stream,
+                         const uint n)
+{
+    const uint i = get_global_id(0);
+    if (i >= n) return;
+    const float4 u = philox_uniform4((uint2)(key_lo, key_hi), trk_ctr(0u, i, framep[0], iter, stream));
+    __global float *xi = x + (size_t)i * NDOF;
+    if (u.x < frac_legs) {
+        for (int k = 0; k < LIMB_DOF; ++k) { float t = xi[LLEG0 + k]; xi[LLEG0 + k] = xi[RLEG0 + k]; xi[RLEG0 + k] = t; }
+    }
+    if (u.y < frac_arms) {
+        for (int k = 0; k < LIMB_DOF; ++k) { float t = xi[LARM0 + k]; xi[LARM0 + k] = xi[RARM0 + k]; xi[RARM0 + k] = t; }
     }
 }
 
@@ -69,19 +136,20 @@ __kernel void gather_rows(__global float *dst, __global const float *src, __glob
     if (with_f) dstf[i] = srcf[s];
 }
 
-/* PSO start of a frame: pbest = x, pbest_f = f; v = vscale * sigma * N(0,1) (vscale = 0 -> v = 0).
- * In PF-PSO the random velocity is the paper's "diversification" after resampling. */
+/* PSO start of a frame or of a search stage: pbest = x, pbest_f = f; v = vscale * sigma * N(0,1) (vscale = 0 ->
+ * v = 0), counters (block, i, frame, iter, stream).  In PF-PSO the random velocity is the paper's
+ * "diversification" after resampling. */
 __kernel void pso_start(__global const float *x, __global const float *f, __global float *v,
-                        __global float *pbest, __global float *pbest_f, __constant const float *sigma,
+                        __global float *pbest, __global float *pbest_f, __global const float *sigma,
                         const float vscale, const uint key_lo, const uint key_hi, __global const uint *framep,
-                        const uint stream, const uint n)
+                        const uint iter, const uint stream, const uint n)
 {
     const uint i = get_global_id(0);
     if (i >= n) return;
     const uint2 key = (uint2)(key_lo, key_hi);
     const uint frame = framep[0];
     for (int b = 0; b < NBLOCK; ++b) {
-        float4 g = vscale != 0.0f ? philox_normal4(key, trk_ctr((uint)b, i, frame, 0u, stream)) : (float4)(0.0f);
+        float4 g = vscale != 0.0f ? philox_normal4(key, trk_ctr((uint)b, i, frame, iter, stream)) : (float4)(0.0f);
         for (int j = 0; j < 4; ++j) {
             int d = 4 * b + j;
             if (d >= NDOF) break;
@@ -94,12 +162,31 @@ __kernel void pso_start(__global const float *x, __global const float *f, __glob
     pbest_f[i] = isnan(fi) ? INFINITY : fi;
 }
 
+/* Start of a partitioned search stage (hierarchical PSO): every particle takes its swarm's g_best for the DOFs
+ * the stage does not search (mask[d] == 0) and its own p_best for those it does, so the swarm's best pose is
+ * kept exactly (its own particle becomes g_best) while the stage's DOFs stay diverse.  ``masks``: one row of NDOF
+ * floats per iteration (as pso_update), row ``iter`` is the stage's. */
+__kernel void pso_adopt(__global float *x, __global const float *pbest, __global const int *gbest_idx,
+                        const uint swarm_size, __global const float *masks, const uint iter, const uint n)
+{
+    const uint i = get_global_id(0);
+    if (i >= n) return;
+    const int g = gbest_idx[i / swarm_size];
+    __global const float *mask = masks + (size_t)iter * NDOF;
+    for (int d = 0; d < NDOF; ++d) {
+        size_t k = (size_t)i * NDOF + d;
+        x[k] = mask[d] != 0.0f ? pbest[k] : pbest[(size_t)g * NDOF + d];
+    }
+}
+
 /* Synchronous PSO update (paper eq. 1-2) for particle i of swarm i / swarm_size, whose best is
- * gbest_idx[swarm]:  v <- w v + c1 r1 (p - x) + c2 r2 (g - x);  |v_d| <= vmax_d;  x <- clamp(x + v).
+ * gbest_idx[swarm]:  v <- w v + c1 r1 (p - x) + c2 r2 (g - x);  |v_d| <= vmax_scale * sigma_d;  x <- clamp(x + v).
+ * DOFs with mask[iter * NDOF + d] == 0 are outside this iteration's search stage: x stays, v = 0.
  * r1 uses counter blocks [0, NBLOCK), r2 blocks [NBLOCK, 2 NBLOCK) of the same (particle, frame, iter). */
 __kernel void pso_update(__global float *x, __global float *v, __global const float *pbest,
                          __global const int *gbest_idx, const uint swarm_size,
-                         const float w, const float c1, const float c2, __constant const float *vmax,
+                         const float w, const float c1, const float c2, __global const float *sigma,
+                         const float vmax_scale, __global const float *mask,
                          __constant const float *lower, __constant const float *upper,
                          const uint key_lo, const uint key_hi, __global const uint *framep, const uint iter,
                          const uint stream, const uint n)
@@ -109,6 +196,7 @@ __kernel void pso_update(__global float *x, __global float *v, __global const fl
     const uint2 key = (uint2)(key_lo, key_hi);
     const uint frame = framep[0];
     const int g = gbest_idx[i / swarm_size];
+    __global const float *mk = mask + (size_t)iter * NDOF;
     for (int b = 0; b < NBLOCK; ++b) {
         float4 r1 = philox_uniform4(key, trk_ctr((uint)b, i, frame, iter, stream));
         float4 r2 = philox_uniform4(key, trk_ctr((uint)(b + NBLOCK), i, frame, iter, stream));
@@ -117,9 +205,11 @@ __kernel void pso_update(__global float *x, __global float *v, __global const fl
             if (d >= NDOF) break;
             size_t k = (size_t)i * NDOF + d;
             float xi = x[k];
+            if (mk[d] == 0.0f) { v[k] = 0.0f; continue; }
+            const float vmax = vmax_scale * sigma[d];
             float vi = w * v[k] + c1 * pick4(r1, j) * (pbest[k] - xi)
                      + c2 * pick4(r2, j) * (pbest[(size_t)g * NDOF + d] - xi);
-            vi = clamp(vi, -vmax[d], vmax[d]);
+            vi = clamp(vi, -vmax, vmax);
             float xn = xi + vi;
             if (xn < lower[d]) { xn = lower[d]; vi = 0.0f; }
             if (xn > upper[d]) { xn = upper[d]; vi = 0.0f; }

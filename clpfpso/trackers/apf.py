@@ -1,7 +1,8 @@
 """Annealed particle filter (Deutscher, Blake and Reid 2000), which the paper cites but does not compare.
 
 Per frame, M particles and L layers (M * L fitness evaluations):
-  layer 0: resample the previous frame's final weights and predict x = clamp(x + sigma * N(0, 1));
+  layer 0: resample the previous frame's final weights and predict x = clamp(x + drift + spread * N(0, 1))
+  (the motion model of clpfpso.trackers.model);
   each layer l: evaluate; choose beta_l on the device (bisection) so that the survival rate
   ESS / M = ``survival`` (default 0.5, as Deutscher et al.); log w = -beta_l * f; if l < L-1, resample and
   diffuse with noise ``sigma * decay^(l+1)`` (the annealing narrows the search layer by layer);
@@ -34,8 +35,9 @@ class APFTracker(TrackerBase):
         self.resampler = P.Resampler(self.dev, self.n, self.scheme)
         self.d_beta = self.dev.empty(4)
         n = self.n
-        self._c_prop_resampled = self._propagate_call(self.d_x2, self.d_x, self.d_idx, n, 1.0, 0, P.STREAM_PF_NOISE)
-        self._c_prop_kept = self._propagate_call(self.d_x2, self.d_x, None, n, 1.0, 0, P.STREAM_PF_NOISE)
+        self._c_prop_resampled = self._propagate_call(self.d_x2, self.d_x, self.d_idx, n, 1.0, 0, P.STREAM_PF_NOISE,
+                                                      drift=True)
+        self._c_prop_kept = self._propagate_call(self.d_x2, self.d_x, None, n, 1.0, 0, P.STREAM_PF_NOISE, drift=True)
         self._c_beta = self._call("apf_beta", 256, self.d_f, np.float32(self.survival), np.float32(self.beta_max),
                                   self.d_beta, np.uint32(n), local=256)
         self._c_lw = self._call("apf_log_weights", n, self.d_lw, self.d_f, self.d_beta, np.uint32(n))

@@ -10,8 +10,12 @@ only orchestrates kernels over the buffers owned here. Contract common to all tr
 * Fitness ``f`` is in [0, 1], 0 = perfect match (clpfpso.fitness). Lower is better everywhere.
 * Positions always lie within the body's joint limits: moves are clamped into ``[lower, upper]``; a PSO
   velocity component that pushed a particle through a limit is set to zero (absorbing walls).
-* The state of frame ``k`` is predicted from frame ``k-1`` with the random-walk motion model
-  ``x_k = x_{k-1} + N(0, diag(sigma))``, ``sigma = body.motion_sigma(fps) * noise_scale``.
+* The state of frame ``k`` is predicted from frame ``k-1`` with the motion model of
+  :mod:`clpfpso.trackers.model` (a velocity term and a spread that follows the motion just seen; the paper's
+  random walk ``x_k = x_{k-1} + N(0, diag(sigma))`` with ``motion_gain = motion_adapt = 0``), updated on the
+  device at the start of every frame, ``sigma = body.motion_sigma(fps) * noise_scale``.
+* A frame whose fitness jumps above the recent ones is flagged ``info["lost"]`` and the next frame searches
+  wider (:class:`clpfpso.trackers.model.LostTrackDetector`).
 """
 from __future__ import annotations
 
@@ -22,6 +26,7 @@ import pyopencl as cl
 
 from ..device import DeviceSet, open_device
 from ..errors import InputError
+from .model import LostTrackDetector, MotionModel
 
 NDOF = 26
 ITER_STRIDE = 64  # counter z = frame * ITER_STRIDE + iteration (see trackers.cl)
@@ -81,6 +86,11 @@ class TrackerBase:
     def __init__(self, body, cameras, *, particles: int, iterations: int = 1, swarms: int = 1, seed: int = 0,
                  device=None, fps: float = 25.0, size=None, noise_scale: float = 1.0, fitness=None,
                  w1: float | None = None, w2: float | None = None, **tuning):
+        """Common settings (all algorithms): ``noise_scale`` (at-rest spread of the motion model),
+        ``motion_gain`` (velocity term, default 0.5), ``motion_smooth`` (velocity smoothing, 0.5),
+        ``motion_adapt`` (spread from the velocity, 1.0), ``motion_cap`` (spread at most this many sigma, 4),
+        ``lost_delta`` (fitness jump that flags a lost frame, 0.05; <= 0 off), ``lost_boost`` (spread factor
+        after a lost frame, 2)."""
         if particles < 1:
             raise InputError(f"particles must be >= 1, got {particles}", field="particles")
         if iterations < 1 or iterations >= ITER_STRIDE:
@@ -105,7 +115,13 @@ class TrackerBase:
         self.fitness = fitness
         self.lower = np.asarray(body.lower, np.float32)
         self.upper = np.asarray(body.upper, np.float32)
-        self.sigma = (np.asarray(body.motion_sigma(fps), np.float64) * noise_scale).astype(np.float32)
+        t = self.tuning
+        self.motion = MotionModel.for_body(body, fps, noise_scale, gain=t.setdefault("motion_gain", 0.5),
+                                           smooth=t.setdefault("motion_smooth", 0.5),
+                                           adapt=t.setdefault("motion_adapt", 1.0), cap=t.setdefault("motion_cap", 4.0))
+        self.sigma = self.motion.sigma
+        self.lost = LostTrackDetector(delta=t.setdefault("lost_delta", 0.05), boost=t.setdefault("lost_boost", 2.0))
+        self._boost = 1.0
         self.frame = 0
         self.initialized = False
         self._build()
@@ -126,13 +142,20 @@ class TrackerBase:
         self.d_lw = dev.empty(n * f4)
         self.d_idx = dev.empty(n * 4)
         self.d_est = dev.empty((NDOF + 3) * f4)
-        self.d_center = dev.empty(NDOF * f4)
-        self.d_frame = dev.empty(4)
+        self.d_frame = dev.empty(8)                # [frame number (uint), search boost (float bits)]
         ro = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
-        self.d_sigma = cl.Buffer(dev.ctx, ro, hostbuf=self.sigma)
+        self.d_sigma = cl.Buffer(dev.ctx, ro, hostbuf=self.sigma)   # at-rest spread
         self.d_lower = cl.Buffer(dev.ctx, ro, hostbuf=self.lower)
         self.d_upper = cl.Buffer(dev.ctx, ro, hostbuf=self.upper)
         self.d_zero_idx = dev.to_device(np.zeros(1, np.int32))
+        self.d_zero_drift = dev.to_device(np.zeros(NDOF, np.float32))
+        # motion model state (model.py): last estimate, velocity, drift, predicted pose, this frame's spread
+        self.d_last, self.d_vel, self.d_drift, self.d_center, self.d_spread = (dev.empty(NDOF * f4) for _ in range(5))
+        m = self.motion
+        self._c_motion = self._call("motion_update", NDOF, self.d_est, self.d_last, self.d_vel, self.d_drift,
+                                    self.d_center, self.d_spread, self.d_sigma, np.float32(m.smooth),
+                                    np.float32(m.gain), np.float32(m.adapt), np.float32(m.cap), self.d_lower,
+                                    self.d_upper, self.d_frame)
         self._build_algorithm()
 
     def _build_algorithm(self) -> None:
@@ -142,13 +165,22 @@ class TrackerBase:
     def _call(self, name: str, n: int, *args, local=None) -> _Call:
         return _Call(self.dev, self._prg, name, n, *args, local=local)
 
-    def _propagate_call(self, dst, src, idx, src_rows: int, scale: float, iteration: int, stream: int) -> _Call:
-        """x_dst[i] = clamp(src[idx[i] or i % src_rows] + scale * sigma * N(0,1)), frame from d_frame."""
+    def _propagate_call(self, dst, src, idx, src_rows: int, scale: float, iteration: int, stream: int,
+                        drift: bool = False) -> _Call:
+        """x_dst[i] = clamp(src[idx[i] or i % src_rows] (+ the motion drift) + scale * spread * N(0,1)), frame
+        and spread from the device (d_frame, d_spread)."""
         use_idx = idx is not None
         return self._call("propagate", self.n, dst, src, idx if use_idx else self.d_zero_idx, np.int32(use_idx),
-                          np.int32(src_rows), self.d_sigma, np.float32(scale), self.d_lower, self.d_upper,
-                          self.key[0], self.key[1], self.d_frame, np.uint32(iteration), np.uint32(stream),
-                          np.uint32(self.n))
+                          np.int32(src_rows), self.d_drift if drift else self.d_zero_drift, self.d_spread,
+                          np.float32(scale), self.d_lower, self.d_upper, self.key[0], self.key[1], self.d_frame,
+                          np.uint32(iteration), np.uint32(stream), np.uint32(self.n))
+
+    def _swap_call(self, buf, frac_legs: float, frac_arms: float, iteration: int, stream: int) -> _Call | None:
+        """Left/right limb swap of a fraction of the particles in ``buf`` (trackers.cl swap_sides); None if off."""
+        if frac_legs <= 0 and frac_arms <= 0:
+            return None
+        return self._call("swap_sides", self.n, buf, np.float32(frac_legs), np.float32(frac_arms), self.key[0],
+                          self.key[1], self.d_frame, np.uint32(iteration), np.uint32(stream), np.uint32(self.n))
 
     def _gather_call(self, dst, src, dstf, srcf, idx) -> _Call:
         return self._call("gather_rows", self.n, dst, src, dstf, srcf, idx, np.int32(1), np.uint32(self.n))
@@ -184,8 +216,15 @@ class TrackerBase:
         state = np.clip(state, self.body.lower, self.body.upper)
         self.frame = int(frame)
         self.state = state
-        self.dev.write(self.d_center, state.astype(np.float32))
-        self.dev.write(self.d_frame, np.array([self.frame], np.uint32))
+        s32 = state.astype(np.float32)
+        for buf in (self.d_center, self.d_last):
+            self.dev.write(buf, s32)
+        self.dev.write(self.d_est, np.concatenate([s32, np.zeros(3, np.float32)]))
+        self.dev.write(self.d_vel, np.zeros(NDOF, np.float32))
+        self.lost.reset()
+        self._boost = 1.0
+        self._write_frame()
+        self._c_motion()          # spread and centre for _reset (velocity 0: centre = state)
         self._reset(state)
         self.initialized = True
         return state
@@ -207,7 +246,8 @@ class TrackerBase:
         if not self.initialized:
             raise InputError("call initialize() before step()")
         q = self.dev.queue
-        start = cl.enqueue_copy(q, self.d_frame, np.array([self.frame], np.uint32), is_blocking=False)
+        start = self._write_frame()
+        self._c_motion()
         self._enqueue_frame(self.frame)
         rec = np.empty(NDOF + 3, np.float32)
         done = cl.enqueue_copy(q, rec, self.d_est, is_blocking=False)
@@ -217,10 +257,18 @@ class TrackerBase:
         if not np.all(np.isfinite(state)):
             raise FloatingPointError(f"{self.algorithm}: non-finite estimate at frame {self.frame}")
         self.state = state
+        info = self._frame_info(rec)
+        lost, self._boost = self.lost.update(float(rec[NDOF]))
+        info["lost"] = lost
         est = Estimate(frame=self.frame, state=state, joints=self.body.joints(state)[0],
-                       fitness=float(rec[NDOF]), info=self._frame_info(rec))
+                       fitness=float(rec[NDOF]), info=info)
         self.frame += 1
         return est
+
+    def _write_frame(self):
+        """Write [frame number, search boost] for the kernels (non-blocking; the host array is kept alive)."""
+        self._frame_word = np.array([self.frame, np.float32(self._boost).view(np.uint32)], np.uint32)
+        return cl.enqueue_copy(self.dev.queue, self.d_frame, self._frame_word, is_blocking=False)
 
     def device_seconds_of_last_frame(self) -> float:
         """Device time of the last frame from OpenCL profiling events (first command's start to read-back end)."""

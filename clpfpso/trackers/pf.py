@@ -4,7 +4,8 @@ p(z|x) = exp(-f(x)^2 / (2 sigma_l^2)) kept in log space, estimate = weighted mea
 Per frame (M fitness evaluations):
   1. if the previous frame asked for it, resample (scan + binary search on the device, scheme selectable:
      multinomial, stratified, systematic) and reset the weights; otherwise keep particles and weights;
-  2. prediction x = clamp(x + sigma * N(0, 1)), evaluation, log w += -f^2 / (2 sigma_l^2);
+  2. prediction x = clamp(x + drift + spread * N(0, 1)) (the motion model of clpfpso.trackers.model),
+     evaluation, log w += -f^2 / (2 sigma_l^2);
   3. estimate = sum w x / sum w (max-subtracted before exp), with the effective sample size (ESS).
 Resampling policy: ``resample_every_frame=True`` (default, as in the paper's pseudo-code), or resample when
 ESS < ``ess_threshold * M``. The ESS arrives with the estimate that is read back anyway, so the decision costs
@@ -31,8 +32,9 @@ class PFTracker(TrackerBase):
         beta = 1.0 / self.sigma_l ** 2
         # prediction into d_x2 (from resampled ancestors or from the particles themselves), copied back to d_x
         self._c_prop_resampled = self._propagate_call(self.d_x2, self.d_x, self.d_idx, self.n, 1.0, 0,
-                                                      P.STREAM_PF_NOISE)
-        self._c_prop_kept = self._propagate_call(self.d_x2, self.d_x, None, self.n, 1.0, 0, P.STREAM_PF_NOISE)
+                                                      P.STREAM_PF_NOISE, drift=True)
+        self._c_prop_kept = self._propagate_call(self.d_x2, self.d_x, None, self.n, 1.0, 0, P.STREAM_PF_NOISE,
+                                                 drift=True)
         self._c_lw_new = self._log_weights_call(self.d_f, beta, 0, False)
         self._c_lw_acc = self._log_weights_call(self.d_f, beta, 0, True)
         self._c_mean = self._weighted_mean_call(self.d_x)

@@ -3,8 +3,10 @@ then S swarms (default 4) each running its own PSO; the estimate is the best swa
 p_best particles are propagated to the next frame.
 
 Per frame, with N particles and K iterations (K fitness evaluations per particle, the same budget as PSO):
-  1. prediction: x = clamp(p_best_prev + sigma * N(0, 1)) (the PF motion model; at the first frame p_best is
-     the initial pose);
+  1. prediction: x = clamp(p_best_prev + drift + init_scale * spread * N(0, 1)) (the motion model of
+     clpfpso.trackers.model: velocity term and adaptive spread; at the first frame p_best is the initial pose);
+     a fraction of the predictions with left and right legs (``swap_legs``, default 0) or arms (``swap_arms``)
+     exchanged, so a swapped mode (crossing legs, the other knee down) competes in the weights;
   2. evaluation (the PSO's first iteration) and PF weights  log w = -f^2 / (2 sigma_l^2);
   3. parallel resampling (scan + binary search, scheme selectable; systematic by default);
   4. diversification: each resampled particle gets a random initial velocity div_scale * sigma * N(0, 1),
@@ -12,16 +14,17 @@ Per frame, with N particles and K iterations (K fitness evaluations per particle
   5. the particles are split into S contiguous swarms (velocity clamp ``vmax_scale`` = 4 sigma by default,
      wider than plain PSO's 2: see _build_algorithm); systematic/stratified resampling returns sorted
      ancestor indices, so a swarm holds the descendants of neighbouring ancestors and different swarms can
-     follow different modes; each swarm runs K-1 PSO iterations with its own g_best;
+     follow different modes; each swarm runs K-1 PSO iterations with its own g_best (partitioned into stages
+     with ``partition``, as PSO);
   6. estimate = best g_best over the swarms.
 """
 from __future__ import annotations
 
 from .. import primitives as P
-from .pso import PSOTracker
+from .pso import SwarmTracker
 
 
-class PFPSOTracker(PSOTracker):
+class PFPSOTracker(SwarmTracker):
     algorithm = "pfpso"
 
     def _build_algorithm(self) -> None:
@@ -32,14 +35,15 @@ class PFPSOTracker(PSOTracker):
         # Swarms of N/S particles seeded from resampled (mostly similar) particles need room to spread: with
         # the PSO's clamp of 2 sigma they stalled in the previous frame's mode (measured on frames 0-99 of the
         # synthetic walk, 4 seeds: 49 mm mean error at 2 sigma, 42 at 3, 36 at 4, 40 at 5; PSO alone is best at 2).
-        t.setdefault("vmax_scale", 4.0)
-        super()._build_algorithm()
+        self._build_swarm(vmax_default=4.0)
         self.resampler = P.Resampler(self.dev, self.n, self.scheme)
         # prediction into d_x2 from last frame's p_best; resampled particles gathered into d_x (the swarms')
-        self._c_init = self._propagate_call(self.d_x2, self.d_pbest, None, self.n, 1.0, 0, P.STREAM_PF_NOISE)
+        self._c_init = self._propagate_call(self.d_x2, self.d_pbest, None, self.n, self.init_scale, 0,
+                                            P.STREAM_PF_NOISE, drift=True)
+        self._c_swap = self._swap_call(self.d_x2, self.swap_legs, self.swap_arms, 0, P.STREAM_SWAP)
         self._c_lw = self._log_weights_call(self.d_f, 1.0 / self.sigma_l ** 2, 0, False)
         self._c_gather = self._gather_call(self.d_x, self.d_x2, self.d_f2, self.d_f, self.d_idx)
-        self._c_start = self._start_call(self.d_f2, self.div_scale, P.STREAM_DIVERSIFY)
+        self._c_start = self.swarm.start_call(self.d_f2, self.div_scale, P.STREAM_DIVERSIFY)
 
     def _reset(self, state) -> None:
         # every particle starts at the initial pose; the first prediction spreads them
@@ -47,10 +51,12 @@ class PFPSOTracker(PSOTracker):
 
     def _enqueue_frame(self, k: int) -> None:
         self._c_init()
+        if self._c_swap is not None:
+            self._c_swap()
         self._evaluate(self.d_x2, self.d_f)
         self._c_lw()
         self.resampler.enqueue(self.d_lw, self.d_idx, self.seed, k)
         self._c_gather()
         self._c_start()
-        self.argmin.enqueue(self.d_pbest_f, self.d_gidx, self.d_gf)
-        self._iterate()
+        self.swarm.begin()
+        self.swarm.iterate()

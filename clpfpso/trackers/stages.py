@@ -1,0 +1,97 @@
+"""Stages that the algorithms compose over a tracker's shared device state (clpfpso.trackers.base).
+
+The prediction, weighting and resampling stages are one launch each and live on :class:`TrackerBase`
+(``_propagate_call``, ``_swap_call``, ``_log_weights_call``, ``Resampler``, ``_weighted_mean_call``); the swarm
+stage below owns the PSO state, so PSO and PF-PSO both compose it instead of one algorithm overwriting the
+other's launches.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import primitives as P
+from .model import iteration_masks, parse_partition
+
+NDOF = 26
+
+
+class SwarmStage:
+    """S synchronous PSO swarms over the tracker's particles ``trk.d_x`` (paper sec. 4, eq. 1-2), optionally
+    partitioned into search stages (clpfpso.trackers.model.parse_partition).
+
+    Settings read from ``trk.tuning``: ``w`` (inertia, Clerc's 0.7298), ``w_end`` (linear decrease to it, default
+    off), ``c1``, ``c2`` (1.49618), ``vmax_scale`` (velocity clamp in units of the frame's spread; default
+    ``vmax_default``), ``partition`` (default "none"), ``stage_vscale`` (velocity at a stage start, 0.5).
+
+    Use: ``start_call(f_buf, vscale, stream)`` makes the launch that sets p_best = x (with fitness ``f_buf``) and
+    fresh velocities; after it ``begin()`` finds each swarm's g_best, ``iterate()`` runs iterations 2..K and
+    writes the best swarm's best into ``trk.d_est``."""
+
+    def __init__(self, trk, vmax_default: float = 2.0):
+        t = trk.tuning
+        self.trk = trk
+        self.w = float(t.setdefault("w", 0.7298))
+        self.w_end = t.setdefault("w_end", None)
+        self.c1 = float(t.setdefault("c1", 1.49618))
+        self.c2 = float(t.setdefault("c2", 1.49618))
+        self.vmax_scale = float(t.setdefault("vmax_scale", vmax_default))
+        self.partition = t.setdefault("partition", "none")
+        self.stage_vscale = float(t.setdefault("stage_vscale", 0.5))
+        self.stages = parse_partition(self.partition, trk.iterations)
+        masks, self.stage_start = iteration_masks(self.stages)
+        dev, n, swarms = trk.dev, trk.n, trk.swarms
+        self.swarm_size = -(-n // swarms)
+        self.d_v = dev.empty(n * NDOF * 4)
+        self.d_pbest = dev.empty(n * NDOF * 4)
+        self.d_pbest_f = dev.empty(n * 4)
+        self.d_gidx = dev.empty(swarms * 4)
+        self.d_gf = dev.empty(swarms * 4)
+        self.d_masks = dev.to_device(masks)
+        self.argmin = P.SegmentedArgmin(dev, n, self.swarm_size)
+        x, call, u32 = trk.d_x, trk._call, np.uint32
+        self._c_pbest = call("pso_pbest", n, x, trk.d_f, self.d_pbest, self.d_pbest_f, u32(n))
+        self._c_update = {it: call("pso_update", n, x, self.d_v, self.d_pbest, self.d_gidx, u32(self.swarm_size),
+                                   np.float32(self._inertia(it)), np.float32(self.c1), np.float32(self.c2),
+                                   trk.d_spread, np.float32(self.vmax_scale), self.d_masks, trk.d_lower, trk.d_upper,
+                                   trk.key[0], trk.key[1], trk.d_frame, u32(it), u32(P.STREAM_PSO_R), u32(n))
+                          for it in range(1, trk.iterations) if not self.stage_start[it]}
+        # stage starts: adopt the swarm's best outside the stage's DOFs, evaluate, restart p_best and velocities
+        self._c_adopt = {it: (call("pso_adopt", n, x, self.d_pbest, self.d_gidx, u32(self.swarm_size), self.d_masks,
+                                   u32(it), u32(n)),
+                              self.start_call(trk.d_f, self.stage_vscale, P.STREAM_PSO_STAGE, it))
+                         for it in range(1, trk.iterations) if self.stage_start[it]}
+        self._c_select = call("select_best", 1, self.d_pbest, self.d_gidx, self.d_gf, u32(swarms), trk.d_est)
+
+    def _inertia(self, it: int) -> float:
+        k = self.trk.iterations
+        if self.w_end is None or k < 2:
+            return self.w
+        return self.w + (float(self.w_end) - self.w) * (it - 1) / (k - 1)
+
+    def start_call(self, f_buf, vscale: float, stream: int, iteration: int = 0):
+        """pso_start: p_best = x, p_best_f = f_buf, v = vscale * spread * N(0, 1) (counter iteration, stream)."""
+        trk = self.trk
+        return trk._call("pso_start", trk.n, trk.d_x, f_buf, self.d_v, self.d_pbest, self.d_pbest_f, trk.d_spread,
+                         np.float32(vscale), trk.key[0], trk.key[1], trk.d_frame, np.uint32(iteration),
+                         np.uint32(stream), np.uint32(trk.n))
+
+    def begin(self) -> None:
+        """Each swarm's g_best after a start_call launch."""
+        self.argmin.enqueue(self.d_pbest_f, self.d_gidx, self.d_gf)
+
+    def iterate(self) -> None:
+        """Iterations 2..K: an update (eq. 1-2) or a stage start, evaluate, p_best, g_best per swarm; then the
+        best swarm's best into ``trk.d_est``."""
+        trk = self.trk
+        for it in range(1, trk.iterations):
+            if it in self._c_adopt:
+                adopt, start = self._c_adopt[it]
+                adopt()
+                trk._evaluate(trk.d_x, trk.d_f)
+                start()
+            else:
+                self._c_update[it]()
+                trk._evaluate(trk.d_x, trk.d_f)
+                self._c_pbest()
+            self.begin()
+        self._c_select()

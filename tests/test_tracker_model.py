@@ -1,0 +1,63 @@
+"""The tracking model's host parts (clpfpso.trackers.model): partitions, motion model settings, lost tracks."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clpfpso.errors import InputError
+from clpfpso.trackers.model import (DOF_GROUPS, LostTrackDetector, MotionModel, iteration_masks, parse_partition,
+                                    partition_preset)
+
+
+def test_partition_spec_masks_and_stage_starts():
+    stages = parse_partition("all:4,arms:3,legs+root:3", 10)
+    assert [k for _, _, k in stages] == [4, 3, 3]
+    masks, starts = iteration_masks(stages)
+    assert masks.shape == (10, 26)
+    assert starts == [True, False, False, False, True, False, False, True, False, False]
+    assert np.all(masks[:4] == 1)
+    assert np.flatnonzero(masks[4]).tolist() == list(DOF_GROUPS["arms"])
+    assert np.flatnonzero(masks[7]).tolist() == sorted(DOF_GROUPS["legs"] + DOF_GROUPS["root"])
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4, 5, 10, 20, 63])
+def test_presets_add_up_to_the_iterations(k):
+    for name in ("none", "hierarchical"):
+        stages = parse_partition(name, k)
+        assert sum(s[2] for s in stages) == k and all(s[2] >= 1 for s in stages)
+        assert np.all(stages[0][1] == 1)    # every preset starts by searching every DOF
+    assert partition_preset("none", k) == f"all:{k}"
+
+
+@pytest.mark.parametrize("spec,match", [("all:3,arms:3", "has 6 iterations"), ("wings:10", "unknown DOF group"),
+                                        ("all:x", "integer"), ("all", "unknown partition preset"),
+                                        ("all:0,arms:10", ">= 1"), ("all:5,arms", "GROUPS:ITERATIONS")])
+def test_bad_partitions_are_clear_errors(spec, match):
+    with pytest.raises(InputError, match=match):
+        parse_partition(spec, 10)
+
+
+def test_motion_model_validates_its_settings():
+    MotionModel(np.ones(26), gain=0.5, smooth=0.5, adapt=1.0, cap=4.0)
+    with pytest.raises(InputError, match="gain"):
+        MotionModel(np.ones(26), gain=-1)
+    with pytest.raises(InputError, match="cap"):
+        MotionModel(np.ones(26), cap=0.5)
+    with pytest.raises(InputError, match="sigma"):
+        MotionModel(np.ones(25))
+
+
+def test_lost_track_detector_flags_jumps_boosts_and_adapts_to_a_new_level():
+    d = LostTrackDetector(delta=0.05, boost=2.0, window=10, max_frames=3)
+    out = [d.update(f) for f in [0.20, 0.21, 0.20, 0.21, 0.20]]
+    assert not any(lost for lost, _ in out) and all(b == 1.0 for _, b in out)
+    assert d.update(0.30) == (True, 2.0)            # a jump: lost, search wider next frame
+    assert d.update(0.21) == (False, 1.0)           # back on track
+    # a lasting new level (e.g. an occlusion began) is flagged at most max_frames + a few, then accepted
+    flags = [d.update(0.32)[0] for _ in range(20)]
+    assert flags[0] and not flags[-1]
+    assert sum(flags) <= 3 + 10
+    off = LostTrackDetector(delta=0)
+    assert not any(off.update(f)[0] for f in [0.1, 0.1, 0.1, 0.9])
+    with pytest.raises(InputError, match="lost_boost"):
+        LostTrackDetector(boost=0.5)
