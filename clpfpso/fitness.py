@@ -325,6 +325,19 @@ class FitnessEvaluator:
         return cl.enqueue_nd_range_kernel(self.dev.queue, kernel, (((n + ls - 1) // ls) * ls,), (ls,),
                                           wait_for=wait_for)
 
+    # ----- body --------------------------------------------------------------------------------------------
+    def set_body(self, body) -> None:
+        """Use ``body`` (a :class:`clpfpso.body.BodyModel`) from the next enqueue on: its packed block is
+        copied into the existing device buffer, so the kernels' arguments stay bound.  In-order queue: work
+        enqueued before this call still sees the old body.  Used to search body shapes (clpfpso.shape)."""
+        block = np.ascontiguousarray(body.packed(), dtype=np.float32)
+        if block.shape != (self._d_body.size // 4,):
+            raise InputError(f"body block has {block.size} floats, the evaluator holds {self._d_body.size // 4}",
+                             field="body")
+        # blocking: the host array is a temporary
+        cl.enqueue_copy(self.dev.queue, self._d_body, block, is_blocking=True)
+        self.body = body
+
     # ----- observation -------------------------------------------------------------------------------------
     def set_observation(self, obs) -> None:
         """Upload one frame: ``obs.silhouettes`` ``(C, H, W)`` (non-zero = person) and ``obs.edge_dist``
