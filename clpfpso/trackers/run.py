@@ -5,7 +5,9 @@ frames=None, out=None, working_width=480, overlays=True, progress=None, **tuning
 
 * ``sequence``: a folder path or a loaded :class:`clpfpso.sequence.Sequence`.
 * The initial pose: the sequence's ``init`` joints, else its ground truth at the first tracked frame; the body:
-  the sequence's body.json, else sized from those joints (BodyModel.from_joints).
+  the sequence's body.json, else sized from those joints (BodyModel.from_joints) with, when ``shape="auto"``
+  (the default; ``"joints"`` keeps the joint-sized radii), radii fitted to the start frame's silhouettes
+  (clpfpso.shape.estimate_at_start); the report's ``settings["body_shape"]`` says which and the scales.
 * Observations: the sequence's masks when it ships them, else background subtraction against its
   background images, else a per-camera median background estimated from (up to 100 of) its frames.
 * ``frames``: ``(start, stop)`` half-open, or None for all. Tracking starts at ``start`` from the initial pose
@@ -79,7 +81,7 @@ def observe_frame(seq, observer, i: int, frames=None):
 def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: int = 10, swarms=None,
           seed: int = 0, device=None, frames=None, out=None, working_width: int | None = 480,
           overlays: bool = True, progress=None, observer_kw: dict | None = None, prefetch: bool = True,
-          **tuning) -> TrackResult:
+          shape: str = "auto", **tuning) -> TrackResult:
     from ..body import BodyModel
     from ..sequence import Sequence, load_sequence
     from . import Tracker
@@ -94,12 +96,20 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     body = seq.body if seq.body is not None else BodyModel.from_joints(init_joints)
     observer = make_observer(seq, working_width, **(observer_kw or {}))
     size = observer.working_size
+    if shape not in ("auto", "joints"):
+        raise InputError(f"must be 'auto' or 'joints', got {shape!r}", field="shape")
+    body_shape = {"method": "body.json" if seq.body is not None else "joints"}
+    if seq.body is None and shape == "auto":  # radii from the start frame's silhouettes (clpfpso.shape)
+        from ..shape import estimate_at_start
+        device, body, body_shape = estimate_at_start(
+            body, observer.cameras, observe_frame(seq, observer, start), init_joints, device=device, size=size,
+            w1=tuning.get("w1"), w2=tuning.get("w2"))
     tracker = Tracker(body, observer.cameras, algorithm=algorithm, particles=particles, iterations=iterations,
                       swarms=swarms, seed=seed, device=device, fps=seq.fps, size=size, **tuning)
     tracker.initialize(joints=init_joints, frame=start)
     settings = {**tracker.settings(), "sequence": str(seq.path), "frames": [start, stop], "fps": seq.fps,
                 "working_size": list(size), "cameras": [c.name for c in seq.cameras], "init": init_source,
-                "device": tracker.dev.describe(),
+                "device": tracker.dev.describe(), "body_shape": body_shape,
                 "observation": "masks" if seq.has_masks else ("background images" if seq.backgrounds is not None
                                                               else "median background")}
     writer = None
