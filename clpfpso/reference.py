@@ -510,16 +510,18 @@ def trk_propagate(src, idx, sigma, scale, lower, upper, seed, frame, iteration, 
     return np.clip(x, np.asarray(lower, _F32), np.asarray(upper, _F32)).astype(_F32)
 
 
-def trk_motion_update(est, last, vel, sigma, smooth, gain, adapt, cap, lower, upper, boost):
-    """Twin of ``motion_update`` -> dict(last, vel, drift, center, spread) (float32)."""
+def trk_motion_update(est, last, vel, sigma, smooth, gain, adapt, cap, lower, upper, boost, corr=(0.0, 0.0)):
+    """Twin of ``motion_update`` -> dict(last, vel, drift, center, spread) (float32); ``corr``: root x, y."""
     f = lambda a: np.asarray(a, _F32)  # noqa: E731
     est, last, vel, sigma = f(est), f(last), f(vel), f(sigma)
+    c = np.zeros_like(est)
+    c[:2] = f(corr)
     v = _F32(smooth) * vel + (_F32(1) - _F32(smooth)) * (est - last)
-    drift = _F32(gain) * v
+    drift = _F32(gain) * v + c
     center = np.clip(est + drift, f(lower), f(upper))
     av = _F32(adapt) * v
     spread = _F32(boost) * np.minimum(np.sqrt(sigma * sigma + av * av), _F32(cap) * sigma)
-    return {"last": est.copy(), "vel": v, "drift": drift, "center": center, "spread": spread.astype(_F32)}
+    return {"last": est + c, "vel": v, "drift": drift, "center": center, "spread": spread.astype(_F32)}
 
 
 def trk_swap_sides(x, frac_legs, frac_arms, seed, frame, iteration, stream, limb0=(10, 14, 18, 22), width=4):

@@ -105,23 +105,24 @@ def test_pso_adopt_matches_reference(dev, n, swarm):
     assert np.array_equal(got[gidx], pbest[gidx])
 
 
-@pytest.mark.parametrize("boost", [1.0, 2.5])
-def test_motion_update_matches_reference(dev, boost):
+@pytest.mark.parametrize("boost,corr", [(1.0, (0.0, 0.0)), (2.5, (0.0, 0.0)), (2.0, (250.0, -120.5))])
+def test_motion_update_matches_reference(dev, boost, corr):
     rng = np.random.default_rng(int(boost * 10))
     est, last = rng.normal(size=(2, NDOF)).astype(np.float32)
     vel = rng.normal(0, 0.5, NDOF).astype(np.float32)
     sigma = rng.uniform(0.01, 0.3, NDOF).astype(np.float32)
     lo, hi = _limits()
+    lo[:2], hi[:2] = -1e4, 1e4     # the root position has room for the correction
     bufs = {k: dev.to_device(v) for k, v in dict(last=last, vel=vel).items()}
     out = {k: dev.empty(NDOF * 4) for k in ("drift", "center", "spread")}
     k = cl.Kernel(_prog(dev), "motion_update")
-    frame = np.array([7, np.float32(boost).view(np.uint32)], np.uint32)
+    frame = np.concatenate([[7], np.array([boost, *corr], np.float32).view(np.uint32)]).astype(np.uint32)
     args = [dev.to_device(est), bufs["last"], bufs["vel"], out["drift"], out["center"], out["spread"],
             dev.to_device(sigma), np.float32(0.3), np.float32(0.8), np.float32(1.5), np.float32(3.0),
             dev.to_device(lo), dev.to_device(hi), dev.to_device(frame)]
     k.set_args(*args)
     cl.enqueue_nd_range_kernel(dev.queue, k, (32,), (32,))  # more work-items than DOFs
-    want = R.trk_motion_update(est, last, vel, sigma, 0.3, 0.8, 1.5, 3.0, lo, hi, boost)
+    want = R.trk_motion_update(est, last, vel, sigma, 0.3, 0.8, 1.5, 3.0, lo, hi, boost, corr)
     for name, buf in {**bufs, **out}.items():
         np.testing.assert_allclose(dev.from_device(buf, NDOF, np.float32), want[name], rtol=1e-6, atol=1e-7,
                                    err_msg=name)

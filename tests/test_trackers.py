@@ -172,3 +172,28 @@ def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, 
                   dict(motion_adapt=0.0, motion_gain=0.0, noise_scale=2.0)):
         other, _ = _tracker(dev, tiny_sequence, algorithm, **kw, **extra)
         assert not np.array_equal(other.step(o).state, ref), extra
+
+
+def test_a_lost_track_is_moved_back_onto_the_visual_hull(dev, tiny_sequence):
+    """After a lost frame, an estimate 600 mm beside the subject (and at rest there) is pulled back onto the
+    silhouettes' hull; without recovery it stays beside the subject."""
+    truth = tiny_sequence.ground_truth[3][0]
+    for recover in (250.0, 0.0):
+        t, obs = _tracker(dev, tiny_sequence, "pfpso", particles=32, iterations=4, swarms=2, seed=3,
+                          recover_mm=recover)
+        for i in range(3):
+            t.step(observe_frame(tiny_sequence, obs, i))
+        off = t.state.copy()
+        off[0] += 600.0                       # the track has left the subject, and stays there...
+        t.state = off
+        t.dev.write(t.d_est, np.concatenate([off, np.zeros(3)]).astype(np.float32))
+        t.dev.write(t.d_last, off.astype(np.float32))
+        t.dev.write(t.d_vel, np.zeros(26, np.float32))
+        t.dev.write(t.d_pbest, np.repeat(off[None], t.n, 0).astype(np.float32))
+        t._boost = 2.0                        # ...and the detector flagged it
+        est = t.step(observe_frame(tiny_sequence, obs, 3))
+        miss = np.linalg.norm(est.joints[0, :2] - truth[:2])
+        if recover:
+            assert est.info["recovered_mm"] > 400 and miss < 200.0
+        else:
+            assert "recovered_mm" not in est.info and miss > 300.0

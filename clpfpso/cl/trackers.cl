@@ -60,14 +60,15 @@ __kernel void propagate(__global float *x, __global const float *src, __global c
 }
 
 /* Motion model update at the start of a frame (one work-item per DOF; clpfpso/trackers/model.py).
- * est = the previous frame's estimate, last = the one before it (both NDOF floats):
+ * est = the previous frame's estimate, last = the one before it (both NDOF floats), corr = a host correction of
+ * the root's x, y (a lost track pulled back onto the subject's visual hull; 0 otherwise):
  *   vel   <- smooth * vel + (1 - smooth) * (est - last)          (per-frame velocity, exponentially smoothed)
- *   last  <- est
- *   drift <- gain * vel                                           (added to every predicted particle)
+ *   last  <- est + corr                                           (the jump never enters the next velocity)
+ *   drift <- gain * vel + corr                                    (added to every predicted particle)
  *   center <- clamp(est + drift)                                  (the predicted pose: PSO's swarm centre)
  *   spread <- boost * min(sqrt(sigma^2 + (adapt * vel)^2), cap * sigma)
- * ``boost`` (>= 1, widened search after a lost frame) is the float in framep[1], written by the host with the
- * frame number. */
+ * framep = [frame number, boost (float bits, >= 1: widened search after a lost frame), corr x, corr y (float
+ * bits)], written by the host once per frame. */
 __kernel void motion_update(__global const float *est, __global float *last, __global float *vel,
                             __global float *drift, __global float *center, __global float *spread,
                             __constant const float *sigma, const float smooth, const float gain, const float adapt,
@@ -77,11 +78,12 @@ __kernel void motion_update(__global const float *est, __global float *last, __g
     const int d = get_global_id(0);
     if (d >= NDOF) return;
     const float boost = as_float(framep[1]);
+    const float corr = d < 2 ? as_float(framep[2 + d]) : 0.0f;
     const float e = est[d];
     const float v = smooth * vel[d] + (1.0f - smooth) * (e - last[d]);
     vel[d] = v;
-    last[d] = e;
-    const float dr = gain * v;
+    last[d] = e + corr;
+    const float dr = gain * v + corr;
     drift[d] = dr;
     center[d] = clamp(e + dr, lower[d], upper[d]);
     const float s = sigma[d];

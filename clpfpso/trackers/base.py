@@ -90,7 +90,8 @@ class TrackerBase:
         ``motion_gain`` (velocity term, default 0.5), ``motion_smooth`` (velocity smoothing, 0.5),
         ``motion_adapt`` (spread from the velocity, 1.0), ``motion_cap`` (spread at most this many sigma, 4),
         ``lost_delta`` (fitness jump that flags a lost frame, 0.05; <= 0 off), ``lost_boost`` (spread factor
-        after a lost frame, 2)."""
+        after a lost frame, 2), ``recover_mm`` (after a lost frame, when the silhouettes' visual hull is this
+        far, horizontally, from the estimated pelvis, the search is moved onto the hull: 250; <= 0 off)."""
         if particles < 1:
             raise InputError(f"particles must be >= 1, got {particles}", field="particles")
         if iterations < 1 or iterations >= ITER_STRIDE:
@@ -121,7 +122,8 @@ class TrackerBase:
                                            adapt=t.setdefault("motion_adapt", 1.0), cap=t.setdefault("motion_cap", 4.0))
         self.sigma = self.motion.sigma
         self.lost = LostTrackDetector(delta=t.setdefault("lost_delta", 0.05), boost=t.setdefault("lost_boost", 2.0))
-        self._boost = 1.0
+        self.recover_mm = float(t.setdefault("recover_mm", 250.0))
+        self._boost, self._corr = 1.0, (0.0, 0.0)
         self.frame = 0
         self.initialized = False
         self._build()
@@ -142,7 +144,7 @@ class TrackerBase:
         self.d_lw = dev.empty(n * f4)
         self.d_idx = dev.empty(n * 4)
         self.d_est = dev.empty((NDOF + 3) * f4)
-        self.d_frame = dev.empty(8)                # [frame number (uint), search boost (float bits)]
+        self.d_frame = dev.empty(16)               # [frame number (uint), search boost, root x/y correction (floats)]
         ro = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
         self.d_sigma = cl.Buffer(dev.ctx, ro, hostbuf=self.sigma)   # at-rest spread
         self.d_lower = cl.Buffer(dev.ctx, ro, hostbuf=self.lower)
@@ -222,7 +224,7 @@ class TrackerBase:
         self.dev.write(self.d_est, np.concatenate([s32, np.zeros(3, np.float32)]))
         self.dev.write(self.d_vel, np.zeros(NDOF, np.float32))
         self.lost.reset()
-        self._boost = 1.0
+        self._boost, self._corr = 1.0, (0.0, 0.0)
         self._write_frame()
         self._c_motion()          # spread and centre for _reset (velocity 0: centre = state)
         self._reset(state)
@@ -234,7 +236,24 @@ class TrackerBase:
         if not self.initialized:
             raise InputError("call initialize() before step()")
         self.fitness.set_observation(observation)
+        if self._boost > 1.0 and self.recover_mm > 0:
+            self._corr = self._hull_correction(observation)
         return self.track_frame()
+
+    def _hull_correction(self, observation) -> tuple[float, float]:
+        """After a lost frame: the horizontal move that puts the estimated pelvis on the centroid of the
+        silhouettes' visual hull (clpfpso.hull), when they are more than ``recover_mm`` apart; else none.
+        The hull's centroid is within about a hand's width of the pelvis for upright and bent poses alike, so
+        only a track that left the subject is moved."""
+        from ..hull import visual_hull
+        sil = getattr(observation, "silhouettes", None)
+        if sil is None or len(sil) != len(self.cameras) or not np.any(sil):
+            return (0.0, 0.0)
+        hull = visual_hull(self.cameras, sil)
+        if hull.empty:
+            return (0.0, 0.0)
+        d = hull.centroid[:2] - self.state[:2]
+        return (float(d[0]), float(d[1])) if float(np.hypot(*d)) > self.recover_mm else (0.0, 0.0)
 
     def track_frame(self) -> Estimate:
         """Run the algorithm on the observation already uploaded (``fitness.set_observation``).
@@ -260,6 +279,9 @@ class TrackerBase:
         info = self._frame_info(rec)
         lost, self._boost = self.lost.update(float(rec[NDOF]))
         info["lost"] = lost
+        if self._corr != (0.0, 0.0):
+            info["recovered_mm"] = float(np.hypot(*self._corr))
+        self._corr = (0.0, 0.0)
         est = Estimate(frame=self.frame, state=state, joints=self.body.joints(state)[0],
                        fitness=float(rec[NDOF]), info=info)
         self.frame += 1
@@ -267,7 +289,8 @@ class TrackerBase:
 
     def _write_frame(self):
         """Write [frame number, search boost] for the kernels (non-blocking; the host array is kept alive)."""
-        self._frame_word = np.array([self.frame, np.float32(self._boost).view(np.uint32)], np.uint32)
+        self._frame_word = np.concatenate([[self.frame], np.array([self._boost, *self._corr], np.float32)
+                                           .view(np.uint32)]).astype(np.uint32)
         return cl.enqueue_copy(self.dev.queue, self.d_frame, self._frame_word, is_blocking=False)
 
     def device_seconds_of_last_frame(self) -> float:
