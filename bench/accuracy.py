@@ -59,6 +59,16 @@ EVERYDAY = ("walk", "turn", "run", "jump", "kick", "punch", "spin", "dance_a", "
 ACROBATICS = ("cartwheel", "backflip")
 ALGORITHMS = ("pf", "pso", "pfpso", "apf")
 LABEL = {"pf": "PF", "pso": "PSO", "pfpso": "PF-PSO", "apf": "APF"}
+
+
+def base(algo: str) -> str:
+    """The tracker algorithm of a run name: ``pfpso`` or a variant ``pfpso~TAG`` (its own ``--set`` scope)."""
+    return algo.split("~", 1)[0]
+
+
+def label(algo: str) -> str:
+    b, _, tag = algo.partition("~")
+    return LABEL[b] + (f" [{tag}]" if tag else "")
 SWEEP_BUDGETS = ((300, 10), (500, 20), (1000, 30), (2500, 40))
 QUICK_SWEEP_BUDGETS = ((300, 10), (500, 20))
 TIME_LIMITS_MS = (2.0, 5.0, 10.0)
@@ -67,6 +77,7 @@ TIME_LIMITS_MS = (2.0, 5.0, 10.0)
 # ----- configuration ---------------------------------------------------------------------------------------
 def budget_config(algo: str, budget: int) -> tuple[int, int]:
     """(particles, iterations or layers) of ``algo`` at ``budget`` evaluations per frame (the paper's split)."""
+    algo = base(algo)
     if algo == "pf":
         return budget, 1
     if algo in ("pso", "pfpso"):
@@ -85,14 +96,14 @@ def parse_value(text: str):
 
 def parse_sets(items, algorithms) -> dict:
     """``--set key=value`` (every algorithm) / ``--set algo.key=value`` -> {algo: {key: value}}."""
-    out = {a: {} for a in ALGORITHMS}
+    out = {a: {} for a in (*ALGORITHMS, *algorithms)}
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise SystemExit(f"--set {item!r}: expected key=value or algorithm.key=value")
         scope, dot, name = key.partition(".")
-        targets = [scope] if dot and scope in ALGORITHMS else list(algorithms)
-        name = name if dot and scope in ALGORITHMS else key
+        targets = [scope] if dot and scope in out else list(algorithms)
+        name = name if dot and scope in out else key
         for a in targets:
             out[a][name] = parse_value(value)
     return out
@@ -233,6 +244,7 @@ class Motion:
 
 
 def tracker_kw(algo: str, k: int, tuning: dict) -> dict:
+    algo = base(algo)
     kw = dict(tuning)
     if algo == "apf":
         kw["layers"] = k
@@ -247,7 +259,7 @@ def track_direct(mo: Motion, algo, n, k, seed, dev, tuning):
     from clpfpso.output import joint_error
     from clpfpso.trackers import Tracker
     body, init, _, t = mo.setup(dev, tuning)
-    tr = Tracker(body, mo.observer.cameras, algorithm=algo, particles=n, seed=seed, device=dev, fps=mo.seq.fps,
+    tr = Tracker(body, mo.observer.cameras, algorithm=base(algo), particles=n, seed=seed, device=dev, fps=mo.seq.fps,
                  size=mo.observer.working_size, **tracker_kw(algo, k, t))
     tr.initialize(joints=init, frame=0)
     r = SimpleNamespace(frames=[], states=[], joints=[], fitness=[], errors=[], seconds=[], device_seconds=[])
@@ -269,7 +281,7 @@ def track_direct(mo: Motion, algo, n, k, seed, dev, tuning):
 def track_via_track(mo: Motion, algo, n, k, seed, dev, working_width, tuning):
     """The run through clpfpso.track itself (re-observes every frame: slow at 960x540)."""
     import clpfpso
-    return clpfpso.track(mo.seq, algorithm=algo, particles=n, seed=seed, device=dev, working_width=working_width,
+    return clpfpso.track(mo.seq, algorithm=base(algo), particles=n, seed=seed, device=dev, working_width=working_width,
                          overlays=False, **tracker_kw(algo, k, tuning))
 
 
@@ -309,8 +321,8 @@ def markdown(out: dict) -> str:
               "|" + "---|" * (3 + len(names))]
     for a in algos:
         n, k = budget_config(a, st["budget"])
-        cfg = str(n) if a == "pf" else (f"{n} x {k} layers" if a == "apf" else f"{n} x {k}")
-        cells = [LABEL[a], cfg]
+        cfg = str(n) if base(a) == "pf" else (f"{n} x {k} layers" if base(a) == "apf" else f"{n} x {k}")
+        cells = [label(a), cfg]
         for m in names:
             r = motions[m]["runs"].get(a)
             cells.append("" if r is None else f"{r['mean_mm']:.1f} +- {r['mean_seed_std_mm']:.1f}")
@@ -327,14 +339,14 @@ def markdown(out: dict) -> str:
             if r is None:
                 continue
             j = int(np.argmax(r["per_joint_mm"]))
-            lines.append(f"| {m} | {LABEL[a]} | {r['mean_mm']:.1f} | {r['median_mm']:.1f} | {r['p95_mm']:.1f} | "
+            lines.append(f"| {m} | {label(a)} | {r['mean_mm']:.1f} | {r['median_mm']:.1f} | {r['p95_mm']:.1f} | "
                          f"{r['max_mm']:.1f} | {_pct(r['over_100_frac'])} | {JOINT_NAMES[j]} "
                          f"{r['per_joint_mm'][j]:.1f} |")
     lines += ["", "Per-joint mean error [mm], mean over the motions above:", "",
               "| algorithm | " + " | ".join(JOINT_NAMES) + " |", "|" + "---|" * (1 + len(JOINT_NAMES))]
     for a in algos:
         pj = np.mean([motions[m]["runs"][a]["per_joint_mm"] for m in names if a in motions[m]["runs"]], axis=0)
-        lines.append(f"| {LABEL[a]} | " + " | ".join(f"{v:.0f}" for v in pj) + " |")
+        lines.append(f"| {label(a)} | " + " | ".join(f"{v:.0f}" for v in pj) + " |")
     att = [(m, motions[m]["attribution"]) for m in names if motions[m].get("attribution")]
     if att:
         a0 = att[0][1]
@@ -351,10 +363,10 @@ def markdown(out: dict) -> str:
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
         for m, rec in att:
             t = rec["summary"]["truth"]
-            for label, s in rec["summary"]["runs"].items():
+            for algo, s in rec["summary"]["runs"].items():
                 tm = "" if s["target_met"] is None else ("yes" if s["target_met"] else "no")
                 lines.append(
-                    f"| {m} | {LABEL.get(label, label)} | {_f(t['fit_rms_mm_mean'])} (max {_f(t['fit_rms_mm_max'])}) | "
+                    f"| {m} | {label(algo)} | {_f(t['fit_rms_mm_mean'])} (max {_f(t['fit_rms_mm_max'])}) | "
                     f"{s['far']} / {s['samples']} | {_pct(s['truth_better_far'])} | {tm} | "
                     f"{_pct(s['truth_better_all'])} | {_pct(t['beats_all_neighbours'])} | "
                     f"{_pct(t['beats_most_neighbours'])} | {_f(t['f_truth_median'], '.3f')} / "
@@ -369,12 +381,12 @@ def markdown(out: dict) -> str:
                   "| algorithm | particles x it. | evaluations/frame | device [ms] | host [ms] | error [mm] |",
                   "|---|---|---|---|---|---|"]
         for r in sw["rows"]:
-            lines.append(f"| {LABEL[r['algorithm']]} | {r['particles']} x {r['iterations']} | "
+            lines.append(f"| {label(r['algorithm'])} | {r['particles']} x {r['iterations']} | "
                          f"{r['evaluations_per_frame']} | {_f(r.get('device_ms'), '.2f')} | "
                          f"{_f(r.get('host_ms'), '.2f')} | {_f(r.get('error_mm'))} |")
         lines += ["", "| device time per frame | best error [mm] | by |", "|---|---|---|"]
         for lim, b in sw.get("best_within_ms", {}).items():
-            by = "(no configuration this fast)" if not b else f"{LABEL[b['algorithm']]} {b['particles']} x {b['iterations']}"
+            by = "(no configuration this fast)" if not b else f"{label(b['algorithm'])} {b['particles']} x {b['iterations']}"
             lines.append(f"| <= {lim} ms | {_f(b and b['error_mm'])} | {by} |")
     return "\n".join(lines)
 
@@ -396,7 +408,7 @@ def plots(out: dict, stem: str) -> None:
             ax.set_visible(False)
         for ax, m in zip(axes.flat, names):
             for a, r in out["motions"][m]["runs"].items():
-                ax.plot(r["per_frame_mm"], label=f"{LABEL[a]} {r['particles']}x{r['iterations']}")
+                ax.plot(r["per_frame_mm"], label=f"{label(a)} {r['particles']}x{r['iterations']}")
             ax.set_title(f"{m}: error per frame (mean of {out['settings']['seeds']} seeds)", fontsize=9)
             ax.set_xlabel("frame")
             ax.set_ylabel("mm")
@@ -410,7 +422,7 @@ def plots(out: dict, stem: str) -> None:
         fig, ax = plt.subplots(figsize=(6, 4))
         for a in sorted({r["algorithm"] for r in sw["rows"]}):
             rs = [r for r in sw["rows"] if r["algorithm"] == a and r.get("device_ms") is not None]
-            ax.plot([r["device_ms"] for r in rs], [r["error_mm"] for r in rs], "o-", label=LABEL[a])
+            ax.plot([r["device_ms"] for r in rs], [r["error_mm"] for r in rs], "o-", label=label(a))
             for r in rs:
                 ax.annotate(f"{r['particles']}x{r['iterations']}", (r["device_ms"], r["error_mm"]), fontsize=7)
         for lim in TIME_LIMITS_MS:
@@ -433,7 +445,8 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default=None, help="device spec (clpfpso.open_device); a comma list spreads cameras")
     ap.add_argument("--motions", default=None, help=f"comma list (default: {','.join(EVERYDAY)})")
     ap.add_argument("--acrobatics", action="store_true", help=f"add {', '.join(ACROBATICS)}")
-    ap.add_argument("--algorithms", default=",".join(ALGORITHMS))
+    ap.add_argument("--algorithms", default=",".join(ALGORITHMS),
+                    help="comma list; ALGO~TAG is a variant of ALGO with its own --set ALGO~TAG.key=value scope")
     ap.add_argument("--frames", type=int, default=None, help="frames per sequence (100; quick 20)")
     ap.add_argument("--seeds", type=int, default=None, help="tracker seeds 0..N-1 (5; quick 1)")
     ap.add_argument("--width", type=int, default=None, help="render width (960; quick 160); height = 9/16")
@@ -570,13 +583,13 @@ def main(argv=None) -> int:
                     if not checked:
                         check_equivalence(mo, a, n, k, dev, ww, sets[a], res)
                         checked = True
-                        print(f"  checked: clpfpso.track gives the same states ({m}, {LABEL[a]}, seed 0)")
+                        print(f"  checked: clpfpso.track gives the same states ({m}, {label(a)}, seed 0)")
                 st = {"seed": s, **run_stats(res, mo.gt)}
                 per_seed.append(st)
                 cache[(m, a, n, k, s)] = st
                 if a in attr_algos:
                     states.setdefault(a, []).append((np.asarray(res.states), np.asarray(res.fitness)))
-                print(f"  {LABEL[a]:6s} {n:5d} x {k:2d} seed {s}: mean {st['mean_mm']:6.1f} mm, "
+                print(f"  {label(a):6s} {n:5d} x {k:2d} seed {s}: mean {st['mean_mm']:6.1f} mm, "
                       f"p95 {st['p95_mm']:6.1f}, >100 mm {100 * st['over_100_frac']:4.0f} %")
             entry["runs"][a] = aggregate(a, n, k, per_seed, time.perf_counter() - t0)
             save()  # partial, in case of a stop
@@ -596,7 +609,7 @@ def main(argv=None) -> int:
             # sanity: PSO and PF-PSO report the fitness of their estimate (g_best); our evaluator must agree
             check = {}
             for a, v in states.items():
-                if a in ("pso", "pfpso"):
+                if base(a) in ("pso", "pfpso"):
                     diffs = [abs(r["f_est"][j] - float(f[i])) for (_, f), r in zip(v, rec["runs"][a])
                              for j, i in enumerate(rec["frames"])]
                     check[a] = float(max(diffs)) if diffs else None
@@ -605,7 +618,7 @@ def main(argv=None) -> int:
             print(f"  attribution ({time.perf_counter() - t0:.1f} s):")
             t = rec["summary"]["truth"]
             for a, s in rec["summary"]["runs"].items():
-                print(f"    {LABEL[a]}: fit residual {_f(t['fit_rms_mm_mean'])} mm; far {s['far']}/{s['samples']}; "
+                print(f"    {label(a)}: fit residual {_f(t['fit_rms_mm_mean'])} mm; far {s['far']}/{s['samples']}; "
                       f"truth better (far) {_pct(s['truth_better_far'])}; truth beats all neighbours "
                       f"{_pct(t['beats_all_neighbours'])}, most {_pct(t['beats_most_neighbours'])}; "
                       f"evaluator check {check.get(a)}")
@@ -646,7 +659,7 @@ def main(argv=None) -> int:
                            "error_mm": float(np.mean(list(per_motion.values()))), "per_motion_mm": per_motion,
                            "seconds": time.perf_counter() - t0}
                 sw["rows"].append(row)
-                print(f"  sweep {LABEL[a]:6s} {n:5d} x {k:2d}: device {row['device_ms']:.2f} ms, host "
+                print(f"  sweep {label(a):6s} {n:5d} x {k:2d}: device {row['device_ms']:.2f} ms, host "
                       f"{row['host_ms']:.2f} ms, error {row['error_mm']:.1f} mm")
                 best = {}
                 for lim in TIME_LIMITS_MS:
