@@ -96,3 +96,93 @@ def test_clip_validation(tmp_path, hum):
         D.load_clip(p, hum)
     with pytest.raises(InputError, match="unknown clip"):
         D.plan_motion("dance", 10)
+
+
+# ----- every packaged clip, '+' lists, acrobatics ----------------------------------------------------------
+@pytest.mark.parametrize("kind", sorted(set(D.CLIPS) - {"walk", "turn"}))
+def test_every_packaged_clip_plans_inside_the_capture_disc(hum, kind):
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                  # no "reaches ... beyond the capture radius" warning
+        m = D.plan_motion(kind, 129, fps=25.0)
+    J = D.joints15(hum, D.forward_kinematics(hum, m.poses))
+    assert J.shape == (129, 15, 3) and np.all(np.isfinite(J))
+    for a, b in BONES:
+        L = np.linalg.norm(J[:, IX[a]] - J[:, IX[b]], axis=1)
+        assert L.std() < 1e-6 * L.mean(), (kind, a, b)
+    assert np.hypot(*m.poses.frame[:, :2].T).max() <= 1.6 + 1e-9
+    assert J[..., 2].min() > -30 and J[..., 2].max() < 2500          # on (or, in landings, just into) the floor
+
+
+@pytest.mark.parametrize("kind", ["backflip", "spin", "cartwheel"])
+def test_acrobatics_interpolate_the_root_orientation_without_twists(hum, kind):
+    """Between key frames the root turns the short way (heading + tilt interpolate like a slerp of the root
+    orientation); the forward axis's yaw, which jumps by up to 180 degrees in a flip, would not."""
+    clip = D.packaged_clip(kind)
+    t = clip.times
+    mid = 0.5 * (t[:-1] + t[1:])
+
+    def q(s):
+        p = clip.sample(s)
+        return Q.mul(Q.from_axis_angle([0.0, 0.0, 1.0], p.frame[:, 2]), p.tilt)
+
+    qa, qb, qm = q(t[:-1]), q(t[1:]), q(mid)
+    err = np.degrees(Q.angle_between(qm, Q.slerp(qa, qb, 0.5)))
+    assert err.max() < 5.0, err.max()
+    if kind != "spin":                                  # flips: the head goes below the pelvis
+        J = D.joints15(hum, D.forward_kinematics(hum, clip.keys))
+        assert np.any(J[:, IX["head"], 2] < J[:, IX["pelvis"], 2])
+
+
+def _speed_and_jerk(hum, m):
+    J = D.joints15(hum, D.forward_kinematics(hum, m.poses))
+    acc = np.linalg.norm(np.diff(J, 2, axis=0), axis=-1).max(axis=1)        # mm / frame^2, worst joint
+    return J, acc
+
+
+def test_clip_list_plays_in_order_and_is_continuous_at_the_switches(hum):
+    m = D.plan_motion("walk+kick+turn", 180, fps=25.0)
+    names = [n for n, _, _ in m.segments]
+    assert names == ["walk", "kick", "turn"]
+    kick = D.packaged_clip("kick")
+    (_, t_walk, _), (_, t_kick, s_kick), (_, t_turn, _) = m.segments
+    assert s_kick == 0.0 and t_turn - t_kick == pytest.approx(kick.duration)    # a non-looping clip plays once
+    assert t_kick == pytest.approx(t_walk + ((179 / 25.0) - kick.duration) / 2)  # looping clips share the rest
+    J, acc = _speed_and_jerk(hum, m)
+    for t0 in (t_kick, t_turn):
+        f = int(round(t0 * 25.0))
+        near = acc[max(0, f - 3):f + 3]
+        # a hard cut between these poses moves joints by 100s of mm in one frame
+        assert near.max() < 150, (t0, near.max())
+    # a clip list of one non-looping clip repeats it, blended at each restart
+    r = D.plan_motion("kick", 150, fps=25.0)
+    n_plays = int(np.ceil((149 / 25.0) / kick.duration))
+    assert [n for n, _, _ in r.segments] == ["kick"] * n_plays and all(s == 0.0 for _, _, s in r.segments)
+    _, acc = _speed_and_jerk(hum, r)
+    for _, t0, _ in r.segments[1:]:
+        f = int(round(t0 * 25.0))
+        assert acc[max(0, f - 3):f + 3].max() < 150
+
+
+def test_clip_names_are_checked():
+    assert D.parse_clip_list(" walk + kick ") == ["walk", "kick"]
+    for bad in ("walk+dance", "", "walk++turn", "Walk"):
+        with pytest.raises(InputError, match="clip"):
+            D.plan_motion(bad, 10)
+    with pytest.raises(InputError, match="does not loop"):
+        D.packaged_clip("kick").sample([5.0])
+    held = D.packaged_clip("kick").sample([5.0], hold=True)
+    end = D.packaged_clip("kick").sample([D.packaged_clip("kick").duration])
+    np.testing.assert_allclose(held.local, end.local)
+
+
+def test_fast_clips_are_steered_round_not_cut(hum):
+    m = D.plan_motion("run", 200, fps=25.0)          # 3.6 m/s for 8 s: 28 m of running in a 3.2 m disc
+    assert m.steering is not None and abs(m.steering["rate_deg_s"]) > 60
+    assert m.steering["max_radius_m"] <= 1.6
+    J, acc = _speed_and_jerk(hum, m)
+    free = D.packaged_clip("run")
+    Jf = D.joints15(hum, D.forward_kinematics(hum, free.sample(np.arange(200) / 25.0)))
+    accf = np.linalg.norm(np.diff(Jf, 2, axis=0), axis=-1).max(axis=1)
+    assert acc.max() < 1.5 * accf.max()              # a constant extra yaw rate, no kinks
+    assert D.plan_motion("dance_b", 60).steering is None      # dancing on the spot needs none

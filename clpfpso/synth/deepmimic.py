@@ -17,17 +17,23 @@ What this module does
 ---------------------
 * :func:`load_clip` parses and validates a clip into a :class:`Clip`: per key frame the root *heading frame*
   (planar position and heading in the world, z up), the root height, the root *tilt* (orientation with the
-  heading removed) and the twelve local joint rotations as quaternions.  A wrap clip's seam is closed: the
-  small mismatch (a few degrees) between the last and the first key pose is spread linearly over the cycle,
-  so looping has no jump; the per-cycle heading change is twice the angle of the root's chord over the cycle
-  (the pelvis yaw of the last key frame is unreliable in these clips).  Root motion continues across loops: each loop adds the clip's per-cycle planar
-  displacement and heading change (composed in the character's heading frame).
+  heading removed) and the twelve local joint rotations as quaternions.  The heading is the yaw of the
+  pelvis's forward axis, or, in clips where that axis comes near vertical (backflip, spin), the swing-twist
+  heading, which stays continuous through inverted poses.  A wrap clip's seam is closed: the mismatch
+  (a few degrees) between the last and the first key pose is spread linearly over the cycle, so looping has
+  no jump; for forward locomotion the per-cycle heading change is twice the angle of the root's chord over
+  the cycle (the pelvis yaw of the last key frame is unreliable in these clips), otherwise the heading
+  change itself.  Root motion continues across loops: each loop adds the clip's per-cycle planar
+  displacement and heading change (composed in the character's heading frame).  A ``"none"`` clip (kick,
+  punch) is sampled only within its duration (or held at its ends).
 * :func:`plan_motion` builds a :class:`Motion` of ``n`` frames at ``fps`` by sampling clips (linear
   interpolation of positions/heading, slerp of rotations): ``"walk"`` walks straight through the centre and,
   when the next stride would leave the capture disc, turns left with the turning clip until it heads back to
-  the centre; ``"turn"`` walks the turning clip in circles.  At a switch between clips the new clip starts at
-  the phase whose pose is closest to the current one (gait phase kept) and the remaining difference fades
-  out over :data:`BLEND_S`.  The path is finally centred on the origin.
+  the centre; any other clip, or a '+'-joined list of clips, plays in order (non-looping clips once, the
+  looping ones sharing the rest), curved round by a constant extra yaw when its path would leave the
+  capture disc.  At a switch between clips the new clip starts at the phase whose pose is closest to the
+  current one (gait phase kept; a non-looping clip at its start) and the remaining difference fades out over
+  :data:`BLEND_S` (longer for large differences).  The path is finally centred on the origin.
 * :func:`forward_kinematics` gives every link's world rotation and origin (mm, z up, right-handed: x forward of
   the clip's first frame, y left, z up); :func:`joints15` maps them to clpfpso's 15 joints.
 
@@ -39,6 +45,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from importlib import resources
@@ -50,8 +57,9 @@ from clpfpso.errors import InputError
 from clpfpso.synth import quat as Q
 
 __all__ = [
-    "URDF_SCALE", "CLIP_JOINTS", "JOINT_NAMES", "BLEND_S", "CLIPS", "Humanoid", "Clip", "Motion",
-    "load_humanoid", "load_clip", "packaged_clip", "plan_motion", "forward_kinematics", "joints15",
+    "URDF_SCALE", "CLIP_JOINTS", "JOINT_NAMES", "BLEND_S", "MIN_SHARE_S", "CLIPS", "Humanoid", "Clip", "Motion",
+    "load_humanoid", "load_clip", "packaged_clip", "parse_clip_list", "plan_motion", "forward_kinematics",
+    "joints15",
 ]
 
 URDF_SCALE = 0.25
@@ -63,8 +71,27 @@ JOINT_NAMES = ("pelvis", "thorax", "head", "lshoulder", "lelbow", "lwrist", "rsh
                "lhip", "lknee", "lankle", "rhip", "rknee", "rankle")
 _TURN_CLEARANCE = 1.2  # m: how far a left turn of the turning clip reaches beyond where it starts
 BLEND_S = 0.3  # s: long enough to hide a pose jump of ~20 degrees, short next to a 1.2 s gait cycle
-#: packaged clips (clpfpso/data, see PROVENANCE.md)
-CLIPS = {"walk": "humanoid3d_walk.txt", "turn": "walker_turn_left1.txt"}
+#: rad/s: the fastest a transition offset may unwind (a BLEND_S blend already hides 60 degrees at this rate;
+#: larger gaps, e.g. restarting a kick from its end pose, blend for longer)
+_BLEND_RATE = math.radians(200.0)
+#: packaged clips (clpfpso/data, see PROVENANCE.md): name -> file.  kick and punch do not loop; the walker
+#: clips (walk_forward, turn*) are one gait cycle each, "turn" turns left ~56 degrees per cycle
+CLIPS = {"walk": "humanoid3d_walk.txt", "turn": "walker_turn_left1.txt", "run": "humanoid3d_run.txt",
+         "jump": "humanoid3d_jump.txt", "kick": "humanoid3d_kick.txt", "punch": "humanoid3d_punch.txt",
+         "spinkick": "humanoid3d_spinkick.txt", "spin": "humanoid3d_spin.txt", "dance_a": "humanoid3d_dance_a.txt",
+         "dance_b": "humanoid3d_dance_b.txt", "cartwheel": "humanoid3d_cartwheel.txt",
+         "backflip": "humanoid3d_backflip.txt", "walk_forward": "walker_0walk_forward.txt",
+         "turn_wide": "walker_turn_left0.txt", "turn_right": "walker_turn_right1.txt",
+         "turn_right_tight": "walker_turn_right0.txt"}
+#: below this horizontal length of the pelvis's forward axis (some key frame) the clip's heading is taken from
+#: the swing-twist decomposition instead of the forward axis's yaw (inverted or pitched poses: backflip, spin)
+_MIN_FORWARD_HORIZONTAL = 0.3
+#: a wrap clip's per-cycle turn is read off its root chord only when the chord is this long and agrees with
+#: the pelvis heading change within _CHORD_AGREE (forward locomotion); otherwise the heading change is used
+_CHORD_MIN_M = 0.5
+_CHORD_AGREE = math.radians(12.0)
+#: a looping clip in a '+' list plays at least this long (s)
+MIN_SHARE_S = 1.0
 
 # clip (y up, x forward, z right) -> clpfpso world (z up, x forward, y left): a +90 degree turn about x
 _M = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -241,15 +268,16 @@ class Clip:
     def duration(self) -> float:
         return float(self.times[-1])
 
-    def sample(self, s) -> PoseSample:
-        """Poses at clip times ``s`` (s; unwrapped: ``s`` beyond the cycle loops with root motion)."""
+    def sample(self, s, hold: bool = False) -> PoseSample:
+        """Poses at clip times ``s`` (s; unwrapped: ``s`` beyond the cycle loops with root motion).  A clip that
+        does not loop raises for ``s`` outside ``[0, duration]``, or with ``hold`` holds its first/last pose."""
         s = np.atleast_1d(np.asarray(s, dtype=np.float64))
         T = self.duration
         if self.wrap:
             k = np.floor(s / T)
             phase = s - k * T
         else:
-            if np.any(s < -1e-9) or np.any(s > T + 1e-9):
+            if not hold and (np.any(s < -1e-9) or np.any(s > T + 1e-9)):
                 raise InputError(f"clip '{self.name}' does not loop and lasts {T:.3f} s", self.source)
             k = np.zeros_like(s)
             phase = np.clip(s, 0.0, T)
@@ -277,7 +305,7 @@ def _cycle_power(c: np.ndarray, n: int) -> np.ndarray:
 
 
 def packaged_clip(name: str) -> Clip:
-    """One of :data:`CLIPS` ("walk", "turn") from clpfpso/data."""
+    """One of :data:`CLIPS` from clpfpso/data."""
     if name not in CLIPS:
         raise InputError(f"unknown clip {name!r}; packaged clips: {', '.join(sorted(CLIPS))}", field="clip")
     text = resources.files("clpfpso.data").joinpath(CLIPS[name]).read_text(encoding="utf-8")
@@ -338,7 +366,14 @@ def _parse_clip(text: str, name: str, src: str, hum: Humanoid) -> Clip:
         else:
             local[:, k] = Q.from_axis_angle(hum.joints[jn].axis, a[:, col])
         col += n
-    heading = np.unwrap(Q.yaw_z(qroot))
+    if np.hypot(*Q.to_matrix(qroot)[:, :2, 0].T).min() >= _MIN_FORWARD_HORIZONTAL:
+        heading = np.unwrap(Q.yaw_z(qroot))
+    else:
+        # the forward axis comes near vertical (flips, spins with the body pitched): its yaw jumps by up to
+        # 180 degrees between key frames.  The swing-twist heading (the z rotation that leaves the smallest
+        # tilt from upright; upright is _QM) stays continuous through such poses.
+        qu = Q.mul(qroot, Q.conj(_QM))
+        heading = np.unwrap(2.0 * np.arctan2(qu[:, 3], qu[:, 0]))
     world = np.stack([pos[:, 0], pos[:, 1], heading], axis=1)
     rel = _compose(_inverse(world[0])[None], world)             # heading frames relative to key frame 0
     rel[:, 2] = heading - heading[0]
@@ -346,15 +381,20 @@ def _parse_clip(text: str, name: str, src: str, hum: Humanoid) -> Clip:
     height = pos[:, 2].copy()
     wrap = loop == "wrap"
     if wrap:
-        # close the seam: spread the last-vs-first mismatch over the cycle.  The per-cycle heading change is
-        # taken from the root *path* (twice the chord's angle, exact for a constant-curvature path), not from
-        # the pelvis yaw, whose value at the last key frame is off by several degrees in these clips (the walk
-        # would otherwise curve by ~7 degrees per cycle while its root moves dead straight).
+        # close the seam: spread the last-vs-first mismatch over the cycle.  For forward locomotion the
+        # per-cycle heading change is taken from the root *path* (twice the chord's angle, exact for a
+        # constant-curvature path), not from the pelvis yaw, whose value at the last key frame is off by
+        # several degrees in these clips (the walk would otherwise curve by ~7 degrees per cycle while its root
+        # moves dead straight).  The chord only means that when the clip walks forwards: where it is short
+        # (dancing on the spot), points sideways or backwards (cartwheel, backflip) or disagrees with the
+        # heading change by more than _CHORD_AGREE (spins; walker clips whose first pose is yawed against the
+        # path), the pelvis heading change is kept.
         w = times / times[-1]
         chord = rel[-1, :2]
-        if np.hypot(*chord) > 1e-6:
+        if np.hypot(*chord) > _CHORD_MIN_M:
             turn = 2.0 * math.atan2(chord[1], chord[0])
-            rel[:, 2] -= w * (rel[-1, 2] - turn)
+            if abs(turn - rel[-1, 2]) <= _CHORD_AGREE:
+                rel[:, 2] -= w * (rel[-1, 2] - turn)
         height += w * (height[0] - height[-1])
         tilt = Q.mul(Q.power(Q.mul(tilt[0], Q.conj(tilt[-1])), w), tilt)
         d = Q.mul(local[0], Q.conj(local[-1]))                   # (12, 4)
@@ -372,6 +412,7 @@ class Motion:
     fps: float
     poses: PoseSample
     segments: list        # (clip name, start time in the output s, clip start time s) per segment, for reports
+    steering: dict | None = None   # what _steer did (None: the path fitted without steering, or plain walk)
 
     @property
     def n_frames(self) -> int:
@@ -384,17 +425,18 @@ class _Segment:
     t0: float              # output time at which the segment starts
     s0: float              # clip time at the segment start
     place: np.ndarray      # (3,) world heading frame at the segment start
-    d_height: float = 0.0  # transition offsets, faded out over BLEND_S
+    d_height: float = 0.0  # transition offsets, faded out over ``blend``
     d_tilt: np.ndarray = field(default_factory=lambda: Q.IDENTITY.copy())
     d_local: np.ndarray = field(default_factory=lambda: np.tile(Q.IDENTITY, (len(CLIP_JOINTS), 1)))
+    blend: float = BLEND_S  # s over which the transition offsets fade out
 
     def sample(self, t) -> PoseSample:
         t = np.atleast_1d(np.asarray(t, dtype=np.float64))
         s = self.s0 + (t - self.t0)
-        p = self.clip.sample(s)
+        p = self.clip.sample(s, hold=True)                 # a clip that does not loop holds its last pose
         start = self.clip.sample([self.s0]).frame[0]
         frame = _compose(np.broadcast_to(_compose(self.place, _inverse(start)), p.frame.shape), p.frame)
-        fade = 1.0 - _smoothstep((t - self.t0) / BLEND_S)           # 1 at the switch, 0 after BLEND_S
+        fade = 1.0 - _smoothstep((t - self.t0) / self.blend)        # 1 at the switch, 0 after the blend
         height = p.height + fade * self.d_height
         tilt = Q.mul(Q.power(np.broadcast_to(self.d_tilt, p.tilt.shape), fade), p.tilt)
         dl = np.broadcast_to(self.d_local, p.local.shape)
@@ -413,45 +455,77 @@ def _pose_distance(a: PoseSample, b: PoseSample) -> np.ndarray:
     return d.sum(axis=1) + Q.angle_between(a.tilt[0][None], b.tilt) ** 2
 
 
-def _switch(prev: _Segment, t: float, clip: Clip) -> _Segment:
-    """A segment of ``clip`` starting at output time ``t`` at the gait phase nearest ``prev``'s pose."""
-    now, soon = prev.sample([t]), prev.sample([t + 0.1])
-    cand = clip.times[:-1]
-    here, ahead = clip.sample(cand), clip.sample(cand + 0.1)
-    cost = _pose_distance(now, here) + _pose_distance(soon, ahead)   # pose and its direction of motion
-    s0 = float(cand[int(np.argmin(cost))])
+def _switch(prev: _Segment, t: float, clip: Clip, s0: float | None = None) -> _Segment:
+    """A segment of ``clip`` starting at output time ``t`` at the gait phase nearest ``prev``'s pose (or at
+    clip time ``s0`` when given).  The pose difference at the switch fades out over :data:`BLEND_S`, or
+    longer when it is large (see :data:`_BLEND_RATE`)."""
+    now = prev.sample([t])
+    if s0 is None:
+        soon = prev.sample([t + 0.1])
+        cand = clip.times[:-1]
+        here, ahead = clip.sample(cand, hold=True), clip.sample(cand + 0.1, hold=True)
+        cost = _pose_distance(now, here) + _pose_distance(soon, ahead)   # pose and its direction of motion
+        s0 = float(cand[int(np.argmin(cost))])
     b = clip.sample([s0])
-    return _Segment(clip=clip, t0=t, s0=s0, place=now.frame[0],
-                    d_height=float(now.height[0] - b.height[0]),
-                    d_tilt=Q.mul(now.tilt[0], Q.conj(b.tilt[0])),
-                    d_local=Q.mul(now.local[0], Q.conj(b.local[0])))
+    seg = _Segment(clip=clip, t0=t, s0=float(s0), place=now.frame[0],
+                   d_height=float(now.height[0] - b.height[0]),
+                   d_tilt=Q.mul(now.tilt[0], Q.conj(b.tilt[0])),
+                   d_local=Q.mul(now.local[0], Q.conj(b.local[0])))
+    gap = float(max(Q.angle_between(seg.d_local, Q.IDENTITY).max(), Q.angle_between(seg.d_tilt, Q.IDENTITY)))
+    seg.blend = max(BLEND_S, gap / _BLEND_RATE)
+    return seg
+
+
+def parse_clip_list(kind) -> list[str]:
+    """The clip names of ``kind`` (one name of :data:`CLIPS`, or several joined by '+'); InputError
+    (field ``clip``) naming an unknown one."""
+    if not isinstance(kind, str) or not kind.strip():
+        raise InputError(f"must be a clip name, got {kind!r}", field="clip")
+    names = [k.strip() for k in kind.split("+")]
+    for k in names:
+        if k not in CLIPS:
+            raise InputError(f"unknown clip {k!r} in {kind!r}; choose from {', '.join(sorted(CLIPS))}, or join "
+                             "several with '+' (e.g. 'walk+kick+turn')", field="clip")
+    return names
 
 
 def plan_motion(kind: str, n_frames: int, fps: float = 25.0, capture_radius: float = 1.6) -> Motion:
     """``n_frames`` poses at ``fps`` from the packaged clips (module docstring).
 
-    ``kind``: ``"walk"`` walks straight through the centre when the whole walk fits in a disc of
-    ``capture_radius`` m; a longer walk starts near the edge and turns with the turning clip to stay inside
-    (see :func:`_plan_turns`).  ``"turn"``: the turning clip looped (a circle of ~1.1 m radius).  The path's
-    bounding box is centred on the origin.  Deterministic.
+    ``kind``: a name of :data:`CLIPS` or several joined by '+' (``"walk+kick+turn"``).
+
+    * ``"walk"`` alone walks straight through the centre when the whole walk fits in a disc of
+      ``capture_radius`` m; a longer walk starts near the edge and turns with the turning clip to stay inside
+      (see :func:`_plan_turns`).
+    * Anything else plays the clips in order (:func:`_plan_list`): a clip that does not loop (kick, punch)
+      plays once, from its first to its last key frame; the looping clips share the rest of the sequence
+      equally (each at least :data:`MIN_SHARE_S`, so a short sequence may end before the last ones), looping
+      with their root motion.  A list of only non-looping clips repeats until the sequence is filled.  At each
+      switch the next clip starts at the phase nearest the current pose (a non-looping clip at its start)
+      and the pose difference fades out (:func:`_switch`).  If the path does not fit in the capture disc
+      it is steered (:func:`_steer`): a constant extra yaw rate curves it round (feet slide a little);
+      ``Motion.steering`` says how much.
+      ``"turn"`` (a circle of ~1.1 m radius) needs none.
+
+    The path's bounding box is centred on the origin.  Deterministic.
     """
-    if kind not in CLIPS:
-        raise InputError(f"unknown clip {kind!r}; choose one of {', '.join(sorted(CLIPS))}", field="clip")
+    names = parse_clip_list(kind)
     if int(n_frames) < 1:
         raise InputError(f"must be >= 1, got {n_frames}", field="frames")
     if not fps > 0:
         raise InputError(f"must be > 0, got {fps}", field="fps")
-    walk, turn = packaged_clip("walk"), packaged_clip("turn")
     total = (int(n_frames) - 1) / fps
     times = np.arange(int(n_frames)) / fps
-    if kind == "turn":
-        segs = [_Segment(clip=turn, t0=0.0, s0=0.0, place=np.zeros(3))]
-    else:
+    if names == ["walk"]:
+        walk, turn = packaged_clip("walk"), packaged_clip("turn")
         segs = [_Segment(clip=walk, t0=0.0, s0=0.0, place=np.zeros(3))]
         path = segs[0].sample(times).frame[:, :2]
         if np.max(np.ptp(path, axis=0)) > 2.0 * capture_radius:
             segs = [_Segment(clip=walk, t0=0.0, s0=0.0, place=np.array([0.3 - capture_radius, 0.0, 0.0]))]
             _plan_turns(segs, walk, turn, total, capture_radius)
+    else:
+        clips = {k: packaged_clip(k) for k in dict.fromkeys(names)}   # parse each file once
+        segs = _plan_list([clips[k] for k in names], total)
     starts = np.array([s.t0 for s in segs])
     which = np.searchsorted(starts, times, side="right") - 1
     n = len(times)
@@ -461,9 +535,93 @@ def plan_motion(kind: str, n_frames: int, fps: float = 25.0, capture_radius: flo
         if np.any(sel):
             p = s.sample(times[sel])
             out.frame[sel], out.height[sel], out.tilt[sel], out.local[sel] = p.frame, p.height, p.tilt, p.local
+    steering = None
+    if names != ["walk"]:
+        out.frame, steering = _steer(out.frame, float(fps), capture_radius)
     lo, hi = out.frame[:, :2].min(axis=0), out.frame[:, :2].max(axis=0)
     out.frame[:, :2] -= 0.5 * (lo + hi)
-    return Motion(fps=float(fps), poses=out, segments=[(s.clip.name, s.t0, s.s0) for s in segs])
+    if steering is not None:
+        reach = float(np.hypot(out.frame[:, 0], out.frame[:, 1]).max())
+        steering["max_radius_m"] = round(reach, 3)
+        if reach > capture_radius + 0.1:
+            warnings.warn(f"motion {kind!r}: the path reaches {reach:.2f} m from the centre even with steering "
+                          f"(capture radius {capture_radius} m)", RuntimeWarning, stacklevel=2)
+    return Motion(fps=float(fps), poses=out, segments=[(s.clip.name, s.t0, s.s0) for s in segs],
+                  steering=steering)
+
+
+def _plan_list(clips: list, total: float) -> list:
+    """Segments playing ``clips`` in order over ``total`` s (the rules in :func:`plan_motion`)."""
+    loops = [c for c in clips if c.wrap]
+    once = sum(c.duration for c in clips if not c.wrap)
+    share = max((total - once) / len(loops), MIN_SHARE_S) if loops else 0.0
+    segs: list = []
+    t, k = 0.0, 0
+    while t <= total or not segs:
+        if loops and k == len(clips):
+            break
+        clip = clips[k % len(clips)]
+        if not segs:
+            segs.append(_Segment(clip=clip, t0=0.0, s0=0.0, place=np.zeros(3)))
+        else:
+            segs.append(_switch(segs[-1], t, clip, s0=None if clip.wrap else 0.0))
+        t += share if clip.wrap else clip.duration
+        k += 1
+    return segs
+
+
+#: steering (see _steer): the yaw-rate grid searched (rad/s)
+_STEER_STEP = 0.05
+_STEER_MAX = 4.0
+
+
+def _steer(frame: np.ndarray, fps: float, capture_radius: float) -> tuple[np.ndarray, dict | None]:
+    """Planar heading frames ``(n, 3)`` curved to stay inside the capture disc by a constant added yaw rate.
+
+    Unchanged (and None returned) when the path already fits: every point within ``capture_radius`` of its
+    bounding box's centre.  Otherwise the path is rebuilt from its local steps (each frame-to-frame motion in
+    the subject's own heading frame, so the clip's own stepping is kept) with an extra yaw of ``rate`` per
+    second: steady locomotion at speed v then runs round a circle of radius v / rate, and erratic drift (a
+    dance, a spin) is turned back on itself.  ``|rate|`` is the smallest on a ``_STEER_STEP`` grid up to
+    ``_STEER_MAX`` at which a path fits (of the two signs, the one reaching less far); if none fits, the rate
+    whose path reaches least far (and plan_motion warns).
+    A constant rate adds no angular acceleration.  This is our planning rule, not mocap: the body yaws
+    without leaning into the turn, and feet slide a little (rate x stance time x foot distance from the root).
+    """
+    n = len(frame)
+    if n < 2 or _reach(frame[:, :2]) <= capture_radius:
+        return frame, None
+    step = _compose(_inverse(frame[:-1]), frame[1:])               # (n-1, 3) local steps
+    best = None
+    for k in range(1, int(round(_STEER_MAX / _STEER_STEP)) + 1):
+        for sign in (1.0, -1.0):
+            rate = sign * k * _STEER_STEP
+            out = _curve(frame[0, 2], step, rate / fps)
+            r = _reach(out[:, :2])
+            if best is None or r < best[0] - 1e-9:
+                best = (r, rate, out)
+        if best[0] <= capture_radius:
+            break
+    r, rate, out = best
+    return out, {"rate_deg_s": round(math.degrees(rate), 2),
+                 "turned_deg": round(math.degrees(rate) * (n - 1) / fps, 1)}
+
+
+def _reach(xy: np.ndarray) -> float:
+    """Largest distance of the points ``(n, 2)`` from their bounding box's centre."""
+    c = 0.5 * (xy.min(axis=0) + xy.max(axis=0))
+    return float(np.hypot(*(xy - c).T).max())
+
+
+def _curve(h0: float, step: np.ndarray, dyaw: float) -> np.ndarray:
+    """Integrate local steps ``(n-1, 3)`` from heading ``h0`` at the origin, turning by ``dyaw`` before each."""
+    turn = step[:, 2] + dyaw
+    head = h0 + np.concatenate([[0.0], np.cumsum(turn)])
+    rot = head[:-1] + dyaw
+    c, s = np.cos(rot), np.sin(rot)
+    d = np.stack([c * step[:, 0] - s * step[:, 1], s * step[:, 0] + c * step[:, 1]], axis=1)
+    xy = np.concatenate([np.zeros((1, 2)), np.cumsum(d, axis=0)])
+    return np.concatenate([xy, head[:, None]], axis=1)
 
 
 def _plan_turns(segs: list, walk: Clip, turn: Clip, total: float, capture_radius: float) -> None:
