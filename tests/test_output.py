@@ -73,3 +73,23 @@ def test_bad_inputs_are_one_line_errors(seq_dir, tmp_path, capsys):
     assert "--frames" in capsys.readouterr().err
     assert main(["track", str(seq_dir), "--out", str(tmp_path / "o"), "--device", "no-such-device"]) == 2
     assert "no OpenCL device matches" in capsys.readouterr().err
+
+
+def test_track_settings_partition_and_offline_smoothing(dev, seq_dir, tmp_path, capsys):
+    out = tmp_path / "res"
+    rc = main(["track", str(seq_dir), "--out", str(out), "--algorithm", "pfpso", "--particles", "16",
+               "--iterations", "3", "--swarms", "2", "--width", "160", "--device", dev.info.spec, "--no-overlays",
+               "--partition", "all:2,arms:1", "--set", "lost_delta=0", "--set", "swap_legs=0.1", "--smooth", "4"])
+    assert rc == 0
+    assert "smoothed offline (4 Hz)" in capsys.readouterr().out
+    rep = json.loads((out / "report.json").read_text())
+    s = rep["settings"]
+    assert s["partition"] == "all:2,arms:1" and s["lost_delta"] == 0 and s["swap_legs"] == 0.1
+    assert rep["smoothing"]["cutoff_hz"] == 4 and rep["error_smoothed"]["frames"] == 5
+    assert len(list(csv.DictReader(open(out / "poses_smoothed.csv")))) == 5 * 15
+    assert len(list(csv.reader(open(out / "states_smoothed.csv")))) == 6
+    # causal results are untouched by the smoother
+    assert len(list(csv.DictReader(open(out / "poses.csv")))) == 5 * 15
+    assert main(["track", str(seq_dir), "--out", str(tmp_path / "o2"), "--particles", "8", "--width", "160",
+                 "--device", dev.info.spec, "--set", "no_such_setting=1"]) == 2
+    assert "unknown setting" in capsys.readouterr().err

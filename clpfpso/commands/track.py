@@ -15,6 +15,14 @@ def add_tracking_arguments(p, particles_default=300) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="OpenCL device: cpu, gpu, pocl, nvidia, P:D, or comma list")
     p.add_argument("--width", type=int, default=480, help="working image width (default 480, as the paper)")
+    p.add_argument("--partition", default=None, metavar="SPEC",
+                   help="search stages of pso/pfpso: 'none', 'hierarchical' or e.g. 'all:4,arms:3,legs:3'")
+    p.add_argument("--shape", choices=["auto", "joints"], default="auto",
+                   help="body radii without body.json: fitted to the start frame's silhouettes (auto, default) "
+                        "or scaled from the joints")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="any tracker setting (e.g. motion_gain=0, lost_delta=0, swap_legs=0.05; see the "
+                        "algorithm's docstring); repeat for several")
 
 
 def default_particles(algorithm: str, iterations: int = 10, layers: int = 5) -> int:
@@ -27,12 +35,32 @@ def tracking_kwargs(args) -> dict:
               particles=args.particles or default_particles(args.algorithm, args.iterations, args.layers))
     if args.algorithm == "apf":
         kw["layers"] = args.layers
+    if getattr(args, "partition", None):
+        kw["partition"] = args.partition
+    kw.update(parse_settings(getattr(args, "set", [])))
     if args.device and "," in args.device:
         from clpfpso.device import open_devices
         kw["device"] = open_devices(args.device)
     else:
         kw["device"] = args.device
     return kw
+
+
+def parse_settings(items) -> dict:
+    """``KEY=VALUE`` strings -> {key: value}; values are read as JSON when they parse (numbers, true, null),
+    else kept as strings."""
+    import json
+    from clpfpso.errors import InputError
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--set expects KEY=VALUE, got {item!r}", field="set")
+        try:
+            out[key.strip()] = json.loads(value)
+        except ValueError:
+            out[key.strip()] = value
+    return out
 
 
 def parse_frames(text):
@@ -49,8 +77,9 @@ def parse_frames(text):
 class Progress:
     """A one-line progress bar on stderr with frames/s and the running error."""
 
-    def __init__(self, stream=sys.stderr):
-        self.stream, self.t0, self.errs = stream, time.perf_counter(), []
+    def __init__(self, stream=None):
+        # sys.stderr looked up now, not when the module was imported (it may have been replaced and closed since)
+        self.stream, self.t0, self.errs = stream or sys.stderr, time.perf_counter(), []
 
     def __call__(self, done: int, total: int, dt: float, err) -> None:
         if err is not None and err == err:
@@ -72,12 +101,16 @@ def add_arguments(p) -> None:
     add_tracking_arguments(p)
     p.add_argument("--frames", default=None, help="A:B half-open frame range (default: all)")
     p.add_argument("--no-overlays", action="store_true", help="do not write overlay videos")
+    p.add_argument("--smooth", type=float, default=None, metavar="HZ",
+                   help="also write an offline zero-lag smoothed result (poses_smoothed.csv) with this cut-off, "
+                        "e.g. 6; reported apart from the causal tracker")
 
 
 def run(args) -> int:
     from clpfpso.trackers.run import track
     res = track(args.sequence, frames=parse_frames(args.frames), out=args.out, working_width=args.width,
-                overlays=not args.no_overlays, progress=Progress(), **tracking_kwargs(args))
+                overlays=not args.no_overlays, progress=Progress(), shape=args.shape, smooth=args.smooth,
+                **tracking_kwargs(args))
     rep = res.report
     t = rep.get("time", {})
     print(f"tracked {len(res.frames)} frames with {args.algorithm} on {rep['settings']['device']['name']}: "
@@ -85,5 +118,8 @@ def run(args) -> int:
     e = res.error
     if e["mean_mm"] is not None:
         print(f"15-joint error: mean {e['mean_mm']:.1f} mm, std {e['std_mm']:.1f} mm over {e['frames']} frames")
+        es = rep.get("error_smoothed") or {}
+        if es.get("mean_mm") is not None:
+            print(f"smoothed offline ({args.smooth:g} Hz): mean {es['mean_mm']:.1f} mm, std {es['std_mm']:.1f} mm")
     print(f"results in {args.out}")
     return 0

@@ -37,6 +37,8 @@ class TrackResult:
     seconds: np.ndarray | None = None      # (F,) wall time of tracking (observation excluded)
     errors: np.ndarray | None = None       # (F,) mm, NaN without ground truth
     report: dict = field(default_factory=dict)
+    body: object = None                    # the BodyModel that was tracked (sized, shape-fitted)
+    smoothed: dict | None = None           # with smooth=HZ: {"states", "joints", "errors"} of the offline smoother
 
     @property
     def error(self) -> dict:
@@ -81,7 +83,7 @@ def observe_frame(seq, observer, i: int, frames=None):
 def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: int = 10, swarms=None,
           seed: int = 0, device=None, frames=None, out=None, working_width: int | None = 480,
           overlays: bool = True, progress=None, observer_kw: dict | None = None, prefetch: bool = True,
-          shape: str = "auto", **tuning) -> TrackResult:
+          shape: str = "auto", smooth: float | None = None, **tuning) -> TrackResult:
     from ..body import BodyModel
     from ..sequence import Sequence, load_sequence
     from . import Tracker
@@ -177,7 +179,31 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
         done = max(len(res.frames), 1)
         extra = {"wall_seconds": wall, "end_to_end_frames_per_second": len(res.frames) / wall if wall > 0 else None,
                  "seconds_per_frame_by_stage": {k: v / done for k, v in stages.items()}}
+        res.body = body
+        if smooth is not None and len(res.frames):
+            extra.update(_smoothed(res, seq, body, float(smooth), out))
         res.report = {"settings": settings, "error": res.error, **extra}
         if writer is not None:
             res.report = writer.close(extra, complete=completed)
     return res
+
+
+def _smoothed(res: TrackResult, seq, body, cutoff_hz: float, out) -> dict:
+    """The offline smoother's refinement (clpfpso.smooth), kept apart from the causal estimates: res.smoothed,
+    ``poses_smoothed.csv`` / ``states_smoothed.csv`` in ``out``, and the report entries it returns."""
+    from ..sequence import write_joints_csv
+    from ..smooth import smooth_states
+    st = smooth_states(res.states, seq.fps, cutoff_hz, body.lower, body.upper)
+    jt = body.joints(st)
+    errs = np.array([joint_error(j, seq.ground_truth[i]) if seq.ground_truth is not None else np.nan
+                     for j, i in zip(jt, res.frames)], float)
+    res.smoothed = {"states": st, "joints": jt, "errors": errs}
+    if out is not None:
+        from pathlib import Path
+        write_joints_csv(Path(out) / "poses_smoothed.csv", res.frames, jt)
+        with open(Path(out) / "states_smoothed.csv", "w", newline="") as fh:
+            fh.write("frame," + ",".join(body.dof_names) + "\n")
+            for i, x in zip(res.frames, st):
+                fh.write(f"{i}," + ",".join(f"{v:.6g}" for v in x) + "\n")
+    return {"smoothing": {"method": "zero-lag 4th-order Butterworth low-pass (clpfpso.smooth)",
+                          "cutoff_hz": cutoff_hz}, "error_smoothed": error_summary(errs)}
