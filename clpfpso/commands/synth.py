@@ -5,8 +5,11 @@ import time
 
 
 def add_arguments(p) -> None:
+    from clpfpso.synth.deepmimic import CLIPS
     p.add_argument("--out", required=True, help="output folder (created)")
-    p.add_argument("--clip", default="walk", choices=["walk", "turn"], help="motion (default: walk)")
+    p.add_argument("--clip", default="walk", metavar="NAME[+NAME...]",
+                   help=f"motion: one of {', '.join(CLIPS)}, or several joined by '+' (e.g. walk+kick+turn), "
+                        "played in order and blended at the switches (default: walk)")
     p.add_argument("--frames", type=int, default=200, help="number of frames (default: 200)")
     p.add_argument("--width", type=int, default=1920, help="image width (default: 1920)")
     p.add_argument("--height", type=int, default=1080, help="image height (default: 1080)")
@@ -22,14 +25,30 @@ def add_arguments(p) -> None:
     p.add_argument("--calib-error", default=None, metavar="MM_OR_DEG",
                    help="perturb the saved calibration: '5mm', '0.5deg', '5mm,0.5deg' or a number (mm)")
     p.add_argument("--tsai", action="store_true", help="Tsai-model cameras instead of OpenCV ones")
+    m = p.add_argument_group("model mismatch (every drawn value is recorded in sequence.json meta)")
+    m.add_argument("--mismatch", action="store_true",
+                   help="all of the below (shape jitter 0.15, loose clothing, a prop, rig jitter) and no "
+                        "body.json: only the frame-0 joints are given (init.csv); joints.csv stays for evaluation")
+    m.add_argument("--shape-jitter", type=float, default=None, metavar="J",
+                   help="scale limb lengths, radii and trunk widths per segment by factors in [1-J, 1+J] "
+                        "(default: 0.15 with --mismatch, else 0)")
+    m.add_argument("--clothing", choices=["none", "loose"], default=None,
+                   help="loose clothing the cones do not model (default: loose with --mismatch, else none)")
+    m.add_argument("--prop", action="store_true", default=None, help="a pole or a chair near the path")
+    m.add_argument("--rig-jitter", action="store_true", default=None,
+                   help="camera heights 1.2-3 m, distances 2.5-5 m and aims varied per camera")
 
 
 def run(args) -> int:
     from clpfpso.synth import make_sequence
+    from clpfpso.synth.deepmimic import parse_clip_list
+    parse_clip_list(args.clip)                      # an unknown name fails before anything is written
     t0 = time.perf_counter()
     out = make_sequence(args.out, clip=args.clip, frames=args.frames, width=args.width, height=args.height,
                         seed=args.seed, fps=args.fps, video=args.video, shadows=args.shadows, holes=args.holes,
-                        occluder=args.occluder, calib_error=args.calib_error, tsai=args.tsai, progress=True)
+                        occluder=args.occluder, calib_error=args.calib_error, tsai=args.tsai, progress=True,
+                        mismatch=args.mismatch, shape_jitter=args.shape_jitter, clothing=args.clothing,
+                        prop=args.prop, rig_jitter=args.rig_jitter)
     print(f"wrote {out} ({args.frames} frames x 4 cameras, {args.width}x{args.height}) in "
           f"{time.perf_counter() - t0:.1f} s")
     return 0

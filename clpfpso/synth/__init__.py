@@ -1,9 +1,10 @@
 """Synthetic multi-camera sequences rendered from real motion capture (DeepMimic clips, see
 clpfpso/data/PROVENANCE.md): :func:`make_sequence` writes a sequence folder in clpfpso's format.
 
-Modules: :mod:`.deepmimic` (clip and skeleton loading, looping, forward kinematics), :mod:`.rig` (the
-four-camera studio, calibration error), :mod:`.render` (the independent renderer), :mod:`.make` (the folder
-writer), :mod:`.quat` (quaternion helpers).
+Modules: :mod:`.deepmimic` (clip and skeleton loading, looping, clip lists, forward kinematics), :mod:`.rig`
+(the four-camera studio, its jittered variant, calibration error), :mod:`.render` (the independent
+renderer), :mod:`.mismatch` (body proportions, loose clothing and props the tracker's model lacks),
+:mod:`.make` (the folder writer), :mod:`.quat` (quaternion helpers).
 """
 from __future__ import annotations
 

@@ -7,11 +7,14 @@ to the DeepMimic humanoid's links (:data:`BODY_SHAPES`, metres in link frames: y
 Outlines are exact for perspective: an ellipsoid ``c + A s`` (``|s| = 1``) seen from the camera centre ``C``
 has the contour generator ``c + A (m + rho (cos p e1 + sin p e2))`` with ``C' = A^-1 (C - c)``,
 ``m = C' / |C'|^2``, ``rho = sqrt(1 - 1/|C'|^2)`` and ``e1, e2`` orthonormal to ``C'``; a tapered capsule is the
-convex hull of its two end spheres, so its outline is the hull of their two projected contours; a box is the
-hull of its corners (faces shaded separately).  The 3D contour points go through the camera's full projection
+convex hull of its two end spheres, so its outline is the hull of their two projected contours; a frustum
+(flat elliptic ends: loose clothing, props) is the hull of its two end ellipses; a box is the hull of its
+corners (faces shaded separately).  The 3D contour points go through the camera's full projection
 (lens distortion included) and the convex hull is filled with ``cv2.fillConvexPoly`` (anti-aliased,
 sub-pixel).  Primitives are painted far to near (painter's order by the distance of their centres), each as a
-darker rim and a lit core offset toward the light, which gives a cheap shading.
+darker rim and a lit core offset toward the light, which gives a cheap shading.  A primitive may name the
+parts it encloses (a skirt its thighs): it is painted after them.  A :class:`Prop` is painted as a whole
+before or after the person, whichever is nearer the camera (horizontal distance of the prop and the pelvis).
 
 The room (floor tiles with grout and texture, painted walls with posters and a skirting board, a ceiling) is
 ray cast per pixel with numpy (rays from the camera's exact inverse lens model), textures sampled with
@@ -27,8 +30,8 @@ import numpy as np
 
 from clpfpso.synth import rig
 
-__all__ = ["BODY_SHAPES", "RENDER_RADII_MM", "Appearance", "Occluder", "room_image", "undistorted_rays",
-           "person_primitives", "draw_scene", "NoiseBank", "random_appearance"]
+__all__ = ["BODY_SHAPES", "RENDER_RADII_MM", "Appearance", "Occluder", "Prop", "room_image", "undistorted_rays",
+           "person_primitives", "frustum", "draw_scene", "NoiseBank", "random_appearance"]
 
 # (name, link, kind, params, material); capsule params: (a (3,), b (3,), ra, rb); ellipsoid: (centre, semi-axes)
 BODY_SHAPES = [
@@ -87,15 +90,17 @@ def random_appearance(rng: np.random.Generator) -> Appearance:
 
 @dataclass
 class Occluder:
-    """A static box on the floor: centre ``(x, y)`` mm, size ``(sx, sy, sz)`` mm, BGR colour."""
+    """A static box: centre ``(x, y)`` mm, size ``(sx, sy, sz)`` mm, BGR colour; its bottom at ``z0`` mm
+    (0: on the floor)."""
 
     center: np.ndarray
     size: np.ndarray
     color: np.ndarray
+    z0: float = 0.0
 
     def corners(self) -> np.ndarray:
         sx, sy, sz = self.size / 2.0
-        c = np.array([self.center[0], self.center[1], sz])
+        c = np.array([self.center[0], self.center[1], self.z0 + sz])
         return np.array([c + [dx * sx, dy * sy, dz * sz] for dx in (-1, 1) for dy in (-1, 1) for dz in (-1, 1)])
 
 
@@ -136,8 +141,9 @@ def _sample(tex: np.ndarray, a: np.ndarray, b: np.ndarray, mm_per_texel: float) 
     return cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
 
 
-def room_image(cam, seed: int) -> np.ndarray:
-    """The empty room seen by ``cam`` (BGR uint8, noise-free); the scene is the same for every camera."""
+def room_image(cam, seed: int, half: float = rig.ROOM_HALF) -> np.ndarray:
+    """The empty room seen by ``cam`` (BGR uint8, noise-free); the scene is the same for every camera.  Walls
+    at ``x, y = +-half`` mm (the camera must be inside)."""
     srng = np.random.default_rng([int(seed), 0x500])      # the scene: identical across cameras
     tex_fine, tex_coarse = _texture(srng, 256, 1.5), _texture(srng, 256, 6.0)
     tile_a = np.array([175, 185, 190.0]) + srng.normal(0, 10, 3)
@@ -155,7 +161,7 @@ def room_image(cam, seed: int) -> np.ndarray:
                             srng.uniform(30, 230, 3)))
     d = undistorted_rays(cam)
     C = np.asarray(cam.center, dtype=np.float32)
-    half, top = np.float32(rig.ROOM_HALF), np.float32(rig.ROOM_HEIGHT)
+    half, top = np.float32(half), np.float32(rig.ROOM_HEIGHT)
     dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         # the camera is inside the box: the ray leaves it through the nearest exit plane of each axis
@@ -196,12 +202,12 @@ def room_image(cam, seed: int) -> np.ndarray:
 
 
 # ----- the person ------------------------------------------------------------------------------------------
-def person_primitives(fk: dict, i: int) -> list:
+def person_primitives(fk: dict, i: int, shapes: list | None = None) -> list:
     """World primitives (mm) at frame ``i`` of :func:`~clpfpso.synth.deepmimic.forward_kinematics` output:
     ``(name, kind, params, material)`` with ellipsoid ``(centre, A)`` (A's columns = semi-axes) and capsule
-    ``(a, b, ra, rb)``."""
+    ``(a, b, ra, rb)``; ``shapes`` in the format of :data:`BODY_SHAPES` (default)."""
     out = []
-    for name, link, kind, params, mat in BODY_SHAPES:
+    for name, link, kind, params, mat in (BODY_SHAPES if shapes is None else shapes):
         R, p = fk[link][0][i], fk[link][1][i]
         if kind == "ellipsoid":
             c, semi = params
@@ -211,6 +217,27 @@ def person_primitives(fk: dict, i: int) -> list:
             out.append((name, kind, (p + R @ (np.array(a, float) * 1000.0), p + R @ (np.array(b, float) * 1000.0),
                                      ra * 1000.0, rb * 1000.0), mat))
     return out
+
+
+def frustum(a: np.ndarray, b: np.ndarray, ra: float, rb: float, up=None) -> tuple:
+    """``("frustum", params)`` of a truncated cone with circular ends of radius ``ra`` at ``a`` and ``rb`` at
+    ``b`` (mm).  Frustum params: ``(c0, U0, c1, U1)``, end centres and ``(3, 2)`` semi-axis columns."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ax = b - a
+    ax = ax / max(float(np.linalg.norm(ax)), 1e-9)
+    ref = np.array([1.0, 0.0, 0.0]) if up is None else np.asarray(up, float)
+    if abs(float(ref @ ax)) > 0.9:
+        ref = np.array([0.0, 1.0, 0.0]) if abs(ax[1]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    e1 = np.cross(ax, ref)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(ax, e1)
+    E = np.stack([e1, e2], axis=1)
+    return "frustum", (a, E * float(ra), b, E * float(rb))
+
+
+def _ellipse(c: np.ndarray, U: np.ndarray, n: int) -> np.ndarray:
+    ph = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    return c + np.stack([np.cos(ph), np.sin(ph)], axis=1) @ U.T
 
 
 def _contour(centre: np.ndarray, A: np.ndarray, C: np.ndarray, n: int = _N_CONTOUR) -> np.ndarray | None:
@@ -233,6 +260,12 @@ def _outline_points(kind: str, params, C: np.ndarray, shrink: float = 1.0, shift
         c, A = params
         c = c if shift is None else c + shift * np.linalg.norm(A, axis=0).mean()
         return _contour(c, A * shrink, C)
+    if kind == "frustum":
+        c0, U0, c1, U1 = params
+        r = 0.5 * (np.linalg.norm(U0, axis=0).mean() + np.linalg.norm(U1, axis=0).mean())
+        d = 0.0 if shift is None else shift * r
+        return np.concatenate([_ellipse(c0 + d, U0 * shrink, _N_CONTOUR // 2),
+                               _ellipse(c1 + d, U1 * shrink, _N_CONTOUR // 2)])
     a, b, ra, rb = params
     parts = []
     for c, r in ((a, ra), (b, rb)):
@@ -243,44 +276,95 @@ def _outline_points(kind: str, params, C: np.ndarray, shrink: float = 1.0, shift
     return np.concatenate(parts) if parts else None
 
 
-def _fill(img, mask, pts2d: np.ndarray, color) -> None:
+def _fill(img, mask, pts2d: np.ndarray, color, mask_value: int = 255) -> None:
     if pts2d is None or len(pts2d) < 3 or not np.all(np.isfinite(pts2d)):
         return
     hull = cv2.convexHull(np.round(pts2d * 16.0).astype(np.int32))
     cv2.fillConvexPoly(img, hull, tuple(float(c) for c in color), lineType=cv2.LINE_AA, shift=4)
     if mask is not None:
-        cv2.fillConvexPoly(mask, hull, 255, lineType=cv2.LINE_8, shift=4)
+        cv2.fillConvexPoly(mask, hull, mask_value, lineType=cv2.LINE_8, shift=4)
 
 
 def _centre(kind, params) -> np.ndarray:
-    return params[0] if kind == "ellipsoid" else 0.5 * (params[0] + params[1])
+    if kind == "ellipsoid":
+        return params[0]
+    if kind == "frustum":
+        return 0.5 * (params[0] + params[2])
+    return 0.5 * (params[0] + params[1])
+
+
+def _paint(img, mask, cam, C, kind, params, base, mask_value: int = 255) -> None:
+    """One primitive: a darker rim (its outline, also written to ``mask``), then a lit core."""
+    rim = _outline_points(kind, params, C)
+    if rim is None:
+        return
+    _fill(img, mask, cam.project(rim), base * 0.62, mask_value)
+    # the lit core: a smaller copy moved toward the light
+    core = _outline_points(kind, params, C, shrink=0.72, shift=0.22 * _LIGHT)
+    if core is not None:
+        _fill(img, None, cam.project(core), np.clip(base * 1.0, 0, 255))
+
+
+@dataclass
+class Prop:
+    """A static object standing at ``xy`` (mm): ``parts``, each ``("box", Occluder)`` or ``("prim", kind,
+    params, BGR colour)`` (world mm), painted far to near.  ``kind`` and ``info`` describe it (for reports)."""
+
+    kind: str
+    xy: np.ndarray
+    parts: list
+    info: dict
+
+    def draw(self, img, cam, gain: float, person_mask=None) -> None:
+        """Paint onto ``img``; ``person_mask`` (optional) is cleared where the prop covers it."""
+        C = np.asarray(cam.center, dtype=np.float64)
+
+        def dist(part):
+            if part[0] == "box":
+                b = part[1]
+                return float(np.linalg.norm(np.r_[b.center, b.z0 + b.size[2] / 2] - C))
+            return float(np.linalg.norm(_centre(part[1], part[2]) - C))
+
+        for part in sorted(self.parts, key=lambda q: -dist(q)):
+            if part[0] == "box":
+                _draw_box(img, cam, part[1], gain, person_mask)
+            else:
+                _paint(img, person_mask, cam, C, part[1], part[2], np.asarray(part[3], float) * gain, 0)
 
 
 def draw_scene(img: np.ndarray, cam, prims: list, appearance: Appearance | None, occluder: Occluder | None,
-               light_gain: float = 1.0, person_mask: np.ndarray | None = None) -> None:
+               light_gain: float = 1.0, person_mask: np.ndarray | None = None, props=()) -> None:
     """Paint ``prims`` (person) and ``occluder`` onto ``img`` in place, far to near; ``person_mask`` (uint8,
-    optional) receives the visible person pixels (set to 255, cleared where the occluder covers them)."""
+    optional) receives the visible person pixels (set to 255, cleared where the occluder or a prop covers
+    them).  A primitive ``(name, kind, params, material, inside)`` with a fifth entry (names of primitives it
+    encloses) is painted after all of those.  ``props``: :class:`Prop` objects (module docstring)."""
     C = np.asarray(cam.center, dtype=np.float64)
     items = []
-    for name, kind, params, mat in prims:
-        items.append((float(np.linalg.norm(_centre(kind, params) - C)), "p", (kind, params, mat)))
+    key = {p[0]: float(np.linalg.norm(_centre(p[1], p[2]) - C)) for p in prims}
+    for p in prims:
+        d = key[p[0]]
+        if len(p) > 4:
+            d = min([d] + [key[q] for q in p[4] if q in key]) - 1e-6
+        items.append((d, "p", (p[1], p[2], p[3])))
     if occluder is not None:
         items.append((float(np.linalg.norm(np.r_[occluder.center, occluder.size[2] / 2] - C)), "o", occluder))
     items.sort(key=lambda it: -it[0])
+    after = []
+    anchor = [p for p in prims if p[0] == "pelvis"]
+    px = _centre(anchor[0][1], anchor[0][2])[:2] if anchor else None
+    for pr in props:
+        if px is not None and np.hypot(*(pr.xy - C[:2])) < np.hypot(*(px - C[:2])):
+            after.append(pr)                     # nearer than the person: painted over it
+        else:
+            pr.draw(img, cam, light_gain, None)
     for _, what, obj in items:
         if what == "o":
             _draw_box(img, cam, obj, light_gain, person_mask)
             continue
         kind, params, mat = obj
-        base = appearance.colors[mat] * light_gain
-        rim = _outline_points(kind, params, C)
-        if rim is None:
-            continue
-        _fill(img, person_mask, cam.project(rim), base * 0.62)
-        # the lit core: a smaller copy moved toward the light
-        core = _outline_points(kind, params, C, shrink=0.72, shift=0.22 * _LIGHT)
-        if core is not None:
-            _fill(img, None, cam.project(core), np.clip(base * 1.0, 0, 255))
+        _paint(img, person_mask, cam, C, kind, params, appearance.colors[mat] * light_gain)
+    for pr in after:
+        pr.draw(img, cam, light_gain, person_mask)
 
 
 def _draw_box(img, cam, box: Occluder, gain: float, person_mask) -> None:
