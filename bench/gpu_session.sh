@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# All GPU work of an accuracy session on the lent NVIDIA machine, in stages that each fit one 10-minute command:
+#   bash bench/gpu_session.sh variants        tracker settings compared (PF-PSO 300x10, every everyday motion)
+#   bash bench/gpu_session.sh full [SETS...]  4 algorithms at equal budget + attribution + budget sweep
+# Needs the pyopencl wheels in .gpuwheels/ (copied from ../shared/gpu/wheels; carried with the call) and writes
+# what comes back under $OUT (a tarball of bench/results/accuracy-*, the log, nvidia-smi's card and driver).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+OUT="${OUT:-/tmp/gpu-out}"; mkdir -p "$OUT"
+stage="${1:-variants}"; shift || true
+python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .gpuwheels/*.whl >/dev/null 2>&1 || true
+export PYTHONPATH="/tmp/site:$PWD${PYTHONPATH:+:$PYTHONPATH}" OCL_ICD_FILENAMES=/usr/lib/libnvidia-opencl.so.1
+unset OCL_ICD_VENDORS
+export PYTHONUNBUFFERED=1 CLPFPSO_DEVICE=nvidia
+nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv | tee "$OUT/gpu.txt"
+log="$OUT/$stage.log"
+jobs=$(( $(nproc) - 2 ))
+case "$stage" in
+variants)
+    python3 -m pytest -q -p no:cacheprovider tests/test_tracker_kernels.py tests/test_tracker_model.py 2>&1 | tail -3 | tee "$log"
+    V="pfpso~paper,pfpso~rwlost,pfpso,pfpso~gain,pfpso~adapt,pfpso~hier,pfpso~hierrw,pfpso~swap,pfpso~joints,pfpso~w2half"
+    python3 bench/accuracy.py --device nvidia --jobs "$jobs" --attribute none --tag variants --algorithms "$V" \
+        --set pfpso~paper.motion_gain=0 --set pfpso~paper.motion_adapt=0 --set pfpso~paper.lost_delta=0 \
+        --set pfpso~rwlost.motion_gain=0 --set pfpso~rwlost.motion_adapt=0 \
+        --set pfpso~gain.motion_adapt=0 --set pfpso~adapt.motion_gain=0 \
+        --set 'pfpso~hier.partition="hierarchical"' \
+        --set 'pfpso~hierrw.partition="hierarchical"' --set pfpso~hierrw.motion_gain=0 --set pfpso~hierrw.motion_adapt=0 \
+        --set pfpso~swap.swap_legs=0.05 --set pfpso~swap.swap_arms=0.05 \
+        --set 'pfpso~joints.shape="joints"' --set pfpso~w2half.w2=0.5 "$@" 2>&1 | tee -a "$log"
+    ;;
+full)
+    python3 bench/accuracy.py --device nvidia --jobs "$jobs" --acrobatics --sweep --resume "$@" 2>&1 | tee -a "$log"
+    ;;
+*) echo "unknown stage $stage" >&2; exit 2 ;;
+esac
+tar czf "$OUT/results-$stage.tgz" bench/results/accuracy-*
