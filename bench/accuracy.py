@@ -221,14 +221,20 @@ class Motion:
     """One motion's sequence with what every run on it shares: its observer, the observations of all frames
     (made once, not once per run) and the body and initial joints clpfpso.track would use."""
 
-    def __init__(self, name: str, seq_dir, working_width):
+    def __init__(self, name: str, seq_dir, working_width, observer_kw=None):
         import clpfpso
         from clpfpso.trackers.run import make_observer, observe_frame
         self.name, self.dir = name, seq_dir
         self.seq = clpfpso.load_sequence(seq_dir)
         self.gt = np.asarray(self.seq.ground_truth, float)
-        self.observer = make_observer(self.seq, working_width)
-        self.obs = [observe_frame(self.seq, self.observer, i) for i in range(self.seq.n_frames)]
+        self.observer_kw = dict(observer_kw or {})
+        self.observer = make_observer(self.seq, working_width, **self.observer_kw)
+        # frames observed in threads (OpenCV releases the GIL; a static-background observer keeps no state);
+        # a video view decodes sequentially, so videos are read in one thread
+        from concurrent.futures import ThreadPoolExecutor
+        videos = any(getattr(v, "kind", None) == "video" for v in getattr(self.seq, "views", []))
+        with ThreadPoolExecutor(1 if videos else max(1, min(16, os.cpu_count() or 1))) as pool:
+            self.obs = list(pool.map(lambda i: observe_frame(self.seq, self.observer, i), range(self.seq.n_frames)))
         self._setups: dict = {}
 
     def setup(self, dev, tuning: dict):
@@ -282,7 +288,7 @@ def track_via_track(mo: Motion, algo, n, k, seed, dev, working_width, tuning):
     """The run through clpfpso.track itself (re-observes every frame: slow at 960x540)."""
     import clpfpso
     return clpfpso.track(mo.seq, algorithm=base(algo), particles=n, seed=seed, device=dev, working_width=working_width,
-                         overlays=False, **tracker_kw(algo, k, tuning))
+                         overlays=False, observer_kw=mo.observer_kw, **tracker_kw(algo, k, tuning))
 
 
 def check_equivalence(mo: Motion, algo, n, k, dev, working_width, tuning, direct) -> None:
@@ -461,6 +467,8 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="[ALGO.]KEY=VALUE",
                     help="tracker keyword for every algorithm, or for ALGO only")
     ap.add_argument("--working-width", type=int, default=480)
+    ap.add_argument("--observer", action="append", default=[], metavar="KEY=VALUE",
+                    help="clpfpso.observe.Observer setting for every motion (e.g. close_px=3)")
     ap.add_argument("--attribute", default="pfpso", help="pfpso (default), all, none, or a comma list")
     ap.add_argument("--attribute-every", type=int, default=5)
     ap.add_argument("--neighbours", type=int, default=16)
@@ -504,6 +512,12 @@ def main(argv=None) -> int:
         if not sep:
             raise SystemExit(f"--synth {item!r}: expected key=value")
         synth_extra[k] = parse_value(v)
+    observer_kw = {}
+    for item in args.observer:
+        k, sep, v = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--observer {item!r}: expected key=value")
+        observer_kw[k] = parse_value(v)
     synth_kw = {"fps": args.fps, **({"mismatch": True} if args.mismatch else {}), **synth_extra}
     check_synth_options(synth_kw)
     if args.sweep_budgets:
@@ -521,7 +535,7 @@ def main(argv=None) -> int:
     settings = {"motions": motions, "algorithms": algorithms, "frames": frames, "seeds": seeds,
                 "width": width, "height": height, "fps": args.fps, "synth_seed": args.synth_seed,
                 "mismatch": args.mismatch, "synth_extra": synth_extra, "synth_code": synth_code_hash(),
-                "budget": args.budget, "working_width": ww,
+                "budget": args.budget, "working_width": ww, "observer": observer_kw,
                 "tracker_settings": {a: s for a, s in sets.items() if s and a in algorithms},
                 "attribute": attr_algos, "attribute_every": args.attribute_every, "neighbours": args.neighbours,
                 "distance_mm": args.distance_mm, "far_mm": args.far_mm, "quick": q,
@@ -566,7 +580,7 @@ def main(argv=None) -> int:
             print(f"{m}: resumed from the saved results")
             continue
         t0 = time.perf_counter()
-        mo = loaded[m] = Motion(m, d, ww)
+        mo = loaded[m] = Motion(m, d, ww, observer_kw)
         print(f"{m}: {mo.seq.n_frames} frames observed in {time.perf_counter() - t0:.1f} s ({d.name})")
         entry = {"sequence": d.name, "runs": {}}
         out["motions"][m] = entry
@@ -646,7 +660,7 @@ def main(argv=None) -> int:
                             st = cache.get((m, a, n, k, s))
                             if st is None or "device_ms_per_frame" not in st:
                                 if m not in loaded:
-                                    loaded[m] = Motion(m, dirs[motions.index(m)], ww)
+                                    loaded[m] = Motion(m, dirs[motions.index(m)], ww, observer_kw)
                                 mo = loaded[m]
                                 st = cache[(m, a, n, k, s)] = {"seed": s, **run_stats(
                                     track_direct(mo, a, n, k, s, dev, sets.get(a, {})), mo.gt)}
