@@ -18,7 +18,7 @@ Pipeline per evaluation (3 launches, arguments set once):
    tree-reduced in local memory and the group writes the camera's fitness.  On CPUs every trapezoid's span
    in a column is computed at once in float16 arithmetic and OR-ed into the words (``vector_spans``); GPUs
    compute only the overlapping trapezoids, front to back.  Both give the same masks.
-3. ``fitness_combine``: the mean over cameras.
+3. ``fitness_combine``: the (weighted) mean over cameras.
 
 Definitions (the oracle is :func:`clpfpso.reference.fitness_reference`, section "fitness")
 -----------------------------------------------------------------------------------------
@@ -34,7 +34,9 @@ Definitions (the oracle is :func:`clpfpso.reference.fitness_reference`, section 
 * ``f2 = 1 - mean(edge_dist over O)``: edge_dist is the normalised distance to the nearest image edge, in
   [0, 1]; 1 when every outline pixel lies on an image edge.
 * ``f_cam = 1 - f1^w1 * f2^w2`` (paper sec. 4.1), in [0, 1], lower is better; ``x^0 = 1``.
-* ``f(x) = mean over cameras of f_cam`` (``sum / mean_over``, see below).
+* ``f(x) = mean over cameras of f_cam`` (``sum / mean_over``, see below), or with camera weights
+  (:meth:`FitnessEvaluator.set_camera_weights`, default all 1) ``sum w_c f_cam / mean_over``; weights that add
+  up to ``mean_over`` keep f a weighted mean in [0, 1].
 
 Edge cases (all finite, never NaN):
 
@@ -257,6 +259,8 @@ class FitnessEvaluator:
         self._d_sil = dev_.empty(self.ncam * self.nwords * W * 4)
         self._d_edt = dev_.empty(self.ncam * W * self.nwords * 32 * 4)
         self._d_silarea = dev_.empty(self.ncam * 4)
+        self.camera_weights = np.ones(self.ncam, np.float32)
+        self._d_camw = dev_.to_device(self.camera_weights)
         self.silhouette_area = None  # (ncam,) int64 once an observation is set
 
         self._k_project.set_args(self._d_states, np.uint32(0), self._d_body, self._d_cams, np.uint32(self.ncam),
@@ -266,7 +270,8 @@ class FitnessEvaluator:
         self._k_raster.set_args(*raster_args, self._d_fcam)
         self._k_raster_pc.set_args(*raster_args, self._d_fcam)
         scale = np.float32(1.0 / self.mean_over)
-        self._k_combine_ext.set_args(self._d_fcam, np.uint32(0), np.uint32(self.ncam), scale, self._d_fit)
+        self._k_combine_ext.set_args(self._d_fcam, np.uint32(0), np.uint32(self.ncam), scale, self._d_camw,
+                                     self._d_fit)
         self._bound: dict = {}
         self._counts: dict = {}
         self._has_obs = False
@@ -338,6 +343,17 @@ class FitnessEvaluator:
         cl.enqueue_copy(self.dev.queue, self._d_body, block, is_blocking=True)
         self.body = body
 
+    def set_camera_weights(self, weights) -> None:
+        """Per-camera weights ``(ncam,)`` (finite, >= 0) of the combined fitness from the next enqueue on:
+        ``f = sum_c w_c f_cam / mean_over``.  All 1 (the default) is the plain mean; trackers lower a camera
+        whose view explains the subject much worse than the others (an occlusion, a bad silhouette)."""
+        w = np.asarray(weights, dtype=np.float32).reshape(-1)
+        if w.shape != (self.ncam,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise InputError(f"camera weights must be {self.ncam} finite values >= 0, got {weights!r}",
+                             field="camera_weights")
+        self.camera_weights = w
+        cl.enqueue_copy(self.dev.queue, self._d_camw, w, is_blocking=True)
+
     # ----- observation -------------------------------------------------------------------------------------
     def set_observation(self, obs) -> None:
         """Upload one frame: ``obs.silhouettes`` ``(C, H, W)`` (non-zero = person) and ``obs.edge_dist``
@@ -376,7 +392,7 @@ class FitnessEvaluator:
         if n == 0:
             return cl.enqueue_marker(self.dev.queue, wait_for=wait_for)
         self._bind(self._k_project, 0, states_buf)
-        self._bind(self._k_combine_ext, 4, out_fitness_buf)
+        self._bind(self._k_combine_ext, 5, out_fitness_buf)
         e1 = self._launch_project(n, wait_for)
         e2 = self._launch_raster(self._k_raster, n, [e1])
         e3 = self._launch_combine(self._k_combine_ext, n, [e2])
@@ -411,13 +427,13 @@ class FitnessEvaluator:
         return e
 
     def enqueue_combine(self, per_camera_buf, n: int, out_fitness_buf, wait_for=None):
-        """``out[p] = sum_c per_camera[p, c] / mean_over`` for ``p < n``."""
+        """``out[p] = sum_c w_c per_camera[p, c] / mean_over`` for ``p < n`` (w: the camera weights)."""
         n = self._check_n(n)
         if n == 0:
             return cl.enqueue_marker(self.dev.queue, wait_for=wait_for)
         k = self._k_combine_ext
         self._bind(k, 0, per_camera_buf)
-        self._bind(k, 4, out_fitness_buf)
+        self._bind(k, 5, out_fitness_buf)
         e = self._launch_combine(k, n, wait_for)
         self._bind(k, 0, self._d_fcam)
         return e

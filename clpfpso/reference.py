@@ -456,7 +456,7 @@ def fitness_from_terms(area, overlap, outline, edge, silhouette_area, w1: float 
 
 
 def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float = 1.0, w2: float = 1.0,
-                      mean_over: int | None = None) -> dict:
+                      mean_over: int | None = None, camera_weights=None) -> dict:
     """The whole fitness in numpy: trapezoids (Camera.project), per-pixel rasterisation, terms, f_cam, f.
 
     Returns ``fitness`` (n,), ``fcam`` (n, C), ``masks`` (n, C, H, W) bool, the ``terms`` and the
@@ -473,7 +473,8 @@ def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float =
     t = fitness_terms(masks, sil, edge_dist)
     S = (sil != 0).reshape(C, -1).sum(1)
     fcam = fitness_from_terms(t["area"], t["overlap"], t["outline"], t["edge"], S[None, :], w1, w2)
-    fit = fcam.sum(1) / (C if mean_over is None else mean_over)
+    cw = np.ones(C) if camera_weights is None else np.asarray(camera_weights, np.float64)
+    fit = (fcam * cw[None, :]).sum(1) / (C if mean_over is None else mean_over)
     return {"fitness": fit, "fcam": fcam, "masks": masks, "terms": t, "trapezoids": tz}
 
 

@@ -417,3 +417,34 @@ def test_bad_input(dev):
     ev.set_observation(Obs(sil, np.zeros((2, H, W), np.float32)))
     with pytest.raises(InputError, match="states"):
         ev.evaluate(np.zeros((3, 25)))
+
+
+def test_camera_weights_weight_the_mean_over_cameras(dev):
+    W, H = 64, 48
+    rng = np.random.default_rng(SEED + 12)
+    cams = cameras(W, H)
+    obs = observation(cams, W, H, rng)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H))
+    ev.set_observation(obs)
+    st = poses(rng, 5)
+    fcam = ev.evaluate_per_camera(st)
+    plain = ev.evaluate(st)
+    w = rng.uniform(0.0, 2.0, len(cams)).astype(np.float32)
+    ev.set_camera_weights(w)
+    np.testing.assert_allclose(ev.evaluate(st), (fcam * w).sum(1) / len(cams), rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(ev.evaluate_per_camera(st), fcam)     # per-camera values are unweighted
+    r = ref.fitness_reference(BODY, cams, st, obs.silhouettes, obs.edge_dist, camera_weights=w)
+    np.testing.assert_allclose(r["fitness"], (r["fcam"] * w).sum(1) / len(cams))
+    ev.set_camera_weights(np.ones(len(cams)))
+    np.testing.assert_array_equal(ev.evaluate(st), plain)
+    with pytest.raises(InputError, match="camera weights"):
+        ev.set_camera_weights([1.0, np.nan] + [1.0] * (len(cams) - 2))
+
+
+def test_tracker_camera_weights_lower_a_view_that_disagrees():
+    from clpfpso.trackers.model import camera_weights
+    w = camera_weights([0.15, 0.16, 0.72, 0.14])
+    assert w.sum() == pytest.approx(4.0, rel=1e-6)
+    assert w[2] < 0.2 * w[0] and abs(w[0] - w[1]) < 0.01
+    np.testing.assert_array_equal(camera_weights([0.2, 0.21, 0.19, 0.2]), np.ones(4, np.float32))
+    np.testing.assert_array_equal(camera_weights([0.1, 0.9]), np.ones(2, np.float32))  # no majority of 2

@@ -43,7 +43,7 @@
  * Kernels
  *   fitness_raster   rec, silbits, edp, silarea, ncam, w1, w2 -> fcam (n*ncam) [, terms (n*ncam, 4)]
  *                    [, masks (n*ncam, NWORDS, W), outlines (n*ncam, NWORDS, W)]     (FIT_TERMS / FIT_RENDER)
- *   fitness_combine  fcam (n, ncam) -> fitness (n) = scale * sum over cameras
+ *   fitness_combine  fcam (n, ncam), camw (ncam) -> fitness (n) = scale * sum over cameras of camw * fcam
  *
  * Macros: FIT_IMG_W, FIT_IMG_H (working image size), FIT_WG (work-group size, >= 3; the kernel requires it),
  * FIT_TERMS (also write the 4 raw terms), FIT_RENDER (also write the painted and outline masks),
@@ -380,12 +380,12 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 
 /* fitness[p] = scale * sum_c fcam[p, c]; scale = 1 / (number of cameras the mean is over). */
 __kernel void fitness_combine(__global const float *fcam, const uint n, const uint ncam, const float scale,
-                              __global float *fitness)
+                              __global const float *camw, __global float *fitness)
 {
     const uint p = get_global_id(0);
     if (p >= n) return;
     float s = 0.0f;
-    for (uint c = 0; c < ncam; ++c) s += fcam[(size_t)p * ncam + c];
+    for (uint c = 0; c < ncam; ++c) s += camw[c] * fcam[(size_t)p * ncam + c];
     fitness[p] = s * scale;
 }
 

@@ -26,7 +26,7 @@ import pyopencl as cl
 
 from ..device import DeviceSet, open_device
 from ..errors import InputError
-from .model import LostTrackDetector, MotionModel
+from .model import LostTrackDetector, MotionModel, camera_weights
 
 NDOF = 26
 ITER_STRIDE = 64  # counter z = frame * ITER_STRIDE + iteration (see trackers.cl)
@@ -87,11 +87,15 @@ class TrackerBase:
                  device=None, fps: float = 25.0, size=None, noise_scale: float = 1.0, fitness=None,
                  w1: float | None = None, w2: float | None = None, **tuning):
         """Common settings (all algorithms): ``noise_scale`` (at-rest spread of the motion model),
-        ``motion_gain`` (velocity term, default 0.5), ``motion_smooth`` (velocity smoothing, 0.5),
-        ``motion_adapt`` (spread from the velocity, 1.0), ``motion_cap`` (spread at most this many sigma, 4),
+        ``motion_gain`` (velocity term, default 0), ``motion_smooth`` (velocity smoothing, 0.5),
+        ``motion_adapt`` (spread from the velocity, default 0), ``motion_cap`` (spread at most this many sigma, 4);
+        gain and adapt default to 0, the paper's random walk: with gain 0.5 and adapt 1 PF-PSO 300x10 was worse
+        on the mismatched walk (91 vs 81 mm) and jump (139 vs 72 mm), 2 seeds each, bench/results/accuracy-ww960-*;
         ``lost_delta`` (fitness jump that flags a lost frame, 0.05; <= 0 off), ``lost_boost`` (spread factor
         after a lost frame, 2), ``recover_mm`` (after a lost frame, when the silhouettes' visual hull is this
-        far, horizontally, from the estimated pelvis, the search is moved onto the hull: 250; <= 0 off)."""
+        far, horizontally, from the estimated pelvis, the search is moved onto the hull: 250; <= 0 off),
+        ``camera_weighting`` (each frame, cameras whose view the predicted pose explains much worse than the
+        others' count less: clpfpso.trackers.model.camera_weights; default on; needs 3+ cameras)."""
         if particles < 1:
             raise InputError(f"particles must be >= 1, got {particles}", field="particles")
         if iterations < 1 or iterations >= ITER_STRIDE:
@@ -117,12 +121,13 @@ class TrackerBase:
         self.lower = np.asarray(body.lower, np.float32)
         self.upper = np.asarray(body.upper, np.float32)
         t = self.tuning
-        self.motion = MotionModel.for_body(body, fps, noise_scale, gain=t.setdefault("motion_gain", 0.5),
+        self.motion = MotionModel.for_body(body, fps, noise_scale, gain=t.setdefault("motion_gain", 0.0),
                                            smooth=t.setdefault("motion_smooth", 0.5),
-                                           adapt=t.setdefault("motion_adapt", 1.0), cap=t.setdefault("motion_cap", 4.0))
+                                           adapt=t.setdefault("motion_adapt", 0.0), cap=t.setdefault("motion_cap", 4.0))
         self.sigma = self.motion.sigma
         self.lost = LostTrackDetector(delta=t.setdefault("lost_delta", 0.05), boost=t.setdefault("lost_boost", 2.0))
         self.recover_mm = float(t.setdefault("recover_mm", 250.0))
+        self.camera_weighting = bool(t.setdefault("camera_weighting", True))
         self._boost, self._corr = 1.0, (0.0, 0.0)
         self.frame = 0
         self.initialized = False
@@ -236,6 +241,10 @@ class TrackerBase:
         if not self.initialized:
             raise InputError("call initialize() before step()")
         self.fitness.set_observation(observation)
+        if self.camera_weighting and len(self.cameras) >= 3:
+            # the previous estimate's fit in each view of the new frame (one small host round trip)
+            self._camw = camera_weights(self.fitness.evaluate_per_camera(self.state[None].astype(np.float32))[0])
+            self.fitness.set_camera_weights(self._camw)
         if self._boost > 1.0 and self.recover_mm > 0:
             self._corr = self._hull_correction(observation)
         return self.track_frame()
@@ -281,6 +290,9 @@ class TrackerBase:
         info["lost"] = lost
         if self._corr != (0.0, 0.0):
             info["recovered_mm"] = float(np.hypot(*self._corr))
+        camw = getattr(self, "_camw", None)
+        if camw is not None and float(camw.min()) < 0.999:
+            info["min_camera_weight"] = float(camw.min())
         self._corr = (0.0, 0.0)
         est = Estimate(frame=self.frame, state=state, joints=self.body.joints(state)[0],
                        fitness=float(rec[NDOF]), info=info)

@@ -171,3 +171,19 @@ class LostTrackDetector:
             self.history.append(f)
             del self.history[:-self.window]
         return lost, (self.boost if 0 < self.run <= self.max_frames else 1.0)
+
+
+def camera_weights(f_cam, margin: float = 0.1, power: float = 2.0) -> np.ndarray:
+    """Per-camera weights of the combined fitness from each camera's fitness of the predicted pose.
+
+    A camera whose view the predicted pose explains much worse than the others' (the subject occluded by a
+    prop or another person, a silhouette lost to a background of the subject's colour) would otherwise pull
+    every particle toward poses that fit its broken silhouette.  ``w_c = min(1, (median(f) + margin) / f_c) **
+    power``, scaled to add up to the number of cameras (so the fitness stays a weighted mean in [0, 1]).  With
+    fewer than three cameras there is no majority to compare with: all weights are 1."""
+    f = np.asarray(f_cam, np.float64).reshape(-1)
+    if len(f) < 3 or not np.all(np.isfinite(f)):
+        return np.ones(len(f), np.float32)
+    ref = float(np.median(f)) + float(margin)
+    w = np.minimum(1.0, ref / np.maximum(f, 1e-6)) ** float(power)
+    return (w * (len(f) / w.sum())).astype(np.float32)

@@ -56,6 +56,14 @@ class MultiDeviceFitness:
         for _, ev, _, _, _ in self.parts:
             ev.set_observation(obs)
 
+    def set_camera_weights(self, weights) -> None:
+        """Weights of all cameras (observation order); each device's evaluator takes its own cameras'."""
+        w = np.asarray(weights, np.float32).reshape(-1)
+        if w.shape != (self.ncam,):
+            raise InputError(f"camera weights must be {self.ncam} values, got {weights!r}", field="camera_weights")
+        for _, ev, idx, _, _ in self.parts:
+            ev.set_camera_weights(w[list(idx)])
+
     def enqueue(self, states_buf, n: int, out_buf, wait_for=None):
         n = int(n)
         if n > self.max_particles:
