@@ -21,12 +21,12 @@ variants)
     python3 -m pytest -q -p no:cacheprovider tests/test_tracker_kernels.py tests/test_tracker_model.py 2>&1 | tail -3 | tee "$log" || true
     # the four algorithms at equal budget, and PF-PSO with each of this round's settings switched off or on;
     # stopped at 540 s so that what it saved comes back (it saves after every motion and algorithm)
-    V="pf,pso,apf,pfpso,pfpso~paper,pfpso~rwlost,pfpso~hier,pfpso~hierrw,pfpso~swap,pfpso~joints,pfpso~w2half"
+    V="pf,pso,apf,pfpso,pfpso~paper,pfpso~vel,pfpso~nocw,pfpso~hier,pfpso~swap,pfpso~joints,pfpso~w2half"
     timeout 540 python3 bench/accuracy.py --device nvidia --jobs "$jobs" --attribute pfpso --tag variants --algorithms "$V" \
-        --set pfpso~paper.motion_gain=0 --set pfpso~paper.motion_adapt=0 --set pfpso~paper.lost_delta=0 \
-        --set pfpso~rwlost.motion_gain=0 --set pfpso~rwlost.motion_adapt=0 \
+        --set pfpso~paper.lost_delta=0 --set pfpso~paper.camera_weighting=false \
+        --set pfpso~vel.motion_gain=0.5 --set pfpso~vel.motion_adapt=1 \
+        --set pfpso~nocw.camera_weighting=false \
         --set 'pfpso~hier.partition="hierarchical"' \
-        --set 'pfpso~hierrw.partition="hierarchical"' --set pfpso~hierrw.motion_gain=0 --set pfpso~hierrw.motion_adapt=0 \
         --set pfpso~swap.swap_legs=0.05 --set pfpso~swap.swap_arms=0.05 \
         --set 'pfpso~joints.shape="joints"' --set pfpso~w2half.w2=0.5 "$@" 2>&1 | tee -a "$log" || true
     ;;
