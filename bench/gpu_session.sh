@@ -21,11 +21,11 @@ variants)
     python3 -m pytest -q -p no:cacheprovider tests/test_tracker_kernels.py tests/test_tracker_model.py 2>&1 | tail -3 | tee "$log" || true
     # the four algorithms at equal budget, and PF-PSO with each of this round's settings switched off or on;
     # stopped at 540 s so that what it saved comes back (it saves after every motion and algorithm)
-    V="pf,pso,apf,pfpso,pfpso~paper,pfpso~vel,pfpso~nocw,pfpso~hier,pfpso~swap,pfpso~joints,pfpso~w2half"
+    V="pf,pso,apf,pfpso,pfpso~paper,pfpso~vel,pfpso~cw,pfpso~hier,pfpso~swap,pfpso~joints,pfpso~w2half"
     timeout 540 python3 bench/accuracy.py --device nvidia --jobs "$jobs" --attribute pfpso --tag variants --algorithms "$V" \
-        --set pfpso~paper.lost_delta=0 --set pfpso~paper.camera_weighting=false \
+        --set pfpso~paper.lost_delta=0 --set pfpso~paper.recover_mm=0 \
         --set pfpso~vel.motion_gain=0.5 --set pfpso~vel.motion_adapt=1 \
-        --set pfpso~nocw.camera_weighting=false \
+        --set pfpso~cw.camera_weighting=true \
         --set 'pfpso~hier.partition="hierarchical"' \
         --set pfpso~swap.swap_legs=0.05 --set pfpso~swap.swap_arms=0.05 \
         --set 'pfpso~joints.shape="joints"' --set pfpso~w2half.w2=0.5 "$@" 2>&1 | tee -a "$log" || true

@@ -100,21 +100,25 @@ JOINT_ENDPOINTS = ((0, 0), (1, 1), (2, 1), (3, 0), (3, 1), (4, 1), (5, 0), (5, 1
 LIMB_SEGMENTS = ("luarm", "llarm", "ruarm", "rlarm", "luleg", "llleg", "ruleg", "rlleg")
 
 _PI = math.pi
-# name, lower, upper (rad; mm for translations).  Anatomical ranges of motion (e.g. AAOS tables), rounded and
-# slightly widened so real subjects are not clipped.
+# name, lower, upper (rad; mm for translations).  Anatomical ranges of motion (AAOS tables: Greene & Heckman,
+# "The Clinical Measurement of Joint Motion", 1994), rounded and slightly widened so real subjects are not
+# clipped; hips and knees use the passive ranges (Kapandji, "The Physiology of the Joints", vol. 2: hip flexion
+# 140 deg with the knee bent, knee flexion 160 deg, hip rotation ~60 deg), which a kneel, a squat or a kick
+# reaches.  The pelvis roll (the last Euler angle) is free: a side kick or a cartwheel tilts the pelvis far
+# beyond anatomy, and only the pitch (the middle angle) has a singularity, kept outside the limits.
 _DOF_TABLE = (
     ("pelvis_x", -20000.0, 20000.0), ("pelvis_y", -20000.0, 20000.0), ("pelvis_z", -20000.0, 20000.0),
-    ("pelvis_yaw", -4 * _PI, 4 * _PI), ("pelvis_pitch", -1.0, 1.4), ("pelvis_roll", -1.0, 1.0),
+    ("pelvis_yaw", -4 * _PI, 4 * _PI), ("pelvis_pitch", -1.0, 1.4), ("pelvis_roll", -_PI, _PI),
     ("torso_flexion", -0.5, 1.6), ("torso_lateral", -0.6, 0.6), ("torso_twist", -0.8, 0.8),
     ("head_flexion", -1.0, 0.9),
     ("lshoulder_abduction", -0.6, 3.0), ("lshoulder_flexion", -1.0, 3.0), ("lshoulder_rotation", -1.5, 1.5),
     ("lelbow_flexion", 0.0, 2.6),
     ("rshoulder_abduction", -0.6, 3.0), ("rshoulder_flexion", -1.0, 3.0), ("rshoulder_rotation", -1.5, 1.5),
     ("relbow_flexion", 0.0, 2.6),
-    ("lhip_abduction", -0.5, 0.8), ("lhip_flexion", -0.5, 2.1), ("lhip_rotation", -0.8, 0.8),
-    ("lknee_flexion", 0.0, 2.5),
-    ("rhip_abduction", -0.5, 0.8), ("rhip_flexion", -0.5, 2.1), ("rhip_rotation", -0.8, 0.8),
-    ("rknee_flexion", 0.0, 2.5),
+    ("lhip_abduction", -0.5, 1.05), ("lhip_flexion", -0.5, 2.45), ("lhip_rotation", -1.05, 1.05),
+    ("lknee_flexion", 0.0, 2.8),
+    ("rhip_abduction", -0.5, 1.05), ("rhip_flexion", -0.5, 2.45), ("rhip_rotation", -1.05, 1.05),
+    ("rknee_flexion", 0.0, 2.8),
 )
 DOF_NAMES = tuple(r[0] for r in _DOF_TABLE)
 LOWER = np.array([r[1] for r in _DOF_TABLE], dtype=np.float64)

@@ -95,7 +95,9 @@ class TrackerBase:
         after a lost frame, 2), ``recover_mm`` (after a lost frame, when the silhouettes' visual hull is this
         far, horizontally, from the estimated pelvis, the search is moved onto the hull: 250; <= 0 off),
         ``camera_weighting`` (each frame, cameras whose view the predicted pose explains much worse than the
-        others' count less: clpfpso.trackers.model.camera_weights; default on; needs 3+ cameras)."""
+        others' count less: clpfpso.trackers.model.camera_weights; needs 3+ cameras; default off: it silenced
+        the very view that showed an error, mismatched walk 94 vs 79 mm, jump 69 vs 68, 2 seeds, PoCL,
+        bench/results/accuracy-camw-*)."""
         if particles < 1:
             raise InputError(f"particles must be >= 1, got {particles}", field="particles")
         if iterations < 1 or iterations >= ITER_STRIDE:
@@ -127,7 +129,7 @@ class TrackerBase:
         self.sigma = self.motion.sigma
         self.lost = LostTrackDetector(delta=t.setdefault("lost_delta", 0.05), boost=t.setdefault("lost_boost", 2.0))
         self.recover_mm = float(t.setdefault("recover_mm", 250.0))
-        self.camera_weighting = bool(t.setdefault("camera_weighting", True))
+        self.camera_weighting = bool(t.setdefault("camera_weighting", False))
         self._boost, self._corr = 1.0, (0.0, 0.0)
         self.frame = 0
         self.initialized = False
