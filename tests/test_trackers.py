@@ -175,7 +175,7 @@ def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, 
 
 
 def test_a_lost_track_is_moved_back_onto_the_visual_hull(dev, tiny_sequence):
-    """After a lost frame, an estimate 600 mm beside the subject (and at rest there) is pulled back onto the
+    """After a lost frame, an estimate 900 mm beside the subject (and at rest there) is pulled back onto the
     silhouettes' hull; without recovery it stays beside the subject."""
     truth = tiny_sequence.ground_truth[3][0]
     for recover in (250.0, 0.0):
@@ -184,7 +184,7 @@ def test_a_lost_track_is_moved_back_onto_the_visual_hull(dev, tiny_sequence):
         for i in range(3):
             t.step(observe_frame(tiny_sequence, obs, i))
         off = t.state.copy()
-        off[0] += 600.0                       # the track has left the subject, and stays there...
+        off[0] += 900.0                       # the track has left the subject, and stays there...
         t.state = off
         t.dev.write(t.d_est, np.concatenate([off, np.zeros(3)]).astype(np.float32))
         t.dev.write(t.d_last, off.astype(np.float32))
@@ -194,6 +194,6 @@ def test_a_lost_track_is_moved_back_onto_the_visual_hull(dev, tiny_sequence):
         est = t.step(observe_frame(tiny_sequence, obs, 3))
         miss = np.linalg.norm(est.joints[0, :2] - truth[:2])
         if recover:
-            assert est.info["recovered_mm"] > 400 and miss < 200.0
+            assert est.info["recovered_mm"] > 600 and miss < 200.0
         else:
-            assert "recovered_mm" not in est.info and miss > 300.0
+            assert "recovered_mm" not in est.info and miss > 400.0
