@@ -94,6 +94,17 @@ def parse_value(text: str):
         return text
 
 
+def key_values(items, option: str) -> dict:
+    """``KEY=VALUE`` strings of a repeated option -> {key: parsed value}."""
+    out = {}
+    for item in items or []:
+        k, sep, v = item.partition("=")
+        if not sep:
+            raise SystemExit(f"{option} {item!r}: expected key=value")
+        out[k] = parse_value(v)
+    return out
+
+
 def parse_sets(items, algorithms) -> dict:
     """``--set key=value`` (every algorithm) / ``--set algo.key=value`` -> {algo: {key: value}}."""
     out = {a: {} for a in (*ALGORITHMS, *algorithms)}
@@ -506,18 +517,8 @@ def main(argv=None) -> int:
     attr_algos = (list(algorithms) if attr == "all" else [] if attr == "none"
                   else [a for a in (x.strip().replace("-", "") for x in attr.split(",")) if a in algorithms])
     sets = parse_sets(args.set, algorithms)
-    synth_extra = {}
-    for item in args.synth:
-        k, sep, v = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--synth {item!r}: expected key=value")
-        synth_extra[k] = parse_value(v)
-    observer_kw = {}
-    for item in args.observer:
-        k, sep, v = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--observer {item!r}: expected key=value")
-        observer_kw[k] = parse_value(v)
+    synth_extra = key_values(args.synth, "--synth")
+    observer_kw = key_values(args.observer, "--observer")
     synth_kw = {"fps": args.fps, **({"mismatch": True} if args.mismatch else {}), **synth_extra}
     check_synth_options(synth_kw)
     if args.sweep_budgets:
