@@ -10,9 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import primitives as P
-from .model import iteration_masks, parse_partition
-
-NDOF = 26
+from .model import NDOF, iteration_masks, parse_partition
 
 
 class SwarmStage:
