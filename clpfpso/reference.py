@@ -525,6 +525,15 @@ def trk_motion_update(est, last, vel, sigma, smooth, gain, adapt, cap, lower, up
     return {"last": est + c, "vel": v, "drift": drift, "center": center, "spread": spread.astype(_F32)}
 
 
+def trk_motion_prior(x, f, center, spread, weight, free) -> np.ndarray:
+    """Twin of ``motion_prior``: f + weight * sum_d max(0, |x - center| / (free * spread) - 1)^2."""
+    x, c, s = (np.asarray(a, _F32) for a in (x, center, spread))
+    scale = _F32(free) * s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(scale > 0, np.abs(x - c[None]) / scale[None] - _F32(1), _F32(0))
+    return (np.asarray(f, _F32) + _F32(weight) * np.sum(np.maximum(z, 0) ** 2, axis=1)).astype(_F32)
+
+
 def trk_swap_sides(x, frac_legs, frac_arms, seed, frame, iteration, stream, limb0=(10, 14, 18, 22), width=4):
     """Twin of ``swap_sides``: particle i swaps its legs when u.x < frac_legs, its arms when u.y < frac_arms,
     u = uniforms of counter (0, i, frame * 64 + iteration, stream)."""

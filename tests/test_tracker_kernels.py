@@ -218,3 +218,26 @@ def test_pso_pbest_and_select_best(dev):
     out = dev.from_device(d_out, NDOF + 3, np.float32)
     b = int(np.argmin(gf))
     assert np.array_equal(out[:NDOF], got_pb[gidx[b]]) and out[NDOF] == gf[b] and out[NDOF + 1] == gidx[b]
+
+
+@pytest.mark.parametrize("n", [1, 63, 64, 65])
+def test_motion_prior_matches_reference(dev, n):
+    rng = np.random.default_rng(200 + n)
+    center = rng.normal(size=NDOF).astype(np.float32)
+    spread = rng.uniform(0.01, 0.2, NDOF).astype(np.float32)
+    spread[3] = 0.0                                   # a DOF with no spread adds nothing
+    x = (center + rng.normal(0, 1.0, (n, NDOF)) * spread * rng.choice([1.0, 8.0], (n, 1))).astype(np.float32)
+    f = rng.uniform(0, 1, n).astype(np.float32)
+    f[0] = np.nan
+    d_f = dev.to_device(f)
+    k = cl.Kernel(_prog(dev), "motion_prior")
+    args = [dev.to_device(x), d_f, dev.to_device(center), dev.to_device(spread), np.float32(0.01), np.float32(4.0),
+            np.uint32(n)]
+    k.set_args(*args)
+    cl.enqueue_nd_range_kernel(dev.queue, k, (n,), None)
+    got = dev.from_device(d_f, n, np.float32)
+    want = R.trk_motion_prior(x, f, center, spread, 0.01, 4.0)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+    assert np.isnan(got[0])
+    near = np.all(np.abs(x - center) <= 4.0 * spread, axis=1)
+    assert np.array_equal(got[near][1:] if near[0] else got[near], f[near][1:] if near[0] else f[near])

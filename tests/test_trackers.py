@@ -70,6 +70,18 @@ def _tracker(dev, seq, algorithm, **kw):
     return t, obs
 
 
+def _swarm_fitness(t, states):
+    """What a swarm compares: the fitness plus the motion prior of the last frame (reference twin)."""
+    from clpfpso import reference as R
+    f = t.fitness.evaluate(states)
+    sw = t.swarm
+    if sw.prior_weight <= 0:
+        return f
+    center = t.dev.from_device(t.d_center, 26, np.float32)
+    spread = t.dev.from_device(t.d_spread, 26, np.float32)
+    return R.trk_motion_prior(states, f, center, spread, sw.prior_weight, sw.prior_free)
+
+
 def test_pfpso_resampling_keeps_particles_and_fitness_consistent(dev, tiny_sequence):
     """After a PF-PSO frame, every p_best fitness on the device is the fitness of its p_best state."""
     t, obs = _tracker(dev, tiny_sequence, "pfpso", particles=32, iterations=3, swarms=4, seed=5)
@@ -80,7 +92,7 @@ def test_pfpso_resampling_keeps_particles_and_fitness_consistent(dev, tiny_seque
     pf = dev.from_device(t.d_pbest_f, t.n, np.float32)
     assert np.all(np.isfinite(pb)) and np.all(np.isfinite(pf))
     assert np.all(pb >= t.lower) and np.all(pb <= t.upper)
-    again = t.fitness.evaluate(pb)
+    again = _swarm_fitness(t, pb)
     np.testing.assert_allclose(pf, again, atol=1e-6)
     # the estimate is the best p_best, and each swarm's g_best is its own segment's minimum
     assert est.fitness == pytest.approx(float(pf.min()), abs=1e-7)
@@ -156,19 +168,20 @@ def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, 
     estimate is the best p_best, and every setting changes the search (none is silently ignored)."""
     kw = dict(particles=32, iterations=6, swarms=2, seed=5)
     t, obs = _tracker(dev, tiny_sequence, algorithm, partition="all:2,arms:2,legs:2", swap_legs=0.2,
-                      swap_arms=0.2, **kw)
+                      swap_arms=0.2, prior_weight=0.05, prior_free=0.5, **kw)   # a prior that bites
     assert [s[2] for s in t.swarm.stages] == [2, 2, 2]
     for i in range(3):
         est = t.step(observe_frame(tiny_sequence, obs, i))
         assert "lost" in est.info
     pb = dev.from_device(t.d_pbest, (t.n, 26), np.float32)
     pf = dev.from_device(t.d_pbest_f, t.n, np.float32)
-    np.testing.assert_allclose(pf, t.fitness.evaluate(pb), atol=1e-6)
+    np.testing.assert_allclose(pf, _swarm_fitness(t, pb), atol=1e-6)
     assert est.fitness == pytest.approx(float(pf.min()), abs=1e-7)
     base, _ = _tracker(dev, tiny_sequence, algorithm, **kw)
     o = observe_frame(tiny_sequence, obs, 0)
     ref = base.step(o).state
     for extra in (dict(partition="hierarchical"), dict(swap_legs=0.5), dict(init_scale=3.0),
+                  dict(prior_weight=1.0, prior_free=0.25),
                   dict(motion_adapt=0.0, motion_gain=0.0, noise_scale=2.0)):
         other, _ = _tracker(dev, tiny_sequence, algorithm, **kw, **extra)
         assert not np.array_equal(other.step(o).state, ref), extra

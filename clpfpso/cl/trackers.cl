@@ -127,6 +127,26 @@ __kernel void swap_sides(__global float *x, const float frac_legs, const float f
     }
 }
 
+/* Motion prior of the swarm search (a MAP objective instead of the likelihood alone):
+ *   f[i] += weight * sum_d max(0, |x_id - center_d| / (free * spread_d) - 1)^2
+ * zero while every DOF stays within ``free`` spreads of the predicted pose, quadratic beyond.  A swarm can
+ * otherwise walk in one frame into a mode the silhouettes cannot tell apart from the truth (a person facing
+ * backwards, a 180-degree yaw flip) and stay there.  NaN fitness stays NaN. */
+__kernel void motion_prior(__global const float *x, __global float *f, __global const float *center,
+                           __global const float *spread, const float weight, const float free, const uint n)
+{
+    const uint i = get_global_id(0);
+    if (i >= n) return;
+    __global const float *xi = x + (size_t)i * NDOF;
+    float pen = 0.0f;
+    for (int d = 0; d < NDOF; ++d) {
+        const float s = free * spread[d];
+        const float z = s > 0.0f ? fabs(xi[d] - center[d]) / s - 1.0f : 0.0f;
+        if (z > 0.0f) pen += z * z;
+    }
+    f[i] += weight * pen;
+}
+
 /* gather rows: dst[i] = src[idx[i]] for states (NDOF floats) and optionally one float per row. */
 __kernel void gather_rows(__global float *dst, __global const float *src, __global float *dstf,
                           __global const float *srcf, __global const int *idx, const int with_f, const uint n)

@@ -55,7 +55,7 @@ class PSOTracker(SwarmTracker):
         self._c_init()
         if self._c_swap is not None:
             self._c_swap()
-        self._evaluate(self.d_x, self.d_f)
+        self.swarm.evaluate()
         self._c_start()
         self.swarm.begin()
         self.swarm.iterate()
