@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # All GPU work of an accuracy session on the lent NVIDIA machine, in stages that each fit one 10-minute command:
 #   bash bench/gpu_session.sh variants        tracker settings compared (PF-PSO 300x10, every everyday motion)
+#   bash bench/gpu_session.sh gpu             4 algorithms, defaults, attribution, PF-PSO budget sweep (one command)
 #   bash bench/gpu_session.sh full [SETS...]  4 algorithms at equal budget + attribution + budget sweep
 # Needs the pyopencl wheels in .gpuwheels/ (copied from ../shared/gpu/wheels; carried with the call) and writes
 # what comes back under $OUT (a tarball of bench/results/accuracy-*, the log, nvidia-smi's card and driver).
@@ -29,6 +30,12 @@ variants)
         --set 'pfpso~hier.partition="hierarchical"' \
         --set pfpso~swap.swap_legs=0.05 --set pfpso~swap.swap_arms=0.05 \
         --set 'pfpso~joints.shape="joints"' --set pfpso~w2half.w2=0.5 "$@" 2>&1 | tee -a "$log" || true
+    ;;
+gpu)
+    # the four algorithms at the paper's budget with the committed defaults, attribution, and PF-PSO's budget
+    # sweep by device time; stopped at 480 s so that what it saved comes back
+    timeout 480 python3 bench/accuracy.py --device nvidia --jobs "$jobs" --attribute pfpso --tag gpu --sweep \
+        --sweep-algorithms pfpso --sweep-budgets 300x10,500x20,1000x30,2500x40 "$@" 2>&1 | tee -a "$log" || true
     ;;
 full)
     timeout 540 python3 bench/accuracy.py --device nvidia --jobs "$jobs" --acrobatics --sweep --resume "$@" 2>&1 \
