@@ -34,7 +34,7 @@ variants)
 gpu)
     # the four algorithms at the paper's budget with the committed defaults, attribution, and PF-PSO's budget
     # sweep by device time; stopped at 480 s so that what it saved comes back
-    timeout 480 python3 bench/accuracy.py --device nvidia --jobs "$jobs" --attribute pfpso --tag gpu --sweep \
+    timeout "${BENCH_TIMEOUT:-480}" python3 bench/accuracy.py --device nvidia --jobs "$jobs" --attribute pfpso --tag gpu --sweep \
         --sweep-algorithms pfpso --sweep-budgets 300x10,500x20,1000x30,2500x40 "$@" 2>&1 | tee -a "$log" || true
     ;;
 full)
