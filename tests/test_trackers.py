@@ -70,16 +70,22 @@ def _tracker(dev, seq, algorithm, **kw):
     return t, obs
 
 
-def _swarm_fitness(t, states):
-    """What a swarm compares: the fitness plus the motion prior of the last frame (reference twin)."""
+def _assert_swarm_fitness(t, states, pf):
+    """Each p_best fitness is what the swarm compared for it: the fitness plus the motion prior of the last
+    frame (reference twin) when it came from an iteration, the bare fitness when PF-PSO's prediction (which
+    has no prior term) is still the best."""
     from clpfpso import reference as R
     f = t.fitness.evaluate(states)
     sw = t.swarm
-    if sw.prior_weight <= 0:
-        return f
-    center = t.dev.from_device(t.d_center, 26, np.float32)
-    spread = t.dev.from_device(t.d_spread, 26, np.float32)
-    return R.trk_motion_prior(states, f, center, spread, sw.prior_weight, sw.prior_free)
+    with_prior = f
+    if sw.prior_weight > 0:
+        center = t.dev.from_device(t.d_center, 26, np.float32)
+        spread = t.dev.from_device(t.d_spread, 26, np.float32)
+        with_prior = R.trk_motion_prior(states, f, center, spread, sw.prior_weight, sw.prior_free)
+    ok = np.isclose(pf, with_prior, atol=1e-6, rtol=0)
+    if t.algorithm == "pfpso":
+        ok |= np.isclose(pf, f, atol=1e-6, rtol=0)
+    assert ok.all(), (pf[~ok], f[~ok], with_prior[~ok])
 
 
 def test_pfpso_resampling_keeps_particles_and_fitness_consistent(dev, tiny_sequence):
@@ -92,8 +98,7 @@ def test_pfpso_resampling_keeps_particles_and_fitness_consistent(dev, tiny_seque
     pf = dev.from_device(t.d_pbest_f, t.n, np.float32)
     assert np.all(np.isfinite(pb)) and np.all(np.isfinite(pf))
     assert np.all(pb >= t.lower) and np.all(pb <= t.upper)
-    again = _swarm_fitness(t, pb)
-    np.testing.assert_allclose(pf, again, atol=1e-6)
+    _assert_swarm_fitness(t, pb, pf)
     # the estimate is the best p_best, and each swarm's g_best is its own segment's minimum
     assert est.fitness == pytest.approx(float(pf.min()), abs=1e-7)
     gidx = dev.from_device(t.d_gidx, t.swarms, np.int32)
@@ -175,7 +180,7 @@ def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, 
         assert "lost" in est.info
     pb = dev.from_device(t.d_pbest, (t.n, 26), np.float32)
     pf = dev.from_device(t.d_pbest_f, t.n, np.float32)
-    np.testing.assert_allclose(pf, _swarm_fitness(t, pb), atol=1e-6)
+    _assert_swarm_fitness(t, pb, pf)
     assert est.fitness == pytest.approx(float(pf.min()), abs=1e-7)
     base, _ = _tracker(dev, tiny_sequence, algorithm, **kw)
     o = observe_frame(tiny_sequence, obs, 0)

@@ -41,7 +41,6 @@ class PFPSOTracker(SwarmTracker):
         self._c_init = self._propagate_call(self.d_x2, self.d_pbest, None, self.n, self.init_scale, 0,
                                             P.STREAM_PF_NOISE, drift=True)
         self._c_swap = self._swap_call(self.d_x2, self.swap_legs, self.swap_arms, 0, P.STREAM_SWAP)
-        self._c_prior = self.swarm.prior_call(self.d_x2, self.d_f)
         self._c_lw = self._log_weights_call(self.d_f, 1.0 / self.sigma_l ** 2, 0, False)
         self._c_gather = self._gather_call(self.d_x, self.d_x2, self.d_f2, self.d_f, self.d_idx)
         self._c_start = self.swarm.start_call(self.d_f2, self.div_scale, P.STREAM_DIVERSIFY)
@@ -55,8 +54,6 @@ class PFPSOTracker(SwarmTracker):
         if self._c_swap is not None:
             self._c_swap()
         self._evaluate(self.d_x2, self.d_f)
-        if self._c_prior is not None:   # zero for all but the rare prediction beyond prior_free spreads
-            self._c_prior()
         self._c_lw()
         self.resampler.enqueue(self.d_lw, self.d_idx, self.seed, k)
         self._c_gather()

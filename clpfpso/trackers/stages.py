@@ -72,8 +72,10 @@ class SwarmStage:
         self._c_prior = self.prior_call(x, trk.d_f)
 
     def prior_call(self, x_buf, f_buf):
-        """The motion-prior launch adding to ``f_buf`` for the states in ``x_buf`` (None when it is off), so
-        every fitness a swarm compares includes it (PF-PSO's prediction too)."""
+        """The motion-prior launch adding to ``f_buf`` for the states in ``x_buf`` (None when it is off).
+        Only the swarm iterations use it: PF-PSO's prediction is drawn from the motion model already, and its
+        particles come from every swarm's mode, so a prior centred on the best swarm's estimate there would
+        weigh the other modes out (measured: turn seed 3 192 mm with it, 66 without)."""
         if self.prior_weight <= 0:
             return None
         trk = self.trk
