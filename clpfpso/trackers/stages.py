@@ -38,12 +38,12 @@ class SwarmStage:
         self.vmax_scale = float(t.setdefault("vmax_scale", vmax_default))
         self.partition = t.setdefault("partition", "none")
         self.stage_vscale = float(t.setdefault("stage_vscale", 0.5))
-        # 0.05: a 180-degree flip of the heading (the silhouettes of a person seen from the front and from the
-        # back are nearly the same) then costs ~1, far more than any fitness difference, while motion within
-        # 6 spreads costs < 0.013.  Measured on the mismatched test set, PF-PSO 300x10, 2-core PoCL: turn seed 3
-        # 168 -> 66 mm, walk seeds 0 and 3 82 -> 80 and 96 -> 73 mm (0.01 gave 80 / 84: too weak); chosen on
-        # those runs, so the full test set's figures in the README are the check.
-        self.prior_weight = float(t.setdefault("prior_weight", 0.05))
+        # Off by default.  With 0.05 a 180-degree flip of the heading (a person seen from behind fits the
+        # silhouettes of one seen from the front) costs ~1, far more than any fitness difference, and it
+        # removed those flips (turn seed 3: 168 -> 66 mm), but over the mismatched test set it cost more than
+        # it saved: PF-PSO 300x10, 2-core PoCL, 5 seeds, walk..punch 139 mm mean with it, 130 without
+        # (bench/results/accuracy-final-*).  A prior that keeps each swarm's own mode is the next try.
+        self.prior_weight = float(t.setdefault("prior_weight", 0.0))
         self.prior_free = float(t.setdefault("prior_free", 4.0))
         self.stages = parse_partition(self.partition, trk.iterations)
         masks, self.stage_start = iteration_masks(self.stages)
