@@ -130,6 +130,7 @@ class TrackerBase:
         self.lost = LostTrackDetector(delta=t.setdefault("lost_delta", 0.05), boost=t.setdefault("lost_boost", 2.0))
         self.recover_mm = float(t.setdefault("recover_mm", 250.0))
         self.camera_weighting = bool(t.setdefault("camera_weighting", False))
+        self._camw = None          # this frame's camera weights, when camera_weighting is on
         self._boost, self._corr = 1.0, (0.0, 0.0)
         self.frame = 0
         self.initialized = False
@@ -292,9 +293,8 @@ class TrackerBase:
         info["lost"] = lost
         if self._corr != (0.0, 0.0):
             info["recovered_mm"] = float(np.hypot(*self._corr))
-        camw = getattr(self, "_camw", None)
-        if camw is not None and float(camw.min()) < 0.999:
-            info["min_camera_weight"] = float(camw.min())
+        if self._camw is not None and float(self._camw.min()) < 0.999:
+            info["min_camera_weight"] = float(self._camw.min())
         self._corr = (0.0, 0.0)
         est = Estimate(frame=self.frame, state=state, joints=self.body.joints(state)[0],
                        fitness=float(rec[NDOF]), info=info)
