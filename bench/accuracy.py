@@ -250,13 +250,14 @@ class Motion:
 
     def setup(self, dev, tuning: dict):
         """``(body, init_joints, body_shape, tracker_tuning)`` for a run with ``tuning`` (``shape`` is
-        track()'s own keyword, the rest goes to the Tracker); cached per distinct shape / w1 / w2."""
+        track()'s own keyword, the rest goes to the Tracker); cached per distinct shape / w1 / w2 / balance."""
         from clpfpso.attribution import tracking_setup
         t = dict(tuning)
         shape = t.pop("shape", "auto")
-        key = (shape, t.get("w1"), t.get("w2"))
+        key = (shape, t.get("w1"), t.get("w2"), t.get("balance"))
         if key not in self._setups:
-            self._setups[key] = tracking_setup(self.seq, 0, self.observer, dev, shape, t.get("w1"), t.get("w2"))
+            self._setups[key] = tracking_setup(self.seq, 0, self.observer, dev, shape, t.get("w1"), t.get("w2"),
+                                                  t.get("balance"))
         return (*self._setups[key], t)
 
 
@@ -614,13 +615,13 @@ def main(argv=None) -> int:
             setups = {id(mo.setup(dev, sets[a])[0]) for a in states}
             if len(setups) > 1:
                 raise SystemExit(f"--attribute {','.join(states)}: these algorithms track with different bodies "
-                                 f"(--set shape/w1/w2 differ); attribute them in separate runs")
+                                 f"(--set shape/w1/w2/balance differ); attribute them in separate runs")
             body, _, body_shape, t = mo.setup(dev, sets[next(iter(states))])
             entry["body"] = {"dims": body.dims, "shape": body_shape}
             rec = attribute(mo.seq, body, mo.observer, {a: [x for x, _ in v] for a, v in states.items()},
                             att_frames, device=dev, seed=args.synth_seed, n_neighbours=args.neighbours,
                             distance_mm=args.distance_mm, far_mm=args.far_mm, observations=mo.obs,
-                            w1=t.get("w1"), w2=t.get("w2"))
+                            w1=t.get("w1"), w2=t.get("w2"), balance=t.get("balance"))
             # sanity: PSO and PF-PSO report the fitness of their estimate (g_best); our evaluator must agree
             check = {}
             for a, v in states.items():

@@ -11,11 +11,11 @@ tracker used, so its joint residual (non-zero when the rendered person's shape d
 of what is reported.  A third question is whether the truth is a local optimum of the fitness at all: it is
 compared with random poses about ``distance_mm`` (mean joint displacement) away from it.
 
-``tracking_setup(seq, start=0, observer=None, device=None, shape="auto", w1=None, w2=None) -> (body,
+``tracking_setup(seq, start=0, observer=None, device=None, shape="auto", w1=None, w2=None, balance=None) -> (body,
 init_joints, body_shape)``: the body and initial joints clpfpso.track uses.
 ``neighbours(body, state, n=16, distance_mm=50.0, rng=None, fps=25.0) -> (states (n, 26), distances_mm (n,))``.
 ``attribute(seq, body, observer, runs, frames, device=None, seed=0, n_neighbours=16, distance_mm=50.0,
-far_mm=50.0, w1=None, w2=None, observations=None) -> dict`` (per-frame records and a summary per run label).
+far_mm=50.0, w1=None, w2=None, observations=None, balance=None) -> dict`` (per-frame records and a summary per run label).
 ``summarize(records, far_mm=50.0) -> dict``.
 """
 from __future__ import annotations
@@ -27,7 +27,8 @@ from .errors import InputError
 N_DOF = 26
 
 
-def tracking_setup(seq, start: int = 0, observer=None, device=None, shape: str = "auto", w1=None, w2=None):
+def tracking_setup(seq, start: int = 0, observer=None, device=None, shape: str = "auto", w1=None, w2=None,
+                   balance=None):
     """``(body, init_joints, body_shape)`` as :func:`clpfpso.trackers.run.track` builds them for ``seq``
     tracked from frame ``start``: the sequence's body.json, else a body sized from the initial joints, and then,
     where this checkout's track() has the silhouette shape hook (``clpfpso.shape.estimate_at_start``) and
@@ -47,7 +48,8 @@ def tracking_setup(seq, start: int = 0, observer=None, device=None, shape: str =
     if shape != "auto" or observer is None or estimate_at_start is None:
         return body, init, {"method": "joints"}
     _, body, info = estimate_at_start(body, observer.cameras, observe_frame(seq, observer, start), init,
-                                      device=device, size=observer.working_size, w1=w1, w2=w2)
+                                      device=device, size=observer.working_size, w1=w1, w2=w2,
+                                      balance=balance)
     return body, init, info
 
 
@@ -97,7 +99,8 @@ def _as_runs(runs) -> dict:
 
 
 def attribute(seq, body, observer, runs, frames, device=None, seed: int = 0, n_neighbours: int = 16,
-              distance_mm: float = 50.0, far_mm: float = 50.0, w1=None, w2=None, observations=None) -> dict:
+              distance_mm: float = 50.0, far_mm: float = 50.0, w1=None, w2=None, observations=None,
+              balance=None) -> dict:
     """Fitness of the fitted truth, of each run's estimate and of ``n_neighbours`` poses ``distance_mm`` from
     the truth, at each of ``frames`` (sequence frame indices).
 
@@ -105,7 +108,7 @@ def attribute(seq, body, observer, runs, frames, device=None, seed: int = 0, n_n
       (:func:`tracking_setup`); ``observer``: made as the tracker made it
       (``clpfpso.trackers.run.make_observer(seq, working_width)``): each frame's observation is
       ``observe_frame(seq, observer, i)`` and the evaluator is ``FitnessEvaluator(dev, body,
-      observer.cameras, size=observer.working_size)`` (``w1``/``w2`` as given to the tracker, if any);
+      observer.cameras, size=observer.working_size)`` (``w1``/``w2``/``balance`` as given to the tracker, if any);
       ``observations``: those observations already made (a list indexed by frame), to save the host work.
     * ``runs``: ``{label: states}`` with ``states`` ``(F, 26)`` (row i = sequence frame i, i.e. tracked from
       frame 0) or a list of such arrays (one per seed).
@@ -133,7 +136,7 @@ def attribute(seq, body, observer, runs, frames, device=None, seed: int = 0, n_n
                                  field=f"runs.{label}")
     dev = device if isinstance(device, DeviceSet) else open_device(device)
     dev = dev[0] if isinstance(dev, DeviceSet) else dev
-    kw = {k: v for k, v in (("w1", w1), ("w2", w2)) if v is not None}
+    kw = {k: v for k, v in (("w1", w1), ("w2", w2), ("balance", balance)) if v is not None}
     n_runs = sum(len(a) for a in R.values())
     ev = FitnessEvaluator(dev, body, observer.cameras, size=observer.working_size,
                           max_particles=max(64, 1 + n_neighbours + n_runs), **kw)

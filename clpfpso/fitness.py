@@ -29,8 +29,8 @@ Definitions (the oracle is :func:`clpfpso.reference.fitness_reference`, section 
   per frame.
 * Outline ``O``: model pixels with at least one 4-neighbour (left, right, up, down) *inside the image* that is
   not a model pixel.  Pixels outside the image count as model pixels, so the image border is not an outline.
-* ``f1 = 0.5 * (|M & S| / |M| + |M & S| / |S|)``: the two-way overlap (model -> silhouette and silhouette ->
-  model), in [0, 1].
+* ``f1 = b |M & S| / |M| + (1 - b) |M & S| / |S|``: the two-way overlap (model -> silhouette and silhouette ->
+  model), in [0, 1]; ``b = balance`` in [0, 1] weighs the model side (0.5: the paper's symmetric form).
 * ``f2 = 1 - mean(edge_dist over O)``: edge_dist is the normalised distance to the nearest image edge, in
   [0, 1]; 1 when every outline pixel lies on an image edge.
 * ``f_cam = 1 - f1^w1 * f2^w2`` (paper sec. 4.1), in [0, 1], lower is better; ``x^0 = 1``.
@@ -48,7 +48,7 @@ Edge cases (all finite, never NaN):
 * a model with pixels but no outline (it covers the whole image) -> ``f2 = 0``, so ``f_cam = 1`` unless ``w2 = 0``.
 
 Defaults ``w1 = w2 = 1`` (:data:`DEFAULT_W1`, :data:`DEFAULT_W2`): equal weight on both cues; the paper's
-experimentally chosen values are not published.
+experimentally chosen values are not published.  ``balance = 0.5`` (:data:`DEFAULT_BALANCE`).
 
 Splitting cameras over devices: build one evaluator per device with that device's cameras, ``camera_index``
 = their positions in the observation, and ``mean_over`` = the total number of cameras; each evaluator's
@@ -65,12 +65,15 @@ import pyopencl as cl
 from clpfpso.errors import InputError
 
 __all__ = [
-    "FitnessEvaluator", "DEFAULT_W1", "DEFAULT_W2", "NSEG", "HDR_FLOATS", "TRAP_FLOATS", "REC_FLOATS",
+    "FitnessEvaluator", "DEFAULT_W1", "DEFAULT_W2", "DEFAULT_BALANCE", "NSEG", "HDR_FLOATS", "TRAP_FLOATS", "REC_FLOATS",
     "words_per_column", "pack_columns", "unpack_columns", "edge_prefix", "default_work_group_size",
 ]
 
 DEFAULT_W1 = 1.0
 DEFAULT_W2 = 1.0
+DEFAULT_BALANCE = 0.5
+# fitness_raster's argument list: rec, silbits, edp, silarea, ncam, w1, w2, balance, fcam, ...
+RASTER_OUT_ARG = 8
 
 # record layout of fitness_project.cl / raster.cl (their FIT_* defaults)
 NSEG = 11
@@ -148,7 +151,8 @@ class FitnessEvaluator:
     """Fitness of ``(n, 26)`` states against one frame's observation, on one device.
 
     ``FitnessEvaluator(dev, body, cameras, size=None, w1=DEFAULT_W1, w2=DEFAULT_W2, max_particles=4096,
-    work_group_size=None, mean_over=None, camera_index=None, project_per_camera=None, vector_spans=None)``
+    work_group_size=None, mean_over=None, camera_index=None, project_per_camera=None, vector_spans=None,
+    balance=DEFAULT_BALANCE)``
 
     * ``cameras``: :class:`clpfpso.camera.Camera` objects at the working resolution ``size = (W, H)`` (default:
       their common size; use ``Camera.resized`` to get there).
@@ -172,7 +176,8 @@ class FitnessEvaluator:
     def __init__(self, dev, body, cameras, size: tuple[int, int] | None = None, w1: float = DEFAULT_W1,
                  w2: float = DEFAULT_W2, max_particles: int = 4096, work_group_size: int | None = None,
                  mean_over: int | None = None, camera_index: Sequence[int] | None = None,
-                 project_per_camera: bool | None = None, vector_spans: bool | None = None):
+                 project_per_camera: bool | None = None, vector_spans: bool | None = None,
+                 balance: float = DEFAULT_BALANCE):
         from clpfpso.device import open_device
 
         self.dev = open_device(dev)
@@ -197,6 +202,9 @@ class FitnessEvaluator:
         self.ncam = len(cams)
         self.nwords = words_per_column(H)
         self.w1, self.w2 = self._weight(w1, "w1"), self._weight(w2, "w2")
+        self.balance = self._weight(balance, "balance")
+        if self.balance > 1.0:
+            raise InputError(f"must be in [0, 1], got {balance!r}", field="balance")
         if isinstance(max_particles, bool) or int(max_particles) != max_particles or int(max_particles) < 1:
             raise InputError(f"must be a positive integer, got {max_particles!r}", field="max_particles")
         self.max_particles = int(max_particles)
@@ -266,7 +274,7 @@ class FitnessEvaluator:
         self._k_project.set_args(self._d_states, np.uint32(0), self._d_body, self._d_cams, np.uint32(self.ncam),
                                  self._d_rec)
         raster_args = (self._d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(self.ncam),
-                       np.float32(self.w1), np.float32(self.w2))
+                       np.float32(self.w1), np.float32(self.w2), np.float32(self.balance))
         self._k_raster.set_args(*raster_args, self._d_fcam)
         self._k_raster_pc.set_args(*raster_args, self._d_fcam)
         scale = np.float32(1.0 / self.mean_over)
@@ -406,7 +414,7 @@ class FitnessEvaluator:
         if n == 0:
             return cl.enqueue_marker(self.dev.queue, wait_for=wait_for)
         self._bind(self._k_project, 0, states_buf)
-        self._bind(self._k_raster_pc, 7, out_buf)
+        self._bind(self._k_raster_pc, RASTER_OUT_ARG, out_buf)
         e1 = self._launch_project(n, wait_for)
         e2 = self._launch_raster(self._k_raster_pc, n, [e1])
         self.last_events = (e1, e2)
@@ -421,7 +429,7 @@ class FitnessEvaluator:
             return cl.enqueue_marker(self.dev.queue, wait_for=wait_for)
         k = self._k_raster_pc
         self._bind(k, 0, records_buf)
-        self._bind(k, 7, out_per_camera_buf)
+        self._bind(k, RASTER_OUT_ARG, out_per_camera_buf)
         e = self._launch_raster(k, n, wait_for)
         self._bind(k, 0, self._d_rec)
         return e
@@ -510,7 +518,7 @@ class FitnessEvaluator:
             cl.enqueue_fill_buffer(q, d_m, zero, 0, words * 4)
             cl.enqueue_fill_buffer(q, d_o, zero, 0, words * 4)
             k.set_args(d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(C), np.float32(self.w1),
-                       np.float32(self.w2), d_f, d_t, d_m, d_o)
+                       np.float32(self.w2), np.float32(self.balance), d_f, d_t, d_m, d_o)
             e = self._launch_raster(k, m, None)
             out["fcam"][i:i + m] = dev.from_device(d_f, (m, C), np.float32, wait_for=[e])
             out["terms"][i:i + m] = dev.from_device(d_t, (m, C, 4), np.float32)

@@ -441,14 +441,16 @@ def fitness_terms(masks, silhouettes, edge_dist) -> dict:
             "outline": o.sum((-2, -1)).astype(np.int64), "edge": (o * e[None]).sum((-2, -1))}
 
 
-def fitness_from_terms(area, overlap, outline, edge, silhouette_area, w1: float = 1.0, w2: float = 1.0):
-    """f_cam = 1 - f1^w1 f2^w2 (float64) with the edge cases of clpfpso/fitness.py: |M| = 0 -> 1; |S| = 0 ->
-    f1 = 0; |O| = 0 -> f2 = 0; x^0 = 1."""
+def fitness_from_terms(area, overlap, outline, edge, silhouette_area, w1: float = 1.0, w2: float = 1.0,
+                       balance: float = 0.5):
+    """f_cam = 1 - f1^w1 f2^w2 (float64), f1 = balance |M&S|/|M| + (1 - balance) |M&S|/|S|, with the edge cases
+    of clpfpso/fitness.py: |M| = 0 -> 1; |S| = 0 -> f1 = 0; |O| = 0 -> f2 = 0; x^0 = 1."""
     area, overlap, outline = (np.asarray(a, dtype=np.float64) for a in (area, overlap, outline))
     edge = np.asarray(edge, dtype=np.float64)
     S = np.asarray(silhouette_area, dtype=np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
-        f1 = np.where(S > 0, 0.5 * (overlap / np.maximum(area, 1) + overlap / np.maximum(S, 1)), 0.0)
+        f1 = np.where(S > 0, balance * (overlap / np.maximum(area, 1)) + (1.0 - balance) * (overlap / np.maximum(S, 1)),
+                      0.0)
         f2 = np.where(outline > 0, np.clip(1.0 - edge / np.maximum(outline, 1), 0.0, 1.0), 0.0)
     p1 = np.ones_like(f1) if w1 == 0 else f1 ** w1
     p2 = np.ones_like(f2) if w2 == 0 else f2 ** w2
@@ -456,7 +458,7 @@ def fitness_from_terms(area, overlap, outline, edge, silhouette_area, w1: float 
 
 
 def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float = 1.0, w2: float = 1.0,
-                      mean_over: int | None = None, camera_weights=None) -> dict:
+                      mean_over: int | None = None, camera_weights=None, balance: float = 0.5) -> dict:
     """The whole fitness in numpy: trapezoids (Camera.project), per-pixel rasterisation, terms, f_cam, f.
 
     Returns ``fitness`` (n,), ``fcam`` (n, C), ``masks`` (n, C, H, W) bool, the ``terms`` and the
@@ -472,7 +474,7 @@ def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float =
             masks[p, c] = fitness_rasterize(tz["corners"][p, c][d], W, H)
     t = fitness_terms(masks, sil, edge_dist)
     S = (sil != 0).reshape(C, -1).sum(1)
-    fcam = fitness_from_terms(t["area"], t["overlap"], t["outline"], t["edge"], S[None, :], w1, w2)
+    fcam = fitness_from_terms(t["area"], t["overlap"], t["outline"], t["edge"], S[None, :], w1, w2, balance)
     cw = np.ones(C) if camera_weights is None else np.asarray(camera_weights, np.float64)
     fit = (fcam * cw[None, :]).sum(1) / (C if mean_over is None else mean_over)
     return {"fitness": fit, "fcam": fcam, "masks": masks, "terms": t, "trapezoids": tz}

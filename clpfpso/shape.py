@@ -1,7 +1,8 @@
 """Body shape from silhouettes: per-group radius scales (and optional length corrections) of the cone model.
 
 ``estimate_shape(body, cameras, observations, states, device=None, size=None, groups=DEFAULT_GROUPS,
-bounds=(0.6, 1.8), lengths=(), length_bounds=(0.85, 1.2), refine_pose=True, rounds=3, seed=0, w1=None, w2=None)
+bounds=(0.6, 1.8), lengths=(), length_bounds=(0.85, 1.2), refine_pose=True, rounds=3, seed=0, w1=None, w2=None,
+balance=None)
 -> (BodyModel, info)``
 
 Why: a body sized from joints alone (:meth:`clpfpso.body.BodyModel.from_joints`) has default radii scaled by
@@ -135,7 +136,8 @@ def _pose_sigma(n: int = 26) -> np.ndarray:
 def estimate_shape(body: BodyModel, cameras, observations, states, device=None, size=None,
                    groups: Mapping[str, Sequence[str]] | None = None, bounds=(0.6, 1.8),
                    lengths: Sequence[str] = (), length_bounds=(0.85, 1.2), refine_pose: bool = True,
-                   rounds: int = 3, seed: int = 0, w1: float | None = None, w2: float | None = None):
+                   rounds: int = 3, seed: int = 0, w1: float | None = None, w2: float | None = None,
+                   balance: float | None = None):
     """The body (radius scales per group, optional length corrections) that best explains the silhouettes.
 
     * ``body``: the starting :class:`~clpfpso.body.BodyModel` (e.g. ``BodyModel.from_joints``); the result
@@ -149,7 +151,7 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
       ``length_bounds``.
     * ``refine_pose``: alternate body search and a local pose search per frame (``rounds`` alternations).
     * ``seed``: the pose search's generator seed (the body search is deterministic); same inputs and seed on
-      the same device give the same result.  ``w1``/``w2``: fitness weights (FitnessEvaluator defaults).
+      the same device give the same result.  ``w1``/``w2``/``balance``: fitness weights (FitnessEvaluator defaults).
 
     Returns ``(body, info)``; ``info``: ``fitness_before`` (mean over frames of the fitness of the input body
     at the input poses), ``fitness_input_body`` (input body at the input poses refined for it, the baseline
@@ -194,7 +196,7 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
     X = body.clip(X)
 
     dev = device[0] if isinstance(device, DeviceSet) else open_device(device)
-    kw = {k: v for k, v in (("w1", w1), ("w2", w2)) if v is not None}
+    kw = {k: v for k, v in (("w1", w1), ("w2", w2), ("balance", balance)) if v is not None}
     evs = []
     for o in obs:
         fe = FitnessEvaluator(dev, body, cameras, size=size, max_particles=_LAMBDA + 1, **kw)
@@ -307,7 +309,7 @@ def estimate_at_start(body: BodyModel, cameras, observation, joints, device=None
     """The hook of :func:`clpfpso.trackers.run.track`: fit the start pose to ``joints`` with ``body``, run
     :func:`estimate_shape` on that one frame, and return ``(device, body, summary)``: the opened device (so the
     tracker reuses its context and program cache), the body to track with, and a JSON-ready summary for the
-    report's ``settings["body_shape"]``.  ``kw`` goes to :func:`estimate_shape` (``w1``/``w2`` included)."""
+    report's ``settings["body_shape"]``.  ``kw`` goes to :func:`estimate_shape` (``w1``/``w2``/``balance`` included)."""
     from clpfpso.device import DeviceSet, open_device
 
     dev = device if isinstance(device, DeviceSet) else open_device(device)

@@ -74,7 +74,7 @@ def drawable_corners(rec_pc):
     return t[:, :8].reshape(nv, 4, 2).astype(np.float64)
 
 
-def oracle_on_records(rec, obs, W, H, w1=1.0, w2=1.0):
+def oracle_on_records(rec, obs, W, H, w1=1.0, w2=1.0, balance=0.5):
     """Oracle masks and f_cam from the kernel's own corners (isolates the raster stage)."""
     n, C = rec.shape[:2]
     masks = np.zeros((n, C, H, W), bool)
@@ -83,7 +83,7 @@ def oracle_on_records(rec, obs, W, H, w1=1.0, w2=1.0):
             masks[p, c] = ref.fitness_rasterize(drawable_corners(rec[p, c]), W, H)
     t = ref.fitness_terms(masks, obs.silhouettes, obs.edge_dist)
     S = (obs.silhouettes != 0).reshape(C, -1).sum(1)
-    fcam = ref.fitness_from_terms(t["area"], t["overlap"], t["outline"], t["edge"], S[None], w1, w2)
+    fcam = ref.fitness_from_terms(t["area"], t["overlap"], t["outline"], t["edge"], S[None], w1, w2, balance)
     return masks, t, fcam
 
 
@@ -322,20 +322,35 @@ def test_empty_silhouette_camera(dev):
     np.testing.assert_array_equal(ev.evaluate(st), 1.0)
 
 
-@pytest.mark.parametrize("w1,w2", [(0.0, 1.0), (1.0, 0.0), (2.0, 0.5)])
-def test_weights(dev, w1, w2):
+@pytest.mark.parametrize("w1,w2,balance", [(0.0, 1.0, 0.5), (1.0, 0.0, 0.5), (2.0, 0.5, 0.5), (1.0, 0.5, 0.8),
+                                            (1.0, 1.0, 0.0), (1.0, 1.0, 1.0)])
+def test_weights(dev, w1, w2, balance):
     W, H = 64, 48
     rng = np.random.default_rng(SEED + 8)
     cams = cameras(W, H, n=2)
     obs = observation(cams, W, H, rng)
-    ev = FitnessEvaluator(dev, BODY, cams, (W, H), w1=w1, w2=w2)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), w1=w1, w2=w2, balance=balance)
     ev.set_observation(obs)
     st = poses(rng, 4)
     rec = ev.records(st)
-    masks, terms, fcam = oracle_on_records(rec, obs, W, H, w1, w2)
+    masks, terms, fcam = oracle_on_records(rec, obs, W, H, w1, w2, balance)
     got = ev.evaluate_per_camera(st)
     same = np.count_nonzero(ev.render(st) != masks, axis=(2, 3)) == 0
     np.testing.assert_allclose(got[same], fcam[same], atol=FITNESS_SAME_MASK_ATOL)
+
+
+def test_balance_weighs_the_two_overlap_directions():
+    """f1 = b |M&S|/|M| + (1 - b) |M&S|/|S|: a model inside a larger silhouette (precision 1, recall 1/2)
+    scores better as b grows; b = 0.5 is the paper's symmetric mean."""
+    f = [float(ref.fitness_from_terms(100, 100, 40, 0.0, 200, 1.0, 0.0, b)) for b in (0.0, 0.5, 0.8, 1.0)]
+    np.testing.assert_allclose(f, [0.5, 0.25, 0.1, 0.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan"), "x"])
+def test_balance_outside_0_1_is_an_error(dev, bad):
+    from clpfpso.errors import InputError
+    with pytest.raises(InputError, match="balance"):
+        FitnessEvaluator(dev, BODY, cameras(32, 24, n=1), (32, 24), balance=bad)
 
 
 def test_device_api_and_chunking(dev):

@@ -36,12 +36,13 @@
  * The sums are reduced over the group in local memory (tree reduction), then work-item 0 writes the fitness
  * of this camera (fitness.py documents f1, f2 and the edge cases; reference.py holds the same formula):
  *   |M| = 0                 -> f_cam = 1                                  (no model: worst)
- *   f1 = |S| > 0 ? 0.5 (|M&S|/|M| + |M&S|/|S|) : 0                        (empty silhouette: f1 = 0 -> f_cam = 1)
+ *   f1 = |S| > 0 ? b |M&S|/|M| + (1 - b) |M&S|/|S| : 0                    (empty silhouette: f1 = 0 -> f_cam = 1)
+ *        b = balance in [0, 1], the weight of the model side (0.5: the paper's symmetric two-way overlap)
  *   f2 = |O| > 0 ? clamp(1 - edge / |O|, 0, 1) : 0
  *   f_cam = 1 - f1^w1 f2^w2,  with x^0 = 1 (also for x = 0)
  *
  * Kernels
- *   fitness_raster   rec, silbits, edp, silarea, ncam, w1, w2 -> fcam (n*ncam) [, terms (n*ncam, 4)]
+ *   fitness_raster   rec, silbits, edp, silarea, ncam, w1, w2, balance -> fcam (n*ncam) [, terms (n*ncam, 4)]
  *                    [, masks (n*ncam, NWORDS, W), outlines (n*ncam, NWORDS, W)]     (FIT_TERMS / FIT_RENDER)
  *   fitness_combine  fcam (n, ncam), camw (ncam) -> fitness (n) = scale * sum over cameras of camw * fcam
  *
@@ -189,10 +190,12 @@ inline float raster_pow01(float x, float w)
 
 /* Fitness of one camera from its terms (the formula of the header comment). */
 inline float raster_camera_fitness(uint area, uint overlap, uint outline, float edge, float silarea,
-                                   float w1, float w2)
+                                   float w1, float w2, float balance)
 {
     if (area == 0u) return 1.0f;
-    float f1 = (silarea > 0.0f) ? 0.5f * ((float)overlap / (float)area + (float)overlap / silarea) : 0.0f;
+    /* balance 0.5 gives the same bits as 0.5 (a + b): halving is exact */
+    float f1 = (silarea > 0.0f) ? balance * ((float)overlap / (float)area)
+                                  + (1.0f - balance) * ((float)overlap / silarea) : 0.0f;
     float f2 = (outline > 0u) ? clamp(1.0f - edge / (float)outline, 0.0f, 1.0f) : 0.0f;
     return 1.0f - raster_pow01(f1, w1) * raster_pow01(f2, w2);
 }
@@ -202,7 +205,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                     __global const uint *silbits,   /* (ncam, FIT_NWORDS, W): bit b of [c, w, x] = S[c, 32w+b, x] */
                     __global const float *edp,      /* (ncam, W, NWORDS, 32): edge distance prefix sums per word */
                     __global const float *silarea,  /* (ncam) silhouette pixel counts */
-                    const uint ncam, const float w1, const float w2,
+                    const uint ncam, const float w1, const float w2, const float balance,
                     __global float *fcam            /* (n * ncam) */
 #if FIT_TERMS
                     , __global float *terms         /* (n * ncam, 4): area, overlap, outline, edge */
@@ -368,7 +371,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     if (lid == 0) {
         const uint area = lred_u[0], ov = lred_u[FIT_WG], outl = lred_u[2 * FIT_WG];
         const float edge = lred_f[0];
-        fcam[g] = raster_camera_fitness(area, ov, outl, edge, silarea[c], w1, w2);
+        fcam[g] = raster_camera_fitness(area, ov, outl, edge, silarea[c], w1, w2, balance);
 #if FIT_TERMS
         terms[4 * (size_t)g + 0] = (float)area;
         terms[4 * (size_t)g + 1] = (float)ov;

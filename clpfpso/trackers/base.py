@@ -85,7 +85,7 @@ class TrackerBase:
 
     def __init__(self, body, cameras, *, particles: int, iterations: int = 1, swarms: int = 1, seed: int = 0,
                  device=None, fps: float = 25.0, size=None, noise_scale: float = 1.0, fitness=None,
-                 w1: float | None = None, w2: float | None = None, **tuning):
+                 w1: float | None = None, w2: float | None = None, balance: float | None = None, **tuning):
         """Common settings (all algorithms): ``noise_scale`` (at-rest spread of the motion model),
         ``motion_gain`` (velocity term, default 0), ``motion_smooth`` (velocity smoothing, 0.5),
         ``motion_adapt`` (spread from the velocity, default 0), ``motion_cap`` (spread at most this many sigma, 4);
@@ -118,7 +118,8 @@ class TrackerBase:
             self.devices = None
         if fitness is None:
             fitness = make_fitness(self.dev if self.devices is None else self.devices, body, self.cameras,
-                                   size=size, max_particles=self.n, w1=w1, w2=w2)
+                                   size=size, max_particles=self.n, w1=w1, w2=w2,
+                                   balance=balance)
         self.fitness = fitness
         self.lower = np.asarray(body.lower, np.float32)
         self.upper = np.asarray(body.upper, np.float32)
@@ -318,7 +319,12 @@ class TrackerBase:
     def settings(self) -> dict:
         return {"algorithm": self.algorithm, "particles": self.n, "iterations": self.iterations,
                 "swarms": self.swarms, "seed": self.seed, "evaluations_per_frame": self.evaluations_per_frame,
-                **{k: v for k, v in self.tuning.items()}}
+                "fitness_weights": self.fitness_weights(), **{k: v for k, v in self.tuning.items()}}
+
+    def fitness_weights(self) -> dict:
+        """``{"w1", "w2", "balance"}`` of the fitness this tracker evaluates (clpfpso.fitness)."""
+        ev = self.fitness.parts[0][1] if hasattr(self.fitness, "parts") else self.fitness
+        return {k: float(getattr(ev, k)) for k in ("w1", "w2", "balance") if hasattr(ev, k)}
 
     @property
     def evaluations_per_frame(self) -> int:
@@ -332,14 +338,11 @@ class TrackerBase:
         raise NotImplementedError
 
 
-def make_fitness(device, body, cameras, *, size=None, max_particles: int, w1=None, w2=None):
-    """A fitness evaluator on one device, or spread over a DeviceSet (cameras split between devices)."""
+def make_fitness(device, body, cameras, *, size=None, max_particles: int, w1=None, w2=None, balance=None):
+    """A fitness evaluator on one device, or spread over a DeviceSet (cameras split between devices);
+    ``w1``, ``w2``, ``balance``: FitnessEvaluator's weights (None: its defaults)."""
     from ..fitness import FitnessEvaluator
-    kw = {}
-    if w1 is not None:
-        kw["w1"] = w1
-    if w2 is not None:
-        kw["w2"] = w2
+    kw = {k: v for k, v in (("w1", w1), ("w2", w2), ("balance", balance)) if v is not None}
     if size is None:
         size = (cameras[0].width, cameras[0].height)
     if isinstance(device, DeviceSet) and len(device) > 1:

@@ -105,7 +105,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
         from ..shape import estimate_at_start
         device, body, body_shape = estimate_at_start(
             body, observer.cameras, observe_frame(seq, observer, start), init_joints, device=device, size=size,
-            w1=tuning.get("w1"), w2=tuning.get("w2"))
+            w1=tuning.get("w1"), w2=tuning.get("w2"), balance=tuning.get("balance"))
     tracker = Tracker(body, observer.cameras, algorithm=algorithm, particles=particles, iterations=iterations,
                       swarms=swarms, seed=seed, device=device, fps=seq.fps, size=size, **tuning)
     tracker.initialize(joints=init_joints, frame=start)
