@@ -18,6 +18,7 @@ COMMANDS = [
     ("bench", "clpfpso.commands.bench", "a short Table 1 (time per frame) on this machine's devices"),
     ("synth", "clpfpso.commands.synth", "render a synthetic 4-camera sequence from real motion capture"),
     ("import-parsec", "clpfpso.commands.import_parsec", "convert a PARSEC bodytrack sequence to a sequence folder"),
+    ("export", "clpfpso.commands.export", "a result as TRC/MOT (OpenSim), C3D or BVH (our rig)"),
 ]
 
 

@@ -6,6 +6,8 @@ frame, overlay videos appended), so an interrupted run keeps what it had done.
 Files in the output folder:
   poses.csv    ``frame,joint,x,y,z`` (mm, world, z up; the sequence format's joint names)
   states.csv   ``frame`` + the 26 named DOF of the estimate
+  body.json    the tracked body model (:meth:`clpfpso.body.BodyModel.save`), which ``clpfpso export`` needs for
+               BVH offsets
   report.json  settings, device, per-frame fitness and time, and with ground truth the mean/std of the
                15-joint error in mm, per frame and overall
   overlay_<camera>.mp4 (or overlay_<camera>/NNNNNN.png when no video codec works): the model outline drawn
@@ -136,9 +138,11 @@ class ResultWriter:
     """Writes one tracking run's results as frames complete."""
 
     def __init__(self, out_dir, joint_names, dof_names, camera_names, size, fps: float, settings: dict,
-                 overlays: bool = True):
+                 overlays: bool = True, body=None):
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
+        if body is not None:
+            body.save(self.out / "body.json")
         self.joint_names, self.dof_names = list(joint_names), list(dof_names)
         self.report = {"settings": settings, "frames": [], "error_definition": JOINT_ERROR_DEFINITION,
                        "complete": False}

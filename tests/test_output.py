@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from clpfpso.body import BodyModel
 from clpfpso.cli import main
 
 
@@ -38,6 +39,7 @@ def test_track_writes_every_result_file(dev, seq_dir, tmp_path, capsys):
     assert e["frames"] == 5 and e["mean_mm"] == pytest.approx(np.mean([f["error_mm"] for f in rep["frames"]]))
     assert (out / "error.png").stat().st_size > 0
     assert any(p.name.startswith("overlay_c1") for p in out.iterdir())
+    assert BodyModel.load(out / "body.json").dims  # the tracked body, for 'clpfpso export'
     # evaluate recomputes the same error from poses.csv
     assert main(["evaluate", str(out), str(seq_dir), "--json"]) == 0
     ev = json.loads(capsys.readouterr().out)

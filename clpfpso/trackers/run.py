@@ -117,7 +117,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     writer = None
     if out is not None:
         writer = ResultWriter(out, body.joint_names, body.dof_names, [c.name for c in observer.cameras], size,
-                              seq.fps, settings, overlays=overlays)
+                              seq.fps, settings, overlays=overlays, body=body)
     res = TrackResult()
     states, joints, fits, secs, errs = [], [], [], [], []
     t_all = time.perf_counter()
