@@ -25,7 +25,7 @@ def _line(fmt: str, s: dict) -> str:
             f"{s['frames_cut']} cut at the ends")
     if fmt == "bvh":
         e = s["bvh_vs_poses_max_mm"]
-        text += f"; body: {s['body']}" + (f"; joints vs poses.csv max {e:.3f} mm" if e is not None else "")
+        text += f"; starts at frame {s['first_frame']}; body: {s['body']}" + (f"; joints vs poses.csv max {e:.3f} mm" if e is not None else "")
     return text
 
 
