@@ -104,13 +104,19 @@ def add_arguments(p) -> None:
     p.add_argument("--smooth", type=float, default=None, metavar="HZ",
                    help="also write an offline zero-lag smoothed result (poses_smoothed.csv) with this cut-off, "
                         "e.g. 6; reported apart from the causal tracker")
+    p.add_argument("--init", choices=("given", "auto"), default="given",
+                   help="start pose: 'given' = the sequence's init joints, else its ground truth, else found "
+                        "automatically; 'auto' = always found from the start frame's silhouettes (visual hull, "
+                        "heading and pose search)")
+    p.add_argument("--height-mm", type=float, default=None, metavar="MM",
+                   help="the subject's stature, a hint for the automatic start (default: from the visual hull)")
 
 
 def run(args) -> int:
     from clpfpso.trackers.run import track
     res = track(args.sequence, frames=parse_frames(args.frames), out=args.out, working_width=args.width,
                 overlays=not args.no_overlays, progress=Progress(), shape=args.shape, smooth=args.smooth,
-                **tracking_kwargs(args))
+                init=args.init, height_mm=args.height_mm, **tracking_kwargs(args))
     rep = res.report
     t = rep.get("time", {})
     print(f"tracked {len(res.frames)} frames with {args.algorithm} on {rep['settings']['device']['name']}: "

@@ -45,13 +45,17 @@ class TrackResult:
         return error_summary(self.errors if self.errors is not None else [])
 
 
-def _initial_joints(seq, start: int):
+def _initial_joints(seq, start: int, missing_ok: bool = False):
+    """``(joints, source)`` of the start pose: the sequence's ``init`` at that frame, else its ground truth;
+    with neither, ``(None, None)`` when ``missing_ok`` (track() then finds the pose: clpfpso.autoinit)."""
     if seq.init_joints is not None and seq.init_frame == start:
         return seq.init_joints, "init"
     if seq.ground_truth is not None and start < len(seq.ground_truth):
         gt = seq.ground_truth[start]
         if np.all(np.isfinite(gt)):
             return gt, "ground_truth"
+    if missing_ok:
+        return None, None
     if seq.init_joints is not None:
         raise InputError(f"the initial pose is given for frame {seq.init_frame}, but tracking starts at frame "
                          f"{start} and there is no complete ground truth there", path=seq.path, field="init")
@@ -83,21 +87,43 @@ def observe_frame(seq, observer, i: int, frames=None):
 def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: int = 10, swarms=None,
           seed: int = 0, device=None, frames=None, out=None, working_width: int | None = 480,
           overlays: bool = True, progress=None, observer_kw: dict | None = None, prefetch: bool = True,
-          shape: str = "auto", smooth: float | None = None, **tuning) -> TrackResult:
+          shape: str = "auto", smooth: float | None = None, init: str = "given", height_mm: float | None = None,
+          **tuning) -> TrackResult:
+    """Track ``sequence`` (a folder or a loaded Sequence) and return a TrackResult (and write ``out``).
+
+    The start pose: ``init="given"`` takes the sequence's ``init`` joints at the start frame, else its ground
+    truth there, else finds it (clpfpso.autoinit: visual hull, global heading and pose search, PSO
+    refinement); ``init="auto"`` always finds it.  ``height_mm``: the subject's stature, a hint for the
+    automatic start (default: the visual hull's height).  ``shape="auto"`` fits the body's radii to the start
+    frame's silhouettes when the sequence has no body.json."""
     from ..body import BodyModel
     from ..sequence import Sequence, load_sequence
     from . import Tracker
 
-    seq = sequence if isinstance(sequence, Sequence) else load_sequence(sequence)
+    # a sequence without init or ground truth is tracked too: the start pose is then found (clpfpso.autoinit)
+    seq = sequence if isinstance(sequence, Sequence) else load_sequence(sequence, require_init=False)
     start, stop = (0, seq.n_frames) if frames is None else frames
     start = int(start)
     stop = seq.n_frames if stop is None else min(int(stop), seq.n_frames)
     if not (0 <= start < stop):
         raise InputError(f"frame range {start}:{stop} is empty or outside 0:{seq.n_frames}", field="frames")
-    init_joints, init_source = _initial_joints(seq, start)
-    body = seq.body if seq.body is not None else BodyModel.from_joints(init_joints)
+    if init not in ("given", "auto"):
+        raise InputError(f"must be 'given' or 'auto', got {init!r}", field="init")
+    init_joints, init_source = (None, None) if init == "auto" else _initial_joints(seq, start, missing_ok=True)
     observer = make_observer(seq, working_width, **(observer_kw or {}))
     size = observer.working_size
+    auto_info = None
+    if init_joints is None:  # no pose given: find the subject (clpfpso.autoinit)
+        from ..autoinit import auto_initial_pose
+        from ..device import DeviceSet, open_device
+        device = device if isinstance(device, DeviceSet) else open_device(device)
+        # the start frame and up to 8 after it (front or back is told by which start follows them better)
+        first = [observe_frame(seq, observer, i) for i in range(start, min(start + 9, seq.n_frames))]
+        found = auto_initial_pose(observer.cameras, first, device=device, size=size,
+                                  height_mm=height_mm, body=seq.body, seed=seed, fps=seq.fps, frame=start,
+                                  path=seq.path)
+        init_joints, init_source, auto_info = found.joints, "auto", found.info
+    body = seq.body if seq.body is not None else BodyModel.from_joints(init_joints)
     if shape not in ("auto", "joints"):
         raise InputError(f"must be 'auto' or 'joints', got {shape!r}", field="shape")
     body_shape = {"method": "body.json" if seq.body is not None else "joints"}
@@ -111,6 +137,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     tracker.initialize(joints=init_joints, frame=start)
     settings = {**tracker.settings(), "sequence": str(seq.path), "frames": [start, stop], "fps": seq.fps,
                 "working_size": list(size), "cameras": [c.name for c in seq.cameras], "init": init_source,
+                **({"auto_init": auto_info} if auto_info is not None else {}),
                 "device": tracker.dev.describe(), "body_shape": body_shape,
                 "observation": "masks" if seq.has_masks else ("background images" if seq.backgrounds is not None
                                                               else "median background")}

@@ -1,0 +1,96 @@
+"""The automatic start (clpfpso.autoinit): the subject found from one frame's silhouettes, no pose given."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import clpfpso
+from clpfpso.autoinit import auto_initial_pose, scaled_body, start_poses
+from clpfpso.body import BodyModel
+from clpfpso.errors import InputError
+from clpfpso.output import joint_error
+from clpfpso.trackers.run import make_observer, observe_frame, track
+
+WORK = 240
+# a small search, so the test stays fast on 2 cores; the bench-sized defaults search ~7x more
+SMALL = dict(headings=12, keep=2, rounds=3, particles=64)
+
+
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory):
+    """A 4-view walk by the synthetic renderer with its init and ground truth removed from sequence.json
+    (the ground truth is kept aside as the answer)."""
+    from clpfpso.synth import make_sequence
+    d = tmp_path_factory.mktemp("autoinit")
+    make_sequence(d, clip="walk", frames=6, width=480, height=270, seed=5, video=False)
+    gt = clpfpso.load_sequence(d).ground_truth
+    meta = json.loads((d / "sequence.json").read_text())
+    meta.pop("init", None)
+    meta.pop("ground_truth", None)
+    (d / "sequence.json").write_text(json.dumps(meta))
+    return d, gt
+
+
+def _heading(J):
+    """Facing direction (rad) from the hips: forward = up x (right hip - left hip)... as the body defines it."""
+    across = J[12] - J[9]  # rhip - lhip
+    return math.atan2(across[0], -across[1])
+
+
+def test_start_poses_and_scaled_body():
+    P = start_poses()
+    assert P.shape[1] == 26 and len(P) >= 4
+    assert np.all(P[:, 3] == 0) and np.all(P[:, :2] == 0)  # offsets only: heading and position set later
+    b = scaled_body(1600.0)
+    assert abs(b.stature - 1600.0) < 1e-6
+    assert b.radii[0, 0] == pytest.approx(BodyModel().radii[0, 0] * 1600.0 / BodyModel().stature)
+
+
+def test_finds_the_subject_without_a_pose(dev, walk):
+    d, gt = walk
+    seq = clpfpso.load_sequence(d, require_init=False)
+    assert seq.init_joints is None and seq.ground_truth is None
+    obs = make_observer(seq, WORK)
+    r = auto_initial_pose(obs.cameras, [observe_frame(seq, obs, i) for i in range(6)], device=dev,
+                          size=obs.working_size, **SMALL)
+    err = joint_error(r.joints, gt[0])
+    pelvis = float(np.linalg.norm(r.joints[0] - gt[0][0]))
+    turn = abs((_heading(r.joints) - _heading(gt[0]) + math.pi) % (2 * math.pi) - math.pi)
+    print(f"auto start: {err:.0f} mm mean joint error, pelvis {pelvis:.0f} mm, heading off "
+          f"{math.degrees(turn):.0f} deg, stature {r.body.stature:.0f} mm, {r.info}")
+    assert pelvis < 120.0 and err < 130.0 and math.degrees(turn) < 60.0
+    assert 0.0 <= r.fitness < 1.0 and r.info["stature_source"] == "hull"
+    # the height hint sizes the body
+    r2 = auto_initial_pose(obs.cameras, observe_frame(seq, obs, 0), device=dev, size=obs.working_size,
+                           height_mm=1650.0, headings=6, keep=1, rounds=1, particles=16)
+    assert abs(r2.body.stature - 1650.0) < 1e-6 and r2.info["stature_source"] == "height_mm"
+
+
+def test_track_without_init_starts_automatically(dev, walk, tmp_path):
+    d, gt = walk
+    res = track(d, algorithm="pso", particles=32, iterations=4, device=dev, working_width=WORK, frames=(0, 2),
+                overlays=False, out=tmp_path / "res", shape="joints")
+    rep = json.loads((tmp_path / "res" / "report.json").read_text())
+    assert rep["settings"]["init"] == "auto" and "hull_top_mm" in rep["settings"]["auto_init"]
+    assert res.states.shape == (2, 26) and np.all(np.isfinite(res.states))
+
+
+def test_empty_silhouettes_are_a_clear_error(dev, walk):
+    d, _ = walk
+    seq = clpfpso.load_sequence(d, require_init=False)
+    obs = make_observer(seq, WORK)
+    o = observe_frame(seq, obs, 0)
+    o.silhouettes[:] = 0
+    with pytest.raises(InputError, match="no subject to start from"):
+        auto_initial_pose(obs.cameras, o, device=dev, size=obs.working_size, **SMALL)
+    with pytest.raises(InputError, match="height_mm"):
+        auto_initial_pose(obs.cameras, observe_frame(seq, obs, 0), device=dev, size=obs.working_size,
+                          height_mm=-3, **SMALL)
+
+
+def test_init_must_be_given_or_auto(walk):
+    with pytest.raises(InputError, match="'given' or 'auto'"):
+        track(walk[0], init="guess", frames=(0, 1))
