@@ -43,6 +43,10 @@ def main(argv=None) -> int:
     if not getattr(args, "_module", None):
         parser.print_help()
         return 2
+    # warnings as one line like the errors below, not Python's "file:line: UserWarning:" and a source line
+    import warnings
+    warnings.formatwarning = lambda message, *_, **__: f"clpfpso {args.command}: warning: " \
+        f"{str(message).removeprefix('clpfpso: ')}\n"
     from clpfpso.errors import ClpfpsoError
     try:
         return int(importlib.import_module(args._module).run(args) or 0)

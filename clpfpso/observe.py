@@ -45,7 +45,7 @@ import numpy as np
 from clpfpso.camera import Camera
 from clpfpso.errors import InputError
 
-__all__ = ["Observation", "Observer", "median_background"]
+__all__ = ["Observation", "Observer", "frame_quality", "median_background"]
 
 _REF_WIDTH = 480.0
 
@@ -87,6 +87,38 @@ class Observation:
 
     width = property(lambda self: int(self.silhouettes.shape[2]))
     height = property(lambda self: int(self.silhouettes.shape[1]))
+
+
+# thresholds of frame_quality (documented there)
+HUGE_SILHOUETTE_FRAC = 0.5
+BORDER_FRAC = 0.01
+BLANK_STD = 2.0
+
+
+def frame_quality(obs: Observation) -> dict[str, list[int]]:
+    """Signs that a frame cannot be tracked, per camera, from sums over the observation's working-resolution
+    arrays (well under a millisecond per camera): ``{kind: [camera indices]}``, kinds no camera shows left out.
+
+    * ``"no silhouette"``: the silhouette is empty (a frame equal to the background, an empty mask, the
+      subject out of view);
+    * ``"huge silhouette"``: it covers more than :data:`HUGE_SILHOUETTE_FRAC` of the image (a lighting jump, an
+      all-black or all-white frame against a background);
+    * ``"silhouette at border"``: more than :data:`BORDER_FRAC` of its pixels lie on the image's outermost rows and
+      columns (the subject is leaving the image);
+    * ``"blank image"``: the grey working image is uniform to :data:`BLANK_STD` grey levels (standard
+      deviation; a black, white or dead camera frame); only when the observation has images.
+    """
+    s = obs.silhouettes
+    c, h, w = s.shape
+    area = s.reshape(c, -1).sum(axis=1, dtype=np.int64)
+    border = (s[:, 0, :].sum(axis=1, dtype=np.int64) + s[:, -1, :].sum(axis=1, dtype=np.int64)
+              + s[:, 1:-1, 0].sum(axis=1, dtype=np.int64) + s[:, 1:-1, -1].sum(axis=1, dtype=np.int64))
+    out = {"no silhouette": np.flatnonzero(area == 0),
+           "huge silhouette": np.flatnonzero(area > HUGE_SILHOUETTE_FRAC * h * w),
+           "silhouette at border": np.flatnonzero((area > 0) & (border > BORDER_FRAC * area))}
+    if obs.images is not None:
+        out["blank image"] = np.flatnonzero(obs.images[:, ::2, ::2].reshape(c, -1).std(axis=1) < BLANK_STD)
+    return {k: [int(i) for i in v] for k, v in out.items() if len(v)}
 
 
 def median_background(frames: Iterable[np.ndarray], max_frames: int | None = None, stride: int = 1) -> np.ndarray:

@@ -7,7 +7,11 @@ Files in the output folder:
   poses.csv    ``frame,joint,x,y,z`` (mm, world, z up; the sequence format's joint names)
   states.csv   ``frame`` + the 26 named DOF of the estimate
   report.json  settings, device, per-frame fitness and time, and with ground truth the mean/std of the
-               15-joint error in mm, per frame and overall
+               15-joint error in mm, per frame and overall; per frame ``flags`` (absent when none), kinds:
+               "lost" (the tracker's lost-track test), "no overlap" (fitness 1: the model overlaps no
+               silhouette in any camera) and those of clpfpso.observe.frame_quality ("no silhouette",
+               "huge silhouette", "silhouette at border", "blank image"; their cameras in ``flag_cameras``),
+               and ``flags_summary``: {kind: {"frames": count, "ranges": "3-5, 9", "cameras": [...]}}
   overlay_<camera>.mp4 (or overlay_<camera>/NNNNNN.png when no video codec works): the model outline drawn
                on the working-resolution frames
   error.png    error per frame (with ground truth)
@@ -132,6 +136,53 @@ def plot_errors(path: Path, frames, errors, title: str = "") -> None:
     cv2.imwrite(str(path), img)
 
 
+def frame_flags(fitness: float, info: dict | None, observation, camera_names) -> tuple[list, dict]:
+    """(flags, {flag: [camera names]}) of one frame: see the module docstring for the kinds."""
+    flags, cams = [], {}
+    if info and info.get("lost"):
+        flags.append("lost")
+    if fitness is not None and fitness >= 1.0 - 1e-6:
+        flags.append("no overlap")
+    if observation is not None:
+        from .observe import frame_quality
+        for kind, idx in frame_quality(observation).items():
+            flags.append(kind)
+            cams[kind] = [camera_names[i] if i < len(camera_names) else str(i) for i in idx]
+    return flags, cams
+
+
+class FlagSummary:
+    """Per flag kind: frame count, runs of consecutive frames and the cameras involved (O(1) per frame)."""
+
+    MAX_RANGES = 8
+
+    def __init__(self):
+        self.kinds: dict = {}
+
+    def add(self, frame: int, flags, cams: dict) -> None:
+        for kind in flags:
+            k = self.kinds.setdefault(kind, {"frames": 0, "runs": [], "cameras": []})
+            k["frames"] += 1
+            if k["runs"] and k["runs"][-1][1] == frame - 1:
+                k["runs"][-1][1] = frame
+            else:
+                k["runs"].append([frame, frame])
+            for c in cams.get(kind, []):
+                if c not in k["cameras"]:
+                    k["cameras"].append(c)
+
+    def summary(self) -> dict:
+        out = {}
+        for kind, k in self.kinds.items():
+            runs = [f"{a}" if a == b else f"{a}-{b}" for a, b in k["runs"][:self.MAX_RANGES]]
+            if len(k["runs"]) > self.MAX_RANGES:
+                runs.append(f"... {len(k['runs']) - self.MAX_RANGES} more")
+            out[kind] = {"frames": k["frames"], "ranges": ", ".join(runs)}
+            if k["cameras"]:
+                out[kind]["cameras"] = list(k["cameras"])
+        return out
+
+
 class ResultWriter:
     """Writes one tracking run's results as frames complete."""
 
@@ -147,10 +198,15 @@ class ResultWriter:
         self._states = open(self.out / "states.csv", "w", newline="")
         self._states.write("frame," + ",".join(self.dof_names) + "\n")
         self.overlay = OverlayWriter(self.out, camera_names, size, fps, overlays)
+        self.camera_names = list(camera_names)
         self._errors: list = []
+        self._flags = FlagSummary()
+        self.report["flags_summary"] = {}
 
     def add(self, frame: int, state, joints, fitness: float, seconds: float, error: float | None = None,
-            images=None, masks=None, info: dict | None = None) -> None:
+            images=None, masks=None, info: dict | None = None, observation=None) -> None:
+        """One finished frame; ``observation`` (the frame's clpfpso.observe.Observation), when given, is
+        checked for degenerate data (frame_quality) and the findings go into the record's ``flags``."""
         for name, p in zip(self.joint_names, joints):
             self._poses.write(f"{frame},{name},{p[0]:.3f},{p[1]:.3f},{p[2]:.3f}\n")
         self._states.write(f"{frame}," + ",".join(f"{v:.6g}" for v in state) + "\n")
@@ -162,6 +218,12 @@ class ResultWriter:
             self._errors.append((frame, error))
         if info:
             rec.update({k: v for k, v in info.items() if isinstance(v, (int, float, str))})
+        flags, cams = frame_flags(fitness, info, observation, self.camera_names)
+        if flags:
+            rec["flags"] = flags
+            if cams:
+                rec["flag_cameras"] = cams
+            self._flags.add(int(frame), flags, cams)
         self.report["frames"].append(rec)
         if images is not None and masks is not None:
             self.overlay.add(frame, images, masks)
@@ -178,6 +240,7 @@ class ResultWriter:
                                    "frames_per_second": float(1.0 / secs.mean()) if secs.mean() > 0 else None}
         if self._errors:
             self.report["error"] = error_summary([e for _, e in self._errors])
+        self.report["flags_summary"] = self._flags.summary()
 
     def close(self, extra: dict | None = None, complete: bool = True) -> dict:
         """Finish the files; ``complete`` False marks an interrupted run (what was done stays)."""

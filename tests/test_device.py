@@ -42,28 +42,27 @@ def test_unknown_device_is_a_clear_error():
 
 
 def test_broken_candidates_are_skipped_with_a_warning(monkeypatch, dev):
+    monkeypatch.delenv("CLPFPSO_DEVICE", raising=False)
     real = D._works
-    broken = {"first": None}
-
-    def fake(info):
-        if broken["first"] is None:
-            broken["first"] = info
-            return False, "unknown target CPU 'generic'"
-        return real(info)
-
-    monkeypatch.setattr(D, "_works", fake)
-    good = D.working_devices()
-    if len(D.list_devices()) < 2:
+    infos = D.list_devices()
+    if len(infos) < 2:
         # one device only: the broken one must give the how-to-get-a-device message
         monkeypatch.setattr(D, "_works", lambda info: (False, "unknown target CPU 'generic'"))
         with pytest.warns(RuntimeWarning, match="skipping OpenCL device"):
             with pytest.raises(D.DeviceError, match="pocl-opencl-icd"):
                 clpfpso.open_device()
     else:
+        # the device open_device() would try first is broken (every time it is asked: _works is cached, so
+        # breaking only the first call would let the cached real answer through on the second)
+        first = D._candidates("best", infos)[0]
+        monkeypatch.setattr(D, "_works", lambda info: (False, "unknown target CPU 'generic'") if info == first
+                            else real(info))
         with pytest.warns(RuntimeWarning, match="unknown target CPU"):
-            d = clpfpso.open_device()
-        assert d.info != broken["first"]
-    del good
+            if any(real(i)[0] for i in D._candidates("best", infos)[1:]):
+                assert clpfpso.open_device().info != first
+            else:  # the other devices do not work either
+                with pytest.raises(D.DeviceError, match="pocl-opencl-icd"):
+                    clpfpso.open_device()
 
 
 def test_device_set_has_one_context_per_device(dev):

@@ -242,3 +242,26 @@ def test_parsec_foreground_maps(shared_data):
         u, v = np.rint(cam.project(pelvis)).astype(int)
         assert o.silhouettes[i, v - 3:v + 4, u - 3:u + 4].all()
         assert o.edges[i].sum() > o.silhouettes[i].sum() * 0.1  # Canny edges inside, not just the contour
+
+
+def test_frame_quality_names_each_kind_of_untrackable_camera():
+    from clpfpso.observe import BLANK_STD, frame_quality
+    rng = np.random.default_rng(13)
+    C_, H, W = 6, 33, 64
+    sil = np.zeros((C_, H, W), np.uint8)
+    sil[0, 10:20, 20:30] = 1                          # 0: a person in the middle: nothing to say
+    sil[2, :, :] = 1                                  # 2: everything is foreground
+    sil[3, 5:30, 0:6] = 1                             # 3: the person leaves the image on the left
+    sil[4, 10:20, 20:30] = 1                          # 4: fine silhouette, but a uniform image
+    sil[5, 10:20, 20:30] = 1
+    sil[5, 0, 0] = 1                                  # 5: one border pixel of 101: under BORDER_FRAC (1 %)
+    img = rng.integers(0, 256, (C_, H, W), dtype=np.uint8)
+    img[4] = 255
+    img[4, 1::2, 1::2] = 255 - 4 * BLANK_STD          # a sparse pattern under the sampling grid: still blank
+    obs = Observation(sil, np.ones((C_, H, W), np.float32), sil.copy(), images=img)
+    q = frame_quality(obs)                            # camera 1: empty silhouette
+    assert q == {"no silhouette": [1], "huge silhouette": [2], "silhouette at border": [2, 3], "blank image": [4]}
+    # without images there is nothing to call blank
+    assert "blank image" not in frame_quality(Observation(sil, obs.edge_dist, obs.edges))
+    ok = Observation(sil[:1], obs.edge_dist[:1], obs.edges[:1], images=img[:1])
+    assert frame_quality(ok) == {}

@@ -36,6 +36,7 @@ def test_track_writes_every_result_file(dev, seq_dir, tmp_path, capsys):
     assert all(np.isfinite(f["fitness"]) and f["seconds"] > 0 and f["error_mm"] > 0 for f in rep["frames"])
     e = rep["error"]
     assert e["frames"] == 5 and e["mean_mm"] == pytest.approx(np.mean([f["error_mm"] for f in rep["frames"]]))
+    assert not {"no silhouette", "blank image", "huge silhouette"} & set(rep["flags_summary"])  # no false alarm
     assert (out / "error.png").stat().st_size > 0
     assert any(p.name.startswith("overlay_c1") for p in out.iterdir())
     # evaluate recomputes the same error from poses.csv
@@ -93,3 +94,33 @@ def test_track_settings_partition_and_offline_smoothing(dev, seq_dir, tmp_path, 
     assert main(["track", str(seq_dir), "--out", str(tmp_path / "o2"), "--particles", "8", "--width", "160",
                  "--device", dev.info.spec, "--set", "no_such_setting=1"]) == 2
     assert "unknown setting" in capsys.readouterr().err
+
+
+def test_result_writer_flags_degenerate_frames(tmp_path):
+    """Per-frame flags and their summary from the observations (no device: the writer alone)."""
+    from clpfpso.observe import Observation
+    from clpfpso.output import ResultWriter
+    H, W = 18, 32
+    good = np.zeros((2, H, W), np.uint8)
+    good[:, 5:12, 10:20] = 1
+    empty_c2 = good.copy()
+    empty_c2[1] = 0
+
+    def obs(sil):
+        return Observation(sil, np.ones(sil.shape, np.float32), sil.copy())
+    w = ResultWriter(tmp_path, [f"j{k}" for k in range(15)], [f"d{k}" for k in range(26)], ["c1", "c2"], (W, H),
+                     25.0, {}, overlays=False)
+    sils = [good, empty_c2, empty_c2, good, empty_c2, np.zeros_like(good)]
+    for f, s in enumerate(sils):
+        w.add(f, np.zeros(26), np.zeros((15, 3)), 1.0 if f == 5 else 0.5, 0.01, info={"lost": f == 5},
+              observation=obs(s))
+    rep = w.close()
+    on = json.loads((tmp_path / "report.json").read_text())
+    assert on["flags_summary"] == rep["flags_summary"]
+    fr = rep["frames"]
+    assert "flags" not in fr[0] and "flags" not in fr[3]
+    assert fr[1]["flags"] == ["no silhouette"] and fr[1]["flag_cameras"] == {"no silhouette": ["c2"]}
+    assert fr[5]["flags"] == ["lost", "no overlap", "no silhouette"]
+    assert fr[5]["flag_cameras"] == {"no silhouette": ["c1", "c2"]}
+    assert rep["flags_summary"] == {"no silhouette": {"frames": 4, "ranges": "1-2, 4-5", "cameras": ["c2", "c1"]},
+                                    "lost": {"frames": 1, "ranges": "5"}, "no overlap": {"frames": 1, "ranges": "5"}}

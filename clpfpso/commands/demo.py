@@ -5,15 +5,21 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from clpfpso.commands import checks as C
+
+MAX_FRAMES = 10_000
+MAX_WIDTH = 1920  # synthesised frames are 4x the working width: 7680 x 4320 at most
+
 
 def add_arguments(p) -> None:
     p.add_argument("--out", default="demo-out", help="folder for the sequence and the results (default demo-out)")
-    p.add_argument("--frames", type=int, default=30, help="frames to synthesise and track (default 30)")
-    p.add_argument("--particles", type=int, default=300)
-    p.add_argument("--iterations", type=int, default=10)
+    p.add_argument("--frames", type=int, default=30, help=f"frames to synthesise and track, 1..{MAX_FRAMES} (default 30)")
+    p.add_argument("--particles", type=int, default=300, help=f"4..{C.MAX_PARTICLES} (default 300)")
+    p.add_argument("--iterations", type=int, default=10, help=f"1..{C.MAX_ITERATIONS} (default 10)")
     p.add_argument("--device", default=None)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--width", type=int, default=480, help="working width (default 480; frames are 4x that)")
+    p.add_argument("--seed", type=int, default=0, help="0..2^64-1 (default 0)")
+    p.add_argument("--width", type=int, default=480,
+                   help=f"working width, {C.MIN_WIDTH}..{MAX_WIDTH} (default 480; frames are 4x that)")
 
 
 def run(args) -> int:
@@ -21,8 +27,13 @@ def run(args) -> int:
     from clpfpso.device import open_device
     from clpfpso.synth import make_sequence
     from clpfpso.trackers.run import track
+    C.check_int("--frames", args.frames, 1, MAX_FRAMES)
+    C.check_int("--particles", args.particles, 4, C.MAX_PARTICLES)  # PF-PSO's 4 swarms
+    C.check_int("--iterations", args.iterations, 1, C.MAX_ITERATIONS)
+    C.check_int("--seed", args.seed, 0, 2**64 - 1)
+    C.check_int("--width", args.width, C.MIN_WIDTH, MAX_WIDTH)
+    out = C.check_out_dir(args.out)
     dev = open_device(args.device)  # fail before synthesising anything when there is no working device
-    out = Path(args.out)
     seq_dir, res_dir = out / "sequence", out / "result"
     t0 = time.perf_counter()
     w = args.width * 4
@@ -31,9 +42,14 @@ def run(args) -> int:
     make_sequence(seq_dir, clip="walk", frames=args.frames, width=w, height=h, seed=args.seed)
     print(f"  done in {time.perf_counter() - t0:.1f} s; tracking with PF-PSO "
           f"{args.particles} particles x {args.iterations} iterations")
-    res = track(seq_dir, algorithm="pfpso", particles=args.particles, iterations=args.iterations,
-                seed=args.seed, device=dev, out=res_dir, working_width=args.width, progress=Progress())
+    progress = Progress()
+    try:
+        res = track(seq_dir, algorithm="pfpso", particles=args.particles, iterations=args.iterations,
+                    seed=args.seed, device=dev, out=res_dir, working_width=args.width, progress=progress)
+    finally:
+        progress.end_line()
     rep = res.report
+    C.warn_flags("demo", rep)
     e = res.error
     dev = rep["settings"]["device"]["name"]
     print(f"device: {dev}")

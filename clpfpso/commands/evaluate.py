@@ -27,6 +27,11 @@ def evaluate(poses_path, sequence) -> dict:
     keep = (frames >= 0) & (frames < len(seq.ground_truth))
     if not keep.any():
         raise InputError("no frame of the poses overlaps the ground truth", path=p)
+    dropped = int((~keep).sum())
+    if dropped:
+        import warnings
+        warnings.warn(f"{p}: {dropped} of {len(frames)} frames lie outside the ground truth's frames "
+                      f"0..{len(seq.ground_truth) - 1} and are not evaluated", UserWarning, stacklevel=2)
     frames, joints = frames[keep], joints[keep]
     d = np.linalg.norm(joints - seq.ground_truth[frames], axis=-1)  # (frames, 15) mm, NaN where either is absent
     per = {int(f): joint_error(j, seq.ground_truth[f]) for f, j in zip(frames, joints)}
@@ -36,6 +41,7 @@ def evaluate(poses_path, sequence) -> dict:
     per_joint = {k: v for k, v in per_joint.items() if v.size}
     summary["per_joint_mean_mm"] = {k: float(np.mean(v)) for k, v in per_joint.items()}
     summary["per_frame_mm"] = per
+    summary["frames_outside_ground_truth"] = dropped
     return summary
 
 

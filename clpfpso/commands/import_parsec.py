@@ -9,7 +9,10 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    from clpfpso.commands.checks import check_int, check_out_dir
     from clpfpso.parsec import import_parsec
+    check_int("--frames", args.frames, 1)
+    check_out_dir(args.out, "OUT")
     from clpfpso.sequence import load_sequence
     out = import_parsec(args.src, args.out, frames=args.frames)
     seq = load_sequence(out)  # validate what was written

@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import time
 
+MAX_FRAMES = 100_000
+MAX_SIZE = 8192
+
 
 def add_arguments(p) -> None:
     from clpfpso.synth.deepmimic import CLIPS
@@ -10,9 +13,9 @@ def add_arguments(p) -> None:
     p.add_argument("--clip", default="walk", metavar="NAME[+NAME...]",
                    help=f"motion: one of {', '.join(CLIPS)}, or several joined by '+' (e.g. walk+kick+turn), "
                         "played in order and blended at the switches (default: walk)")
-    p.add_argument("--frames", type=int, default=200, help="number of frames (default: 200)")
-    p.add_argument("--width", type=int, default=1920, help="image width (default: 1920)")
-    p.add_argument("--height", type=int, default=1080, help="image height (default: 1080)")
+    p.add_argument("--frames", type=int, default=200, help=f"number of frames, 1..{MAX_FRAMES} (default: 200)")
+    p.add_argument("--width", type=int, default=1920, help=f"image width, 16..{MAX_SIZE} (default: 1920)")
+    p.add_argument("--height", type=int, default=1080, help=f"image height, 16..{MAX_SIZE} (default: 1080)")
     p.add_argument("--fps", type=float, default=25.0, help="frame rate (default: 25)")
     p.add_argument("--seed", type=int, default=0, help="random seed: same seed, same files (default: 0)")
     g = p.add_mutually_exclusive_group()
@@ -40,9 +43,16 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    from clpfpso.commands import checks as C
     from clpfpso.synth import make_sequence
     from clpfpso.synth.deepmimic import parse_clip_list
     parse_clip_list(args.clip)                      # an unknown name fails before anything is written
+    C.check_int("--frames", args.frames, 1, MAX_FRAMES)
+    C.check_int("--width", args.width, 16, MAX_SIZE)
+    C.check_int("--height", args.height, 16, MAX_SIZE)
+    C.check_positive("--fps", args.fps)
+    C.check_int("--seed", args.seed, 0, 2**64 - 1)
+    C.check_out_dir(args.out)
     t0 = time.perf_counter()
     out = make_sequence(args.out, clip=args.clip, frames=args.frames, width=args.width, height=args.height,
                         seed=args.seed, fps=args.fps, video=args.video, shadows=args.shadows, holes=args.holes,

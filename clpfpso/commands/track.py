@@ -4,17 +4,23 @@ from __future__ import annotations
 import sys
 import time
 
+from clpfpso.commands import checks as C
+
 
 def add_tracking_arguments(p, particles_default=300) -> None:
     p.add_argument("--algorithm", "-a", default="pfpso", choices=["pf", "pso", "pfpso", "apf"])
     p.add_argument("--particles", "-n", type=int, default=None,
-                   help="particles (default: 300 for pso/pfpso, 3000 for pf, 600 for apf = equal budget)")
-    p.add_argument("--iterations", "-k", type=int, default=10, help="PSO iterations per frame (pso, pfpso)")
-    p.add_argument("--swarms", type=int, default=None, help="swarms (pfpso default 4, pso 1)")
-    p.add_argument("--layers", type=int, default=5, help="annealing layers (apf)")
-    p.add_argument("--seed", type=int, default=0)
+                   help=f"particles, 1..{C.MAX_PARTICLES} (default: 300 for pso/pfpso, 3000 for pf, 600 for apf = "
+                        "equal budget)")
+    p.add_argument("--iterations", "-k", type=int, default=10,
+                   help=f"PSO iterations per frame (pso, pfpso), 1..{C.MAX_ITERATIONS} (default 10)")
+    p.add_argument("--swarms", type=int, default=None, help="swarms, 1..particles (pfpso default 4, pso 1)")
+    p.add_argument("--layers", type=int, default=5, help=f"annealing layers (apf), 1..{C.MAX_LAYERS} (default 5)")
+    p.add_argument("--seed", type=int, default=0, help="random seed, 0..2^64-1 (default 0)")
     p.add_argument("--device", default=None, help="OpenCL device: cpu, gpu, pocl, nvidia, P:D, or comma list")
-    p.add_argument("--width", type=int, default=480, help="working image width (default 480, as the paper)")
+    p.add_argument("--width", type=int, default=None,
+                   help=f"working image width, {C.MIN_WIDTH}..the images' width (default 480 as the paper, or the "
+                        "images' width when they are narrower)")
     p.add_argument("--partition", default=None, metavar="SPEC",
                    help="search stages of pso/pfpso: 'none', 'hierarchical' or e.g. 'all:4,arms:3,legs:3'")
     p.add_argument("--shape", choices=["auto", "joints"], default="auto",
@@ -30,9 +36,31 @@ def default_particles(algorithm: str, iterations: int = 10, layers: int = 5) -> 
     return {"pf": 300 * iterations, "apf": 300 * iterations // layers}.get(algorithm, 300)
 
 
+def check_tracking_arguments(args) -> None:
+    """The tracking options' ranges (clpfpso.commands.checks), before anything expensive happens."""
+    from clpfpso.errors import InputError
+    C.check_int("--particles", args.particles, 1, C.MAX_PARTICLES)
+    C.check_int("--iterations", args.iterations, 1, C.MAX_ITERATIONS)
+    C.check_int("--layers", args.layers, 1, C.MAX_LAYERS)
+    n = args.particles if args.particles is not None else default_particles(args.algorithm, args.iterations,
+                                                                             args.layers)
+    if args.algorithm in ("pso", "pfpso"):
+        swarms = args.swarms if args.swarms is not None else (4 if args.algorithm == "pfpso" else 1)
+        if args.swarms is None and n < swarms:
+            raise InputError(f"--particles must be >= {swarms} for {args.algorithm} ({swarms} swarms; fewer "
+                             f"with --swarms), got {n}")
+        C.check_int("--swarms", args.swarms, 1, n)
+    C.check_int("--seed", args.seed, 0, 2**64 - 1)
+    if getattr(args, "width", None) is not None and args.width < C.MIN_WIDTH:
+        C.check_int("--width", args.width, C.MIN_WIDTH)
+    parse_settings(getattr(args, "set", []))
+
+
 def tracking_kwargs(args) -> dict:
+    particles = args.particles if args.particles is not None else \
+        default_particles(args.algorithm, args.iterations, args.layers)  # 0 is a value (an error), not "default"
     kw = dict(algorithm=args.algorithm, iterations=args.iterations, swarms=args.swarms, seed=args.seed,
-              particles=args.particles or default_particles(args.algorithm, args.iterations, args.layers))
+              particles=particles)
     if args.algorithm == "apf":
         kw["layers"] = args.layers
     if getattr(args, "partition", None):
@@ -63,15 +91,7 @@ def parse_settings(items) -> dict:
     return out
 
 
-def parse_frames(text):
-    if not text:
-        return None
-    a, _, b = text.partition(":")
-    try:
-        return (int(a) if a else 0, int(b) if b else None)
-    except ValueError:
-        from clpfpso.errors import InputError
-        raise InputError(f"--frames must look like A:B, got {text!r}", field="frames") from None
+parse_frames = C.parse_frames
 
 
 class Progress:
@@ -80,6 +100,20 @@ class Progress:
     def __init__(self, stream=None):
         # sys.stderr looked up now, not when the module was imported (it may have been replaced and closed since)
         self.stream, self.t0, self.errs = stream or sys.stderr, time.perf_counter(), []
+        self.line_open = False
+
+    def end_line(self) -> None:
+        """End an unfinished bar line, so that what is printed next (an error, a warning) starts a line."""
+        if self.line_open:
+            self._write("\n")
+            self.line_open = False
+
+    def _write(self, text: str) -> None:
+        try:
+            self.stream.write(text)
+            self.stream.flush()
+        except (ValueError, OSError):  # the stream was closed or its reader went away: a bar is not worth a crash
+            pass
 
     def __call__(self, done: int, total: int, dt: float, err) -> None:
         if err is not None and err == err:
@@ -89,29 +123,51 @@ class Progress:
         msg = f"\r[{bar:<30}] {done}/{total} frames  {done / el:5.2f} frames/s (tracking {1 / max(dt, 1e-9):6.1f})"
         if self.errs:
             msg += f"  error {sum(self.errs) / len(self.errs):6.1f} mm"
-        self.stream.write(msg)
-        if done == total:
-            self.stream.write("\n")
-        self.stream.flush()
+        self.line_open = done != total
+        self._write(msg + ("" if self.line_open else "\n"))
 
 
 def add_arguments(p) -> None:
     p.add_argument("sequence", help="sequence folder (with sequence.json)")
     p.add_argument("--out", "-o", required=True, help="output folder")
     add_tracking_arguments(p)
-    p.add_argument("--frames", default=None, help="A:B half-open frame range (default: all)")
+    p.add_argument("--frames", default=None, metavar="A:B", help=C.FRAMES_HELP)
     p.add_argument("--no-overlays", action="store_true", help="do not write overlay videos")
     p.add_argument("--smooth", type=float, default=None, metavar="HZ",
                    help="also write an offline zero-lag smoothed result (poses_smoothed.csv) with this cut-off, "
                         "e.g. 6; reported apart from the causal tracker")
 
 
+def prepare_sequence(args, command: str = "track"):
+    """The cheap checks that need the sequence: load it, then the frame range and the width against it, and
+    whether the cameras see the initial pose (a warning). Returns (sequence, (start, stop) or None, width)."""
+    from clpfpso.sequence import load_sequence
+    from clpfpso.trackers.run import _initial_joints
+    seq = load_sequence(args.sequence)
+    frames = C.parse_frames(args.frames, seq.n_frames)
+    width = C.check_width(args.width, seq.cameras)
+    start = frames[0] if frames else 0
+    C.warn_init_visibility(command, seq.cameras, _initial_joints(seq, start)[0], start)
+    return seq, frames, width
+
+
 def run(args) -> int:
     from clpfpso.trackers.run import track
-    res = track(args.sequence, frames=parse_frames(args.frames), out=args.out, working_width=args.width,
-                overlays=not args.no_overlays, progress=Progress(), shape=args.shape, smooth=args.smooth,
-                **tracking_kwargs(args))
+    # every check that costs no more than reading sequence.json comes before the background model, the
+    # device and the kernel builds (which take seconds to minutes on real video)
+    check_tracking_arguments(args)
+    C.parse_frames(args.frames)
+    C.check_positive("--smooth", args.smooth)
+    C.check_out_dir(args.out)
+    seq, frames, width = prepare_sequence(args)
+    progress = Progress()
+    try:
+        res = track(seq, frames=frames, out=args.out, working_width=width, overlays=not args.no_overlays,
+                    progress=progress, shape=args.shape, smooth=args.smooth, **tracking_kwargs(args))
+    finally:
+        progress.end_line()
     rep = res.report
+    C.warn_flags("track", rep)
     t = rep.get("time", {})
     print(f"tracked {len(res.frames)} frames with {args.algorithm} on {rep['settings']['device']['name']}: "
           f"{t.get('frames_per_second', float('nan')):.2f} frames/s (tracking only)")

@@ -162,7 +162,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
                 if images is None and overlays:
                     images = [(s * 255).astype(np.uint8) for s in obs.silhouettes]
                 writer.add(i, est.state, est.joints, est.fitness, dt, err, images=images, masks=masks,
-                           info=est.info)
+                           info=est.info, observation=obs)
             stages["write"] += time.perf_counter() - t0 - dt
             if progress is not None:
                 progress(i - start + 1, stop - start, dt, err)
