@@ -13,7 +13,8 @@ MAX_WIDTH = 1920  # synthesised frames are 4x the working width: 7680 x 4320 at 
 
 def add_arguments(p) -> None:
     p.add_argument("--out", default="demo-out", help="folder for the sequence and the results (default demo-out)")
-    p.add_argument("--frames", type=int, default=30, help=f"frames to synthesise and track, 1..{MAX_FRAMES} (default 30)")
+    p.add_argument("--frames", type=int, default=30,
+                   help=f"frames to synthesise and track, 1..{MAX_FRAMES} (default 30)")
     p.add_argument("--particles", type=int, default=300, help=f"4..{C.MAX_PARTICLES} (default 300)")
     p.add_argument("--iterations", type=int, default=10, help=f"1..{C.MAX_ITERATIONS} (default 10)")
     p.add_argument("--device", default=None)
