@@ -110,14 +110,15 @@ def frame_quality(obs: Observation) -> dict[str, list[int]]:
     """
     s = obs.silhouettes
     c, h, w = s.shape
-    area = s.reshape(c, -1).sum(axis=1, dtype=np.int64)
-    border = (s[:, 0, :].sum(axis=1, dtype=np.int64) + s[:, -1, :].sum(axis=1, dtype=np.int64)
-              + s[:, 1:-1, 0].sum(axis=1, dtype=np.int64) + s[:, 1:-1, -1].sum(axis=1, dtype=np.int64))
+    nz = np.count_nonzero                             # far cheaper than sum() over uint8
+    area = np.array([nz(x) for x in s])
+    border = np.array([nz(x[0]) + nz(x[-1]) + nz(x[1:-1, 0]) + nz(x[1:-1, -1]) for x in s])
     out = {"no silhouette": np.flatnonzero(area == 0),
            "huge silhouette": np.flatnonzero(area > HUGE_SILHOUETTE_FRAC * h * w),
            "silhouette at border": np.flatnonzero((area > 0) & (border > BORDER_FRAC * area))}
-    if obs.images is not None:
-        out["blank image"] = np.flatnonzero(obs.images[:, ::2, ::2].reshape(c, -1).std(axis=1) < BLANK_STD)
+    if obs.images is not None:                        # every 4th pixel each way is plenty for a std
+        sub = obs.images[:, ::4, ::4].reshape(c, -1).astype(np.float32)
+        out["blank image"] = np.flatnonzero(sub.std(axis=1) < BLANK_STD)
     return {k: [int(i) for i in v] for k, v in out.items() if len(v)}
 
 

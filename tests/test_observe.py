@@ -257,7 +257,7 @@ def test_frame_quality_names_each_kind_of_untrackable_camera():
     sil[5, 0, 0] = 1                                  # 5: one border pixel of 101: under BORDER_FRAC (1 %)
     img = rng.integers(0, 256, (C_, H, W), dtype=np.uint8)
     img[4] = 255
-    img[4, 1::2, 1::2] = 255 - 4 * BLANK_STD          # a sparse pattern under the sampling grid: still blank
+    img[4, 1::4, 1::4] = 255 - 4 * BLANK_STD          # a sparse pattern off the sampling grid: still blank
     obs = Observation(sil, np.ones((C_, H, W), np.float32), sil.copy(), images=img)
     q = frame_quality(obs)                            # camera 1: empty silhouette
     assert q == {"no silhouette": [1], "huge silhouette": [2], "silhouette at border": [2, 3], "blank image": [4]}
