@@ -48,7 +48,11 @@ Edge cases (all finite, never NaN):
 * a model with pixels but no outline (it covers the whole image) -> ``f2 = 0``, so ``f_cam = 1`` unless ``w2 = 0``.
 
 Defaults ``w1 = w2 = 1`` (:data:`DEFAULT_W1`, :data:`DEFAULT_W2`): equal weight on both cues; the paper's
-experimentally chosen values are not published.  ``balance = 0.5`` (:data:`DEFAULT_BALANCE`).
+experimentally chosen values are not published.  ``balance = 0.5`` (:data:`DEFAULT_BALANCE`): ranking the truth
+against PF-PSO's wrong estimates on the mismatched (loosely clothed) test set favoured a model-side weight
+(0.8, with w2 0.5), but tracking with it was worse, since limbs can then hide inside the body's silhouette:
+PF-PSO 300x10 over walk, turn, run, jump, 2 seeds, 2-core PoCL: 86.5 mm at 0.5, 112.0 at 0.8 / w2 0.5, 118.4
+at 0.7 (run 111 -> 188 / 200 mm; bench/results/accuracy-balance-*).
 
 Splitting cameras over devices: build one evaluator per device with that device's cameras, ``camera_index``
 = their positions in the observation, and ``mean_over`` = the total number of cameras; each evaluator's
