@@ -24,7 +24,7 @@ import numpy as np
 
 from .errors import InputError
 
-N_DOF = 26
+from .layout import NDOF as N_DOF  # noqa: E402  (clpfpso/layout.py)
 
 
 def tracking_setup(seq, start: int = 0, observer=None, device=None, shape: str = "auto", w1=None, w2=None,

@@ -87,8 +87,8 @@ __all__ = [
     "DEFAULT_DIMS", "PACKED_SIZE", "PACKED_LIMBS", "PACKED_RADII", "forward_packed", "forward_on_device",
 ]
 
-N_DOF = 26
-N_SEGMENTS = 11
+from .layout import NDOF as N_DOF  # noqa: E402  (one source: clpfpso/layout.py)
+from .layout import NSEG as N_SEGMENTS  # noqa: E402
 N_JOINTS = 15
 
 SEGMENT_NAMES = ("pelvis", "torso", "head", "luarm", "llarm", "ruarm", "rlarm", "luleg", "llleg", "ruleg", "rlleg")

@@ -93,7 +93,7 @@ __all__ = [
     "ORTHONORMAL_TOL", "MODEL_IDS",
 ]
 
-CAMERA_FLOATS = 32
+from .layout import CAMERA_FLOATS  # noqa: E402  (one source: clpfpso/layout.py)
 NEAR_Z_MM = 1.0
 R2_CAP = 1.0e4
 TSAI_S_MIN = -0.14

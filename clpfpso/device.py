@@ -29,6 +29,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 import pyopencl as cl
 
+from . import layout
 from .errors import ClpfpsoError
 
 __all__ = [
@@ -227,7 +228,8 @@ class Device:
         """Built program from the concatenation of ``files`` (each preceded by the files it declares with
         ``// clpfpso-requires:``) with ``-D`` ``defines``; cached."""
         files = (files,) if isinstance(files, str) else tuple(files)
-        options = _define_options(defines) + tuple(extra_options)
+        # clpfpso.layout's constants go to every build; each .cl checks them against what it is written for
+        options = _define_options({**layout.DEFINES, **(defines or {})}) + tuple(extra_options)
         key = (files, options)
         with self._lock:
             prg = self._programs.get(key)

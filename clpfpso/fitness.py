@@ -63,6 +63,7 @@ import numpy as np
 import pyopencl as cl
 
 from clpfpso.errors import InputError
+from clpfpso.launch import Launch, cover
 
 __all__ = [
     "FitnessEvaluator", "DEFAULT_W1", "DEFAULT_W2", "DEFAULT_BALANCE", "NSEG", "HDR_FLOATS", "TRAP_FLOATS", "REC_FLOATS",
@@ -75,13 +76,13 @@ DEFAULT_BALANCE = 0.5
 # fitness_raster's argument list: rec, silbits, edp, silarea, ncam, w1, w2, balance, fcam, ...
 RASTER_OUT_ARG = 8
 
-# record layout of fitness_project.cl / raster.cl (their FIT_* defaults)
-NSEG = 11
-HDR_FLOATS = 8
-TRAP_FLOATS = 12
-REC_FLOATS = HDR_FLOATS + NSEG * TRAP_FLOATS
-N_DOF = 26
-CAMERA_FLOATS = 32
+# record layout of fitness_project.cl / raster.cl: one source, clpfpso/layout.py (also their -D defines)
+from clpfpso.layout import CAMERA_FLOATS  # noqa: E402
+from clpfpso.layout import FIT_HDR_FLOATS as HDR_FLOATS  # noqa: E402
+from clpfpso.layout import FIT_NSEG as NSEG  # noqa: E402
+from clpfpso.layout import FIT_REC_FLOATS as REC_FLOATS  # noqa: E402
+from clpfpso.layout import FIT_TRAP_FLOATS as TRAP_FLOATS  # noqa: E402
+from clpfpso.layout import NDOF as N_DOF  # noqa: E402
 
 PROJECT_FILES = ("kinematics.cl", "project.cl", "fitness_project.cl")
 RASTER_FILES = ("raster.cl",)
@@ -271,17 +272,22 @@ class FitnessEvaluator:
         self._d_camw = dev_.to_device(self.camera_weights)
         self.silhouette_area = None  # (ncam,) int64 once an observation is set
 
-        self._k_project.set_args(self._d_states, np.uint32(0), self._d_body, self._d_cams, np.uint32(self.ncam),
-                                 self._d_rec)
+        # launches (clpfpso.launch): arguments set once; the particle count and buffers re-set when they change
+        big = dev_.max_work_group_size >= 64
+        self._project = Launch(dev_, self._k_project, "fitness_project", 64, 64 if big else None, self._d_states,
+                               np.uint32(0), self._d_body, self._d_cams, np.uint32(self.ncam), self._d_rec,
+                               names=("states", "n", "body", "cams", "ncam", "rec"))
         raster_args = (self._d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(self.ncam),
-                       np.float32(self.w1), np.float32(self.w2), np.float32(self.balance))
-        self._k_raster.set_args(*raster_args, self._d_fcam)
-        self._k_raster_pc.set_args(*raster_args, self._d_fcam)
-        scale = np.float32(1.0 / self.mean_over)
-        self._k_combine_ext.set_args(self._d_fcam, np.uint32(0), np.uint32(self.ncam), scale, self._d_camw,
-                                     self._d_fit)
-        self._bound: dict = {}
-        self._counts: dict = {}
+                       np.float32(self.w1), np.float32(self.w2), np.float32(self.balance), self._d_fcam)
+        raster_names = ("rec", "silbits", "edp", "silarea", "ncam", "w1", "w2", "balance", "fcam")
+        assert raster_names.index("fcam") == RASTER_OUT_ARG
+        self._raster = Launch(dev_, self._k_raster, "fitness_raster", wg, wg, *raster_args, names=raster_names)
+        self._raster_pc = Launch(dev_, self._k_raster_pc, "fitness_raster", wg, wg, *raster_args,
+                                 names=raster_names)
+        self._combine_ls = 64 if big else 1
+        self._combine = Launch(dev_, self._k_combine_ext, "fitness_combine", self._combine_ls, self._combine_ls,
+                               self._d_fcam, np.uint32(0), np.uint32(self.ncam), np.float32(1.0 / self.mean_over),
+                               self._d_camw, self._d_fit, names=("fcam", "n", "ncam", "scale", "camw", "fitness"))
         self._has_obs = False
         self.last_events: tuple = ()  # events of the last enqueue / enqueue_per_camera (profiling)
 
@@ -296,13 +302,6 @@ class FitnessEvaluator:
             raise InputError(f"must be finite and >= 0, got {w!r}", field=field)
         return v
 
-    def _bind(self, kernel, index: int, buf) -> None:
-        """Set a buffer argument only when it changed (a reference is kept, so identity is reliable)."""
-        key = (id(kernel), index)
-        if self._bound.get(key) is not buf:
-            kernel.set_arg(index, buf)
-            self._bound[key] = buf
-
     def _check_n(self, n: int) -> int:
         n = int(n)
         if n < 0 or n > self.max_particles:
@@ -313,30 +312,16 @@ class FitnessEvaluator:
         if not self._has_obs:
             raise RuntimeError("FitnessEvaluator: call set_observation() before evaluating")
 
-    def _launch_raster(self, kernel, n: int, wait_for):
-        wg = self.work_group_size
-        return cl.enqueue_nd_range_kernel(self.dev.queue, kernel, (n * self.ncam * wg,), (wg,), wait_for=wait_for)
-
-    def _set_count(self, kernel, index: int, n: int) -> None:
-        """Set a particle-count argument only when it changed (set_arg costs several us per call)."""
-        key = (id(kernel), index)
-        if self._counts.get(key) != n:
-            kernel.set_arg(index, np.uint32(n))
-            self._counts[key] = n
+    def _launch_raster(self, launch: Launch, n: int, wait_for):
+        return launch(wait_for, gsize=n * self.ncam * self.work_group_size)
 
     def _launch_project(self, n: int, wait_for):
-        self._set_count(self._k_project, 1, n)
-        items = n * self.ncam if self.project_per_camera else n
-        ls = 64
-        return cl.enqueue_nd_range_kernel(self.dev.queue, self._k_project, (((items + ls - 1) // ls) * ls,),
-                                          (ls,) if self.dev.max_work_group_size >= ls else None,
-                                          wait_for=wait_for)
+        self._project.set("n", n)
+        return self._project(wait_for, gsize=cover(n * self.ncam if self.project_per_camera else n, 64))
 
-    def _launch_combine(self, kernel, n: int, wait_for):
-        self._set_count(kernel, 1, n)
-        ls = 64 if self.dev.max_work_group_size >= 64 else 1
-        return cl.enqueue_nd_range_kernel(self.dev.queue, kernel, (((n + ls - 1) // ls) * ls,), (ls,),
-                                          wait_for=wait_for)
+    def _launch_combine(self, n: int, wait_for):
+        self._combine.set("n", n)
+        return self._combine(wait_for, gsize=cover(n, self._combine_ls))
 
     # ----- body --------------------------------------------------------------------------------------------
     def set_body(self, body) -> None:
@@ -399,11 +384,11 @@ class FitnessEvaluator:
         self._need_obs()
         if n == 0:
             return cl.enqueue_marker(self.dev.queue, wait_for=wait_for)
-        self._bind(self._k_project, 0, states_buf)
-        self._bind(self._k_combine_ext, 5, out_fitness_buf)
+        self._project.rebind("states", states_buf)
+        self._combine.rebind("fitness", out_fitness_buf)
         e1 = self._launch_project(n, wait_for)
-        e2 = self._launch_raster(self._k_raster, n, [e1])
-        e3 = self._launch_combine(self._k_combine_ext, n, [e2])
+        e2 = self._launch_raster(self._raster, n, [e1])
+        e3 = self._launch_combine(n, [e2])
         self.last_events = (e1, e2, e3)
         return e3
 
@@ -413,10 +398,10 @@ class FitnessEvaluator:
         self._need_obs()
         if n == 0:
             return cl.enqueue_marker(self.dev.queue, wait_for=wait_for)
-        self._bind(self._k_project, 0, states_buf)
-        self._bind(self._k_raster_pc, RASTER_OUT_ARG, out_buf)
+        self._project.rebind("states", states_buf)
+        self._raster_pc.rebind("fcam", out_buf)
         e1 = self._launch_project(n, wait_for)
-        e2 = self._launch_raster(self._k_raster_pc, n, [e1])
+        e2 = self._launch_raster(self._raster_pc, n, [e1])
         self.last_events = (e1, e2)
         return e2
 
@@ -427,11 +412,11 @@ class FitnessEvaluator:
         self._need_obs()
         if n == 0:
             return cl.enqueue_marker(self.dev.queue, wait_for=wait_for)
-        k = self._k_raster_pc
-        self._bind(k, 0, records_buf)
-        self._bind(k, RASTER_OUT_ARG, out_per_camera_buf)
+        k = self._raster_pc
+        k.rebind("rec", records_buf)
+        k.rebind("fcam", out_per_camera_buf)
         e = self._launch_raster(k, n, wait_for)
-        self._bind(k, 0, self._d_rec)
+        k.rebind("rec", self._d_rec)
         return e
 
     def enqueue_combine(self, per_camera_buf, n: int, out_fitness_buf, wait_for=None):
@@ -439,11 +424,11 @@ class FitnessEvaluator:
         n = self._check_n(n)
         if n == 0:
             return cl.enqueue_marker(self.dev.queue, wait_for=wait_for)
-        k = self._k_combine_ext
-        self._bind(k, 0, per_camera_buf)
-        self._bind(k, 5, out_fitness_buf)
-        e = self._launch_combine(k, n, wait_for)
-        self._bind(k, 0, self._d_fcam)
+        k = self._combine
+        k.rebind("fcam", per_camera_buf)
+        k.rebind("fitness", out_fitness_buf)
+        e = self._launch_combine(n, wait_for)
+        k.rebind("fcam", self._d_fcam)
         return e
 
     @property
@@ -492,7 +477,7 @@ class FitnessEvaluator:
     def records(self, states) -> np.ndarray:
         """The projection records ``(n, ncam, REC_FLOATS)`` float32 (layout in fitness_project.cl)."""
         def project(m):
-            self._bind(self._k_project, 0, self._d_states)
+            self._project.rebind("states", self._d_states)
             return self._launch_project(m, None)
         return self._per_chunk(states, (self.ncam, REC_FLOATS), self._d_rec, project)
 
@@ -517,9 +502,11 @@ class FitnessEvaluator:
             zero = np.zeros(1, np.uint32)
             cl.enqueue_fill_buffer(q, d_m, zero, 0, words * 4)
             cl.enqueue_fill_buffer(q, d_o, zero, 0, words * 4)
-            k.set_args(d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(C), np.float32(self.w1),
-                       np.float32(self.w2), np.float32(self.balance), d_f, d_t, d_m, d_o)
-            e = self._launch_raster(k, m, None)
+            launch = Launch(dev, k, "fitness_raster", m * C * self.work_group_size, self.work_group_size, d_rec,
+                            self._d_sil, self._d_edt, self._d_silarea, np.uint32(C), np.float32(self.w1),
+                            np.float32(self.w2), np.float32(self.balance), d_f, d_t, d_m, d_o,
+                            label="fitness_raster_debug")
+            e = launch()
             out["fcam"][i:i + m] = dev.from_device(d_f, (m, C), np.float32, wait_for=[e])
             out["terms"][i:i + m] = dev.from_device(d_t, (m, C, 4), np.float32)
             out["masks"][i:i + m] = unpack_columns(dev.from_device(d_m, (m, C, self.nwords, W), np.uint32), H)

@@ -29,8 +29,10 @@ from typing import Sequence
 import numpy as np
 import pyopencl as cl
 
+from . import layout
 from .device import Device
 from .errors import InputError
+from .launch import Launch, cover, elementwise_local
 
 __all__ = [
     "STREAM_FLAT", "STREAM_RESAMPLE", "STREAM_PF_NOISE", "STREAM_PSO_INIT", "STREAM_PSO_VELOCITY",
@@ -42,23 +44,13 @@ __all__ = [
     "segmented_argmin", "segmented_logsumexp", "seed_key", "enqueue_flat",
 ]
 
-# ---- stream ids: the w word of every Philox counter; one per use so no two uses draw the same numbers ---------
-STREAM_FLAT = 0          # default of uniform()/normal() (tools, tests)
-STREAM_RESAMPLE = 1      # resampling positions (Resampler)
-STREAM_PF_NOISE = 2      # particle-filter propagation noise
-STREAM_PSO_INIT = 3      # PSO particle initialisation around the prediction
-STREAM_PSO_VELOCITY = 4  # PSO initial velocities (normals drawn each frame)
-STREAM_PSO_R = 5         # PSO r1, r2 uniforms of the velocity update
-STREAM_DIVERSIFY = 6     # diversification after resampling (PF-PSO)
-STREAM_APF = 7           # annealed particle filter layer noise
-STREAM_SYNTH = 8         # synthetic data generation (clpfpso.synth)
-STREAM_SWAP = 9          # left/right limb swaps of predicted particles (trackers.cl swap_sides)
-STREAM_PSO_STAGE = 10    # velocities at the start of a partitioned-search stage
-STREAMS = {k: v for k, v in globals().items() if k.startswith("STREAM_") and isinstance(v, int)}
+# ---- stream ids, scheme codes, flag bits: one source, clpfpso/layout.py (also the -D defines of every program)
+from .layout import (  # noqa: E402  (re-exported: the public names of this module)
+    FLAG_ALL_NEGINF, FLAG_NAN, FLAG_POSINF, RESAMPLE_SCHEMES, STREAM_APF, STREAM_DIVERSIFY, STREAM_FLAT,
+    STREAM_PF_NOISE, STREAM_PSO_INIT, STREAM_PSO_R, STREAM_PSO_STAGE, STREAM_PSO_VELOCITY, STREAM_RESAMPLE,
+    STREAM_SWAP, STREAM_SYNTH, STREAMS)
 
 MAX_SCAN_LENGTH = 1 << 22  # largest n of scans, searches and resampling (stratified i + U stays exact-ish)
-RESAMPLE_SCHEMES = {"multinomial": 0, "stratified": 1, "systematic": 2}  # same codes as search.cl
-FLAG_NAN, FLAG_POSINF, FLAG_ALL_NEGINF = 1, 2, 4  # same bits as reduce.cl REDUCE_FLAG_*
 _FLAG_UNUSABLE = FLAG_POSINF | FLAG_ALL_NEGINF
 
 _RNG_FILES = ("philox.cl",)
@@ -163,30 +155,15 @@ def _buf_check(field: str, buf, min_bytes: int) -> None:
         raise _bad(field, f"holds {buf.size} bytes, needs at least {min_bytes}")
 
 
-class _Launch:
-    """One kernel with its fixed global/local sizes (arguments are set on the kernel object)."""
-
-    __slots__ = ("kernel", "gsize", "lsize")
-
-    def __init__(self, kernel: cl.Kernel, gsize: int, lsize: int | None):
-        self.kernel, self.gsize, self.lsize = kernel, (int(gsize),), (None if lsize is None else (int(lsize),))
-
-    def __call__(self, queue, wait_for=None):
-        return cl.enqueue_nd_range_kernel(queue, self.kernel, self.gsize, self.lsize, wait_for=wait_for)
-
-
-def _elementwise(dev: Device, kernel: cl.Kernel, n: int) -> _Launch:
+def _elementwise(dev: Device, kernel: cl.Kernel, n: int, *args) -> Launch:
     """Launch of a one-item-per-element kernel (it checks i < n): explicit groups of up to 64 so a prime n
     does not leave the implementation to pick groups of 1."""
-    wg = min(64, _pow2_floor(_kernel_wg_limit(dev, kernel)), dev.max_work_group_size)
-    return _Launch(kernel, _ceil_div(n, wg) * wg, wg)
+    wg = elementwise_local(dev, kernel)
+    return Launch(dev, kernel, kernel.function_name, cover(n, wg), wg, *args)
 
 
-def _run(queue, launches: Sequence[_Launch], wait_for=None) -> list:
-    events = []
-    for i, launch in enumerate(launches):
-        events.append(launch(queue, wait_for if i == 0 else None))
-    return events
+def _run(launches: Sequence[Launch], wait_for=None) -> list:
+    return [launch(wait_for if i == 0 else None) for i, launch in enumerate(launches)]
 
 
 # =============================================================================================================
@@ -234,29 +211,17 @@ class Scanner:
             src = None if k == 0 else self._sums[k - 1]
             dst = None if k == 0 else self._offs[k - 1]
             if k + 1 < len(lens):
-                up = cl.Kernel(prg, "scan_upsweep")
-                up.set_arg(1, np.uint32(L))
-                up.set_arg(2, self._sums[k])
-                up.set_arg(3, local)
-                if src is not None:
-                    up.set_arg(0, src)
-                ups.append(_Launch(up, nb * wg, wg))
-            down = cl.Kernel(prg, "scan_downsweep")
-            down.set_arg(1, np.uint32(L))
+                ups.append(Launch(dev, prg, "scan_upsweep", nb * wg, wg, src, np.uint32(L), self._sums[k], local,
+                                  names=("x", "n", "sums", "tmp")))
             has_offs = k + 1 < len(lens)
-            down.set_arg(2, self._offs[k] if has_offs else self._no_offsets)
-            down.set_arg(3, np.uint32(1 if has_offs else 0))
-            down.set_arg(4, np.uint32(0))
-            down.set_arg(6, local)
-            if src is not None:
-                down.set_arg(0, src)
-                down.set_arg(5, dst)
-            downs.append(_Launch(down, nb * wg, wg))
-        self._up0 = ups[0].kernel if ups else None
-        self._down0 = downs[0].kernel
+            downs.append(Launch(dev, prg, "scan_downsweep", nb * wg, wg, src, np.uint32(L),
+                                self._offs[k] if has_offs else self._no_offsets, np.uint32(1 if has_offs else 0),
+                                np.uint32(0), dst, local,
+                                names=("x", "n", "offsets", "use_offsets", "inclusive", "out", "tmp")))
+        self._up0 = ups[0] if ups else None
+        self._down0 = downs[0]
         self._launches = ups + downs[::-1]
         self._bound = (None, None)
-        self._inclusive = None
         self.last_events: list = []
 
     def enqueue(self, x_buf: cl.Buffer, out_buf: cl.Buffer, inclusive: bool = True, wait_for=None) -> cl.Event:
@@ -267,14 +232,12 @@ class Scanner:
             if x_buf is out_buf or x_buf.int_ptr == out_buf.int_ptr:
                 raise _bad("out_buf", "must not be the input buffer (the scan is not in place)")
             if self._up0 is not None:
-                self._up0.set_arg(0, x_buf)
-            self._down0.set_arg(0, x_buf)
-            self._down0.set_arg(5, out_buf)
+                self._up0.rebind("x", x_buf)
+            self._down0.rebind("x", x_buf)
+            self._down0.rebind("out", out_buf)
             self._bound = (x_buf, out_buf)
-        if bool(inclusive) != self._inclusive:
-            self._down0.set_arg(4, np.uint32(1 if inclusive else 0))
-            self._inclusive = bool(inclusive)
-        self.last_events = _run(self.dev.queue, self._launches, wait_for)
+        self._down0.set("inclusive", 1 if inclusive else 0)
+        self.last_events = _run(self._launches, wait_for)
         return self.last_events[-1]
 
     def scan(self, x: np.ndarray, inclusive: bool = True) -> np.ndarray:
@@ -323,8 +286,7 @@ def philox4x32(dev: Device, counters: np.ndarray, keys: np.ndarray) -> np.ndarra
     out = dev.empty(16 * n)
     # named: pyopencl kernels hold no reference to argument buffers, so temporaries could be freed too early
     ctr_buf, key_buf = dev.to_device(ctr, read_only=True), dev.to_device(key, read_only=True)
-    k.set_args(ctr_buf, key_buf, np.uint32(stride), np.uint32(n), out)
-    ev = _elementwise(dev, k, n)(dev.queue)
+    ev = _elementwise(dev, k, n, ctr_buf, key_buf, np.uint32(stride), np.uint32(n), out)()
     return dev.from_device(out, (n, 4), np.uint32, wait_for=[ev])
 
 
@@ -338,12 +300,12 @@ def enqueue_flat(dev: Device, out_buf: cl.Buffer, n: int, seed: int, stream: int
     lo, hi = seed_key(seed)
     _buf_check("out_buf", out_buf, 4 * n)
     k = dev.kernel(_RNG_FILES, "philox_flat", _RNG_DEFINES)
-    k.set_args(out_buf, np.uint32(n), lo, hi, np.uint32(counter), np.uint32(stream), np.uint32(bool(normal)))
+    args = (out_buf, np.uint32(n), lo, hi, np.uint32(counter), np.uint32(stream), np.uint32(bool(normal)))
     blocks = _ceil_div(n, 4)
     if work_group_size is None:
-        return _elementwise(dev, k, blocks)(dev.queue, wait_for)
+        return _elementwise(dev, k, blocks, *args)(wait_for)
     wg = _pick_wg(dev, [k], work_group_size, 0)
-    return cl.enqueue_nd_range_kernel(dev.queue, k, (_ceil_div(blocks, wg) * wg,), (wg,), wait_for=wait_for)
+    return Launch(dev, k, "philox_flat", cover(blocks, wg), wg, *args)(wait_for)
 
 
 def _flat(dev, n, seed, stream, counter, normal, work_group_size) -> np.ndarray:
@@ -382,8 +344,7 @@ def searchsorted(dev: Device, a: np.ndarray, v: np.ndarray) -> np.ndarray:
     k = cl.Kernel(prg, "search_sorted")
     out = dev.empty(4 * v.size)
     a_buf, v_buf = dev.to_device(a, read_only=True), dev.to_device(v, read_only=True)  # named: kept alive
-    k.set_args(a_buf, np.uint32(a.size), v_buf, np.uint32(v.size), out)
-    ev = _elementwise(dev, k, v.size)(dev.queue)
+    ev = _elementwise(dev, k, v.size, a_buf, np.uint32(a.size), v_buf, np.uint32(v.size), out)()
     return dev.from_device(out, v.size, np.int32, wait_for=[ev])
 
 
@@ -400,14 +361,11 @@ class _MaxFlags:
         self.part_max, self.part_flags = dev.empty(4 * groups), dev.empty(4 * groups)
         self.max_buf, self.flags_buf = dev.empty(4), dev.empty(4)
         lm, lf = cl.LocalMemory(4 * wg), cl.LocalMemory(4 * wg)
-        k1 = cl.Kernel(prg, "segmented_max")
-        k1.set_args(None, np.uint32(n), np.uint32(seg), self.part_flags, np.uint32(0), np.uint32(0),
-                    self.part_max, self.part_flags, lm, lf)
-        k2 = cl.Kernel(prg, "segmented_max")
-        k2.set_args(self.part_max, np.uint32(groups), np.uint32(groups), self.part_flags, np.uint32(1),
-                    np.uint32(1), self.max_buf, self.flags_buf, lm, lf)
-        self.first = k1
-        self.launches = [_Launch(k1, groups * wg, wg), _Launch(k2, wg, wg)]
+        self.first = Launch(dev, prg, "segmented_max", groups * wg, wg, None, np.uint32(n), np.uint32(seg),
+                            self.part_flags, np.uint32(0), np.uint32(0), self.part_max, self.part_flags, lm, lf)
+        second = Launch(dev, prg, "segmented_max", wg, wg, self.part_max, np.uint32(groups), np.uint32(groups),
+                        self.part_flags, np.uint32(1), np.uint32(1), self.max_buf, self.flags_buf, lm, lf)
+        self.launches = [self.first, second]
 
 
 def _reduce_wg(dev: Device, prg: cl.Program, names: Sequence[str], requested, per_item: int) -> int:
@@ -432,10 +390,8 @@ class SegmentedArgmin:
         if work_group_size is None:  # no more items than a segment has values
             wg = min(wg, 1 << (self.segment - 1).bit_length())
         self.work_group_size = wg
-        self._k = cl.Kernel(prg, "segmented_argmin")
-        self._k.set_args(None, np.uint32(self.n), np.uint32(self.segment), None, None,
-                         cl.LocalMemory(4 * wg), cl.LocalMemory(4 * wg))
-        self._launch = _Launch(self._k, self.n_segments * wg, wg)
+        self._launch = Launch(dev, prg, "segmented_argmin", self.n_segments * wg, wg, None, np.uint32(self.n),
+                              np.uint32(self.segment), None, None, cl.LocalMemory(4 * wg), cl.LocalMemory(4 * wg))
         self._bound = (None, None, None)
         self.last_events: list = []
 
@@ -446,11 +402,10 @@ class SegmentedArgmin:
             _buf_check("values_buf", values_buf, 4 * self.n)
             _buf_check("out_index_buf", out_index_buf, 4 * self.n_segments)
             _buf_check("out_value_buf", out_value_buf, 4 * self.n_segments)
-            self._k.set_arg(0, values_buf)
-            self._k.set_arg(3, out_index_buf)
-            self._k.set_arg(4, out_value_buf)
+            for i, b in ((0, values_buf), (3, out_index_buf), (4, out_value_buf)):
+                self._launch.rebind(i, b)
             self._bound = bufs
-        self.last_events = [self._launch(self.dev.queue, wait_for)]
+        self.last_events = [self._launch(wait_for)]
         return self.last_events[0]
 
 
@@ -475,9 +430,8 @@ class SegmentedLogSumExp:
         self.n_segments = _ceil_div(self.n, self.segment)
         prg = dev.program(("reduce.cl",))
         self.work_group_size = wg = _reduce_wg(dev, prg, ["segmented_logsumexp"], work_group_size, 4)
-        self._k = cl.Kernel(prg, "segmented_logsumexp")
-        self._k.set_args(None, np.uint32(self.n), np.uint32(self.segment), None, cl.LocalMemory(4 * wg))
-        self._launch = _Launch(self._k, self.n_segments * wg, wg)
+        self._launch = Launch(dev, prg, "segmented_logsumexp", self.n_segments * wg, wg, None, np.uint32(self.n),
+                              np.uint32(self.segment), None, cl.LocalMemory(4 * wg))
         self._bound = (None, None)
         self.last_events: list = []
 
@@ -485,10 +439,10 @@ class SegmentedLogSumExp:
         if (values_buf, out_buf) != self._bound:
             _buf_check("values_buf", values_buf, 4 * self.n)
             _buf_check("out_buf", out_buf, 4 * self.n_segments)
-            self._k.set_arg(0, values_buf)
-            self._k.set_arg(3, out_buf)
+            self._launch.rebind(0, values_buf)
+            self._launch.rebind(3, out_buf)
             self._bound = (values_buf, out_buf)
-        self.last_events = [self._launch(self.dev.queue, wait_for)]
+        self.last_events = [self._launch(wait_for)]
         return self.last_events[0]
 
 
@@ -527,12 +481,10 @@ class EffectiveSampleSize:
         groups = _ceil_div(self.n, seg)
         self._parts = s1, s2 = dev.empty(4 * groups), dev.empty(4 * groups)  # kept alive with the kernels
         l1, l2 = cl.LocalMemory(4 * wg), cl.LocalMemory(4 * wg)
-        self._ks = cl.Kernel(prg, "weight_sums")
-        self._ks.set_args(None, np.uint32(self.n), np.uint32(seg), self._mx.max_buf, self._mx.flags_buf, s1, s2,
-                          l1, l2)
-        self._kf = cl.Kernel(prg, "ess_final")
-        self._kf.set_args(s1, s2, np.uint32(groups), None, l1, l2)
-        self._launches = self._mx.launches + [_Launch(self._ks, groups * wg, wg), _Launch(self._kf, wg, wg)]
+        self._ks = Launch(dev, prg, "weight_sums", groups * wg, wg, None, np.uint32(self.n), np.uint32(seg),
+                          self._mx.max_buf, self._mx.flags_buf, s1, s2, l1, l2)
+        self._kf = Launch(dev, prg, "ess_final", wg, wg, s1, s2, np.uint32(groups), None, l1, l2)
+        self._launches = self._mx.launches + [self._ks, self._kf]
         self.flags_buf = self._mx.flags_buf
         self._bound = (None, None)
         self.last_events: list = []
@@ -541,11 +493,11 @@ class EffectiveSampleSize:
         if (log_w_buf, out_buf) != self._bound:
             _buf_check("log_w_buf", log_w_buf, 4 * self.n)
             _buf_check("out_buf", out_buf, 4)
-            self._mx.first.set_arg(0, log_w_buf)
-            self._ks.set_arg(0, log_w_buf)
-            self._kf.set_arg(3, out_buf)
+            self._mx.first.rebind(0, log_w_buf)
+            self._ks.rebind(0, log_w_buf)
+            self._kf.rebind(3, out_buf)
             self._bound = (log_w_buf, out_buf)
-        self.last_events = _run(self.dev.queue, self._launches, wait_for)
+        self.last_events = _run(self._launches, wait_for)
         return self.last_events[-1]
 
     def status(self) -> int:
@@ -601,7 +553,8 @@ class Resampler:
     """
 
     def __init__(self, dev: Device, n: int, scheme: str = "systematic", n_out: int | None = None,
-                 work_group_size: int | None = None, stream: int = STREAM_RESAMPLE):
+                 work_group_size: int | None = None, stream: int = STREAM_RESAMPLE, counter_buf=None,
+                 counter_stride: int = 1):
         self.dev = dev
         self.n = _check_n("n", n)
         self.n_out = self.n if n_out is None else _check_n("n_out", n_out)
@@ -618,40 +571,63 @@ class Resampler:
         self._scanner = Scanner(dev, self.n, np.float32, work_group_size)
         self._nz, self._prev = dev.empty(4 * self.n), dev.empty(4 * self.n)
         self._max_scanner = Scanner(dev, self.n, np.uint32, work_group_size, op="max")
-        kw = cl.Kernel(prg, "resample_weights")
-        kw.set_args(None, np.uint32(self.n), self._mx.max_buf, self._mx.flags_buf, self.weights_buf, self._nz)
-        kn = cl.Kernel(prg, "resample_normalise")
-        kn.set_args(self._cdf_raw, np.uint32(self.n), self.cdf_buf)
-        ks = cl.Kernel(prg, "resample_search")
-        ks.set_args(self.cdf_buf, self.weights_buf, self._prev, np.uint32(self.n), np.uint32(self.n_out),
-                    np.uint32(RESAMPLE_SCHEMES[scheme]), np.uint32(0), np.uint32(0), np.uint32(0),
-                    np.uint32(self.stream), None)
-        self._kw, self._ks = kw, ks
-        self._pre = self._mx.launches + [_elementwise(dev, kw, self.n)]
-        self._post = [_elementwise(dev, kn, self.n), _elementwise(dev, ks, self.n_out)]
+        self._prg = prg
+        self._kw = _elementwise(dev, cl.Kernel(prg, "resample_weights"), self.n, None, np.uint32(self.n),
+                                self._mx.max_buf, self._mx.flags_buf, self.weights_buf, self._nz)
+        self._kn = _elementwise(dev, cl.Kernel(prg, "resample_normalise"), self.n, self._cdf_raw,
+                                np.uint32(self.n), self.cdf_buf)
+        # the counter of the positions' uniforms is counter + counter_stride * counter_buf[0]: with a device
+        # counter (a tracker's frame word) nothing is re-set per frame; one search launch per counter offset
+        if counter_buf is None:
+            self._counter_buf, self._counter_stride = dev.to_device(np.zeros(1, np.uint32)), 0
+        else:
+            _buf_check("counter_buf", counter_buf, 4)
+            self._counter_buf = counter_buf
+            self._counter_stride = _check_int("counter_stride", counter_stride, 0, 1 << 32)
+        self._searches: dict = {}
+        self._pre = self._mx.launches + [self._kw]
         self._bound = (None, None)
+        self._seed = None
         self.last_events: list = []
+
+    def _search(self, counter: int) -> Launch:
+        """The resample_search launch for this counter (offset): one per offset with a device counter (a
+        tracker's few per-frame offsets), else one whose counter argument is re-set when it changes."""
+        key = counter if self._counter_stride else 0
+        launch = self._searches.get(key)
+        if launch is None:
+            lo, hi = seed_key(self._seed)
+            launch = _elementwise(self.dev, cl.Kernel(self._prg, "resample_search"), self.n_out,
+                                  self.cdf_buf, self.weights_buf, self._prev, np.uint32(self.n),
+                                  np.uint32(self.n_out), np.uint32(RESAMPLE_SCHEMES[self.scheme]), lo, hi,
+                                  np.uint32(counter), self._counter_buf, np.uint32(self._counter_stride),
+                                  np.uint32(self.stream), self._bound[1])
+            self._searches[key] = launch
+        launch.set(8, counter)
+        launch.rebind(12, self._bound[1])
+        return launch
 
     def enqueue(self, log_w_buf: cl.Buffer, out_index_buf: cl.Buffer, seed: int, counter: int = 0,
                 wait_for=None) -> cl.Event:
         if (log_w_buf, out_index_buf) != self._bound:
             _buf_check("log_w_buf", log_w_buf, 4 * self.n)
             _buf_check("out_index_buf", out_index_buf, 4 * self.n_out)
-            self._mx.first.set_arg(0, log_w_buf)
-            self._kw.set_arg(0, log_w_buf)
-            self._ks.set_arg(10, out_index_buf)
+            self._mx.first.rebind(0, log_w_buf)
+            self._kw.rebind(0, log_w_buf)
             self._bound = (log_w_buf, out_index_buf)
-        lo, hi = seed_key(seed)
-        self._ks.set_arg(6, lo)
-        self._ks.set_arg(7, hi)
-        self._ks.set_arg(8, np.uint32(_check_int("counter", counter, 0, 1 << 32)))
-        q = self.dev.queue
-        ev = _run(q, self._pre, wait_for)
+        if seed != self._seed:
+            lo, hi = seed_key(seed)
+            self._seed = int(seed)
+            for launch in self._searches.values():
+                launch.set(6, lo)
+                launch.set(7, hi)
+        search = self._search(_check_int("counter", counter, 0, 1 << 32))
+        ev = _run(self._pre, wait_for)
         self._scanner.enqueue(self.weights_buf, self._cdf_raw, inclusive=True)
         ev += self._scanner.last_events
         self._max_scanner.enqueue(self._nz, self._prev, inclusive=True)
         ev += self._max_scanner.last_events
-        ev += _run(q, self._post)
+        ev += _run([self._kn, search])
         self.last_events = ev
         return ev[-1]
 

@@ -161,7 +161,9 @@ def scan_error_bound(x) -> np.ndarray:
 # =============================================================================================================
 # reduce.cl -- portable weight exponential, segmented max / argmin / weight sums / log-sum-exp
 # =============================================================================================================
-REDUCE_FLAG_NAN, REDUCE_FLAG_POSINF, REDUCE_FLAG_ALL_NEGINF = 1, 2, 4
+from .layout import FLAG_ALL_NEGINF as REDUCE_FLAG_ALL_NEGINF  # noqa: E402  (one source: clpfpso/layout.py)
+from .layout import FLAG_NAN as REDUCE_FLAG_NAN  # noqa: E402
+from .layout import FLAG_POSINF as REDUCE_FLAG_POSINF  # noqa: E402
 REDUCE_FLAG_UNUSABLE = REDUCE_FLAG_POSINF | REDUCE_FLAG_ALL_NEGINF
 
 _EXP_L2E = _f32("0x1.715476p+0")
@@ -254,7 +256,7 @@ def segmented_logsumexp(values, segment: int) -> np.ndarray:
 # =============================================================================================================
 # search.cl -- binary search and resampling
 # =============================================================================================================
-RESAMPLE_SCHEMES = {"multinomial": 0, "stratified": 1, "systematic": 2}
+from .layout import RESAMPLE_SCHEMES  # noqa: E402,F401  (search.cl scheme codes)
 
 
 def upper_bound(a, v) -> np.ndarray:
@@ -333,7 +335,7 @@ def resample(log_weights, scheme: str, uniforms, n_out: int | None = None) -> np
 # =============================================================================================================
 import warnings  # noqa: E402  (this section's own import; the top of the file belongs to its owner)
 
-FITNESS_NSEG = 11
+from .layout import FIT_NSEG as FITNESS_NSEG  # noqa: E402
 
 
 def fitness_trapezoids(body, cameras, states, width: int, height: int) -> dict:
@@ -483,7 +485,7 @@ def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float =
 # =============================================================================================================
 # trackers.cl -- particle moves of PF, PSO, PF-PSO and APF
 # =============================================================================================================
-TRK_ITER_STRIDE = 64
+from .layout import ITER_STRIDE as TRK_ITER_STRIDE  # noqa: E402
 
 
 def trk_randoms(n: int, ndof: int, seed: int, frame: int, iteration: int, stream: int, block0: int = 0,

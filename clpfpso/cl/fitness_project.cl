@@ -66,11 +66,22 @@
 #ifndef FIT_REC_FLOATS
 #define FIT_REC_FLOATS (FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS)
 #endif
-#ifndef FIT_NDOF
-#define FIT_NDOF 26
+#ifndef NDOF
+#define NDOF 26
 #endif
-#ifndef FIT_CAMERA_FLOATS
-#define FIT_CAMERA_FLOATS 32
+#define FIT_NDOF NDOF
+#ifndef CAMERA_FLOATS
+#define CAMERA_FLOATS 32
+#endif
+#define FIT_CAMERA_FLOATS CAMERA_FLOATS
+#if NDOF != 26 || CAMERA_FLOATS != 32
+#error "fitness_project.cl is written for 26 DOFs and 32-float camera blocks (clpfpso/layout.py disagrees)"
+#endif
+#if FIT_NSEG != 11 || FIT_HDR_FLOATS != 8 || FIT_TRAP_FLOATS != 12
+#error "fitness_project.cl is written for 11 segments, 8 header and 12 trapezoid floats (clpfpso/layout.py disagrees)"
+#endif
+#if FIT_REC_FLOATS != FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS
+#error "FIT_REC_FLOATS must be FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS"
 #endif
 
 void fit_project_camera(const float3 *A, const float3 *B, __constant const float *body,

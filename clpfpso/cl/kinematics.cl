@@ -29,6 +29,25 @@
 #define BODY_RADII 16
 #define BODY_R1(s) (BODY_RADII + 2 * (s))
 #define BODY_R2(s) (BODY_RADII + 2 * (s) + 1)
+/* clpfpso/layout.py passes its values to every build: they must be the ones this file is written for */
+#ifndef NDOF
+#define NDOF BODY_N_DOF
+#endif
+#if NDOF != BODY_N_DOF
+#error "kinematics.cl is written for 26 DOFs, NDOF (clpfpso/layout.py) disagrees"
+#endif
+#ifndef BODY_NSEG
+#define BODY_NSEG BODY_N_SEGMENTS
+#endif
+#if BODY_NSEG != BODY_N_SEGMENTS
+#error "kinematics.cl is written for 11 segments, BODY_NSEG (clpfpso/layout.py) disagrees"
+#endif
+#ifndef BODY_PACKED_FLOATS
+#define BODY_PACKED_FLOATS BODY_PACKED_SIZE
+#endif
+#if BODY_PACKED_FLOATS != BODY_PACKED_SIZE
+#error "kinematics.cl reads a 40-float body block, BODY_PACKED_FLOATS (clpfpso/layout.py) disagrees"
+#endif
 
 /* 3x3 rotation as three columns: M v = c0 v.x + c1 v.y + c2 v.z. */
 typedef struct { float3 c0, c1, c2; } kin_mat3;

@@ -20,6 +20,12 @@
 #endif
 
 #define CLPFPSO_CAMERA_FLOATS 32
+#ifndef CAMERA_FLOATS
+#define CAMERA_FLOATS CLPFPSO_CAMERA_FLOATS
+#endif
+#if CAMERA_FLOATS != CLPFPSO_CAMERA_FLOATS
+#error "project.cl reads a 32-float camera block, CAMERA_FLOATS (clpfpso/layout.py) disagrees"
+#endif
 #define CLPFPSO_UV_INVALID (-1.0e6f)
 #define CLPFPSO_MODEL_OPENCV 0
 #define CLPFPSO_MODEL_TSAI 1

@@ -87,6 +87,13 @@
 #define FIT_REC_FLOATS (FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS)
 #endif
 
+#if FIT_NSEG != 11 || FIT_HDR_FLOATS != 8 || FIT_TRAP_FLOATS != 12
+#error "raster.cl is written for 11 segments, 8 header and 12 trapezoid floats (clpfpso/layout.py disagrees)"
+#endif
+#if FIT_REC_FLOATS != FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS
+#error "FIT_REC_FLOATS must be FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS"
+#endif
+
 #define FIT_NWORDS ((FIT_IMG_H + 31) / 32)
 #if FIT_WG < 3
 #error "FIT_WG must be at least 3 (two halo columns + one owner)"

@@ -18,9 +18,19 @@
 #ifndef CLPFPSO_REDUCE_CL
 #define CLPFPSO_REDUCE_CL
 
-#define REDUCE_FLAG_NAN 1u        /* some value was NaN (it was treated as -inf / weight 0) */
-#define REDUCE_FLAG_POSINF 2u     /* some value was +inf */
-#define REDUCE_FLAG_ALL_NEGINF 4u /* no value above -inf (all -inf or NaN); set by the finalising pass */
+/* clpfpso/layout.py FLAG_* (passed to every build) */
+#ifndef REDUCE_FLAG_NAN
+#define REDUCE_FLAG_NAN 1        /* some value was NaN (it was treated as -inf / weight 0) */
+#endif
+#ifndef REDUCE_FLAG_POSINF
+#define REDUCE_FLAG_POSINF 2     /* some value was +inf */
+#endif
+#ifndef REDUCE_FLAG_ALL_NEGINF
+#define REDUCE_FLAG_ALL_NEGINF 4 /* no value above -inf (all -inf or NaN); set by the finalising pass */
+#endif
+#if REDUCE_FLAG_NAN != 1 || REDUCE_FLAG_POSINF != 2 || REDUCE_FLAG_ALL_NEGINF != 4
+#error "reduce.cl's flag bits disagree with clpfpso/layout.py FLAG_*"
+#endif
 #define REDUCE_FLAG_UNUSABLE (REDUCE_FLAG_POSINF | REDUCE_FLAG_ALL_NEGINF)
 
 inline float clpfpso_exp_weight(float x)

@@ -35,9 +35,19 @@
 #error "search.cl needs reduce.cl listed before it in the same program"
 #endif
 
-#define RESAMPLE_MULTINOMIAL 0u
-#define RESAMPLE_STRATIFIED 1u
-#define RESAMPLE_SYSTEMATIC 2u
+/* scheme codes: clpfpso/layout.py RESAMPLE_SCHEMES (passed to every build) */
+#ifndef RESAMPLE_MULTINOMIAL
+#define RESAMPLE_MULTINOMIAL 0
+#endif
+#ifndef RESAMPLE_STRATIFIED
+#define RESAMPLE_STRATIFIED 1
+#endif
+#ifndef RESAMPLE_SYSTEMATIC
+#define RESAMPLE_SYSTEMATIC 2
+#endif
+#if RESAMPLE_MULTINOMIAL != 0 || RESAMPLE_STRATIFIED != 1 || RESAMPLE_SYSTEMATIC != 2
+#error "search.cl's scheme codes disagree with clpfpso/layout.py RESAMPLE_SCHEMES"
+#endif
 
 inline uint clpfpso_upper_bound(__global const float *a, uint n, float v)
 {
@@ -89,13 +99,17 @@ inline float clpfpso_resample_position(uint i, uint m, uint scheme, uint2 key, u
     return scheme == RESAMPLE_MULTINOMIAL ? u : ((float)i + u) / (float)m;
 }
 
+/* The uniforms' counter is counter + counter_stride * counterp[0]: a tracker passes its frame word (written once
+ * per frame) so no argument changes inside a frame; counter_stride = 0 gives the plain host counter. */
 __kernel void resample_search(__global const float *c, __global const float *w, __global const uint *prev,
                               const uint n, const uint m, const uint scheme, const uint seed_lo,
-                              const uint seed_hi, const uint counter, const uint stream, __global int *out)
+                              const uint seed_hi, const uint counter, __global const uint *counterp,
+                              const uint counter_stride, const uint stream, __global int *out)
 {
     uint i = get_global_id(0);
     if (i >= m) return;
-    float u = clpfpso_resample_position(i, m, scheme, philox_key(seed_lo, seed_hi), counter, stream);
+    const uint ctr = counter + counter_stride * counterp[0];
+    float u = clpfpso_resample_position(i, m, scheme, philox_key(seed_lo, seed_hi), ctr, stream);
     uint j = min(clpfpso_upper_bound(c, n, u), n - 1);
     if (w[j] == 0.0f && prev[j] > 0u) j = prev[j] - 1;
     out[i] = (int)j;

@@ -21,6 +21,9 @@
 #ifndef ITER_STRIDE
 #define ITER_STRIDE 64
 #endif
+#if NDOF != 26
+#error "trackers.cl's limb offsets (LARM0 ...) are written for 26 DOFs, NDOF (clpfpso/layout.py) disagrees"
+#endif
 /* number of 4-wide counter blocks that cover NDOF values */
 #define NBLOCK ((NDOF + 3) / 4)
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import primitives as P
+from ..layout import ITER_STRIDE
 from .base import NDOF, TrackerBase
 
 
@@ -25,14 +26,16 @@ class APFTracker(TrackerBase):
 
     def _build_algorithm(self) -> None:
         t = self.tuning
-        if self.layers < 1 or self.layers >= 64:
+        if self.layers < 1 or self.layers >= ITER_STRIDE:
             from ..errors import InputError
-            raise InputError(f"layers must be in 1..63, got {self.layers}", field="layers")
+            raise InputError(f"layers must be in 1..{ITER_STRIDE - 1}, got {self.layers}", field="layers")
         self.survival = float(t.setdefault("survival", 0.5))
         self.decay = float(t.setdefault("decay", 0.6))
         self.beta_max = float(t.setdefault("beta_max", 1e4))
         self.scheme = str(t.setdefault("resample", "systematic"))
-        self.resampler = P.Resampler(self.dev, self.n, self.scheme)
+        # counter = frame * ITER_STRIDE + layer, the frame from the device frame word
+        self.resampler = P.Resampler(self.dev, self.n, self.scheme, counter_buf=self.d_frame,
+                                     counter_stride=ITER_STRIDE)
         self.d_beta = self.dev.empty(4)
         n = self.n
         self._c_prop_resampled = self._propagate_call(self.d_x2, self.d_x, self.d_idx, n, 1.0, 0, P.STREAM_PF_NOISE,
@@ -58,7 +61,7 @@ class APFTracker(TrackerBase):
 
     def _enqueue_frame(self, k: int) -> None:
         if self._started:
-            self.resampler.enqueue(self.d_lw, self.d_idx, self.seed, k * 64)
+            self.resampler.enqueue(self.d_lw, self.d_idx, self.seed, 0)
             self._c_prop_resampled()
         else:
             self._c_prop_kept()
@@ -68,7 +71,7 @@ class APFTracker(TrackerBase):
             self._c_beta()
             self._c_lw()
             if layer < self.layers - 1:
-                self.resampler.enqueue(self.d_lw, self.d_idx, self.seed, k * 64 + layer + 1)
+                self.resampler.enqueue(self.d_lw, self.d_idx, self.seed, layer + 1)
                 self._c_diffuse[layer]()
                 self._copy_states(self.d_x, self.d_x2)
         self._c_mean()

@@ -24,31 +24,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyopencl as cl
 
+from .. import launch as L
 from ..device import DeviceSet, open_device
 from ..errors import InputError
+from ..layout import ITER_STRIDE, NDOF
 from .model import LostTrackDetector, MotionModel, camera_weights
 
-NDOF = 26
-ITER_STRIDE = 64  # counter z = frame * ITER_STRIDE + iteration (see trackers.cl)
 _PROGRAM = ("philox.cl", "trackers.cl")
-
-
-class _Call:
-    """One kernel launch with its arguments set once (pyopencl's set_args costs ~5 us per argument, an enqueue
-    ~5 us): calling it only enqueues. Keeps references to its buffers (set_args does not)."""
-
-    __slots__ = ("queue", "kernel", "gsize", "lsize", "args")
-
-    def __init__(self, dev, prg, name: str, n: int, *args, local: int | None = None):
-        self.queue = dev.queue
-        self.kernel = cl.Kernel(prg, name)
-        self.args = args
-        self.kernel.set_args(*args)
-        ls = local or max(1, min(64, dev.max_work_group_size))
-        self.gsize, self.lsize = (-(-int(n) // ls) * ls,), (ls,)
-
-    def __call__(self):
-        return cl.enqueue_nd_range_kernel(self.queue, self.kernel, self.gsize, self.lsize)
 
 
 @dataclass
@@ -144,7 +126,7 @@ class TrackerBase:
     # ----- construction ------------------------------------------------------------------------------------
     def _build(self) -> None:
         dev, n = self.dev, self.n
-        self._prg = dev.program(_PROGRAM, {"NDOF": NDOF, "ITER_STRIDE": ITER_STRIDE})
+        self._prg = dev.program(_PROGRAM)  # NDOF, ITER_STRIDE: clpfpso.layout's defines
         f4 = 4
         self.d_x = dev.empty(n * NDOF * f4)
         self.d_x2 = dev.empty(n * NDOF * f4)      # scratch states (prediction / resampling gathers)
@@ -172,12 +154,14 @@ class TrackerBase:
     def _build_algorithm(self) -> None:
         """Allocate algorithm-specific buffers, primitives and launches."""
 
-    # ----- launches (arguments set once) -------------------------------------------------------------------
-    def _call(self, name: str, n: int, *args, local=None) -> _Call:
-        return _Call(self.dev, self._prg, name, n, *args, local=local)
+    # ----- launches (arguments set once; clpfpso.launch) ---------------------------------------------------
+    def _call(self, name: str, n: int, *args, local=None) -> L.Launch:
+        """A launch of trackers.cl kernel ``name`` over ``n`` items (groups of ``local``, default 64)."""
+        ls = local or max(1, min(64, self.dev.max_work_group_size))
+        return L.Launch(self.dev, self._prg, name, L.cover(n, ls), ls, *args)
 
     def _propagate_call(self, dst, src, idx, src_rows: int, scale: float, iteration: int, stream: int,
-                        drift: bool = False) -> _Call:
+                        drift: bool = False) -> L.Launch:
         """x_dst[i] = clamp(src[idx[i] or i % src_rows] (+ the motion drift) + scale * spread * N(0,1)), frame
         and spread from the device (d_frame, d_spread)."""
         use_idx = idx is not None
@@ -186,26 +170,26 @@ class TrackerBase:
                           np.float32(scale), self.d_lower, self.d_upper, self.key[0], self.key[1], self.d_frame,
                           np.uint32(iteration), np.uint32(stream), np.uint32(self.n))
 
-    def _swap_call(self, buf, frac_legs: float, frac_arms: float, iteration: int, stream: int) -> _Call | None:
+    def _swap_call(self, buf, frac_legs: float, frac_arms: float, iteration: int, stream: int) -> L.Launch | None:
         """Left/right limb swap of a fraction of the particles in ``buf`` (trackers.cl swap_sides); None if off."""
         if frac_legs <= 0 and frac_arms <= 0:
             return None
         return self._call("swap_sides", self.n, buf, np.float32(frac_legs), np.float32(frac_arms), self.key[0],
                           self.key[1], self.d_frame, np.uint32(iteration), np.uint32(stream), np.uint32(self.n))
 
-    def _gather_call(self, dst, src, dstf, srcf, idx) -> _Call:
+    def _gather_call(self, dst, src, dstf, srcf, idx) -> L.Launch:
         return self._call("gather_rows", self.n, dst, src, dstf, srcf, idx, np.int32(1), np.uint32(self.n))
 
-    def _log_weights_call(self, f_buf, beta: float, mode: int, accumulate: bool) -> _Call:
+    def _log_weights_call(self, f_buf, beta: float, mode: int, accumulate: bool) -> L.Launch:
         return self._call("log_weights", self.n, self.d_lw, f_buf, np.float32(beta), np.int32(mode),
                           np.int32(accumulate), np.uint32(self.n))
 
-    def _weighted_mean_call(self, states_buf) -> _Call:
+    def _weighted_mean_call(self, states_buf) -> L.Launch:
         return self._call("weighted_mean", 256, states_buf, self.d_lw, self.d_f, self.d_est, np.uint32(self.n),
                           local=256)
 
     def _copy_states(self, dst, src):
-        return cl.enqueue_copy(self.dev.queue, dst, src, byte_count=self.n * NDOF * 4)
+        return L.copy(self.dev, dst, src, self.n * NDOF * 4, label="states")
 
     def _evaluate(self, states_buf, out_buf):
         return self.fitness.enqueue(states_buf, self.n, out_buf)

@@ -26,10 +26,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import layout as _layout
 from ..body import DOF_NAMES
 from ..errors import InputError
 
 NDOF = len(DOF_NAMES)
+assert NDOF == _layout.NDOF, "body.DOF_NAMES and clpfpso/layout.py disagree"
 
 #: named DOF groups for partitioned (hierarchical) search; '+' joins groups in a partition spec
 DOF_GROUPS: dict[str, tuple[int, ...]] = {

@@ -27,7 +27,7 @@ class PFTracker(TrackerBase):
         self.scheme = str(t.setdefault("resample", "systematic"))
         self.every_frame = bool(t.setdefault("resample_every_frame", True))
         self.ess_threshold = float(t.setdefault("ess_threshold", 0.5))
-        self.resampler = P.Resampler(self.dev, self.n, self.scheme)
+        self.resampler = P.Resampler(self.dev, self.n, self.scheme, counter_buf=self.d_frame)  # counter = frame
         self.ess = float(self.n)
         beta = 1.0 / self.sigma_l ** 2
         # prediction into d_x2 (from resampled ancestors or from the particles themselves), copied back to d_x
@@ -46,7 +46,7 @@ class PFTracker(TrackerBase):
 
     def _enqueue_frame(self, k: int) -> None:
         if self._need_resample:
-            self.resampler.enqueue(self.d_lw, self.d_idx, self.seed, k)
+            self.resampler.enqueue(self.d_lw, self.d_idx, self.seed)
             self._c_prop_resampled()
             lw = self._c_lw_new
         else:

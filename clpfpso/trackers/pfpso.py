@@ -36,7 +36,7 @@ class PFPSOTracker(SwarmTracker):
         # the PSO's clamp of 2 sigma they stalled in the previous frame's mode (measured on frames 0-99 of the
         # synthetic walk, 4 seeds: 49 mm mean error at 2 sigma, 42 at 3, 36 at 4, 40 at 5; PSO alone is best at 2).
         self._build_swarm(vmax_default=4.0)
-        self.resampler = P.Resampler(self.dev, self.n, self.scheme)
+        self.resampler = P.Resampler(self.dev, self.n, self.scheme, counter_buf=self.d_frame)  # counter = frame
         # prediction into d_x2 from last frame's p_best; resampled particles gathered into d_x (the swarms')
         self._c_init = self._propagate_call(self.d_x2, self.d_pbest, None, self.n, self.init_scale, 0,
                                             P.STREAM_PF_NOISE, drift=True)
@@ -55,7 +55,7 @@ class PFPSOTracker(SwarmTracker):
             self._c_swap()
         self._evaluate(self.d_x2, self.d_f)
         self._c_lw()
-        self.resampler.enqueue(self.d_lw, self.d_idx, self.seed, k)
+        self.resampler.enqueue(self.d_lw, self.d_idx, self.seed)
         self._c_gather()
         self._c_start()
         self.swarm.begin()
