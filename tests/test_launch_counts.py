@@ -1,0 +1,60 @@
+"""Kernel launches per tracker frame, counted with clpfpso.launch.record().  The bounds are today's counts (the
+issue 11 fusion may only lower them): a change that adds launches to a frame fails here.  The settings are those
+of the benchmarks (PF 4000, PSO and PF-PSO 300 x 10, APF 5 layers); the images are tiny, since the count does
+not depend on them (it does on the particle count through the scan levels)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clpfpso import launch
+from clpfpso.body import BodyModel
+from clpfpso.camera import Camera
+from clpfpso.trackers import Tracker
+
+W, H = 32, 24
+# algorithm -> (settings, kernel launches per frame at most, device-to-device copies per frame at most), counted
+# on 2026-12 at the launch-layer commit (not counted: the frame-word write and the estimate read-back, 1 each)
+BOUNDS = {
+    "pf": (dict(particles=4000), 18, 1),
+    "pso": (dict(particles=300, iterations=10, swarms=1), 62, 0),
+    "pfpso": (dict(particles=300, iterations=10, swarms=4), 71, 0),
+    "apf": (dict(particles=500, layers=5), 67, 5),
+}
+
+
+def _cameras():
+    K = np.array([[30.0, 0, W / 2], [0, 30.0, H / 2], [0, 0, 1]])
+    cams = []
+    for i, a in enumerate(np.linspace(0, 2 * np.pi, 4, endpoint=False)):
+        c = np.array([4000 * np.cos(a), 4000 * np.sin(a), 1000.0])
+        z = -c / np.linalg.norm(c)
+        x = np.cross(z, [0, 0, 1.0]); x /= np.linalg.norm(x)
+        R = np.stack([x, np.cross(z, x), z])
+        cams.append(Camera.opencv(f"c{i}", W, H, K, np.zeros(5), R, -R @ c))
+    return cams
+
+
+@pytest.mark.parametrize("algorithm", sorted(BOUNDS))
+def test_launches_per_frame_do_not_grow(dev, algorithm, record_property):
+    kw, max_kernels, max_copies = BOUNDS[algorithm]
+    body = BodyModel()
+    t = Tracker(body, _cameras(), algorithm=algorithm, device=dev, size=(W, H), seed=1, **kw)
+    state = np.zeros(26)
+    state[2] = 900.0
+    t.initialize(state=state)
+    rng = np.random.default_rng(0)
+    sil = (rng.random((4, H, W)) < 0.2).astype(np.uint8)
+    t.fitness.set_observation((sil, np.full((4, H, W), 0.5, np.float32)))
+    counts = []
+    for _ in range(3):  # frame 0 differs for PF and APF (nothing to resample yet): count frames 1 and 2
+        with launch.record() as rec:
+            t.track_frame()
+        counts.append((rec.kernels, rec.copies, rec.counts))
+    kernels, copies, by_name = counts[-1]
+    assert counts[1][:2] == counts[2][:2]
+    print(f"{algorithm} {kw}: {kernels} kernel launches + {copies} copies per frame: {dict(by_name)}")
+    record_property("launches_per_frame", kernels)
+    assert kernels > 0
+    assert kernels <= max_kernels, dict(by_name)
+    assert copies <= max_copies, dict(by_name)
