@@ -1,3 +1,4 @@
+// clpfpso-requires: reduce.cl
 /* raster.cl -- column rasteriser + fitness terms, one work-group per (particle, camera).
  *
  * Input: the per-(particle, camera) records written by fitness_project.cl (layout below), the silhouettes as
@@ -363,18 +364,14 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     lred_u[FIT_WG + lid] = acc_ov;
     lred_u[2 * FIT_WG + lid] = acc_out;
     lred_f[lid] = acc_edge;
-    barrier(CLK_LOCAL_MEM_FENCE);
-    int p2 = 1;
-    while (p2 < FIT_WG) p2 <<= 1;
-    for (int s = p2 >> 1; s > 0; s >>= 1) {
-        if (lid < s && lid + s < FIT_WG) {
-            lred_u[lid] += lred_u[lid + s];
-            lred_u[FIT_WG + lid] += lred_u[FIT_WG + lid + s];
-            lred_u[2 * FIT_WG + lid] += lred_u[2 * FIT_WG + lid + s];
-            lred_f[lid] += lred_f[lid + s];
-        }
-        barrier(CLK_LOCAL_MEM_FENCE);
+#define RASTER_SUM_STEP(a, b) {                                                                  \
+        lred_u[a] += lred_u[b];                                                                 \
+        lred_u[FIT_WG + (a)] += lred_u[FIT_WG + (b)];                                           \
+        lred_u[2 * FIT_WG + (a)] += lred_u[2 * FIT_WG + (b)];                                   \
+        lred_f[a] += lred_f[b];                                                                 \
     }
+    CLPFPSO_WG_REDUCE(lid, FIT_WG, RASTER_SUM_STEP);
+#undef RASTER_SUM_STEP
     if (lid == 0) {
         const uint area = lred_u[0], ov = lred_u[FIT_WG], outl = lred_u[2 * FIT_WG];
         const float edge = lred_f[0];

@@ -13,7 +13,15 @@
  *   float clpfpso_weight(float lw, float lw_max, uint flags)  w = exp(lw - lw_max) of one log-weight:
  *       NaN -> 0; when flags says the set is unusable (+inf present or no finite weight) every w is 1.
  *
- * Flag bits (written by segmented_max, read by the weight users; the same values are in primitives.py):
+ *   CLPFPSO_WG_REDUCE(l, W, STEP)  the one work-group tree reduction of the package (every kernel's local-memory
+ *       reduction is this macro): for s = P/2, P/4, .., 1 (P = W rounded up to a power of two) each work-item
+ *       l < s with l + s < W runs STEP(l, l + s) (combine slot l + s into slot l of its local arrays), so slot 0
+ *       ends with the whole group's value, in an order that depends only on W.  A barrier comes before every
+ *       step and after the last one; the trip count depends only on W, so every work-item reaches every
+ *       barrier the same number of times.  Call it from uniform control flow only (no early return before it,
+ *       not inside a branch or loop whose trip count differs between work-items of the group).
+ *
+ * Flag bits (written by segmented_max, read by the weight users; clpfpso/layout.py FLAG_*):
  */
 #ifndef CLPFPSO_REDUCE_CL
 #define CLPFPSO_REDUCE_CL
@@ -32,6 +40,17 @@
 #error "reduce.cl's flag bits disagree with clpfpso/layout.py FLAG_*"
 #endif
 #define REDUCE_FLAG_UNUSABLE (REDUCE_FLAG_POSINF | REDUCE_FLAG_ALL_NEGINF)
+
+#define CLPFPSO_WG_REDUCE(l, W, STEP)                                                                 \
+    do {                                                                                              \
+        uint p2_ = 1u;                                                                                \
+        while (p2_ < (uint)(W)) p2_ <<= 1;                                                            \
+        for (uint s_ = p2_ >> 1; s_ > 0u; s_ >>= 1) {                                                 \
+            barrier(CLK_LOCAL_MEM_FENCE);                                                             \
+            if ((uint)(l) < s_ && (uint)(l) + s_ < (uint)(W)) { STEP((uint)(l), (uint)(l) + s_); }    \
+        }                                                                                             \
+        barrier(CLK_LOCAL_MEM_FENCE);                                                                 \
+    } while (0)
 
 inline float clpfpso_exp_weight(float x)
 {
@@ -88,13 +107,9 @@ __kernel void segmented_max(__global const float *values, const uint n, const ui
     if (m == INFINITY) f |= REDUCE_FLAG_POSINF;
     lmax[l] = m;
     lflags[l] = f;
-    for (uint s = W >> 1; s > 0; s >>= 1) {
-        barrier(CLK_LOCAL_MEM_FENCE);
-        if (l < s) {
-            lmax[l] = fmax(lmax[l], lmax[l + s]);
-            lflags[l] |= lflags[l + s];
-        }
-    }
+#define MAXFLAGS_STEP(a, b) { lmax[a] = fmax(lmax[a], lmax[b]); lflags[a] |= lflags[b]; }
+    CLPFPSO_WG_REDUCE(l, W, MAXFLAGS_STEP);
+#undef MAXFLAGS_STEP
     if (l == 0) {
         float mm = lmax[0];
         uint ff = lflags[0];
@@ -122,22 +137,22 @@ __kernel void segmented_argmin(__global const float *values, const uint n, const
     }
     lval[l] = bv;
     lidx[l] = bi;
-    for (uint s = W >> 1; s > 0; s >>= 1) {
-        barrier(CLK_LOCAL_MEM_FENCE);
-        if (l < s) {
-            float v2 = lval[l + s];
-            uint i2 = lidx[l + s];
-            float v1 = lval[l];
-            uint i1 = lidx[l];
-            /* empty slots carry index 0xffffffff and lose every tie */
-            if (v2 < v1 || (v2 == v1 && i2 < i1)) { lval[l] = v2; lidx[l] = i2; }
-        }
+    /* empty slots carry index 0xffffffff and lose every tie */
+#define ARGMIN_STEP(a, b) {                                                                 \
+        const float v2 = lval[b], v1 = lval[a];                                             \
+        const uint i2 = lidx[b], i1 = lidx[a];                                              \
+        if (v2 < v1 || (v2 == v1 && i2 < i1)) { lval[a] = v2; lidx[a] = i2; }               \
     }
+    CLPFPSO_WG_REDUCE(l, W, ARGMIN_STEP);
+#undef ARGMIN_STEP
     if (l == 0) {
         out_index[get_group_id(0)] = (int)lidx[0];
         out_value[get_group_id(0)] = lval[0];
     }
 }
+
+/* the two-array sum step of weight_sums and ess_final (arrays l1, l2) */
+#define REDUCE_SUM2_STEP(a, b) { l1[a] += l1[b]; l2[a] += l2[b]; }
 
 /* Partial sums of w and w^2 per segment, w = clpfpso_weight(lw, *lw_max, *flags). */
 __kernel void weight_sums(__global const float *lw, const uint n, const uint segment,
@@ -157,10 +172,7 @@ __kernel void weight_sums(__global const float *lw, const uint n, const uint seg
     }
     l1[l] = s1;
     l2[l] = s2;
-    for (uint s = W >> 1; s > 0; s >>= 1) {
-        barrier(CLK_LOCAL_MEM_FENCE);
-        if (l < s) { l1[l] += l1[l + s]; l2[l] += l2[l + s]; }
-    }
+    CLPFPSO_WG_REDUCE(l, W, REDUCE_SUM2_STEP);
     if (l == 0) { out_s1[get_group_id(0)] = l1[0]; out_s2[get_group_id(0)] = l2[0]; }
 }
 
@@ -174,10 +186,7 @@ __kernel void ess_final(__global const float *s1, __global const float *s2, cons
     for (uint j = l; j < n_part; j += W) { a += s1[j]; b += s2[j]; }
     l1[l] = a;
     l2[l] = b;
-    for (uint s = W >> 1; s > 0; s >>= 1) {
-        barrier(CLK_LOCAL_MEM_FENCE);
-        if (l < s) { l1[l] += l1[l + s]; l2[l] += l2[l + s]; }
-    }
+    CLPFPSO_WG_REDUCE(l, W, REDUCE_SUM2_STEP);
     if (l == 0) out[0] = l1[0] * (l1[0] / l2[0]);
 }
 
@@ -194,11 +203,9 @@ __kernel void segmented_logsumexp(__global const float *values, const uint n, co
         if (!isnan(v)) m = fmax(m, v);
     }
     lbuf[l] = m;
-    for (uint s = W >> 1; s > 0; s >>= 1) {
-        barrier(CLK_LOCAL_MEM_FENCE);
-        if (l < s) lbuf[l] = fmax(lbuf[l], lbuf[l + s]);
-    }
-    barrier(CLK_LOCAL_MEM_FENCE);
+#define MAX_STEP(a, b) lbuf[a] = fmax(lbuf[a], lbuf[b])
+    CLPFPSO_WG_REDUCE(l, W, MAX_STEP);
+#undef MAX_STEP
     m = lbuf[0];
     barrier(CLK_LOCAL_MEM_FENCE);
     float s1 = 0.0f;
@@ -209,10 +216,9 @@ __kernel void segmented_logsumexp(__global const float *values, const uint n, co
         }
     }
     lbuf[l] = s1;
-    for (uint s = W >> 1; s > 0; s >>= 1) {
-        barrier(CLK_LOCAL_MEM_FENCE);
-        if (l < s) lbuf[l] += lbuf[l + s];
-    }
+#define SUM_STEP(a, b) lbuf[a] += lbuf[b]
+    CLPFPSO_WG_REDUCE(l, W, SUM_STEP);
+#undef SUM_STEP
     if (l == 0) out[get_group_id(0)] = isfinite(m) ? m + log(lbuf[0]) : m;
 }
 

@@ -1,7 +1,7 @@
-// clpfpso-requires: philox.cl
+// clpfpso-requires: philox.cl reduce.cl
 /* trackers.cl -- particle moves of PF, PSO, PF-PSO and APF (paper, sections 4-6).
  *
- * Listed after philox.cl in one program. Every kernel is one work-item per particle (or per (particle, DOF))
+ * Listed after philox.cl and reduce.cl (CLPFPSO_WG_REDUCE, clpfpso_exp_weight) in one program. Every kernel is one work-item per particle (or per (particle, DOF))
  * unless it says otherwise, and reads its random numbers by counter, so results do not depend on the
  * work-group size or the device:  ctr = (dimension block, particle, frame * ITER_STRIDE + iteration, stream).
  * The numpy twins are in clpfpso/reference.py, section "trackers".
@@ -302,7 +302,9 @@ __kernel void apf_log_weights(__global float *lw, __global const float *f, __glo
 #define RED_WG 256
 #endif
 
-/* Weighted mean of the states with normalised weights exp(lw - max lw) (one work-group of RED_WG items).
+/* Weighted mean of the states with normalised weights exp(lw - max lw) (one work-group of RED_WG items); the
+ * exponential is clpfpso_exp_weight (reduce.cl), the one resampling uses, so the same log-weights give the same
+ * weights in the estimate and in the resampling.
  * out[0..NDOF) = mean state, out[NDOF] = weighted mean fitness, out[NDOF+1] = effective sample size,
  * out[NDOF+2] = max lw. Fixed reduction order: deterministic. All lw = -inf gives the plain mean (never NaN). */
 __kernel __attribute__((reqd_work_group_size(RED_WG, 1, 1)))
@@ -315,11 +317,9 @@ void weighted_mean(__global const float *states, __global const float *lw, __glo
     float m = -INFINITY;
     for (uint i = t; i < n; i += RED_WG) m = fmax(m, lw[i]);
     red[t] = m;
-    barrier(CLK_LOCAL_MEM_FENCE);
-    for (uint s = RED_WG / 2; s > 0; s >>= 1) {
-        if (t < s) red[t] = fmax(red[t], red[t + s]);
-        barrier(CLK_LOCAL_MEM_FENCE);
-    }
+#define TRK_MAX_STEP(a, b) red[a] = fmax(red[a], red[b])
+#define TRK_SUM_STEP(a, b) red[a] += red[b]
+    CLPFPSO_WG_REDUCE(t, RED_WG, TRK_MAX_STEP);
     if (t == 0) s_max = red[0];
     barrier(CLK_LOCAL_MEM_FENCE);
     const float mx = s_max;
@@ -336,11 +336,7 @@ void weighted_mean(__global const float *states, __global const float *lw, __glo
     float tot[3];
     for (int q = 0; q < 3; ++q) {
         red[t] = acc[q];
-        barrier(CLK_LOCAL_MEM_FENCE);
-        for (uint s = RED_WG / 2; s > 0; s >>= 1) {
-            if (t < s) red[t] += red[t + s];
-            barrier(CLK_LOCAL_MEM_FENCE);
-        }
+        CLPFPSO_WG_REDUCE(t, RED_WG, TRK_SUM_STEP);
         tot[q] = red[0];
         barrier(CLK_LOCAL_MEM_FENCE);
     }
@@ -353,11 +349,7 @@ void weighted_mean(__global const float *states, __global const float *lw, __glo
             s += wi * states[(size_t)i * NDOF + d];
         }
         red[t] = s;
-        barrier(CLK_LOCAL_MEM_FENCE);
-        for (uint q = RED_WG / 2; q > 0; q >>= 1) {
-            if (t < q) red[t] += red[t + q];
-            barrier(CLK_LOCAL_MEM_FENCE);
-        }
+        CLPFPSO_WG_REDUCE(t, RED_WG, TRK_SUM_STEP);
         if (t == 0) out[d] = red[0] * inv;
         barrier(CLK_LOCAL_MEM_FENCE);
     }
@@ -384,11 +376,9 @@ void apf_beta(__global const float *f, const float survival, const float beta_ma
     float m = INFINITY;
     for (uint i = t; i < n; i += RED_WG) { float fi = f[i]; if (!isnan(fi)) m = fmin(m, fi); }
     red[t] = m;
-    barrier(CLK_LOCAL_MEM_FENCE);
-    for (uint s = RED_WG / 2; s > 0; s >>= 1) {
-        if (t < s) red[t] = fmin(red[t], red[t + s]);
-        barrier(CLK_LOCAL_MEM_FENCE);
-    }
+#define TRK_MIN_STEP(a, b) red[a] = fmin(red[a], red[b])
+#define TRK_SUM2_STEP(a, b) { red[a] += red[b]; red2[a] += red2[b]; }
+    CLPFPSO_WG_REDUCE(t, RED_WG, TRK_MIN_STEP);
     const float fmin_all = red[0];
     barrier(CLK_LOCAL_MEM_FENCE);
     float lo = -12.0f, hi = log(beta_max);   /* log beta */
@@ -402,11 +392,7 @@ void apf_beta(__global const float *f, const float survival, const float beta_ma
             sw += wi; sw2 += wi * wi;
         }
         red[t] = sw; red2[t] = sw2;
-        barrier(CLK_LOCAL_MEM_FENCE);
-        for (uint s = RED_WG / 2; s > 0; s >>= 1) {
-            if (t < s) { red[t] += red[t + s]; red2[t] += red2[t + s]; }
-            barrier(CLK_LOCAL_MEM_FENCE);
-        }
+        CLPFPSO_WG_REDUCE(t, RED_WG, TRK_SUM2_STEP);
         const float ess = red[0] * red[0] / red2[0];
         barrier(CLK_LOCAL_MEM_FENCE);
         if (ess > survival * (float)n) lo = mid; else hi = mid;
