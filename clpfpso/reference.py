@@ -581,10 +581,13 @@ def trk_pso_update(x, v, pbest, gbest_idx, swarm_size, w, c1, c2, sigma, vmax_sc
 
 
 def trk_weighted_mean(states, lw, f) -> np.ndarray:
-    """Twin of ``weighted_mean``: [mean state..., mean f, ESS, max lw] with w = exp(lw - max lw)."""
-    lw = np.asarray(lw, np.float64)
-    mx = lw.max()
-    w = np.ones_like(lw) if not np.isfinite(mx) else np.exp(lw - mx)
+    """Twin of ``weighted_mean``: [mean state..., mean f, ESS, max lw] with w = exp(lw - max lw) by
+    :func:`exp_weight` (the kernel's clpfpso_exp_weight, as resampling's weights)."""
+    lw32 = np.asarray(lw, np.float32)
+    mx32 = lw32.max()
+    lw = lw32.astype(np.float64)
+    mx = float(mx32)
+    w = np.ones_like(lw) if not np.isfinite(mx) else exp_weight(lw32 - mx32).astype(np.float64)
     f = np.asarray(f, np.float64)
     s = w.sum()
     return np.concatenate([(w[:, None] * np.asarray(states, np.float64)).sum(0) / s,

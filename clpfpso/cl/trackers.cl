@@ -327,7 +327,7 @@ void weighted_mean(__global const float *states, __global const float *lw, __glo
     /* pass 1: sum w, sum w^2, sum w f */
     float sw = 0.0f, sw2 = 0.0f, swf = 0.0f;
     for (uint i = t; i < n; i += RED_WG) {
-        float wi = flat ? 1.0f : exp(lw[i] - mx);
+        float wi = flat ? 1.0f : clpfpso_exp_weight(lw[i] - mx);
         sw += wi; sw2 += wi * wi;
         float fi = f[i];
         swf += isnan(fi) ? 0.0f : wi * fi;
@@ -345,7 +345,7 @@ void weighted_mean(__global const float *states, __global const float *lw, __glo
     for (int d = 0; d < NDOF; ++d) {
         float s = 0.0f;
         for (uint i = t; i < n; i += RED_WG) {
-            float wi = flat ? 1.0f : exp(lw[i] - mx);
+            float wi = flat ? 1.0f : clpfpso_exp_weight(lw[i] - mx);
             s += wi * states[(size_t)i * NDOF + d];
         }
         red[t] = s;
