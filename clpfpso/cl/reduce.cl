@@ -37,17 +37,17 @@
 #define REDUCE_FLAG_ALL_NEGINF 4 /* no value above -inf (all -inf or NaN); set by the finalising pass */
 #endif
 #if REDUCE_FLAG_NAN != 1 || REDUCE_FLAG_POSINF != 2 || REDUCE_FLAG_ALL_NEGINF != 4
-#error "reduce.cl's flag bits disagree with clpfpso/layout.py FLAG_*"
+#error "reduce.cl's flag bits disagree with the flag bits of clpfpso/layout.py"
 #endif
 #define REDUCE_FLAG_UNUSABLE (REDUCE_FLAG_POSINF | REDUCE_FLAG_ALL_NEGINF)
 
-#define CLPFPSO_WG_REDUCE(l, W, STEP)                                                                 \
+#define CLPFPSO_WG_REDUCE(l, W, step_)                                                                \
     do {                                                                                              \
         uint p2_ = 1u;                                                                                \
         while (p2_ < (uint)(W)) p2_ <<= 1;                                                            \
         for (uint s_ = p2_ >> 1; s_ > 0u; s_ >>= 1) {                                                 \
             barrier(CLK_LOCAL_MEM_FENCE);                                                             \
-            if ((uint)(l) < s_ && (uint)(l) + s_ < (uint)(W)) { STEP((uint)(l), (uint)(l) + s_); }    \
+            if ((uint)(l) < s_ && (uint)(l) + s_ < (uint)(W)) { step_((uint)(l), (uint)(l) + s_); }   \
         }                                                                                             \
         barrier(CLK_LOCAL_MEM_FENCE);                                                                 \
     } while (0)

@@ -46,7 +46,7 @@
 #define RESAMPLE_SYSTEMATIC 2
 #endif
 #if RESAMPLE_MULTINOMIAL != 0 || RESAMPLE_STRATIFIED != 1 || RESAMPLE_SYSTEMATIC != 2
-#error "search.cl's scheme codes disagree with clpfpso/layout.py RESAMPLE_SCHEMES"
+#error "search.cl's scheme codes disagree with the scheme codes of clpfpso/layout.py"
 #endif
 
 inline uint clpfpso_upper_bound(__global const float *a, uint n, float v)
