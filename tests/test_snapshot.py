@@ -1,0 +1,43 @@
+"""Tracker snapshots (clpfpso.trackers.snapshot): a restored tracker continues bit for bit."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clpfpso.body import BodyModel
+from clpfpso.errors import InputError
+from clpfpso.trackers import Tracker
+from clpfpso.trackers.run import make_observer, observe_frame
+from clpfpso.trackers.snapshot import restore, snapshot
+
+from test_trackers import SMALL, WORK, tiny_sequence  # noqa: F401  (the module's fixture)
+
+
+def _tracker(seq, obs, dev, algorithm, seed=3):
+    body = seq.body if seq.body is not None else BodyModel.from_joints(seq.ground_truth[0])
+    return Tracker(body, obs.cameras, algorithm=algorithm, seed=seed, device=dev, fps=seq.fps,
+                   size=obs.working_size, **SMALL[algorithm])
+
+
+@pytest.mark.parametrize("algorithm", ["pf", "pso", "pfpso", "apf"])
+def test_restored_tracker_continues_bit_for_bit(dev, tiny_sequence, algorithm):
+    seq = tiny_sequence
+    obs = make_observer(seq, WORK)
+    frames = [observe_frame(seq, obs, i) for i in range(6)]
+    a = _tracker(seq, obs, dev, algorithm)
+    a.initialize(joints=seq.ground_truth[0])
+    ref = [a.step(o).state for o in frames]
+    b = _tracker(seq, obs, dev, algorithm)
+    b.initialize(joints=seq.ground_truth[0])
+    for o in frames[:3]:
+        b.step(o)
+    snap = snapshot(b)
+    c = _tracker(seq, obs, dev, algorithm)  # a fresh tracker, as a resumed run builds it
+    restore(c, snap)
+    assert c.frame == 3
+    got = [c.step(o).state for o in frames[3:]]
+    np.testing.assert_array_equal(np.array(got), np.array(ref[3:]))
+    # a tracker of another algorithm refuses the snapshot
+    other = "pso" if algorithm != "pso" else "pf"
+    with pytest.raises(InputError, match="snapshot is of a"):
+        restore(_tracker(seq, obs, dev, other), snap)
