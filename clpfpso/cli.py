@@ -49,6 +49,15 @@ def main(argv=None) -> int:
     warnings.formatwarning = lambda message, *_, **__: f"clpfpso {args.command}: warning: " \
         f"{str(message).removeprefix('clpfpso: ')}\n"
     from clpfpso.errors import ClpfpsoError
+    # SIGTERM (a scheduler or `kill` stopping the run) ends it like Ctrl-C: files closed, a snapshot kept
+    import signal
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+    try:
+        old_term = signal.signal(signal.SIGTERM, _term)
+    except ValueError:  # not the main thread (an embedding program): leave its handlers alone
+        old_term = None
     try:
         return int(importlib.import_module(args._module).run(args) or 0)
     except (ClpfpsoError, UserError) as e:
@@ -57,6 +66,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"clpfpso {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
 
 
 if __name__ == "__main__":

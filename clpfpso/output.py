@@ -1,7 +1,14 @@
 """Results on disk: poses.csv, states.csv, report.json, per-camera overlays, error.png.
 
-Everything is written as frames complete (CSV rows flushed per frame, report.json replaced atomically per
-frame, overlay videos appended), so an interrupted run keeps what it had done.
+Everything is written as frames complete, so an interrupted run keeps what it had done: each frame's CSV rows
+are one write, flushed (a file's last row is always a whole frame's, or is cut by a kill mid-write and dropped
+on resume); each frame's record is appended to frames.jsonl (flushed); report.json, the summary, is replaced
+atomically at most every REPORT_EVERY_S seconds and at the end (rewriting it whole per frame cost 725 ms at
+30,000 frames); overlay videos are Matroska, readable up to the last written cluster when a run is killed.
+A lock file (``.clpfpso.lock``, an flock held while the writer lives) refuses a second writer into the same
+folder.  ``clpfpso track --resume`` continues an interrupted run from its last tracker snapshot
+(``resume.npz``, clpfpso.trackers.snapshot, written every few frames): rows after the snapshot are dropped and
+tracked again, bit for bit as the uninterrupted run would have.
 
 Files in the output folder:
   poses.csv    ``frame,joint,x,y,z`` (mm, world, z up; the sequence format's joint names)
@@ -14,14 +21,17 @@ Files in the output folder:
                silhouette in any camera) and those of clpfpso.observe.frame_quality ("no silhouette",
                "huge silhouette", "silhouette at border", "blank image"; their cameras in ``flag_cameras``),
                and ``flags_summary``: {kind: {"frames": count, "ranges": "3-5, 9", "cameras": [...]}}
-  overlay_<camera>.mp4 (or overlay_<camera>/NNNNNN.png when no video codec works): the model outline drawn
-               on the working-resolution frames
+  frames.jsonl one JSON record per frame (what report.json's ``frames`` holds), appended as frames complete
+  overlay_<camera>.mkv (or overlay_<camera>/NNNNNN.png when no video codec works): the model outline drawn
+               on the working-resolution frames; a resumed run adds overlay_<camera>_from<NNNNNN>.mkv
+  resume.npz   the tracker's last snapshot while a run is incomplete (removed when it completes)
   error.png    error per frame (with ground truth)
 """
 from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 
 import cv2
@@ -46,10 +56,107 @@ def error_summary(errors) -> dict:
             "median_mm": float(np.median(e)), "max_mm": float(e.max())}
 
 
+REPORT_EVERY_S = 5.0   # report.json is rewritten at most this often during a run (and at its end)
+LOCK_NAME = ".clpfpso.lock"
+
+
+def _tmp_name(path: Path) -> Path:
+    """A temporary name next to ``path`` that no other process uses (two writers never share one)."""
+    return path.with_name(f"{path.name}.{os.getpid()}.tmp")
+
+
 def _atomic_json(path: Path, obj) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, allow_nan=False, default=_jsonable))
-    os.replace(tmp, path)
+    tmp = _tmp_name(path)
+    try:
+        tmp.write_text(json.dumps(obj, indent=1, allow_nan=False, default=_jsonable))
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():  # e.g. the disk was full: no half-written temporary is left behind
+            tmp.unlink()
+
+
+class OutputLock:
+    """An exclusive lock on an output folder, held while this object lives (``fcntl.flock`` on LOCK_NAME: the
+    kernel releases it when the process dies, so a crash never leaves a stale lock).  A second writer gets an
+    InputError naming the folder and the holder's pid."""
+
+    _held: dict = {}  # resolved folder -> OutputLock of this process (one flock per folder per process)
+
+    def __init__(self, out_dir):
+        import fcntl
+        from .errors import InputError
+        self.path = Path(out_dir) / LOCK_NAME
+        self.fh = open(self.path, "a+")
+        try:
+            fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self.fh.seek(0)
+            holder = self.fh.read().strip() or "?"
+            self.fh.close()
+            raise InputError(f"another clpfpso run (pid {holder}) is writing into this folder; wait for it to end "
+                             f"or choose another --out", path=Path(out_dir), field="out") from None
+        self.fh.seek(0)
+        self.fh.truncate()
+        self.fh.write(str(os.getpid()))
+        self.fh.flush()
+
+    @classmethod
+    def acquire(cls, out_dir) -> "OutputLock":
+        key = str(Path(out_dir).resolve())
+        lock = cls._held.get(key)
+        if lock is None or lock.fh.closed:
+            lock = cls._held[key] = cls(out_dir)
+        return lock
+
+    def release(self) -> None:
+        if not self.fh.closed:
+            self.fh.close()  # closing the file releases the flock
+        for k, v in list(self._held.items()):
+            if v is self:
+                del self._held[k]
+
+
+def check_unlocked(out_dir) -> None:
+    """Raise the InputError of :class:`OutputLock` now if another process writes into ``out_dir`` (a cheap
+    check before any expensive work; the writer takes the lock for real)."""
+    if Path(out_dir, LOCK_NAME).exists():
+        OutputLock(out_dir).fh.close()
+
+
+def _frame_of(line: str) -> int | None:
+    head = line.split(",", 1)[0]
+    return int(head) if head.isdigit() else None
+
+
+def _keep_rows_before(path: Path, frame: int, header: bool = True) -> None:
+    """Cut a CSV to its header and the whole rows of frames < ``frame`` (a row cut by a kill is dropped)."""
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines(keepends=True)
+    keep = lines[:1] if header else []
+    for ln in lines[1 if header else 0:]:
+        f = _frame_of(ln)
+        if ln.endswith("\n") and f is not None and f < frame:
+            keep.append(ln)
+    path.write_text("".join(keep))
+
+
+def _records_before(path: Path, frame: int) -> list:
+    """frames.jsonl's whole records of frames < ``frame``; the file is cut to them."""
+    recs, keep = [], []
+    if path.exists():
+        for ln in path.read_text().splitlines(keepends=True):
+            if not ln.endswith("\n"):
+                continue
+            try:
+                r = json.loads(ln)
+            except ValueError:
+                continue
+            if int(r.get("frame", -1)) < frame:
+                recs.append(r)
+                keep.append(ln)
+        path.write_text("".join(keep))
+    return recs
 
 
 def _jsonable(o):
@@ -63,9 +170,9 @@ def _jsonable(o):
 class OverlayWriter:
     """Per camera, the model outline drawn on the frame; an mp4 when a codec works, else PNG frames."""
 
-    def __init__(self, out_dir: Path, names, size, fps: float, enabled: bool = True):
+    def __init__(self, out_dir: Path, names, size, fps: float, enabled: bool = True, suffix: str = ""):
         self.out_dir, self.names, self.size, self.fps = out_dir, list(names), tuple(size), float(fps)
-        self.enabled = enabled
+        self.enabled, self.suffix = enabled, suffix
         self.writers: dict = {}
         self.png = False
 
@@ -83,8 +190,9 @@ class OverlayWriter:
 
     def _write(self, name: str, frame: int, canvas) -> None:
         if not self.png and name not in self.writers:
-            w = cv2.VideoWriter(str(self.out_dir / f"overlay_{name}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                                self.fps, self.size)
+            # Matroska: a file cut by a kill stays readable (an mp4 without its closing index is not)
+            w = cv2.VideoWriter(str(self.out_dir / f"overlay_{name}{self.suffix}.mkv"),
+                                cv2.VideoWriter_fourcc(*"mp4v"), self.fps, self.size)
             if w.isOpened():
                 self.writers[name] = w
             else:
@@ -186,40 +294,85 @@ class FlagSummary:
 
 
 class ResultWriter:
-    """Writes one tracking run's results as frames complete."""
+    """Writes one tracking run's results as frames complete (module docstring).
+
+    ``resume_from=k``: continue the run in ``out_dir`` at frame k: rows and records of frames >= k are dropped
+    (they are tracked again), the rest kept and counted in the report."""
 
     def __init__(self, out_dir, joint_names, dof_names, camera_names, size, fps: float, settings: dict,
-                 overlays: bool = True, body=None):
+                 overlays: bool = True, body=None, resume_from: int | None = None):
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
-        if body is not None:
+        self._lock = OutputLock.acquire(self.out)
+        for stale in self.out.glob("*.tmp"):  # temporaries of a killed run (we hold the lock: none is live)
+            stale.unlink()
+        if body is not None and resume_from is None:
             body.save(self.out / "body.json")
         self.joint_names, self.dof_names = list(joint_names), list(dof_names)
         self.report = {"settings": settings, "frames": [], "error_definition": JOINT_ERROR_DEFINITION,
                        "complete": False}
-        self._poses = open(self.out / "poses.csv", "w", newline="")
-        self._poses.write("frame,joint,x,y,z\n")
-        self._states = open(self.out / "states.csv", "w", newline="")
-        self._states.write("frame," + ",".join(self.dof_names) + "\n")
-        self.overlay = OverlayWriter(self.out, camera_names, size, fps, overlays)
         self.camera_names = list(camera_names)
         self._errors: list = []
         self._flags = FlagSummary()
         self.report["flags_summary"] = {}
+        names = ("poses.csv", "states.csv", "frames.jsonl")
+        if resume_from is None:
+            for f in names + ("resume.npz",):
+                if (self.out / f).exists():
+                    (self.out / f).unlink()
+            mode = "w"
+        else:
+            k = int(resume_from)
+            _keep_rows_before(self.out / "poses.csv", k)
+            _keep_rows_before(self.out / "states.csv", k)
+            for r in _records_before(self.out / "frames.jsonl", k):
+                self._count(r)
+            self.report["resumed_at"] = self.report.get("resumed_at", []) + [k]
+            mode = "a"
+        self._poses = open(self.out / "poses.csv", mode, newline="")
+        self._states = open(self.out / "states.csv", mode, newline="")
+        self._log = open(self.out / "frames.jsonl", mode)
+        if self._poses.tell() == 0:
+            self._poses.write("frame,joint,x,y,z\n")
+        if self._states.tell() == 0:
+            self._states.write("frame," + ",".join(self.dof_names) + "\n")
+        self.overlay = OverlayWriter(self.out, camera_names, size, fps, overlays,
+                                     suffix="" if resume_from is None else f"_from{int(resume_from):06d}")
+        self._last_report = 0.0
+
+    def _count(self, rec: dict) -> None:
+        """Fold one frame record into the report (errors, flags)."""
+        self.report["frames"].append(rec)
+        if "error_mm" in rec:
+            self._errors.append((rec["frame"], rec["error_mm"]))
+        if rec.get("flags"):
+            self._flags.add(int(rec["frame"]), rec["flags"], rec.get("flag_cameras", {}))
+
+    def save_snapshot(self, next_frame: int, snap: dict) -> None:
+        """The tracker's state after the frames before ``next_frame`` (clpfpso.trackers.snapshot), atomically."""
+        path = self.out / "resume.npz"
+        tmp = _tmp_name(path)
+        try:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, next_frame=np.asarray(int(next_frame)), **snap)
+            os.replace(tmp, path)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
 
     def add(self, frame: int, state, joints, fitness: float, seconds: float, error: float | None = None,
             images=None, masks=None, info: dict | None = None, observation=None) -> None:
         """One finished frame; ``observation`` (the frame's clpfpso.observe.Observation), when given, is
         checked for degenerate data (frame_quality) and the findings go into the record's ``flags``."""
-        for name, p in zip(self.joint_names, joints):
-            self._poses.write(f"{frame},{name},{p[0]:.3f},{p[1]:.3f},{p[2]:.3f}\n")
+        # one write per file and frame: a kill leaves whole frames plus at most one cut row (dropped on resume)
+        self._poses.write("".join(f"{frame},{name},{p[0]:.3f},{p[1]:.3f},{p[2]:.3f}\n"
+                                  for name, p in zip(self.joint_names, joints)))
         self._states.write(f"{frame}," + ",".join(f"{v:.6g}" for v in state) + "\n")
         self._poses.flush()
         self._states.flush()
         rec = {"frame": int(frame), "fitness": float(fitness), "seconds": float(seconds)}
         if error is not None and np.isfinite(error):
             rec["error_mm"] = float(error)
-            self._errors.append((frame, error))
         if info:
             rec.update({k: v for k, v in info.items() if isinstance(v, (int, float, str))})
         flags, cams = frame_flags(fitness, info, observation, self.camera_names)
@@ -227,12 +380,16 @@ class ResultWriter:
             rec["flags"] = flags
             if cams:
                 rec["flag_cameras"] = cams
-            self._flags.add(int(frame), flags, cams)
-        self.report["frames"].append(rec)
+        self._count(rec)
+        self._log.write(json.dumps(rec, allow_nan=False, default=_jsonable) + "\n")
+        self._log.flush()
         if images is not None and masks is not None:
             self.overlay.add(frame, images, masks)
-        self._summarise()
-        _atomic_json(self.out / "report.json", self.report)
+        now = time.monotonic()
+        if now - self._last_report >= REPORT_EVERY_S:
+            self._last_report = now
+            self._summarise()
+            _atomic_json(self.out / "report.json", self.report)
 
     def _summarise(self) -> None:
         fr = self.report["frames"]
@@ -247,16 +404,31 @@ class ResultWriter:
         self.report["flags_summary"] = self._flags.summary()
 
     def close(self, extra: dict | None = None, complete: bool = True) -> dict:
-        """Finish the files; ``complete`` False marks an interrupted run (what was done stays)."""
-        self._poses.close()
-        self._states.close()
-        self.overlay.close()
-        if extra:
-            self.report.update(extra)
-        self.report["complete"] = bool(complete)
-        self._summarise()
-        _atomic_json(self.out / "report.json", self.report)
-        if self._errors:
-            f, e = zip(*self._errors)
-            plot_errors(self.out / "error.png", f, e)
+        """Finish the files; ``complete`` False marks an interrupted run (what was done stays, and resume.npz
+        for ``--resume``).  A second Ctrl-C or a SIGTERM during this is held back until it is done."""
+        import signal
+        import threading
+        held = []
+        main = threading.current_thread() is threading.main_thread()
+        if main:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                held.append((sig, signal.signal(sig, lambda *a: None)))
+        try:
+            for fh in (self._poses, self._states, self._log):
+                fh.close()
+            self.overlay.close()
+            if extra:
+                self.report.update(extra)
+            self.report["complete"] = bool(complete)
+            self._summarise()
+            _atomic_json(self.out / "report.json", self.report)
+            if complete and (self.out / "resume.npz").exists():
+                (self.out / "resume.npz").unlink()
+            if self._errors:
+                f, e = zip(*self._errors)
+                plot_errors(self.out / "error.png", f, e)
+        finally:
+            for sig, old in held:
+                signal.signal(sig, old)
+            self._lock.release()
         return self.report

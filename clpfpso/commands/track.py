@@ -140,6 +140,11 @@ def add_arguments(p) -> None:
                    help="start pose: 'given' = the sequence's init joints, else its ground truth, else found "
                         "automatically; 'auto' = always found from the start frame's silhouettes (visual hull, "
                         "heading and pose search)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run in --out (same sequence and options): from its last "
+                        "snapshot, with results byte-identical to an uninterrupted run on the same device")
+    p.add_argument("--snapshot-every", type=int, default=10, metavar="N",
+                   help="save the tracker's state for --resume every N frames (default 10)")
     p.add_argument("--height-mm", type=float, default=None, metavar="MM",
                    help="the subject's stature, a hint for the automatic start (default: from the visual hull)")
 
@@ -166,13 +171,17 @@ def run(args) -> int:
     check_tracking_arguments(args)
     C.parse_frames(args.frames)
     C.check_positive("--smooth", args.smooth)
+    C.check_positive("--snapshot-every", args.snapshot_every)
     C.check_out_dir(args.out)
+    from clpfpso.output import check_unlocked
+    check_unlocked(args.out)  # another run writing there: say so before any work
     seq, frames, width = prepare_sequence(args)
     progress = Progress()
     try:
         res = track(seq, frames=frames, out=args.out, working_width=width, overlays=not args.no_overlays,
                     progress=progress, shape=args.shape, smooth=args.smooth, init=args.init,
-                    height_mm=args.height_mm, **tracking_kwargs(args))
+                    height_mm=args.height_mm, resume=args.resume, snapshot_every=args.snapshot_every,
+                    **tracking_kwargs(args))
     finally:
         progress.end_line()
     rep = res.report

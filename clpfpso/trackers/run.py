@@ -88,14 +88,19 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
           seed: int = 0, device=None, frames=None, out=None, working_width: int | None = 480,
           overlays: bool = True, progress=None, observer_kw: dict | None = None, prefetch: bool = True,
           shape: str = "auto", smooth: float | None = None, init: str = "given", height_mm: float | None = None,
-          **tuning) -> TrackResult:
+          resume: bool = False, snapshot_every: int = 10, **tuning) -> TrackResult:
     """Track ``sequence`` (a folder or a loaded Sequence) and return a TrackResult (and write ``out``).
 
     The start pose: ``init="given"`` takes the sequence's ``init`` joints at the start frame, else its ground
     truth there, else finds it (clpfpso.autoinit: visual hull, global heading and pose search, PSO
     refinement); ``init="auto"`` always finds it.  ``height_mm``: the subject's stature, a hint for the
     automatic start (default: the visual hull's height).  ``shape="auto"`` fits the body's radii to the start
-    frame's silhouettes when the sequence has no body.json."""
+    frame's silhouettes when the sequence has no body.json.
+
+    ``resume=True`` continues an interrupted run in ``out`` (same sequence and settings; ``clpfpso track
+    --resume``): the tracker is restored from the last snapshot (``resume.npz``, written every
+    ``snapshot_every`` frames and when a run is interrupted between frames) and the frames after it are tracked
+    again, so the result files are byte-identical to an uninterrupted run on the same device."""
     from ..body import BodyModel
     from ..sequence import Sequence, load_sequence
     from . import Tracker
@@ -109,10 +114,16 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
         raise InputError(f"frame range {start}:{stop} is empty or outside 0:{seq.n_frames}", field="frames")
     if init not in ("given", "auto"):
         raise InputError(f"must be 'given' or 'auto', got {init!r}", field="init")
+    if isinstance(snapshot_every, bool) or int(snapshot_every) != snapshot_every or snapshot_every < 1:
+        raise InputError(f"must be a positive integer, got {snapshot_every!r}", field="snapshot_every")
+    saved = _resume_state(out) if resume else None
     init_joints, init_source = (None, None) if init == "auto" else _initial_joints(seq, start, missing_ok=True)
     observer = make_observer(seq, working_width, **(observer_kw or {}))
     size = observer.working_size
     auto_info = None
+    if saved is not None:  # the resumed run's start pose and body are the interrupted run's
+        init_joints, init_source = saved["body"].joints(saved["state"])[0], saved["settings"].get("init")
+        auto_info = saved["settings"].get("auto_init")
     if init_joints is None:  # no pose given: find the subject (clpfpso.autoinit)
         from ..autoinit import auto_initial_pose
         from ..device import DeviceSet, open_device
@@ -127,7 +138,9 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     if shape not in ("auto", "joints"):
         raise InputError(f"must be 'auto' or 'joints', got {shape!r}", field="shape")
     body_shape = {"method": "body.json" if seq.body is not None else "joints"}
-    if seq.body is None and shape == "auto":  # radii from the start frame's silhouettes (clpfpso.shape)
+    if saved is not None:
+        body, body_shape = saved["body"], saved["settings"].get("body_shape", body_shape)
+    elif seq.body is None and shape == "auto":  # radii from the start frame's silhouettes (clpfpso.shape)
         from ..shape import estimate_at_start
         device, body, body_shape = estimate_at_start(
             body, observer.cameras, observe_frame(seq, observer, start), init_joints, device=device, size=size,
@@ -141,16 +154,25 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
                 "device": tracker.dev.describe(), "body_shape": body_shape,
                 "observation": "masks" if seq.has_masks else ("background images" if seq.backgrounds is not None
                                                               else "median background")}
+    first = start
+    if saved is not None:
+        _check_same_run(saved["settings"], settings, out)
+        from .snapshot import restore
+        restore(tracker, saved["snapshot"])
+        first = saved["next_frame"]
+        settings = saved["settings"]
     writer = None
     if out is not None:
         writer = ResultWriter(out, body.joint_names, body.dof_names, [c.name for c in observer.cameras], size,
-                              seq.fps, settings, overlays=overlays, body=body)
+                              seq.fps, settings, overlays=overlays, body=body,
+                              resume_from=first if saved is not None else None)
     res = TrackResult()
     states, joints, fits, secs, errs = [], [], [], [], []
     t_all = time.perf_counter()
     stages = {"decode": 0.0, "observe": 0.0, "track": 0.0, "write": 0.0}
     completed = False
     pool = None
+    last_done = first - 1
     try:
         def prepare(i):
             ta = time.perf_counter()
@@ -160,8 +182,8 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
             return o, tb - ta, time.perf_counter() - tb
 
         pool = ThreadPoolExecutor(max_workers=1) if prefetch else None
-        nxt = pool.submit(prepare, start) if pool else None
-        for i in range(start, stop):
+        nxt = pool.submit(prepare, first) if pool else None
+        for i in range(first, stop):
             if pool:
                 obs, t_dec, t_obs = nxt.result()
                 if i + 1 < stop:  # decode + observe frame i+1 on the host while the device tracks frame i
@@ -190,6 +212,9 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
                     images = [(s * 255).astype(np.uint8) for s in obs.silhouettes]
                 writer.add(i, est.state, est.joints, est.fitness, dt, err, images=images, masks=masks,
                            info=est.info, observation=obs)
+                last_done = i
+                if (i + 1 - start) % int(snapshot_every) == 0 and i + 1 < stop:
+                    writer.save_snapshot(i + 1, _snapshot(tracker))
             stages["write"] += time.perf_counter() - t0 - dt
             if progress is not None:
                 progress(i - start + 1, stop - start, dt, err)
@@ -211,8 +236,72 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
             extra.update(_smoothed(res, seq, body, float(smooth), out))
         res.report = {"settings": settings, "error": res.error, **extra}
         if writer is not None:
+            if not completed and tracker.frame == last_done + 1 and last_done >= first:
+                # stopped between frames (the tracker's frame counter moves last): its state is whole
+                try:
+                    writer.save_snapshot(last_done + 1, _snapshot(tracker))
+                except Exception:  # noqa: BLE001  (the periodic snapshot stays; the files must still close)
+                    pass
             res.report = writer.close(extra, complete=completed)
     return res
+
+
+def _snapshot(tracker) -> dict:
+    from .snapshot import snapshot
+    return snapshot(tracker)
+
+
+def _resume_state(out) -> dict | None:
+    """What ``track(resume=True)`` needs from ``out``: settings, body, snapshot and its next frame; None (a
+    fresh start, with a warning) when the interrupted run saved no snapshot yet."""
+    import json
+    import warnings
+    from pathlib import Path
+    from ..body import BodyModel
+    if out is None:
+        raise InputError("resume needs the output folder of the interrupted run", field="out")
+    out = Path(out)
+    rep_path, snap_path, body_path = out / "report.json", out / "resume.npz", out / "body.json"
+    if not rep_path.exists():
+        raise InputError("nothing to resume: no report.json (no run was started here)", path=out, field="resume")
+    try:
+        report = json.loads(rep_path.read_text())
+    except ValueError as e:
+        raise InputError(f"cannot be read ({e})", path=rep_path) from None
+    if report.get("complete"):
+        raise InputError("nothing to resume: this run is complete", path=rep_path, field="complete")
+    if not snap_path.exists():
+        warnings.warn(f"{out}: the interrupted run saved no snapshot yet; starting again from its first frame")
+        return None
+    try:
+        with np.load(snap_path) as z:
+            snap = {k: z[k] for k in z.files}
+    except Exception as e:  # noqa: BLE001  (any damage: name the file)
+        raise InputError(f"cannot be read ({e})", path=snap_path) from None
+    nxt = int(snap.pop("next_frame"))
+    return {"settings": report.get("settings", {}), "body": BodyModel.load(body_path), "snapshot": snap,
+            "next_frame": nxt, "state": np.asarray(snap["host:state"], np.float64)}
+
+
+# settings that may differ between an interrupted run and its resumption (descriptions, not parameters)
+_RESUME_FREE = {"device", "auto_init", "body_shape", "init", "observation"}
+
+
+def _check_same_run(old: dict, new: dict, out) -> None:
+    """InputError naming the first setting in which the resumed run differs from the interrupted one."""
+    import json
+    from pathlib import Path
+
+    def norm(k, v):
+        if k == "sequence" and v is not None:
+            return str(Path(v).resolve())
+        return json.loads(json.dumps(v, default=str))
+    first = ["algorithm", "particles", "iterations", "swarms", "seed", "sequence", "frames"]  # named first
+    rest = sorted((set(old) | set(new)) - _RESUME_FREE - set(first))
+    for k in first + rest:
+        if norm(k, old.get(k)) != norm(k, new.get(k)):
+            raise InputError(f"the interrupted run had {k} = {old.get(k)!r}, this one {new.get(k)!r}: resume with "
+                             f"the same settings", path=out, field=k)
 
 
 def _smoothed(res: TrackResult, seq, body, cutoff_hz: float, out) -> dict:
