@@ -15,6 +15,18 @@ Formats
   or any table holding ``matrix``) with ``name``, ``size = [width, height]``, ``matrix`` (3x3),
   ``distortions`` (4 or 5), ``rotation`` (Rodrigues, world -> camera), ``translation``; ``[metadata]`` is
   ignored; ``fisheye = true`` is refused (the fisheye model is not implemented).
+* **Qualisys ``.qca.txt``** (:func:`import_qualisys`): QTM's exported calibration, XML:
+  ``<calibration><cameras><camera serial=.. model=.. avg-residual=..>`` each with ``<fov_video left right top
+  bottom>`` (pixels, inclusive), ``<transform x y z r11 .. r33>`` (the camera's position in mm and its
+  orientation) and ``<intrinsic focalLengthU focalLengthV centerPointU centerPointV radialDistortion1..3
+  tangentalDistortion1/2 skew ...>`` in QTM's subpixel units (1/64 pixel).  The conversion mirrors Pose2Sim's
+  ``calib_qca_fun`` / ``read_qca`` (Pose2Sim/calibration.py, the reference its users rely on): image size
+  ``(right - left + 1, bottom - top + 1) / binning``; ``fx, fy = focalLengthU/V / 64 / binning``; ``cx, cy =
+  centerPointU/V / 64 / binning - left/top``; ``k1, k2, p1, p2 = radialDistortion1/2, tangentalDistortion1/2
+  / 64 / binning`` (``radialDistortion3`` and ``skew`` are not used, as in Pose2Sim); with ``M[i][j] = r(i+1)(j+1)``
+  and ``p = (x, y, z)``: ``R = Rx(pi) M``, ``t = -Rx(pi) M p`` (world -> camera, mm).  Only video cameras
+  (``model`` containing "video" or "none", as Pose2Sim keeps) are returned, in natural order of ``serial``;
+  ``video_only=False`` keeps the marker cameras too.
 * **Bouguet / Caltech ``.cal``** (:func:`import_bouguet`), as shipped with PARSEC bodytrack: 25 numbers
   ``fc(2) cc(2) alpha_c(1) kc(5: k1 k2 p1 p2 k3) Rc_ext(9, row-major) Tc_ext(3, mm) omc_ext(3, Rodrigues)``,
   world -> camera, so that ``cv2.projectPoints(X, omc_ext, Tc_ext, K, kc)`` reproduces the camera.  The file
@@ -50,7 +62,7 @@ else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
 __all__ = [
-    "import_calibration", "import_opencv", "import_toml", "import_bouguet",
+    "import_calibration", "import_opencv", "import_toml", "import_bouguet", "import_qualisys",
     "export_opencv", "export_toml", "export_bouguet", "units_to_mm",
 ]
 
@@ -87,10 +99,12 @@ def _read_text(path: Path) -> str:
 def import_calibration(path, *, image_size: Sequence[int] | None = None, units=None) -> list[Camera]:
     """Cameras from any supported file, chosen by extension: ``.json`` (ours when it has a ``"cameras"``
     list, else OpenCV), ``.yml`` / ``.yaml`` / ``.xml`` (OpenCV), ``.toml`` (aniposelib / Pose2Sim),
-    ``.cal`` (Bouguet; needs ``image_size=(width, height)``).  ``units`` as in the module docstring; it is
-    not applied to our own JSON, which is mm by definition."""
+    ``.qca.txt`` (Qualisys), ``.cal`` (Bouguet; needs ``image_size=(width, height)``).  ``units`` as in the
+    module docstring; it is not applied to our own JSON, which is mm by definition."""
     path = Path(path)
     ext = path.suffix.lower()
+    if path.name.lower().endswith(".qca.txt"):
+        return import_qualisys(path, units=units)
     if ext == ".json":
         text = _read_text(path)
         try:
@@ -112,7 +126,7 @@ def import_calibration(path, *, image_size: Sequence[int] | None = None, units=N
             raise CalibrationError("a Bouguet .cal file has no image size: pass image_size=(width, height)",
                                    path=path, field="image_size")
         return import_bouguet(path, width=image_size[0], height=image_size[1], units=units)
-    raise CalibrationError(f"unknown calibration file type {ext!r} (known: .json .yml .yaml .xml .toml .cal)",
+    raise CalibrationError(f"unknown calibration file type {ext!r} (known: .json .yml .yaml .xml .toml .qca.txt .cal)",
                            path=path)
 
 
@@ -408,6 +422,84 @@ def export_toml(cameras: Iterable[Camera], path, *, units=None) -> Path:
     lines += ["[metadata]", "adjusted = false", "error = 0.0", ""]
     path.write_text("\n".join(lines), encoding="utf-8")
     return path
+
+
+# ----- Qualisys .qca.txt ------------------------------------------------------------------------------------
+QCA_SUBPIXELS = 64  # QTM stores intrinsics in 1/64 pixel
+
+
+def _natural_key(s: str) -> list:
+    return [int(p) if p.isdigit() else p.lower() for p in re.split(r"(\d+)", s)]
+
+
+def import_qualisys(path, *, units=None, binning_factor: int = 1, video_only: bool = True) -> list[Camera]:
+    """Cameras of a Qualisys QTM ``.qca.txt`` calibration (module docstring: conversions as Pose2Sim's
+    ``calib_qca_fun``).  ``units``: the file's unit (QTM writes mm, so the default keeps the numbers);
+    ``binning_factor``: 2 when the videos were recorded binned (Pose2Sim's option of the same name)."""
+    import xml.etree.ElementTree as ET
+    path = Path(path)
+    scale = units_to_mm(units)
+    if isinstance(binning_factor, bool) or not isinstance(binning_factor, int) or binning_factor < 1:
+        raise CalibrationError(f"must be an integer >= 1, got {binning_factor!r}", path=path, field="binning_factor")
+    text = _read_text(path)
+    try:
+        # the declaration (QTM writes encoding='ASCII') is dropped: ElementTree refuses it on a str
+        root = ET.fromstring(re.sub(r"\A\s*<\?xml[^>]*\?>", "", text))
+    except ET.ParseError as e:
+        raise CalibrationError(f"not valid XML: {e}", path=path) from None
+    tags = root.findall("cameras/camera")
+    if not tags:
+        raise CalibrationError("no <cameras><camera> elements (not a QTM calibration export?)", path=path,
+                               field="cameras")
+    keep = [t for t in tags if not video_only or any(m in t.get("model", "").lower() for m in ("video", "none"))]
+    if not keep:
+        models = sorted({t.get("model", "") for t in tags})
+        raise CalibrationError(f"no video camera (model containing 'video' or 'none'); models here: "
+                               f"{', '.join(map(repr, models))}; pass video_only=False to import the marker cameras",
+                               path=path, field="camera.model")
+    keep.sort(key=lambda t: _natural_key(t.get("serial", "")))
+    Rx = np.diag([1.0, -1.0, -1.0])  # Pose2Sim's rotate_cam(ang_x=pi), exactly
+    cams = []
+    for i, tag in enumerate(keep):
+        c = _Ctx(path=path, index=i)
+        c.name = tag.get("serial") or f"cam{i}"
+
+        def num(elem_name, attr, positive=False):
+            elem = tag.find(elem_name)
+            if elem is None:
+                raise c.error(elem_name, f"missing <{elem_name}> element")
+            if attr not in elem.attrib:
+                raise c.error(f"{elem_name}.{attr}", "missing attribute")
+            try:
+                v = float(elem.get(attr))
+            except ValueError:
+                raise c.error(f"{elem_name}.{attr}", f"not a number: {elem.get(attr)[:40]!r}") from None
+            if not math.isfinite(v) or (positive and v <= 0):
+                raise c.error(f"{elem_name}.{attr}", f"must be {'> 0' if positive else 'finite'}, got {v!r}")
+            return v
+
+        left, right = num("fov_video", "left"), num("fov_video", "right")
+        top, bottom = num("fov_video", "top"), num("fov_video", "bottom")
+        w = (right - left + 1) / binning_factor
+        h = (bottom - top + 1) / binning_factor
+        if w < 1 or h < 1 or w != int(w) or h != int(h):
+            raise c.error("fov_video", f"gives a {w:g}x{h:g} image (right - left + 1, bottom - top + 1, over the "
+                                       f"binning factor {binning_factor}); it must be whole pixels >= 1")
+        q = float(QCA_SUBPIXELS * binning_factor)
+        fx, fy = num("intrinsic", "focalLengthU", True) / q, num("intrinsic", "focalLengthV", True) / q
+        cx = num("intrinsic", "centerPointU") / q - left
+        cy = num("intrinsic", "centerPointV") / q - top
+        dist = [num("intrinsic", "radialDistortion1") / q, num("intrinsic", "radialDistortion2") / q,
+                num("intrinsic", "tangentalDistortion1") / q, num("intrinsic", "tangentalDistortion2") / q, 0.0]
+        M = np.array([[num("transform", f"r{a}{b}") for b in (1, 2, 3)] for a in (1, 2, 3)])
+        pos = np.array([num("transform", k) for k in "xyz"]) * scale
+        c.aliases = {"K": "intrinsic", "dist": "intrinsic"}
+        R = Rx @ c.rotation(M, "transform.r11..r33")
+        cam = Camera.opencv(c.name, int(w), int(h), [[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dist, R,
+                            -(R @ pos), _ctx=c)
+        cams.append(cam)
+    _check_unique(cams, path)
+    return cams
 
 
 # ----- Bouguet / Caltech .cal ------------------------------------------------------------------------------

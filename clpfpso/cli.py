@@ -18,6 +18,9 @@ COMMANDS = [
     ("bench", "clpfpso.commands.bench", "a short Table 1 (time per frame) on this machine's devices"),
     ("synth", "clpfpso.commands.synth", "render a synthetic 4-camera sequence from real motion capture"),
     ("import-parsec", "clpfpso.commands.import_parsec", "convert a PARSEC bodytrack sequence to a sequence folder"),
+    ("import-pose2sim", "clpfpso.commands.import_pose2sim", "convert a Pose2Sim trial (calibration + videos/)"),
+    ("import-anipose", "clpfpso.commands.import_anipose", "convert one trial of an anipose project"),
+    ("export-calibration", "clpfpso.commands.export_calibration", "a calibration as aniposelib/Pose2Sim TOML or OpenCV"),
     ("export", "clpfpso.commands.export", "a result as TRC/MOT (OpenSim), C3D or BVH (our rig)"),
 ]
 
