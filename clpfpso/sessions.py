@@ -23,7 +23,8 @@ A project holds ``config.toml`` and sessions (``nesting`` folder levels below it
 ``[pipeline] videos_raw``).  A video's camera is the first group of ``[triangulation] cam_regex`` (default
 ``-cam([A-Z])``) searched in its file stem; the trial is the stem with the match removed (anipose's
 ``get_cam_name`` / ``get_video_name``).  The calibration is ``calibration/calibration.toml`` in the session or
-the nearest folder above it up to the project (anipose's ``find_calibration_folder``), in the calibration
+the nearest folder above it up to the project (anipose's ``find_calibration_folder``; without a config, up to
+three folders above the session), in the calibration
 board's unit (``units``, default mm).  Videos have the extension ``video_extension`` of the config (anipose's
 default: avi; without a config, .avi and .mp4).  As in anipose, calibrated cameras without a video in the
 trial are left out (with a warning); a video whose camera is not calibrated is an error.
@@ -153,11 +154,11 @@ def _natural_key(s: str) -> list:
     return [int(p) if p.isdigit() else p.lower() for p in re.split(r"(\d+)", s)]
 
 
-def _pair(cams: list[Camera], videos: dict[str, Path], calib: Path, video_dir: Path, key,
+def _pair(cams: list[Camera], videos: list[tuple[str, Path]], calib: Path, video_dir: Path, key,
           missing_video_ok: bool = False) -> list[tuple[Camera, Path]]:
-    """Match cameras to videos by ``key(camera name) == key(video camera name)``."""
+    """Match cameras to ``(camera name, video)`` pairs by ``key(camera name) == key(video's camera name)``."""
     by_key = {}
-    for name, v in videos.items():
+    for name, v in videos:
         k = key(name)
         if k in by_key:
             raise SessionError(f"two videos for one camera: {by_key[k].name} and {v.name}", path=video_dir)
@@ -171,7 +172,7 @@ def _pair(cams: list[Camera], videos: dict[str, Path], calib: Path, video_dir: P
                               UserWarning, stacklevel=3)
                 continue
             raise SessionError(f"camera {cam.name!r} has no video in {video_dir} (videos: "
-                               f"{', '.join(v.name for v in videos.values()) or 'none'})", path=calib,
+                               f"{', '.join(v.name for _, v in videos) or 'none'})", path=calib,
                                field=cam.name)
         used.add(key(cam.name))
         pairs.append((cam, v))
@@ -244,7 +245,7 @@ def import_pose2sim(trial_dir, out, *, calibration=None, units="m", copy_videos:
     videos = _videos_in(video_dir, VIDEO_EXTENSIONS)
     if not videos:
         raise SessionError(f"no video files ({' '.join(VIDEO_EXTENSIONS)})", path=video_dir)
-    pairs = _pair(cams, {v.stem: v for v in videos}, calib, video_dir, _p2s_key)
+    pairs = _pair(cams, [(v.stem, v) for v in videos], calib, video_dir, _p2s_key)
     pairs = [(_as_name(c, v.stem), v) for c, v in pairs]
     meta = {"source": "pose2sim", "trial": str(trial.resolve()), "calibration": str(calib.resolve())}
     return _write_sequence(out, pairs, meta, copy_videos)
@@ -336,17 +337,19 @@ def import_anipose(path, out, *, trial: str | None = None, units=None, copy_vide
         label = hits[0]
     session, videos = trials[label]
     calib = None
-    for d in [session, *session.parents]:
+    # up to the project folder (with a config), else up to 3 folders above the session
+    above = [session, *session.parents][:4]
+    if config_path is not None and project in above:
+        above = above[:above.index(project) + 1]
+    for d in above:
         if (d / calib_name / "calibration.toml").is_file():
             calib = d / calib_name / "calibration.toml"
-            break
-        if d == project or d == d.parent:
             break
     if calib is None:
         raise SessionError(f"no {calib_name}/calibration.toml in the session or above it up to the project "
                            f"(run 'anipose calibrate' first)", path=session)
     cams = import_toml(calib, units=units)
-    pairs = _pair(cams, videos, calib, session / raw_name, lambda n: n.strip(), missing_video_ok=True)
+    pairs = _pair(cams, list(videos.items()), calib, session / raw_name, lambda n: n.strip(), missing_video_ok=True)
     meta = {"source": "anipose", "trial": label, "session": str(session.resolve()),
             "calibration": str(calib.resolve())}
     return _write_sequence(out, pairs, meta, copy_videos)

@@ -1,14 +1,16 @@
-"""Calibration importers: OpenCV YAML/XML/JSON, aniposelib/Pose2Sim TOML, Bouguet .cal; round trips, errors."""
+"""Calibration importers: OpenCV YAML/XML/JSON, aniposelib/Pose2Sim TOML, Qualisys .qca.txt, Bouguet .cal; round
+trips, errors."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
 from clpfpso.calib_import import (export_bouguet, export_opencv, export_toml, import_bouguet, import_calibration,
-                                  import_opencv, import_toml, units_to_mm)
+                                  import_opencv, import_qualisys, import_toml, units_to_mm)
 from clpfpso.camera import CalibrationError, Camera, load_calibration, save_calibration
 
 SEED = 5511
@@ -310,3 +312,165 @@ def test_parsec_bodytrack_calibration(shared_data, tmp_path):
         assert 0 <= u < 640 and 0 <= w < 480
     out = save_calibration(cams, tmp_path / "parsec.json")
     assert [c.to_dict() for c in load_calibration(out)] == [c.to_dict() for c in cams]
+
+
+# ----- Qualisys .qca.txt ---------------------------------------------------------------------------------
+DATA = Path(__file__).parent / "data"
+QCA_DEMO = DATA / "pose2sim_demo_Calib.qca.txt"
+
+
+def _pose2sim_qca_oracle(cam_attrs, binning=1):
+    """Pose2Sim's read_qca + calib_qca_fun (Pose2Sim/calibration.py, common.py), step by step as written there,
+    from the file's attribute dicts: -> (name, size, K, dist(4), rvec, T in metres), natural order of serial."""
+    import re as _re
+    out = []
+    for a in cam_attrs:
+        if not any(m in a["camera"].get("model", "").lower() for m in ("video", "none")):
+            continue
+        fv, it, tr = a["fov_video"], a["intrinsic"], a["transform"]
+        w = (float(fv["right"]) - float(fv["left"]) + 1) / binning
+        h = (float(fv["bottom"]) - float(fv["top"]) + 1) / binning
+        d = np.array([float(it[k]) / 64 / binning for k in ("radialDistortion1", "radialDistortion2",
+                                                             "tangentalDistortion1", "tangentalDistortion2")])
+        fu, fvv = float(it["focalLengthU"]) / 64 / binning, float(it["focalLengthV"]) / 64 / binning
+        cu = float(it["centerPointU"]) / 64 / binning - float(fv["left"])
+        cv = float(it["centerPointV"]) / 64 / binning - float(fv["top"])
+        K = np.array([fu, 0., cu, 0., fvv, cv, 0., 0., 1.]).reshape(3, 3)
+        T = np.array([float(tr[k]) / 1000 for k in "xyz"])
+        R = np.array([float(tr[f"r{i}{j}"]) for i in (1, 2, 3) for j in (1, 2, 3)]).reshape(3, 3).T
+        r = R.T  # world_to_camera_persp
+        t = -r @ T
+        ang = np.pi  # rotate_cam(ang_x=pi)
+        r_ax = np.array([1, 0, 0, 0, np.cos(ang), -np.sin(ang), 0, np.sin(ang), np.cos(ang)]).reshape(3, 3)
+        rt = np.array(r_ax) @ np.block([[r, t.reshape(3, 1)], [np.zeros(3), 1]])[:3]
+        out.append((a["camera"]["serial"], (w, h), K, d, cv2.Rodrigues(rt[:, :3])[0].ravel(), rt[:, 3]))
+    key = lambda s: [int(c) if c.isdigit() else c.lower() for c in _re.split(r"(\d+)", str(s))]
+    return sorted(out, key=lambda o: key(o[0]))
+
+
+def _qca_attrs(path):
+    import xml.etree.ElementTree as ET
+    import re as _re
+    root = ET.fromstring(_re.sub(r"\A\s*<\?xml[^>]*\?>", "", path.read_text()))
+    return [{"camera": c.attrib, **{e.tag: e.attrib for e in c}} for c in root.findall("cameras/camera")]
+
+
+def _write_qca(path, cams):
+    """A QTM export by the published layout: cams = list of (serial, model, fov(l, t, r, b), transform dict,
+    intrinsic dict)."""
+    lines = ["<?xml version='1.0' encoding='ASCII'?>",
+             '<calibration created="2024-01-01" qtm-version="2023.3" type="regular" wandLength="601.0">',
+             '  <results min-max-diff="0.1" std-dev="0.05"/>', "  <cameras>"]
+    for serial, model, (l, t, r, b), tr, it in cams:
+        fov = f'bottom="{b}" left="{l}" right="{r}" top="{t}"'
+        lines += [f'    <camera active="1" avg-residual="0.41" model="{model}" point-count="5000" serial="{serial}" '
+                  'viewrotation="0">',
+                  f"      <fov_marker {fov}/>", f"      <fov_marker_max {fov}/>", f"      <fov_video {fov}/>",
+                  f"      <fov_video_max {fov}/>",
+                  "      <transform " + " ".join(f'{k}="{float(v)!r}"' for k, v in tr.items()) + "/>",
+                  "      <intrinsic " + " ".join(f'{k}="{float(v)!r}"' for k, v in it.items()) + "/>",
+                  "    </camera>"]
+    path.write_text("\n".join(lines + ["  </cameras>", "</calibration>", ""]))
+
+
+def _random_qca_cams(rng):
+    cams = []
+    for serial, model, left in (("cam10", "Miqus Video", 0), ("cam2", "none", 16), ("m1", "Oqus 700+", 0),
+                                ("cam1", "Miqus Video+", 8)):
+        ang = rng.uniform(0, 2 * np.pi)
+        pos = np.array([4000 * np.cos(ang), 4000 * np.sin(ang), rng.uniform(1200, 2500)])
+        # a camera looking at the volume: M is Pose2Sim's world -> camera before its pi turn about x
+        Rwc = Camera.look_at("x", 64, 48, pos, [0, 0, 1000], 100).R
+        M = np.diag([1.0, -1.0, -1.0]) @ Rwc
+        tr = {"x": pos[0], "y": pos[1], "z": pos[2], **{f"r{i + 1}{j + 1}": M[i, j] for i in range(3) for j in range(3)}}
+        w, h = 1088, 1920
+        it = {"focalLengthU": rng.uniform(1500, 1800) * 64, "focalLengthV": rng.uniform(1500, 1800) * 64,
+              "centerPointU": (rng.uniform(500, 580) + left) * 64, "centerPointV": rng.uniform(900, 1000) * 64,
+              "focallength": 9.3, "radialDistortion1": rng.normal(0, 3), "radialDistortion2": rng.normal(0, 3),
+              "radialDistortion3": 0.0, "tangentalDistortion1": rng.normal(0, 0.05),
+              "tangentalDistortion2": rng.normal(0, 0.05), "sensorMaxU": w * 64, "sensorMaxV": h * 64,
+              "sensorMinU": 0.0, "sensorMinV": 0.0, "skew": 0.0}
+        cams.append((serial, model, (left, 0, left + w - 1, h - 1), tr, it))
+    return cams
+
+
+def _assert_matches_oracle(cams, oracle, X_mm, tol=1e-6):
+    assert [c.name for c in cams] == [o[0] for o in oracle]
+    for cam, (name, (w, h), K, d, rvec, T) in zip(cams, oracle):
+        assert (cam.width, cam.height) == (w, h)
+        ref, _ = cv2.projectPoints(X_mm / 1000.0, rvec, T, K, d)  # Pose2Sim's TOML: metres
+        uv, valid = cam.project(X_mm, return_valid=True)
+        assert valid.all()
+        assert np.max(np.abs(uv - ref[:, 0])) < tol
+
+
+def test_qualisys_written_file_matches_pose2sim_conversion(tmp_path):
+    rng = np.random.default_rng(SEED + 20)
+    p = tmp_path / "Calib.qca.txt"
+    _write_qca(p, _random_qca_cams(rng))
+    cams = import_qualisys(p)
+    assert [c.name for c in cams] == ["cam1", "cam2", "cam10"]  # video cameras, natural order; marker camera out
+    _assert_matches_oracle(cams, _pose2sim_qca_oracle(_qca_attrs(p)), _scene(rng))
+    assert [c.name for c in import_calibration(p)] == ["cam1", "cam2", "cam10"]  # dispatch by .qca.txt
+    assert [c.name for c in import_qualisys(p, video_only=False)] == ["cam1", "cam2", "cam10", "m1"]
+    # binning: half the pixels, Pose2Sim's formulas
+    half = import_qualisys(p, binning_factor=2)
+    _assert_matches_oracle(half, _pose2sim_qca_oracle(_qca_attrs(p), binning=2), _scene(rng))
+    assert (half[0].width, half[0].height) == (544, 960)
+
+
+def test_qualisys_pose2sim_demo_file():
+    cams = import_qualisys(QCA_DEMO)
+    assert [c.name for c in cams] == ["cam01", "cam02", "cam03", "cam04"]
+    assert all((c.width, c.height) == (1088, 1920) for c in cams)
+    assert cams[0].K[0, 0] == 107599.671875 / 64 and cams[0].K[1, 2] == 60680.792969 / 64
+    # the camera centre is the transform's position (mm)
+    np.testing.assert_allclose(cams[0].center, [1460.2323709212087, -1909.1590482454608, 1896.5058524092062],
+                               atol=1e-9)
+    X = _scene(np.random.default_rng(SEED + 21))
+    _assert_matches_oracle(cams, _pose2sim_qca_oracle(_qca_attrs(QCA_DEMO)), X)
+    # z up: a point above the origin is higher in every image; the origin is in every image
+    uv = np.array([c.project(np.array([[0.0, 0, 0], [0, 0, 1000]])) for c in cams])
+    assert np.all(uv[:, 1, 1] < uv[:, 0, 1])
+    assert np.all((uv[:, 0] > 0) & (uv[:, 0] < [1088, 1920]))
+
+
+def test_qualisys_matches_installed_pose2sim():
+    """Pose2Sim's own calib_qca_fun, where the package (and its heavy dependencies) is installed."""
+    try:
+        from Pose2Sim.calibration import calib_qca_fun
+    except Exception as e:  # noqa: BLE001 - ImportError or a dependency failing to load
+        pytest.skip(f"Pose2Sim not importable: {type(e).__name__}")
+    ret, C, S, D, K, R, T = calib_qca_fun(str(QCA_DEMO))
+    cams = import_qualisys(QCA_DEMO)
+    _assert_matches_oracle(cams, list(zip(C, [tuple(s) for s in S], K, D, R, T)), _scene(np.random.default_rng(1)))
+
+
+def test_qualisys_errors(tmp_path):
+    rng = np.random.default_rng(SEED + 22)
+    good = _random_qca_cams(rng)
+    p = tmp_path / "c.qca.txt"
+
+    def err(cams_or_text, match, **kw):
+        if isinstance(cams_or_text, str):
+            p.write_text(cams_or_text)
+        else:
+            _write_qca(p, cams_or_text)
+        with pytest.raises(CalibrationError, match=match) as e:
+            import_qualisys(p, **kw)
+        assert str(e.value).startswith(str(p)) and "\n" not in str(e.value)
+
+    err("<calibration><cameras>", "not valid XML")
+    err("<calibration></calibration>", "no <cameras><camera>")
+    err([c for c in good if c[1].startswith("Oqus")], "no video camera")
+    bad = [list(c) for c in good]
+    del bad[0][4]["focalLengthV"]
+    err([tuple(c) for c in bad], r"camera 'cam10'.*field 'intrinsic.focalLengthV': missing attribute")
+    bad = [list(c) for c in good]
+    bad[1][3] = {**bad[1][3], "r11": 2.0}
+    err([tuple(c) for c in bad], r"camera 'cam2'.*transform.r11..r33.*orthonormal")
+    bad = [list(c) for c in good]
+    bad[3][4] = {**bad[3][4], "focalLengthU": -5.0}
+    err([tuple(c) for c in bad], r"'intrinsic.focalLengthU': must be > 0")
+    err(good, "binning_factor", binning_factor=0)
+    err(good, "whole pixels", binning_factor=3)
