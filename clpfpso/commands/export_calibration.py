@@ -23,7 +23,7 @@ def run(args) -> int:
 
     from clpfpso.calib_import import export_opencv, export_toml, import_calibration
     from clpfpso.camera import save_calibration
-    from clpfpso.commands.import_pose2sim import _units
+    from clpfpso.commands.import_pose2sim import parse_units as _units
     from clpfpso.errors import InputError
     units = _units(args.units) if args.units is not None else None
     src_units = _units(args.src_units) if args.src_units is not None else None
