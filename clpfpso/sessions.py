@@ -15,7 +15,9 @@ session (the trial's parent when that holds a ``Config.toml``, the batch layout;
 sub-folder whose name contains ``calib``, in it the ``*.toml`` files (the newest, as Pose2Sim takes, when
 there are several), else a Qualisys ``*.qca.txt`` (what the Pose2Sim demos ship before their calibration
 step converts it).  Pose2Sim's TOML holds metres (``units="m"``); camera names ``cam01`` or, from its
-intrinsics folders, ``int_cam01_img``: the ``int_`` / ``_img`` wrapping is ignored when matching video stems.
+intrinsics folders, ``int_cam01_img``: the ``int_`` / ``_img`` wrapping is ignored when matching video stems;
+names that still differ but carry one number each (``cam_1`` and ``cam01.mp4``) are matched by that number when
+the numbers are the same distinct set on both sides.
 
 anipose (:func:`import_anipose`)
 --------------------------------
@@ -196,6 +198,11 @@ def _p2s_key(name: str) -> str:
     return n[:-4] if n.endswith("_img") else n
 
 
+def _camera_number(name: str) -> int | None:
+    nums = re.findall(r"\d+", name)
+    return int(nums[0]) if len(nums) == 1 else None
+
+
 def find_pose2sim_calibration(trial: Path) -> Path:
     """The calibration file Pose2Sim would use for ``trial`` (module docstring)."""
     parent = trial.parent
@@ -245,7 +252,17 @@ def import_pose2sim(trial_dir, out, *, calibration=None, units="m", copy_videos:
     videos = _videos_in(video_dir, VIDEO_EXTENSIONS)
     if not videos:
         raise SessionError(f"no video files ({' '.join(VIDEO_EXTENSIONS)})", path=video_dir)
-    pairs = _pair(cams, [(v.stem, v) for v in videos], calib, video_dir, _p2s_key)
+    named = [(v.stem, v) for v in videos]
+    try:
+        pairs = _pair(cams, named, calib, video_dir, _p2s_key)
+    except SessionError:
+        # names that differ only in spelling of the same numbers (cam_1 / cam01.mp4): match by number when
+        # every name has exactly one and the numbers are the same distinct set on both sides
+        nums_c = [_camera_number(c.name) for c in cams]
+        nums_v = [_camera_number(n) for n, _ in named]
+        if None in nums_c or None in nums_v or len(set(nums_c)) != len(cams) or sorted(nums_c) != sorted(nums_v):
+            raise
+        pairs = _pair(cams, named, calib, video_dir, _camera_number)
     pairs = [(_as_name(c, v.stem), v) for c, v in pairs]
     meta = {"source": "pose2sim", "trial": str(trial.resolve()), "calibration": str(calib.resolve())}
     return _write_sequence(out, pairs, meta, copy_videos)

@@ -149,6 +149,14 @@ def test_pose2sim_batch_layout_and_intrinsics_names(tmp_path):
     seq = load_sequence(out, require_init=False)
     assert seq.camera_names == ["cam01", "cam02", "cam03"]
     _assert_projects_like_source(seq, rig, scale_to_file=1e-3, ndist=4)
+    # names spelt differently around the same numbers: matched by number
+    for name, *_ in rig:
+        (session / "Trial_1" / "videos" / f"{name}.avi").rename(session / "Trial_1" / "videos" /
+                                                                 f"Cam_{int(name[3:])}.avi")
+    seq = load_sequence(import_pose2sim(session / "Trial_1", tmp_path / "seq2",
+                                        calibration=session / "calibration" / "Calib_scene.toml"), require_init=False)
+    assert seq.camera_names == ["Cam_1", "Cam_2", "Cam_3"]
+    _assert_projects_like_source(seq, [("Cam_" + str(int(r[0][3:])), *r[1:]) for r in rig], 1e-3, 4)
     with pytest.raises(SessionError, match="batch session: pass one of its trials \\(Trial_1\\)"):
         import_pose2sim(session, tmp_path / "x")
 
