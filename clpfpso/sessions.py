@@ -21,8 +21,8 @@ the numbers are the same distinct set on both sides.
 
 anipose (:func:`import_anipose`)
 --------------------------------
-A project holds ``config.toml`` and sessions (``nesting`` folder levels below it) with ``videos-raw/`` (or
-``[pipeline] videos_raw``).  A video's camera is the first group of ``[triangulation] cam_regex`` (default
+A project holds ``config.toml`` and sessions (``nesting`` folder levels below it; we take every folder below
+the given one that holds ``videos-raw/``, at any depth) with ``videos-raw/`` (or ``[pipeline] videos_raw``).  A video's camera is the first group of ``[triangulation] cam_regex`` (default
 ``-cam([A-Z])``) searched in its file stem; the trial is the stem with the match removed (anipose's
 ``get_cam_name`` / ``get_video_name``).  The calibration is ``calibration/calibration.toml`` in the session or
 the nearest folder above it up to the project (anipose's ``find_calibration_folder``; without a config, up to
