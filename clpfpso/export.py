@@ -35,6 +35,7 @@ Formats (each function's docstring gives its contract)
 * C3D (:func:`write_c3d`): the 15 points in mm with residual -1 where missing, through the ``c3d`` package
   (``pip install clpfpso[export]``).
 * BVH (:func:`write_bvh`): our own 26-DOF chain as the rig, offsets from the body model, mm, Y up.
+* viewer (:func:`write_viewer_page`): viewer.html, the result in 3D in one static page (:mod:`clpfpso.viewer`).
 """
 from __future__ import annotations
 
@@ -51,10 +52,11 @@ from clpfpso.body import DOF_NAMES, JOINT_NAMES, BodyModel
 from clpfpso.errors import InputError, read_text
 
 __all__ = ["AXIS_MAP", "FORMATS", "FILE_NAMES", "Result", "load_result", "export", "fill_gaps",
-           "write_trc", "write_mot", "write_c3d", "write_bvh", "bvh_motion", "BVH_JOINTS"]
+           "write_trc", "write_mot", "write_c3d", "write_bvh", "write_viewer_page", "bvh_motion", "BVH_JOINTS"]
 
-FORMATS = ("trc", "mot", "c3d", "bvh")
-FILE_NAMES = {"trc": "poses.trc", "mot": "angles.mot", "c3d": "poses.c3d", "bvh": "motion.bvh"}
+FORMATS = ("trc", "mot", "c3d", "bvh", "viewer")
+FILE_NAMES = {"trc": "poses.trc", "mot": "angles.mot", "c3d": "poses.c3d", "bvh": "motion.bvh",
+              "viewer": "viewer.html"}
 # ours (x forward, y left, z up) -> OpenSim / BVH (X forward, Y up, Z right): rows are the new axes
 AXIS_MAP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 AXIS_MAP.setflags(write=False)
@@ -500,7 +502,15 @@ def write_bvh(res: Result, path) -> dict:
 
 
 # ---- driver ----------------------------------------------------------------------------------------------------
-_WRITERS = {"trc": write_trc, "mot": write_mot, "c3d": write_c3d, "bvh": write_bvh}
+def write_viewer_page(res: Result, path) -> dict:
+    """viewer.html (:mod:`clpfpso.viewer`): the result in 3D with the tracked cameras, in one static page."""
+    from clpfpso.viewer import load_viewer_inputs, write_viewer
+    kw = load_viewer_inputs(res.path, smoothed="_smoothed" in Path(path).name, result=res)
+    p = write_viewer(res.path, path=path, **kw)
+    return {"path": str(p), "frames": len(res.frames), "cameras": len(kw["cameras"]), "bytes": p.stat().st_size}
+
+
+_WRITERS = {"trc": write_trc, "mot": write_mot, "c3d": write_c3d, "bvh": write_bvh, "viewer": write_viewer_page}
 
 
 def _check_writable(path: Path) -> None:
@@ -537,8 +547,8 @@ def export(result_dir, formats=FORMATS, out=None, smoothed: bool = False) -> dic
     """Write the chosen formats of a result folder into ``out`` (default: the result folder); returns
     ``{format: stats}`` (each writer's dict) plus ``"warnings"``."""
     fmts = parse_formats(formats)
-    res = load_result(result_dir, smoothed=smoothed, need_states=bool({"mot", "bvh"} & set(fmts)),
-                      need_body="bvh" in fmts)
+    res = load_result(result_dir, smoothed=smoothed, need_states=bool({"mot", "bvh", "viewer"} & set(fmts)),
+                      need_body=bool({"bvh", "viewer"} & set(fmts)))
     out_dir = Path(out) if out is not None else res.path
     try:
         out_dir.mkdir(parents=True, exist_ok=True)

@@ -19,7 +19,8 @@ any calibrated camera's own view, letterboxed to its image), and with ground tru
 The URL's hash (or query) sets the start: ``#frame=N`` (a frame number as in poses.csv; the page then starts
 paused, by setting the slider and firing its ``input`` event, the same path as a user's drag), ``view=NAME``
 (``orbit`` or a camera name), ``play=1``, ``cams=0`` (frusta hidden).  Status for scripts and tests: after each drawing the ``<body>``
-carries ``data-frame`` (the frame number drawn) and ``data-faces`` (cone faces drawn), ``data-ready="1"``
+carries ``data-frame`` (the frame number drawn), ``data-faces`` (cone faces drawn), ``data-view``,
+``data-scene`` (the 3D canvas's x,y,width,height in CSS pixels), ``data-ready="1"``
 once the page is set up; any script error or ``console.error`` is written into ``<pre id="errors">`` and the
 title (starting ``clpfpso viewer: ERROR``), so ``chromium --headless --dump-dom`` shows it.
 
@@ -198,13 +199,15 @@ def _result_cameras(root: Path, report: dict) -> tuple[list, str]:
     return cams, str(calib)
 
 
-def load_viewer_inputs(result_dir, smoothed: bool = False) -> dict:
+def load_viewer_inputs(result_dir, smoothed: bool = False, result=None) -> dict:
     """Keyword arguments of :func:`write_viewer` read from a ``clpfpso track`` folder: body and states
     (:func:`clpfpso.export.load_result`), per-frame ``error_mm`` and ``flags`` from report.json (the smoothed
     result has no per-frame error there: no curve), the cameras (:func:`_result_cameras`; none, with a note,
-    when not found)."""
+    when not found).  ``result``: the folder's :class:`clpfpso.export.Result`, when already loaded."""
     from clpfpso.export import load_result
-    res = load_result(result_dir, smoothed=smoothed, need_states=True, need_body=True)
+    res = result if result is not None else load_result(result_dir, smoothed=smoothed, need_states=True)
+    if res.states is None:
+        raise InputError("states file not found (the viewer needs the 26 DOF per frame)", path=res.path / "states.csv")
     report = {}
     rp = res.path / "report.json"
     if rp.is_file():
@@ -236,6 +239,10 @@ def viewer_from_result(result_dir, out=None, smoothed: bool = False) -> Path:
     folder, default the result folder); returns its path."""
     kw = load_viewer_inputs(result_dir, smoothed=smoothed)
     folder = Path(out) if out is not None else Path(result_dir)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"cannot create the output folder: {e.strerror or e}", path=folder) from None
     name = VIEWER_FILE.replace(".html", "_smoothed.html") if smoothed else VIEWER_FILE
     return write_viewer(folder, path=folder / name, **kw)
 

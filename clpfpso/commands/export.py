@@ -1,13 +1,13 @@
-"""``clpfpso export RESULT --format trc|mot|c3d|bvh|all [--out DIR]``: a tracking result in the formats
+"""``clpfpso export RESULT --format trc|mot|c3d|bvh|viewer|all [--out DIR]``: a tracking result in the formats
 biomechanics and animation tools read (OpenSim TRC markers and MOT coordinates, C3D points, a BVH with our own
-26-DOF rig).  Formats, axes and the handling of gaps: :mod:`clpfpso.export`."""
+26-DOF rig), and viewer.html (:mod:`clpfpso.viewer`).  Formats, axes and the handling of gaps: :mod:`clpfpso.export`."""
 from __future__ import annotations
 
 
 def add_arguments(p) -> None:
     p.add_argument("result", help="a folder written by 'clpfpso track' (poses.csv, states.csv, report.json, body.json)")
     p.add_argument("--format", "-f", default="all", metavar="FMT",
-                   help="trc, mot, c3d, bvh, all, or a comma list (default: all); C3D needs "
+                   help="trc, mot, c3d, bvh, viewer, all, or a comma list (default: all); C3D needs "
                         "pip install 'clpfpso[export]'")
     p.add_argument("--out", "-o", default=None, help="output folder (default: the result folder)")
     p.add_argument("--smoothed", action="store_true",
@@ -19,6 +19,8 @@ def _line(fmt: str, s: dict) -> str:
         return (f"{s['frames']} frames, {s['markers']} markers (m, Y up); gaps: "
                 f"{s['marker_frames_interpolated']} marker-frames interpolated, "
                 f"{s['marker_frames_left_empty']} left empty at the ends")
+    if fmt == "viewer":
+        return f"{s['frames']} frames, {s['cameras']} cameras, {s['bytes'] / 1e6:.2f} MB (open it in a browser)"
     if fmt == "c3d":
         return f"{s['frames']} frames, {s['points']} points (mm, z up); {s['points_missing']} missing (residual -1)"
     text = (f"{s['frames']} frames; gaps: {s['frames_interpolated']} frames interpolated, "
