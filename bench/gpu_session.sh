@@ -3,6 +3,7 @@
 #   bash bench/gpu_session.sh variants        tracker settings compared (PF-PSO 300x10, every everyday motion)
 #   bash bench/gpu_session.sh gpu             4 algorithms, defaults, attribution, PF-PSO budget sweep (one command)
 #   bash bench/gpu_session.sh full [SETS...]  4 algorithms at equal budget + attribution + budget sweep
+#   bash bench/gpu_session.sh checks          kernel tests on the GPU and on PoCL 5.0, Table 1 with both (issue 11)
 # Needs the pyopencl wheels in .gpuwheels/ (copied from ../shared/gpu/wheels; carried with the call) and writes
 # what comes back under $OUT (a tarball of bench/results/accuracy-*, the log, nvidia-smi's card and driver).
 set -euo pipefail
@@ -40,6 +41,21 @@ gpu)
 full)
     timeout 540 python3 bench/accuracy.py --device nvidia --jobs "$jobs" --acrobatics --sweep --resume "$@" 2>&1 \
         | tee -a "$log" || true
+    ;;
+checks)
+    # issue 11: the kernel tests on the GPU and on the machine's 16-core PoCL 5.0 (LLVM 16), each in its own
+    # process (an abort there must not take the rest with it), then Table 1 with both devices in one run
+    T="tests/test_layout.py tests/test_primitives.py tests/test_fitness.py tests/test_tracker_kernels.py tests/test_snapshot.py tests/test_launch_counts.py"
+    for d in nvidia pocl; do
+        echo "=== tests on $d" | tee -a "$log"
+        ( CLPFPSO_DEVICE=$d timeout 170 python3 -m pytest -q -x -p no:cacheprovider $T 2>&1 | tail -15; \
+          echo "rc=${PIPESTATUS[0]}" ) | tee -a "$log" "$OUT/tests-$d.log" || true
+    done
+    devs="--device nvidia"
+    if grep -q "rc=0" "$OUT/tests-pocl.log"; then devs="$devs --device pocl"; fi
+    timeout "${BENCH_TIMEOUT:-200}" python3 bench/table1.py $devs --frames 12 --tag gpu-vs-pocl 2>&1 | tail -30 | tee -a "$log" || true
+    tar czf "$OUT/results-$stage.tgz" bench/results/table1-* 2>/dev/null || true
+    exit 0
     ;;
 *) echo "unknown stage $stage" >&2; exit 2 ;;
 esac

@@ -41,6 +41,8 @@ def test_track_writes_every_result_file(dev, seq_dir, tmp_path, capsys):
     assert (out / "error.png").stat().st_size > 0
     assert any(p.name.startswith("overlay_c1") for p in out.iterdir())
     assert BodyModel.load(out / "body.json").dims  # the tracked body, for 'clpfpso export'
+    assert len((out / "frames.jsonl").read_text().splitlines()) == 5
+    assert (out / "viewer.html").stat().st_size > 1000 and not (out / "resume.npz").exists()
     # evaluate recomputes the same error from poses.csv
     assert main(["evaluate", str(out), str(seq_dir), "--json"]) == 0
     ev = json.loads(capsys.readouterr().out)

@@ -243,7 +243,20 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
                 except Exception:  # noqa: BLE001  (the periodic snapshot stays; the files must still close)
                     pass
             res.report = writer.close(extra, complete=completed)
+            if res.report.get("frames"):
+                _write_viewer(out)
     return res
+
+
+def _write_viewer(out) -> None:
+    """viewer.html from the result folder (all its frames, a resumed run's too); a failure is a warning: it
+    must not hide the run's own outcome."""
+    import warnings
+    try:
+        from ..viewer import viewer_from_result
+        viewer_from_result(out)
+    except Exception as e:  # noqa: BLE001
+        warnings.warn(f"viewer.html was not written: {e}")
 
 
 def _snapshot(tracker) -> dict:
