@@ -159,8 +159,9 @@ class FitnessEvaluator:
     work_group_size=None, mean_over=None, camera_index=None, project_per_camera=None, vector_spans=None,
     balance=DEFAULT_BALANCE)``
 
-    * ``cameras``: :class:`clpfpso.camera.Camera` objects at the working resolution ``size = (W, H)`` (default:
-      their common size; use ``Camera.resized`` to get there).
+    * ``cameras``: :class:`clpfpso.camera.Camera` objects at their working resolutions, which may differ; ``size
+      = (W, H)`` is the canvas holding them all (default: the largest width x the largest height), the size of
+      the observation's arrays, each camera's image at its top left (clpfpso.observe.Observer pads so).
     * ``max_particles``: capacity of the device buffers for :meth:`enqueue` (host calls with more particles are
       processed in chunks).
     * ``work_group_size``: force the raster work-group size (>= 3; tests use small and odd sizes).
@@ -190,18 +191,18 @@ class FitnessEvaluator:
         cams = list(cameras) if cameras is not None else []
         if not cams:
             raise InputError("at least one camera is needed", field="cameras")
-        if size is None:
-            size = cams[0].size
+        if size is None:  # the canvas that holds every camera's image (clpfpso.observe.Observer.working_size)
+            size = (max(c.width for c in cams), max(c.height for c in cams))
         try:
             W, H = (int(v) for v in size)
         except (TypeError, ValueError):
             raise InputError(f"size must be (width, height), got {size!r}", field="size") from None
         if W < 1 or H < 1:
             raise InputError(f"size must be positive, got {size!r}", field="size")
-        for i, c in enumerate(cams):
-            if tuple(c.size) != (W, H):
-                raise InputError(f"camera {c.name!r} is {c.size[0]}x{c.size[1]} but the working size is {W}x{H}; "
-                                 f"pass camera.resized({W}, {H})", field=f"cameras[{i}]")
+        for i, c in enumerate(cams):  # each camera at the canvas' top left, at its own size
+            if c.size[0] > W or c.size[1] > H:
+                raise InputError(f"camera {c.name!r} is {c.size[0]}x{c.size[1]}, larger than the working canvas "
+                                 f"{W}x{H}; pass camera.resized(...) to its working size", field=f"cameras[{i}]")
         self.cameras = cams
         self.width, self.height = W, H
         self.ncam = len(cams)

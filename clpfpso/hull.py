@@ -100,17 +100,20 @@ def visual_hull(cameras, silhouettes, bounds=None, voxel_mm: float = 40.0, coars
                 min_views: int | None = None) -> Hull:
     """The subject's visual hull (module docstring).
 
-    ``cameras``: Camera objects at the silhouettes' resolution; ``silhouettes``: (C, H, W) non-zero = subject;
+    ``cameras``: Camera objects at the silhouettes' resolution; ``silhouettes``: (C, H, W) non-zero = subject
+    (a canvas at least as large as each camera: camera i's image is the top left of silhouette i);
     ``bounds``: ``(lo, hi)`` world corners in mm (default :func:`default_bounds`); ``min_views``: cameras that
     must image a voxel (default min(2, number of cameras))."""
     cams = list(cameras)
     sil = [np.asarray(s) for s in silhouettes]
     if len(cams) != len(sil) or not cams:
         raise InputError(f"{len(cams)} cameras but {len(sil)} silhouettes", field="silhouettes")
-    for cam, s in zip(cams, sil):
-        if s.ndim != 2 or (s.shape[1], s.shape[0]) != tuple(cam.size):
+    for i, (cam, s) in enumerate(zip(cams, sil)):
+        # a mixed rig's observation holds every camera on one canvas, each at the top left (clpfpso.observe)
+        if s.ndim != 2 or s.shape[1] < cam.size[0] or s.shape[0] < cam.size[1]:
             raise InputError(f"silhouette of camera {cam.name!r} is {s.shape}, the camera {cam.size}",
                              field="silhouettes")
+        sil[i] = s[:cam.size[1], :cam.size[0]]
     if not (voxel_mm > 0 and coarse_mm >= voxel_mm):
         raise InputError(f"need 0 < voxel_mm <= coarse_mm, got {voxel_mm}, {coarse_mm}", field="voxel_mm")
     lo, hi = default_bounds(cams) if bounds is None else (np.asarray(bounds[0], float), np.asarray(bounds[1], float))

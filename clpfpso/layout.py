@@ -40,7 +40,7 @@ FLAG_NAN, FLAG_POSINF, FLAG_ALL_NEGINF = 1, 2, 4
 
 # ---- fitness records (fitness_project.cl writes, raster.cl reads) and camera blocks (project.cl) -----------
 FIT_NSEG = NSEG
-FIT_HDR_FLOATS = 8        # nvalid, bx0, bx1, ndropped, by0, by1, 0, 0
+FIT_HDR_FLOATS = 8        # nvalid, bx0, bx1, ndropped, by0, by1, camera width, camera height
 FIT_TRAP_FLOATS = 12      # u0 v0 u1 v1 u2 v2 u3 v3, x0, x1 (column range), depth, segment
 FIT_REC_FLOATS = FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS
 CAMERA_FLOATS = 32        # Camera.packed()

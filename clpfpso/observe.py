@@ -2,9 +2,15 @@
 
 Pipeline of :meth:`Observer.observe` (one full-resolution frame per camera, BGR or grey uint8):
 
-1. **Resize** to the working resolution: width ``working_width`` (480 by default, as in the paper's
-   1920x1080 -> 480x270), height ``round(height * working_width / width)``, ``cv2.INTER_AREA``.  The cameras
-   in :attr:`Observer.cameras` are the calibration's cameras :meth:`~clpfpso.camera.Camera.resized` to it.
+1. **Resize** to the working resolution: one scale factor for every camera, ``working_width`` over the
+   widest camera's width (480 by default, as in the paper's 1920x1080 -> 480x270), so each camera gets
+   ``round(width * s) x round(height * s)``, ``cv2.INTER_AREA``.  A rig may mix resolutions and aspect ratios
+   (cameras of 1080x1920 and 1088x1920, a portrait phone beside landscape cameras): each camera keeps its own
+   working size (:attr:`Observer.sizes`), and an :class:`Observation` holds every camera on one canvas of
+   :attr:`Observer.working_size` = the largest width x the largest height, each image at the top left with
+   padding beyond its own size (silhouette and edges 0, edge distance 1); the fitness reads each camera's
+   size from its calibration block and never looks past it.  The cameras in :attr:`Observer.cameras` are the
+   calibration's cameras :meth:`~clpfpso.camera.Camera.resized` to their working sizes.
 2. **Foreground**, one of
 
    * a static background per camera (``background={name: image}`` or ``"median"`` fitted by
@@ -56,13 +62,17 @@ class Observation:
 
     ``silhouettes`` (C, H, W) uint8 in {0, 1}; ``edges`` (C, H, W) uint8 in {0, 1}; ``edge_dist`` (C, H, W)
     float32 in [0, 1] (normalised distance to the nearest edge pixel); ``images`` (C, H, W) uint8 grey
-    working-resolution frames when frames were observed (for overlays), else None.
+    working-resolution frames when frames were observed (for overlays), else None; ``sizes``: each camera's
+    ``(width, height)`` when a rig mixes sizes (its image is the top left of the canvas, the rest padding:
+    silhouette and edges 0, edge distance 1), else None.
     """
 
     silhouettes: np.ndarray
     edge_dist: np.ndarray
     edges: np.ndarray
     images: np.ndarray | None = field(default=None, repr=False)
+    # each camera's (width, height) on the canvas when a rig mixes sizes (None: every camera fills it)
+    sizes: tuple | None = None
 
     def __post_init__(self):
         s, d, e = self.silhouettes, self.edge_dist, self.edges
@@ -108,17 +118,19 @@ def frame_quality(obs: Observation) -> dict[str, list[int]]:
     * ``"blank image"``: the grey working image is uniform to :data:`BLANK_STD` grey levels (standard
       deviation; a black, white or dead camera frame); only when the observation has images.
     """
-    s = obs.silhouettes
-    c, h, w = s.shape
+    c, H, W = obs.silhouettes.shape
+    sizes = obs.sizes or [(W, H)] * c                 # a mixed rig: each camera's own image on the canvas
+    s = [x[:hh, :ww] for x, (ww, hh) in zip(obs.silhouettes, sizes)]
     nz = np.count_nonzero                             # far cheaper than sum() over uint8
     area = np.array([nz(x) for x in s])
     border = np.array([nz(x[0]) + nz(x[-1]) + nz(x[1:-1, 0]) + nz(x[1:-1, -1]) for x in s])
+    pixels = np.array([ww * hh for ww, hh in sizes])
     out = {"no silhouette": np.flatnonzero(area == 0),
-           "huge silhouette": np.flatnonzero(area > HUGE_SILHOUETTE_FRAC * h * w),
+           "huge silhouette": np.flatnonzero(area > HUGE_SILHOUETTE_FRAC * pixels),
            "silhouette at border": np.flatnonzero((area > 0) & (border > BORDER_FRAC * area))}
     if obs.images is not None:                        # every 4th pixel each way is plenty for a std
-        sub = obs.images[:, ::4, ::4].reshape(c, -1).astype(np.float32)
-        out["blank image"] = np.flatnonzero(sub.std(axis=1) < BLANK_STD)
+        std = [img[:hh:4, :ww:4].astype(np.float32).std() for img, (ww, hh) in zip(obs.images, sizes)]
+        out["blank image"] = np.flatnonzero(np.array(std) < BLANK_STD)
     return {k: [int(i) for i in v] for k, v in out.items() if len(v)}
 
 
@@ -190,24 +202,23 @@ class Observer:
         if len(set(names)) != len(names):
             raise InputError(f"camera names must be unique, got {names}", field="cameras")
         self.full_cameras = cams
-        sizes = set()
+        if working_width is not None and int(working_width) <= 0:
+            raise InputError(f"must be > 0, got {working_width}", field="working_width")
+        widest = max(c.width for c in cams)
+        scale = 1.0 if working_width is None else int(working_width) / widest
         work = []
-        for i, c in enumerate(cams):
+        for c in cams:
             if working_width is None:
                 ww, wh = c.width, c.height
+            elif c.width == widest:  # exactly the working width (as before for a rig of one resolution)
+                ww, wh = int(working_width), max(1, int(round(c.height * int(working_width) / c.width)))
             else:
-                if int(working_width) <= 0:
-                    raise InputError(f"must be > 0, got {working_width}", field="working_width")
-                ww = int(working_width)
-                wh = max(1, int(round(c.height * ww / c.width)))
-            sizes.add((ww, wh))
-            if len(sizes) > 1:
-                raise InputError(f"camera '{c.name}' (#{i}) gives working size {ww}x{wh}, camera "
-                                 f"'{cams[0].name}' gives {work[0].width}x{work[0].height}: all cameras must "
-                                 "share one working resolution (same aspect ratio)", field="cameras")
+                ww, wh = max(1, int(round(c.width * scale))), max(1, int(round(c.height * scale)))
             work.append(c if (ww, wh) == (c.width, c.height) else c.resized(ww, wh))
         self.cameras: list[Camera] = work
-        self.working_size = (work[0].width, work[0].height)
+        self.sizes: list[tuple[int, int]] = [(c.width, c.height) for c in work]
+        self.working_size = (max(w for w, _ in self.sizes), max(h for _, h in self.sizes))
+        # pixel sizes of the clean-up scale with the working resolution of the widest camera
         q = self.working_size[0] / _REF_WIDTH
         self.threshold, self.noise_k, self.luma_weight = float(threshold), float(noise_k), float(luma_weight)
         self.blur_px = _odd(3 * q) if blur_px is None else _odd(blur_px)
@@ -287,8 +298,8 @@ class Observer:
         return None if self._backgrounds is None else list(self._backgrounds)
 
     # ----- inputs -----------------------------------------------------------------------------------------
-    def _resize(self, img: np.ndarray, interp_down=cv2.INTER_AREA) -> np.ndarray:
-        w, h = self.working_size
+    def _resize(self, img: np.ndarray, i: int, interp_down=cv2.INTER_AREA) -> np.ndarray:
+        w, h = self.sizes[i]
         if img.shape[1] == w and img.shape[0] == h:
             return img
         interp = interp_down if w < img.shape[1] else cv2.INTER_LINEAR
@@ -310,7 +321,7 @@ class Observer:
         if (a.shape[1], a.shape[0]) != (cam.width, cam.height):
             raise InputError(f"{where}: {what} is {a.shape[1]}x{a.shape[0]}, the calibration says "
                              f"{cam.width}x{cam.height}", field=what)
-        return self._resize(np.ascontiguousarray(a))
+        return self._resize(np.ascontiguousarray(a), i)
 
     def _per_camera(self, items, what: str) -> list:
         n = len(self.full_cameras)
@@ -373,14 +384,14 @@ class Observer:
                 a = a.astype(np.uint8)
             if not np.issubdtype(a.dtype, np.number):
                 raise InputError(f"camera '{cam.name}' (#{i}): mask must be numeric, got {a.dtype}", field="masks")
-            wsz = self.working_size
+            wsz = self.sizes[i]
             if (a.shape[1], a.shape[0]) not in ((cam.width, cam.height), wsz):
                 raise InputError(f"camera '{cam.name}' (#{i}): mask is {a.shape[1]}x{a.shape[0]}, expected the "
                                  f"calibration's {cam.width}x{cam.height} or the working {wsz[0]}x{wsz[1]}",
                                  field="masks")
             fg = ((a != 0) * np.uint8(255)).astype(np.uint8)
             # area averaging then majority: a working pixel is foreground when most of its area is
-            fg = (self._resize(fg) >= 128).astype(np.uint8)
+            fg = (self._resize(fg, i) >= 128).astype(np.uint8)
             sils.append(self.clean(fg))
         return self._finish(sils, greys)
 
@@ -472,6 +483,17 @@ class Observer:
     def _finish(self, sils: list[np.ndarray], greys: list[np.ndarray] | None) -> Observation:
         edges = [self.edges_for(s, None if greys is None else greys[i]) for i, s in enumerate(sils)]
         dist = [self.edge_distance(e) for e in edges]
-        return Observation(silhouettes=np.stack(sils).astype(np.uint8), edge_dist=np.stack(dist),
-                           edges=np.stack(edges).astype(np.uint8),
-                           images=None if greys is None else np.stack(greys).astype(np.uint8))
+        pad = self.pad
+        mixed = len(set(self.sizes)) > 1
+        return Observation(silhouettes=pad(sils, 0, np.uint8), edge_dist=pad(dist, 1.0, np.float32),
+                           edges=pad(edges, 0, np.uint8), images=None if greys is None else pad(greys, 0, np.uint8),
+                           sizes=tuple(self.sizes) if mixed else None)
+
+    def pad(self, images, value, dtype) -> np.ndarray:
+        """``(C, H, W)`` on the canvas (:attr:`working_size`): camera i's image at the top left, ``value``
+        beyond its own size (a rig of one resolution: just the stack)."""
+        W, H = self.working_size
+        out = np.full((len(images), H, W), value, dtype=dtype)
+        for i, a in enumerate(images):
+            out[i, :a.shape[0], :a.shape[1]] = a
+        return out

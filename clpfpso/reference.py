@@ -377,10 +377,12 @@ def fitness_trapezoids(body, cameras, states, width: int, height: int) -> dict:
             ok = valid.all(-1)
             umin, umax = np.nanmin(uv[..., 0], -1), np.nanmax(uv[..., 0], -1)
             vmin, vmax = np.nanmin(uv[..., 1], -1), np.nanmax(uv[..., 1], -1)
-            x0 = np.maximum(np.ceil(np.clip(umin, -1, width)), 0)
-            x1 = np.minimum(np.floor(np.clip(umax, -1, width)), width - 1)
-            y0 = np.maximum(np.ceil(np.clip(vmin, -1, height)), 0)
-            y1 = np.minimum(np.floor(np.clip(vmax, -1, height)), height - 1)
+            # the camera's own size on the canvas (a mixed rig; fitness_project.cl's cw, ch)
+            cw, ch = min(int(cam.width), width), min(int(cam.height), height)
+            x0 = np.maximum(np.ceil(np.clip(umin, -1, cw)), 0)
+            x1 = np.minimum(np.floor(np.clip(umax, -1, cw)), cw - 1)
+            y0 = np.maximum(np.ceil(np.clip(vmin, -1, ch)), 0)
+            y1 = np.minimum(np.floor(np.clip(vmax, -1, ch)), ch - 1)
             drawable = ok & (x0 <= x1) & (y0 <= y1)
             depth = cam.depth(0.5 * (A + B))
             out["corners"][:, c] = uv
@@ -423,22 +425,32 @@ def fitness_rasterize(corners, width: int, height: int) -> np.ndarray:
     return mask
 
 
-def fitness_outline(mask) -> np.ndarray:
+def fitness_outline(mask, size=None) -> np.ndarray:
     """Outline ``(..., H, W)`` bool of model masks: model pixels with a 4-neighbour inside the image that is
-    not a model pixel (pixels outside the image count as model)."""
+    not a model pixel (pixels outside the image count as model).  ``size = (w, h)``: the image is only the
+    top-left w x h of the canvas (a camera of a mixed rig): the rest counts as outside."""
     m = np.asarray(mask, dtype=bool)
+    if size is not None:
+        w, h = int(size[0]), int(size[1])
+        out = np.zeros_like(m)
+        out[..., :h, :w] = fitness_outline(m[..., :h, :w])
+        return out
     pad = np.pad(m, [(0, 0)] * (m.ndim - 2) + [(1, 1), (1, 1)], constant_values=True)
     interior = (pad[..., :-2, 1:-1] & pad[..., 2:, 1:-1] & pad[..., 1:-1, :-2] & pad[..., 1:-1, 2:])
     return m & ~interior
 
 
-def fitness_terms(masks, silhouettes, edge_dist) -> dict:
+def fitness_terms(masks, silhouettes, edge_dist, sizes=None) -> dict:
     """Terms of masks ``(n, C, H, W)`` against silhouettes / edge_dist ``(C, H, W)``: ``area``, ``overlap``,
-    ``outline`` (int64, (n, C)) and ``edge`` (float64 sum of edge_dist over the outline)."""
+    ``outline`` (int64, (n, C)) and ``edge`` (float64 sum of edge_dist over the outline); ``sizes``: each
+    camera's ``(w, h)`` on the canvas (default: the whole canvas)."""
     m = np.asarray(masks, dtype=bool)
     s = np.asarray(silhouettes) != 0
     e = np.asarray(edge_dist, dtype=np.float64)
-    o = fitness_outline(m)
+    if sizes is None:
+        o = fitness_outline(m)
+    else:
+        o = np.stack([fitness_outline(m[:, c], sz) for c, sz in enumerate(sizes)], axis=1)
     return {"area": m.sum((-2, -1)).astype(np.int64), "overlap": (m & s[None]).sum((-2, -1)).astype(np.int64),
             "outline": o.sum((-2, -1)).astype(np.int64), "edge": (o * e[None]).sum((-2, -1))}
 
@@ -473,8 +485,9 @@ def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float =
     for p in range(n):
         for c in range(C):
             d = tz["drawable"][p, c]
-            masks[p, c] = fitness_rasterize(tz["corners"][p, c][d], W, H)
-    t = fitness_terms(masks, sil, edge_dist)
+            cw, ch = min(cameras[c].width, W), min(cameras[c].height, H)  # the camera's own size on the canvas
+            masks[p, c, :ch, :cw] = fitness_rasterize(tz["corners"][p, c][d], cw, ch)
+    t = fitness_terms(masks, sil, edge_dist, [(min(c.width, W), min(c.height, H)) for c in cameras])
     S = (sil != 0).reshape(C, -1).sum(1)
     fcam = fitness_from_terms(t["area"], t["overlap"], t["outline"], t["edge"], S[None, :], w1, w2, balance)
     cw = np.ones(C) if camera_weights is None else np.asarray(camera_weights, np.float64)

@@ -130,16 +130,21 @@ def test_parse_frames():
             C.parse_frames(bad, n_frames=n)
 
 
-def test_width_default_follows_narrow_images():
+def test_width_is_the_widest_cameras_and_no_upscaling():
     from clpfpso.camera import Camera
     K = np.array([[100.0, 0, 80], [0, 100, 45], [0, 0, 1]])
-    cams = [Camera.opencv("a", 160, 90, K, np.zeros(5), np.eye(3), np.zeros(3)),
-            Camera.opencv("b", 1920, 1080, K, np.zeros(5), np.eye(3), np.zeros(3))]
-    assert C.check_width(None, cams) == 160 and C.check_width(None, cams[1:]) == 480
-    assert C.check_width(32, cams) == 32 and C.check_width(160, cams) == 160
+    small = [Camera.opencv("a", 160, 90, K, np.zeros(5), np.eye(3), np.zeros(3))]
+    big = [Camera.opencv("b", 1920, 1080, K, np.zeros(5), np.eye(3), np.zeros(3))]
+    assert C.check_width(None, small) == 160 and C.check_width(None, big) == 480
+    assert C.check_width(32, small) == 32 and C.check_width(160, small) == 160
     for w in (31, 161):
         with pytest.raises(InputError, match="--width must be 32..160.*camera 'a'"):
-            C.check_width(w, cams)
+            C.check_width(w, small)
+    # a mixed rig: the width is the widest camera's; the others share its scale and must stay usable
+    rig = small + big
+    assert C.check_width(None, rig) == 480 and C.check_width(1920, rig) == 1920
+    with pytest.raises(InputError, match="leaves camera 'a' 13 px wide.*at least 192"):
+        C.check_width(160, rig)
 
 
 def test_error_during_a_run_starts_on_a_new_line(seq_dir, tmp_path, capsys, monkeypatch):

@@ -408,11 +408,42 @@ def test_camera_subsets_sum_to_the_whole(dev):
     np.testing.assert_array_equal(b.evaluate_per_camera(st), full.evaluate_per_camera(st)[:, 1:])
 
 
+@pytest.mark.parametrize("sizes", [[(64, 48), (47, 63)], [(33, 31), (64, 48), (64, 36)],
+                                   [(31 + 4 * i, 65 - 3 * i) for i in range(8)], [(41, 33)]])
+def test_mixed_rig_matches_the_oracle(dev, sizes):
+    """A rig of cameras of different sizes and aspect ratios (1, 2, 3 and 8 cameras) on one canvas: the
+    kernel against the numpy oracle, and each camera scores as it does alone on a canvas of its own size
+    (padding never counts: no model past a camera's image, no outline at its border)."""
+    rng = np.random.default_rng(SEED + 21 + len(sizes))
+    cams = [Camera.look_at(f"m{i}", w, h, eye=(3500 * np.cos(0.4 + 6.28 * i / len(sizes)),
+                                               3500 * np.sin(0.4 + 6.28 * i / len(sizes)), 1400.0),
+                           target=(0, 0, 900), focal_px=0.8 * max(w, h)) for i, (w, h) in enumerate(sizes)]
+    W, H = max(w for w, _ in sizes), max(h for _, h in sizes)
+    obs = observation(cams, W, H, rng)
+    for c, (w, h) in enumerate(sizes):  # what an Observer gives: nothing past a camera's own image
+        obs.silhouettes[c, h:], obs.silhouettes[c, :, w:] = 0, 0
+        obs.edge_dist[c, h:], obs.edge_dist[c, :, w:] = 1.0, 1.0
+    ev = FitnessEvaluator(dev, BODY, cams, work_group_size=5)
+    assert (ev.width, ev.height) == (W, H)
+    ev.set_observation(obs)
+    st = poses(rng, 9)
+    got = ev.evaluate_per_camera(st)
+    want = ref.fitness_reference(BODY, cams, st, obs.silhouettes, obs.edge_dist)
+    same = np.count_nonzero(ev.render(st) != want["masks"], axis=(2, 3)) == 0
+    assert same.mean() > 0.8
+    np.testing.assert_allclose(got[same], want["fcam"][same], atol=FITNESS_SAME_MASK_ATOL)
+    for c, (w, h) in enumerate(sizes):
+        alone = FitnessEvaluator(dev, BODY, [cams[c]], work_group_size=5)
+        alone.set_observation(Obs(np.ascontiguousarray(obs.silhouettes[c:c + 1, :h, :w]),
+                                  np.ascontiguousarray(obs.edge_dist[c:c + 1, :h, :w])))
+        np.testing.assert_array_equal(alone.evaluate_per_camera(st)[:, 0], got[:, c])
+
+
 def test_bad_input(dev):
     W, H = 64, 48
     cams = cameras(W, H, n=2)
     with pytest.raises(InputError, match="resized"):
-        FitnessEvaluator(dev, BODY, cams, (80, 48))
+        FitnessEvaluator(dev, BODY, cams, (60, 48))  # a canvas smaller than the cameras
     with pytest.raises(InputError, match="w1"):
         FitnessEvaluator(dev, BODY, cams, (W, H), w1=-1.0)
     with pytest.raises(InputError, match="work_group_size"):

@@ -201,9 +201,13 @@ def test_input_validation_names_the_camera():
         Observer(cams, working_width=WORK_W).observe([frame, frame])
     with pytest.raises(InputError, match="camera 'c0'.*mask is 100x100"):
         obs.observe_masks([np.zeros((100, 100), np.uint8)] * 2)
+    # another aspect ratio is a mixed rig (one scale for all, each its own size), not an error
     other = Camera.look_at("odd", 640, 480, [3000, 0, 1500], [0, 0, 1000], 500.0)
-    with pytest.raises(InputError, match="camera 'odd'.*one working resolution"):
-        Observer([cams[0], other], working_width=WORK_W)
+    mixed = Observer([cams[0], other], working_width=WORK_W)
+    s = WORK_W / max(cams[0].width, 640)
+    assert mixed.sizes[1] == (round(640 * s), round(480 * s)) and mixed.sizes[0][0] == round(cams[0].width * s)
+    with pytest.raises(InputError, match="working_width"):
+        Observer(cams, working_width=0)
 
 
 def test_observer_cameras_are_scaled_consistently():

@@ -88,6 +88,8 @@ void fit_project_camera(const float3 *A, const float3 *B, __constant const float
                         __constant const float *cam, __global float *rec)
 {
     const clpfpso_camera k = camera_load_constant(cam);
+    /* this camera's own image size (a rig may mix sizes): at the canvas' top left, never past it */
+    const int cw = clamp((int)k.width, 1, FIT_IMG_W), ch = clamp((int)k.height, 1, FIT_IMG_H);
     float2 q[FIT_NSEG][4];
     float key[FIT_NSEG], depth[FIT_NSEG];
     int cx0[FIT_NSEG], cx1[FIT_NSEG], cy0[FIT_NSEG], cy1[FIT_NSEG];
@@ -119,10 +121,10 @@ void fit_project_camera(const float3 *A, const float3 *B, __constant const float
             const float vmin = fmin(fmin(q[s][0].y, q[s][1].y), fmin(q[s][2].y, q[s][3].y));
             const float vmax = fmax(fmax(q[s][0].y, q[s][1].y), fmax(q[s][2].y, q[s][3].y));
             /* clamp in float before converting (valid pixels can be far outside the image) */
-            x0 = max((int)ceil(clamp(umin, -1.0f, (float)FIT_IMG_W)), 0);
-            x1 = min((int)floor(clamp(umax, -1.0f, (float)FIT_IMG_W)), FIT_IMG_W - 1);
-            y0 = max((int)ceil(clamp(vmin, -1.0f, (float)FIT_IMG_H)), 0);
-            y1 = min((int)floor(clamp(vmax, -1.0f, (float)FIT_IMG_H)), FIT_IMG_H - 1);
+            x0 = max((int)ceil(clamp(umin, -1.0f, (float)cw)), 0);
+            x1 = min((int)floor(clamp(umax, -1.0f, (float)cw)), cw - 1);
+            y0 = max((int)ceil(clamp(vmin, -1.0f, (float)ch)), 0);
+            y1 = min((int)floor(clamp(vmax, -1.0f, (float)ch)), ch - 1);
             if (x0 > x1 || y0 > y1) { x0 = 0; x1 = -1; y0 = 0; y1 = -1; }
         } else {
             ++ndropped;
@@ -164,8 +166,8 @@ void fit_project_camera(const float3 *A, const float3 *B, __constant const float
     rec[3] = (float)ndropped;
     rec[4] = (float)by0;
     rec[5] = (float)by1;
-    rec[6] = 0.0f;
-    rec[7] = 0.0f;
+    rec[6] = (float)cw;  /* the raster clips and finds the image border by these */
+    rec[7] = (float)ch;
 }
 
 void project_particle(const float *x, __constant const float *body, __constant const float *cams, uint ncam,

@@ -18,6 +18,10 @@
  * each span only adds the rows not already painted by a nearer one (new = span & ~painted), which for the
  * union used here gives the same mask in any order.
  *
+ * Mixed rigs: the images are on one canvas FIT_IMG_W x FIT_IMG_H, each camera's at the top left at its own
+ * size (record header [6], [7], written by fitness_project.cl from the camera block); pixels past it are
+ * outside that camera's image (never painted; model pixels for the outline test, like the canvas border).
+ *
  * Pixel rule: pixel (x, y) is covered when its centre lies inside or on the boundary of one of the projected
  * trapezoids.  Pixel coordinates are those of clpfpso/camera.py (OpenCV's): pixel centres at integers, so the
  * centre of pixel (x, y) is the point (x, y) -- the same rule as "(x + 0.5, y + 0.5)" in coordinates whose
@@ -79,7 +83,7 @@
 #define FIT_NSEG 11
 #endif
 #ifndef FIT_HDR_FLOATS
-#define FIT_HDR_FLOATS 8     /* nvalid, bx0, bx1, ndropped, by0, by1, 0, 0 (fitness_project.cl) */
+#define FIT_HDR_FLOATS 8     /* nvalid, bx0, bx1, ndropped, by0, by1, camera width, height (fitness_project.cl) */
 #endif
 #ifndef FIT_TRAP_FLOATS
 #define FIT_TRAP_FLOATS 12   /* u0 v0 u1 v1 u2 v2 u3 v3, x0, x1 (column range), depth, segment */
@@ -98,14 +102,6 @@
 #define FIT_NWORDS ((FIT_IMG_H + 31) / 32)
 #if FIT_WG < 3
 #error "FIT_WG must be at least 3 (two halo columns + one owner)"
-#endif
-
-/* Bits of the last word that lie below the image (rows >= FIT_IMG_H): treated as model pixels for the
- * outline test, like everything outside the image. */
-#if (FIT_IMG_H % 32) == 0
-#define FIT_BELOW_MASK 0u
-#else
-#define FIT_BELOW_MASK (0xffffffffu << (FIT_IMG_H % 32))
 #endif
 
 /* Rows [r0, r1] (0 <= r0 <= r1 < 32 * NWORDS) of the column at local slot `slot`, painted where not painted. */
@@ -241,10 +237,14 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     /* Header values are whole numbers stored as float; clamp before converting so a corrupt record cannot
      * make an out-of-range conversion or loop. */
     const int nvalid = (int)clamp(r[0], 0.0f, (float)FIT_NSEG);
-    const int bx0 = (int)clamp(r[1], 0.0f, (float)FIT_IMG_W);
-    const int bx1 = (int)clamp(r[2], -1.0f, (float)(FIT_IMG_W - 1));
-    const int by0 = (int)clamp(r[4], 0.0f, (float)(FIT_IMG_H - 1));
-    const int by1 = (int)clamp(r[5], (float)by0, (float)(FIT_IMG_H - 1));
+    /* this camera's image size (header [6], [7]; 0 in a record that does not say: the whole canvas); pixels
+     * of the canvas past it are outside the image, like those past the canvas */
+    const int cw = (r[6] >= 1.0f) ? (int)clamp(r[6], 1.0f, (float)FIT_IMG_W) : FIT_IMG_W;
+    const int ch = (r[7] >= 1.0f) ? (int)clamp(r[7], 1.0f, (float)FIT_IMG_H) : FIT_IMG_H;
+    const int bx0 = (int)clamp(r[1], 0.0f, (float)cw);
+    const int bx1 = (int)clamp(r[2], -1.0f, (float)(cw - 1));
+    const int by0 = (int)clamp(r[4], 0.0f, (float)(ch - 1));
+    const int by1 = (int)clamp(r[5], (float)by0, (float)(ch - 1));
     /* only the words of the model's bounding-box rows are painted and counted; the others are empty */
     const int wlo = by0 >> 5, whi = by1 >> 5;
 
@@ -272,7 +272,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
             /* ---- paint column x into slot lid ---- */
             if (x > bx1 + 1) {
                 /* past the box and its right halo column: nobody reads this slot */
-            } else if (x < 0 || x >= FIT_IMG_W) {
+            } else if (x < 0 || x >= cw) {
                 for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0xffffffffu;  /* outside = model */
             } else {
                 const float xc = (float)x;
@@ -285,8 +285,8 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                 float16 hi = fma(vload16(13, ltrap), xv - vload16(11, ltrap), vload16(12, ltrap));
                 hi = fmin(hi, fma(vload16(16, ltrap), xv - vload16(14, ltrap), vload16(15, ltrap)));
                 hi = fmin(hi, fma(vload16(19, ltrap), xv - vload16(17, ltrap), vload16(18, ltrap)));
-                const int16 r0 = max(convert_int16(ceil(clamp(lo, -1.0f, (float)FIT_IMG_H))), by0);
-                int16 r1 = min(convert_int16(floor(clamp(hi, -1.0f, (float)FIT_IMG_H))), by1);
+                const int16 r0 = max(convert_int16(ceil(clamp(lo, -1.0f, (float)ch))), by0);
+                int16 r1 = min(convert_int16(floor(clamp(hi, -1.0f, (float)ch))), by1);
                 r1 = select(r0 - 1, r1, inr);  /* lanes out of their column range: empty */
                 /* each word is the OR of the bits of all spans, computed for all lanes at once (the union,
                  * which any painting order gives) */
@@ -308,8 +308,8 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                     if (xc < tp[0] || xc > tp[1]) continue;  /* constrained rasterisation area */
                     const float2 span = raster_column_span(tp, xc);
                     /* rows y with ylo <= y <= yhi, clipped to the image (clamp first: finite ints) */
-                    int r0 = (int)ceil(clamp(span.x, -1.0f, (float)FIT_IMG_H));
-                    int r1 = (int)floor(clamp(span.y, -1.0f, (float)FIT_IMG_H));
+                    int r0 = (int)ceil(clamp(span.x, -1.0f, (float)ch));
+                    int r1 = (int)floor(clamp(span.y, -1.0f, (float)ch));
                     r0 = max(r0, by0);  /* = max(r0, 0) up to float rounding at a corner */
                     r1 = min(r1, by1);
                     if (r0 <= r1) raster_paint_span(lmask, lid, r0, r1);
@@ -323,9 +323,12 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                 uint prev = (wlo == 0) ? 0xffffffffu : 0u;
                 for (int w = wlo; w <= whi; ++w) {
                     const uint m = lmask[w * FIT_WG + lid];
+                    /* the word after the box's last: outside the image (= model) when it starts at or past
+                     * the camera's last row, else empty rows of the image */
                     const uint next = (w < whi) ? lmask[(w + 1) * FIT_WG + lid]
-                                               : ((w + 1 == FIT_NWORDS) ? 0xffffffffu : 0u);
-                    const uint below = (w + 1 == FIT_NWORDS) ? FIT_BELOW_MASK : 0u;
+                                               : ((32 * (w + 1) >= ch) ? 0xffffffffu : 0u);
+                    /* rows of this word at or past the camera's height (w <= whi, so 32 w < ch) */
+                    const uint below = (32 * (w + 1) <= ch) ? 0u : (0xffffffffu << (ch - 32 * w));
                     uint outl = 0u;
                     if (m) {
                         const uint left = lmask[w * FIT_WG + lid - 1], right = lmask[w * FIT_WG + lid + 1];

@@ -108,14 +108,20 @@ def parse_frames(text, n_frames: int | None = None):
 
 
 def check_width(width: int | None, cameras, option: str = "--width") -> int:
-    """The working width: ``width`` (must be in ``MIN_WIDTH..`` the narrowest camera's width, no upscaling)
-    or, when None, 480 or the narrowest camera's width when that is smaller."""
+    """The working width of the widest camera (the others get the same scale: clpfpso.observe.Observer):
+    ``width`` (must be in ``MIN_WIDTH..`` that camera's width, no upscaling, and leave the narrowest camera
+    at least ``MIN_WIDTH // 2`` wide) or, when None, 480 or the widest camera's width when that is smaller."""
+    wide = max(cameras, key=lambda c: c.width)
     narrow = min(cameras, key=lambda c: c.width)
     if width is None:
-        return min(480, int(narrow.width))
-    if not MIN_WIDTH <= width <= narrow.width:
-        raise InputError(f"{option} must be {MIN_WIDTH}..{narrow.width} (at least {MIN_WIDTH} for the fitness to "
-                         f"tell poses apart; at most the width of camera '{narrow.name}': no upscaling), got {width}")
+        return min(480, int(wide.width))
+    if not MIN_WIDTH <= width <= wide.width:
+        raise InputError(f"{option} must be {MIN_WIDTH}..{wide.width} (at least {MIN_WIDTH} for the fitness to "
+                         f"tell poses apart; at most the width of camera '{wide.name}': no upscaling), got {width}")
+    if narrow.width * width / wide.width < MIN_WIDTH // 2:
+        lo = -(-MIN_WIDTH // 2 * wide.width // narrow.width)
+        raise InputError(f"{option} {width} leaves camera '{narrow.name}' {narrow.width * width // wide.width} px "
+                         f"wide (the rig's cameras share one scale); use at least {lo}")
     return int(width)
 
 
