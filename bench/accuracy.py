@@ -145,7 +145,8 @@ def synth_code_hash() -> str:
     """Hash of the synth's code and packaged clips, so a changed renderer never reuses a stale cached render."""
     h = hashlib.sha256()
     for p in sorted(list((ROOT / "clpfpso" / "synth").rglob("*.py")) + list((ROOT / "clpfpso" / "data").rglob("*"))):
-        if p.is_file() and "__pycache__" not in p.parts:
+        # the viewer's page template lives in data/ too but is no input of the renderer
+        if p.is_file() and "__pycache__" not in p.parts and p.suffix != ".html":
             h.update(p.relative_to(ROOT).as_posix().encode())
             h.update(p.read_bytes())
     return h.hexdigest()[:10]
