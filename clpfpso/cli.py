@@ -14,6 +14,7 @@ COMMANDS = [
     ("devices", "clpfpso.commands.devices", "list OpenCL platforms/devices and self-test each"),
     ("demo", "clpfpso.commands.demo", "synthesise a short walk and track it with PF-PSO (the main job)"),
     ("track", "clpfpso.commands.track", "track a sequence folder"),
+    ("batch", "clpfpso.commands.batch", "track every sequence folder under a folder on a dask cluster (local by default)"),
     ("evaluate", "clpfpso.commands.evaluate", "error of a poses.csv against a sequence's ground truth"),
     ("bench", "clpfpso.commands.bench", "a short Table 1 (time per frame) on this machine's devices"),
     ("synth", "clpfpso.commands.synth", "render a synthetic 4-camera sequence from real motion capture"),
