@@ -298,7 +298,12 @@ def run_batch(trials_dir, out, client=None, scheduler: str | None = None, worker
             cluster, client = local_cluster(workers, devices, dashboard)
     try:
         if log is not None and client.dashboard_link:
-            log(f"dask dashboard: {client.dashboard_link}")
+            try:
+                import bokeh  # noqa: F401  (the dashboard's pages; dask[distributed] does not bring it)
+                note = ""
+            except ImportError:
+                note = " (its pages need bokeh: pip install bokeh)"
+            log(f"dask dashboard: {client.dashboard_link}{note}")
         futs = {}
         for name, folder, tmp in todo:
             f = client.submit(run_trial, name, str(folder.resolve()), str(out.resolve()), tmp, kw, frames, width,

@@ -60,11 +60,11 @@ def test_config_then_flags_win(tmp_path):
     conf = tmp_path / "batch.toml"
     conf.write_text('particles = 64\nseed = 7\nalgorithm = "pf"\nno-overlays = true\nout = "R"\n'
                     'set = {motion_gain = 0}\nsmooth = 6\n')
-    a = _args(["T", "--config", str(conf), "--seed", "0", "--iterations", "10"])
+    a = _args(["T", "--config", str(conf), "--seed", "0", "--iterations", "10", "--set", "lost_delta=0"])
     resolve_settings(a)
     # the flag --seed 0 (its default value, given on the command line) wins over the file's 7
     assert (a.particles, a.seed, a.algorithm, a.no_overlays, a.out, a.smooth) == (64, 0, "pf", True, "R", 6.0)
-    assert a.set == ["motion_gain=0"] and a.iterations == 10 and a.layers == 5 and a.workers is None
+    assert a.set == ["motion_gain=0", "lost_delta=0"] and a.iterations == 10 and a.layers == 5 and a.workers is None
     a = _args(["T"])
     resolve_settings(a)
     assert (a.particles, a.seed, a.algorithm, a.no_overlays, a.set) == (None, 0, "pfpso", False, [])
@@ -189,3 +189,15 @@ def test_cli_all_done_needs_no_cluster(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--workers must be >= 1" in err and "--workers is for the local cluster" in err
     assert "Traceback" not in err
+
+
+def test_without_dask_one_line(tmp_path, monkeypatch, capsys):
+    """dask is optional: without it `batch` says how to get it (one line) and `track`'s modules never need it."""
+    import sys
+    from clpfpso.cli import main
+    _seq(tmp_path / "T" / "a")
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    assert main(["batch", str(tmp_path / "T"), "--out", str(tmp_path / "R")]) == 2
+    err = capsys.readouterr().err
+    assert "pip install 'clpfpso[batch]'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "R").exists()  # nothing written before the check

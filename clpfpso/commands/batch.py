@@ -43,7 +43,8 @@ def add_arguments(p) -> None:
     for a in p._actions:  # every option's default -> _UNSET (argparse keeps no record of what was given)
         if a.dest not in _NOT_SETTINGS and a.default is not argparse.SUPPRESS and a.option_strings:
             defaults[a.dest] = a.default
-            a.default = _UNSET
+            # an append option (--set) must start from a list or None: None there means "not given"
+            a.default = None if isinstance(a, argparse._AppendAction) else _UNSET
     p.set_defaults(_defaults=defaults)
     p.set_defaults(_actions={a.dest: a for a in p._actions if a.dest in defaults})
 
@@ -100,7 +101,11 @@ def resolve_settings(args) -> None:
     """Fill every option not given on the command line from ``--config``, else its default (in place)."""
     conf = read_config(args.config, args._actions) if args.config else {}
     for dest, default in args._defaults.items():
-        if getattr(args, dest) is _UNSET:
+        value = getattr(args, dest)
+        if isinstance(args._actions[dest], argparse._AppendAction):
+            # --set KEY=VALUE: the file's entries, then the command line's (a key given in both: the flag's)
+            setattr(args, dest, list(conf.get(dest, default or [])) + list(value or []))
+        elif value is _UNSET:
             setattr(args, dest, conf.get(dest, default))
 
 

@@ -1,0 +1,98 @@
+"""Trials per hour of ``clpfpso batch`` (clpfpso.batch on a dask LocalCluster) against the number of worker
+processes on this machine's device(s), as issue 15 item 5 asks.
+
+  python bench/batch.py [--workers 1,2] [--trials 8] [--frames 20] [--device SPEC]
+
+Each trial is a small synthetic walk (320x180, 4 cameras, working width 160) tracked with PF-PSO 100 x 5; every
+trial is a different seed of the renderer.  For each worker count a LocalCluster is started (its start-up time
+is reported apart), warmed by one batch of one trial per worker (kernel builds, imports), and then timed over the
+whole batch: trials/h = trials / wall time from submission to the last summary row.  All workers share the
+device(s) given (default: every working device, round robin), e.g. 2 processes on a 2-core PoCL CPU.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import common  # noqa: F401
+from common import RESULTS, device_slug, environment, save_json, sequence
+
+TRACK = dict(algorithm="pfpso", particles=100, iterations=5, seed=0, overlays=False)
+WIDTH = 160
+
+
+def main(argv=None) -> int:
+    from clpfpso import batch
+    from clpfpso.device import open_device, working_devices
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--workers", default="1,2", help="worker counts, comma-separated (default 1,2)")
+    ap.add_argument("--trials", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--device", default=None, help="one device spec for every worker (default: all working)")
+    args = ap.parse_args(argv)
+    specs = [args.device] if args.device else [i.spec for i in working_devices()]
+    dev = open_device(specs[0])
+    work = Path(tempfile.mkdtemp(prefix="clpfpso-bench-batch-"))
+    trials = work / "trials"
+    for k in range(args.trials):
+        src = sequence("walk", frames=args.frames, width=320, height=180, seed=100 + k, video=False)
+        shutil.copytree(src, trials / f"t{k:02d}")
+    res = {"what": "clpfpso batch: trials per hour against worker processes (LocalCluster, processes=True, "
+                   "threads_per_worker=1)",
+           "trial": {"clip": "walk", "frames": args.frames, "size": [320, 180], "cameras": 4, "working_width": WIDTH,
+                     **{k: v for k, v in TRACK.items() if k != "overlays"}},
+           "trials": args.trials, "devices": specs, "device": dev.describe(), "environment": environment(),
+           "cpu_count": os.cpu_count(), "rows": []}
+    for n in [int(x) for x in args.workers.split(",")]:
+        load = os.getloadavg()[0]
+        t0 = time.perf_counter()
+        cluster, client = batch.local_cluster(workers=n, devices=specs, dashboard=":0")
+        startup = time.perf_counter() - t0
+        try:
+            warm = work / f"warm-{n}"
+            for k in range(n):
+                shutil.copytree(trials / f"t{k:02d}", warm / "in" / f"w{k}")
+            batch.run_batch(warm / "in", warm / "out", client=client, track_kw=TRACK, width=WIDTH)
+            out = work / f"out-{n}"
+            t0 = time.perf_counter()
+            rows = batch.run_batch(trials, out, client=client, track_kw=TRACK, width=WIDTH)
+            wall = time.perf_counter() - t0
+        finally:
+            client.close()
+            cluster.close()
+        bad = [r for r in rows if r["status"] != "done"]
+        if bad:
+            raise SystemExit(f"trial failed: {bad[0]}")
+        fps = [float(r["frames_per_second"]) for r in rows]
+        row = {"workers": n, "trials": len(rows), "wall_s": wall, "trials_per_hour": 3600 * len(rows) / wall,
+               "cluster_startup_s": startup, "mean_tracking_frames_per_second_per_trial": sum(fps) / len(fps),
+               "load_average_1min_before": load}
+        res["rows"].append(row)
+        print(f"{n} worker(s): {len(rows)} trials in {wall:6.1f} s = {row['trials_per_hour']:7.1f} trials/h "
+              f"(cluster start {startup:4.1f} s, tracking {row['mean_tracking_frames_per_second_per_trial']:.1f} "
+              f"frames/s per trial, load {load:.2f})")
+    shutil.rmtree(work, ignore_errors=True)
+    name = f"batch-{device_slug(dev)}"
+    save_json(name + ".json", res)
+    base = res["rows"][0]["trials_per_hour"]
+    lines = [f"# clpfpso batch: trials per hour ({dev.name}, {os.cpu_count()} cores)", "",
+             f"{args.trials} trials, each a {args.frames}-frame synthetic walk, 4 cameras 320x180, working width "
+             f"{WIDTH}, PF-PSO {TRACK['particles']} x {TRACK['iterations']}; kernels built before timing; cluster "
+             "start-up apart.", "",
+             "| workers | wall (s) | trials/h | vs 1 worker | cluster start (s) | tracking frames/s per trial | load avg |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for r in res["rows"]:
+        lines.append(f"| {r['workers']} | {r['wall_s']:.1f} | {r['trials_per_hour']:.0f} | "
+                     f"{r['trials_per_hour'] / base:.2f}x | {r['cluster_startup_s']:.1f} | "
+                     f"{r['mean_tracking_frames_per_second_per_trial']:.1f} | {r['load_average_1min_before']:.2f} |")
+    (RESULTS / (name + ".md")).write_text("\n".join(lines) + "\n")
+    print(f"wrote {RESULTS / (name + '.json')} and .md")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
