@@ -94,7 +94,8 @@ def trials(tmp_path_factory):
     from clpfpso.synth import make_sequence
     root = tmp_path_factory.mktemp("trials")
     make_sequence(root / "a", clip="walk", frames=FRAMES, width=WIDTH, height=90, seed=1, video=False)
-    make_sequence(root / "sub" / "b", clip="walk", frames=FRAMES, width=WIDTH, height=90, seed=2, video=False)
+    import shutil
+    shutil.copytree(root / "a", root / "sub" / "b")  # another trial (the same pictures: one synthesis less)
     (root / "bad").mkdir()
     (root / "bad" / "sequence.json").write_text("{not json")
     return root
@@ -156,9 +157,11 @@ def test_lost_worker_retried_and_equal_to_serial(trials, cluster, tmp_path):
         for f in ("poses.csv", "states.csv"):
             assert (out / name / f).read_bytes() == (ref / f).read_bytes(), (name, f)
 
-    # a re-run skips what is done (files untouched) and tries the bad trial again
+    # a re-run skips what is done (files untouched) and tries the bad trial again; here through the scheduler's
+    # address, as on a user's own cluster (run_batch makes its own Client)
     before = (out / "a" / "poses.csv").stat().st_mtime_ns
-    again = {r["trial"]: r for r in batch.run_batch(trials, out, client=client, track_kw=TRACK, width=WIDTH)}
+    again = {r["trial"]: r for r in batch.run_batch(trials, out, scheduler=client.scheduler.address,
+                                                    track_kw=TRACK, width=WIDTH)}
     assert again["a"]["status"] == again["sub/b"]["status"] == "skipped (done)"
     assert again["a"]["worker"] == rows["a"]["worker"] and again["bad"]["status"].startswith("error")
     assert (out / "a" / "poses.csv").stat().st_mtime_ns == before
