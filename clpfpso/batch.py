@@ -152,7 +152,7 @@ def run_trial(name: str, sequence: str, out: str, tmp: str, track_kw: dict, fram
     from .trackers.run import track
     out, worker = Path(out), _worker_name()
     final, tmpdir = out / name, out / tmp
-    if (final / "report.json").exists():  # another attempt finished it
+    if _complete(final):  # another attempt finished it
         shutil.rmtree(tmpdir, ignore_errors=True)
         return _row_from_result(name, final, "done")
     try:
@@ -166,8 +166,11 @@ def run_trial(name: str, sequence: str, out: str, tmp: str, track_kw: dict, fram
         resume = _resumable(tmpdir)
         try:
             res = track(seq, frames=rng, out=tmpdir, working_width=w, progress=progress, resume=resume, **kw)
-        except InputError:
-            if not resume:
+        except InputError as e:
+            # what an earlier attempt left is unusable (other settings, a damaged snapshot); never when another
+            # process holds the folder (field 'out': a duplicate attempt still writing)
+            inside = e.path is not None and Path(e.path).resolve().is_relative_to(tmpdir.resolve())
+            if not resume or e.field == "out" or not inside:
                 raise
             # what an older batch left cannot be resumed with these settings: start again
             shutil.rmtree(tmpdir, ignore_errors=True)
@@ -181,7 +184,7 @@ def run_trial(name: str, sequence: str, out: str, tmp: str, track_kw: dict, fram
         try:
             os.rename(tmpdir, final)
         except OSError:
-            if not (final / "report.json").exists():
+            if not _complete(final):
                 raise
             shutil.rmtree(tmpdir, ignore_errors=True)  # a duplicate attempt won the rename
         return _row_from_result(name, final, "done", worker)
@@ -189,6 +192,14 @@ def run_trial(name: str, sequence: str, out: str, tmp: str, track_kw: dict, fram
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         return {"trial": name, "frames": "", "mean_error_mm": "", "frames_per_second": "", "device": "",
                 "worker": worker, "status": f"error: {msg}"}
+
+
+def _complete(folder: Path) -> bool:
+    """Whether ``folder`` holds a complete result (its report.json says so)."""
+    try:
+        return bool(json.loads((folder / "report.json").read_text()).get("complete"))
+    except (OSError, ValueError):
+        return False
 
 
 def _resumable(tmpdir: Path) -> bool:
@@ -237,9 +248,11 @@ class TrialProgress:
             pass
 
 
-def local_cluster(workers: int | None = None, devices: list[str] | None = None, dashboard=":8787"):
+def local_cluster(workers: int | None = None, devices: list[str] | None = None, dashboard=":8787",
+                  env: dict | None = None):
     """A LocalCluster of ``workers`` processes (default: one per working OpenCL device), one thread each, and a
-    Client on it with :class:`DevicePlugin` registered.  Returns ``(cluster, client)``."""
+    Client on it with :class:`DevicePlugin` registered; ``env``: more environment variables of every worker
+    (e.g. ``POCL_MAX_PTHREAD_COUNT``).  Returns ``(cluster, client)``."""
     require_dask()
     from distributed import Client, LocalCluster
     if devices is None:
@@ -250,7 +263,7 @@ def local_cluster(workers: int | None = None, devices: list[str] | None = None, 
             raise DeviceError(HOW_TO_GET_A_DEVICE)
     n = len(devices) if workers is None else int(workers)
     cluster = LocalCluster(n_workers=n, processes=True, threads_per_worker=1, dashboard_address=dashboard,
-                           env={"OMP_NUM_THREADS": "1"})
+                           env={"OMP_NUM_THREADS": "1", **(env or {})})
     client = Client(cluster)
     client.register_plugin(DevicePlugin(devices), name=DevicePlugin.name)
     return cluster, client
@@ -273,8 +286,11 @@ def run_batch(trials_dir, out, client=None, scheduler: str | None = None, worker
     rows, todo = {}, []
     for name, folder in trials:
         final = out / name
-        if (final / "report.json").exists():
+        if _complete(final):
             rows[name] = _row_from_result(name, final, "skipped (done)")
+        elif final.exists():  # not ours to replace (a batch renames only complete results into place)
+            rows[name] = {"trial": name, "status": f"error: {final} exists but holds no complete result; remove "
+                                                    "it (or finish it with clpfpso track --resume)"}
         else:
             left = leftover_tmp(out, name)
             todo.append((name, folder, left.name if left else tmp_name(name) + uuid.uuid4().hex[:12]))

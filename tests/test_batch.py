@@ -187,6 +187,14 @@ def test_cli_all_done_needs_no_cluster(tmp_path, capsys):
     rows = _rows(out / batch.SUMMARY_NAME)
     assert rows["a"] == {"trial": "a", "frames": "5", "mean_error_mm": "12.35", "frames_per_second": "2.000",
                          "device": "devX", "worker": "", "status": "skipped (done)"}
+    # a result folder that is not complete (an interrupted `clpfpso track` there) is not replaced nor skipped
+    _seq(trials / "c")
+    (out / "c").mkdir()
+    (out / "c" / "report.json").write_text(json.dumps({"complete": False}))
+    assert main(["batch", str(trials), "--out", str(out)]) == 1
+    cap = capsys.readouterr()
+    assert "trial c: error: " in cap.err and "holds no complete result" in cap.err and "dashboard" not in cap.err
+    assert _rows(out / batch.SUMMARY_NAME)["c"]["status"].startswith("error: ")
     assert main(["batch", str(trials), "--out", str(out), "--workers", "0"]) == 2
     assert main(["batch", str(trials), "--out", str(out), "--scheduler", "tcp://x:1", "--workers", "2"]) == 2
     err = capsys.readouterr().err
