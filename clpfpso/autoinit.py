@@ -14,9 +14,10 @@ observation, or a list of it and the frames that follow)
    (front and back give nearly the same silhouettes), are each refined by the PSO tracker run ``rounds`` times
    on this one frame with a wide search spread (``noise_scale`` 3); the best fitness wins.
 4. **Front or back**: a person seen from the front and from the back casts nearly the same silhouettes, so the
-   best start and the best one facing the other way (more than 90 degrees off) are both tracked through the
-   following observations, when given; the one whose track fits better (mean fitness) wins.  Knees and
-   elbows bend one way only, so a turned-round model cannot follow a moving person as well.
+   best start and the best one facing the other way (more than 90 degrees off) compete over the following
+   observations, when given.  When the subject moves (the visual hull's centroid, 0.3 m/s or more), the one
+   facing the way it moves wins (people walk and run forwards); otherwise both are tracked through those
+   frames and the one whose track fits better (mean fitness) wins (knees and elbows bend one way only).
 
 The answer is an estimate, not a measurement: a standing person seen by few cameras can still be turned by
 180 degrees; ``info["runner_up"]`` says how close the best other heading came (fitness difference at the start
@@ -169,18 +170,31 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
     fit, yaw0, state = results[0]
     runner = next((r for r in results[1:] if _angle_gap(r[1], yaw0) > math.radians(90)), None)
     followed = None
-    if runner is not None and follow:  # front or back: which start explains the following frames better
-        def track_mean(x0, h):
-            tr = Tracker(body, cams, algorithm="pso", particles=int(particles), iterations=10,
-                         seed=int(seed) + 1000 + h, device=device, fps=fps, size=size)
-            tr.initialize(state=x0, frame=0)
-            return float(np.mean([tr.step(o).fitness for o in follow]))
-        m_best, m_run = track_mean(state, 0), track_mean(runner[2], 1)
-        followed = {"frames": len(follow), "mean_fitness": round(m_best, 5), "runner_up_mean_fitness": round(m_run, 5)}
-        if m_run < m_best:
-            (fit, yaw0, state), runner = runner[:3], (fit, yaw0, state)
-            followed = {"frames": len(follow), "mean_fitness": round(m_run, 5),
-                        "runner_up_mean_fitness": round(m_best, 5), "swapped": True}
+    if runner is not None and follow:  # front or back
+        # people walk and run forwards: when the subject moves (the hull's centroid, 0.3 m/s or more over the
+        # followed frames), the start that faces the way it moves wins
+        moved = visual_hull(cams, np.asarray(follow[-1].silhouettes))
+        d = None if moved.empty else np.asarray(moved.centroid[:2]) - np.array([cx, cy])
+        speed = 0.0 if d is None else float(np.hypot(*d)) * float(fps) / len(follow)
+        face = [float(np.dot([math.cos(x[3]), math.sin(x[3])], d)) if d is not None else 0.0
+                for x in (state, runner[2])]
+        if speed >= 300.0 and face[0] * face[1] < 0:
+            followed = {"frames": len(follow), "decided_by": "walking direction", "speed_mm_s": round(speed, 1)}
+            if face[1] > 0:
+                (fit, yaw0, state), runner = runner[:3], (fit, yaw0, state)
+                followed["swapped"] = True
+        else:  # in place (or ambiguous): which start explains the following frames better
+            def track_mean(x0, h):
+                tr = Tracker(body, cams, algorithm="pso", particles=int(particles), iterations=10,
+                             seed=int(seed) + 1000 + h, device=device, fps=fps, size=size)
+                tr.initialize(state=x0, frame=0)
+                return float(np.mean([tr.step(o).fitness for o in follow]))
+            m_best, m_run = track_mean(state, 0), track_mean(runner[2], 1)
+            followed = {"frames": len(follow), "decided_by": "fitness", "speed_mm_s": round(speed, 1),
+                        "mean_fitness": round(m_best, 5), "runner_up_mean_fitness": round(m_run, 5)}
+            if m_run < m_best:
+                (fit, yaw0, state), runner = runner[:3], (fit, yaw0, state)
+                followed.update(mean_fitness=round(m_run, 5), runner_up_mean_fitness=round(m_best, 5), swapped=True)
     info.update({"coarse_candidates": int(len(cand)), "refined_headings_deg": [round(math.degrees(r[1]), 1)
                                                                                for r in results],
                  "refined_fitness": [round(r[0], 5) for r in results],

@@ -338,7 +338,10 @@ class ResultWriter:
             self._states.write("frame," + ",".join(self.dof_names) + "\n")
         self.overlay = OverlayWriter(self.out, camera_names, size, fps, overlays,
                                      suffix="" if resume_from is None else f"_from{int(resume_from):06d}")
-        self._last_report = 0.0
+        # report.json from the start: a run stopped at any point after this is a run --resume recognises
+        self._summarise()
+        _atomic_json(self.out / "report.json", self.report)
+        self._last_report = time.monotonic()
 
     def _count(self, rec: dict) -> None:
         """Fold one frame record into the report (errors, flags)."""

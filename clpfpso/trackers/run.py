@@ -275,8 +275,9 @@ def _resume_state(out) -> dict | None:
         raise InputError("resume needs the output folder of the interrupted run", field="out")
     out = Path(out)
     rep_path, snap_path, body_path = out / "report.json", out / "resume.npz", out / "body.json"
-    if not rep_path.exists():
-        raise InputError("nothing to resume: no report.json (no run was started here)", path=out, field="resume")
+    if not rep_path.exists():  # stopped before its first frame was written (or never started): start afresh
+        warnings.warn(f"{out}: no interrupted run to resume here; starting from the first frame")
+        return None
     try:
         report = json.loads(rep_path.read_text())
     except ValueError as e:
