@@ -428,6 +428,10 @@ class Observer:
             m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _ellipse(self.open_px))
         if self.close_px > 1:
             m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _ellipse(self.close_px))
+        return self.filter_components(m)
+
+    def filter_components(self, m: np.ndarray) -> np.ndarray:
+        """The component filter and hole fill of :meth:`clean` on a {0, 1} uint8 mask (after the morphology)."""
         h, w = m.shape
         n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
         if n > 1:
