@@ -8,7 +8,7 @@ frame in one launch per step:
 1. upload the full-resolution frames (uint8), ``cv2.INTER_AREA`` resize on the device (+ cv2's grey);
 2. the blur (bit-exact with ``cv2.GaussianBlur`` for kernels 3/5/7), Lab (float formula of cv2's 8-bit Lab,
    rounded: within 1 unit of cv2's tables), the gain ``median((f_L + 1) / (b_L + 1))`` and the noise median of
-   ``d`` from device histograms (1024 bins; the median is interpolated inside its bin: the gain to 0.07 %,
+   ``d`` from device histograms (1024 bins; the median is interpolated inside its bin: the gain to 0.07 % (bins centred on a ratio of exactly 1: unchanged lighting gives 1),
    ``d``'s median to 1/16 unit).  **Noise update:** the histograms are read back (2 x 4 KB per camera) every
    ``stats_every`` frames (default 1: every frame, as the reference); in between the last gain and threshold
    are reused and the frame needs no read-back before the clean-up;
@@ -68,9 +68,9 @@ def blur_weights(k: int) -> tuple[np.ndarray, int]:
     return w, 8
 
 
-def hist_median(hist: np.ndarray, lo: float, width: float) -> float:
-    """np.median of the values a histogram counted (bins of ``width`` from ``lo``), each rank placed evenly
-    inside its bin."""
+def hist_median(hist: np.ndarray, lo: float, width: float, spread: bool = True) -> float:
+    """np.median of the values a histogram counted (bins of ``width`` from ``lo``): each rank placed evenly
+    inside its bin (``spread``) or at the bin's centre (for data piled on exact values, such as ratios of 1)."""
     h = np.asarray(hist, dtype=np.int64)
     n = int(h.sum())
     if n == 0:
@@ -80,7 +80,7 @@ def hist_median(hist: np.ndarray, lo: float, width: float) -> float:
     def at(r):  # value of rank r (0-based)
         b = int(np.searchsorted(cum, r, side="right"))
         before = cum[b - 1] if b else 0
-        return lo + (b + (r - before + 0.5) / h[b]) * width
+        return lo + (b + ((r - before + 0.5) / h[b] if spread else 0.5)) * width
 
     return float(at((n - 1) // 2) + at(n // 2)) / 2.0
 
@@ -281,7 +281,8 @@ class DeviceObserver:
             cl.enqueue_fill_buffer(q, self.d_dhist, np.uint32(0), 0, self.C * DIFF_BINS * 4)
             self.k_rhist()
             rh = self.dev.from_device(self.d_rhist, (self.C, RATIO_BINS), np.uint32)
-            gains = np.array([2.0 ** hist_median(r, -1.0, 2.0 / RATIO_BINS) for r in rh], np.float32)
+            step = 2.0 / RATIO_BINS   # bins centred on -1 + i * step
+            gains = np.array([2.0 ** hist_median(r, -1.0 - step / 2, step, spread=False) for r in rh], np.float32)
             gains[~(np.isfinite(gains) & (gains > 0))] = 1.0
             self.gains = gains
             self.dev.write(self.d_gain, gains)
@@ -377,4 +378,4 @@ def _grey(img: np.ndarray) -> np.ndarray:
     if img.ndim == 2:
         return img
     b, g, r = (img[..., i].astype(np.uint32) for i in range(3))
-    return ((r * 4899 + g * 9617 + b * 1868 + 8192) >> 14).astype(np.uint8)
+    return ((r * 9798 + g * 19235 + b * 3735 + 16384) >> 15).astype(np.uint8)

@@ -7,7 +7,7 @@ built-ins whose ulp error differs per device, the twin computes in float64 and t
 ``tests/tolerances.py``.  These functions are slow-but-obvious by design; nothing in the package calls them on
 a hot path.
 
-Sections: philox.cl, scan.cl, reduce.cl, search.cl (more are appended by the modules that own them).
+Sections: philox.cl, scan.cl, reduce.cl, search.cl (more are appended by the modules that own them; observe.cl last).
 """
 from __future__ import annotations
 
@@ -630,3 +630,201 @@ def body_forward(states: np.ndarray, packed_body: np.ndarray) -> np.ndarray:
     float64 endpoints ``(n, 11, 2, 3)`` (rows with a non-finite value all-NaN)."""
     from clpfpso.body import forward_packed
     return forward_packed(np.asarray(states, dtype=np.float64), np.asarray(packed_body, dtype=np.float64))
+
+
+# =============================================================================================================
+# observe.cl -- observations: INTER_AREA resize, blur, Lab, histograms, difference, morphology, Canny, EDT
+# =============================================================================================================
+# Images are stacked per camera (C, H, W[, CH]); values are those the kernels hold (float32 integers for
+# images, uint32 0/1/2 for masks).  Integer steps are exact; float steps are computed in float64 (the tests
+# allow the rounding boundary: tests/tolerances.py OBS_*).
+
+def obs_resize_area(src, w: int, h: int):
+    """(C, sh, sw[, 3]) uint8 -> (small (C, h, w[, 3]) float32, grey (C, h, w) float32): cv2.INTER_AREA."""
+    a = np.asarray(src)
+    a4 = a[..., None] if a.ndim == 3 else a
+    C, sh, sw, nch = a4.shape
+    if sw % w == 0 and sh % h == 0:
+        fx, fy = sw // w, sh // h
+        s = a4.astype(np.int64).reshape(C, h, fy, w, fx, nch).sum(axis=(2, 4))
+        out = (s + (fx * fy) // 2) // (fx * fy)
+    else:
+        def weights(n_src, n_dst):
+            m = np.zeros((n_dst, n_src))
+            sc = n_src / n_dst
+            for d in range(n_dst):
+                f0, f1 = d * sc, (d + 1) * sc
+                for s_ in range(int(np.floor(f0)), min(int(np.ceil(f1)), n_src)):
+                    m[d, s_] = min(s_ + 1, f1) - max(s_, f0)
+            return m / m.sum(axis=1, keepdims=True)
+        wy, wx = weights(sh, h), weights(sw, w)
+        out = np.clip(np.rint(np.einsum("ys,csxk,wx->cywk", wy, a4.astype(np.float64), wx)), 0, 255)
+    out = out.astype(np.int64)
+    if nch == 3:
+        b, g, r = out[..., 0], out[..., 1], out[..., 2]
+        grey = (r * 9798 + g * 19235 + b * 3735 + 16384) >> 15
+    else:
+        grey = out[..., 0]
+    small = out if a.ndim == 4 else out[..., 0]
+    return small.astype(_F32), grey.astype(_F32)
+
+
+def _reflect101(i, n):
+    i = np.abs(np.asarray(i))
+    if n == 1:
+        return np.zeros_like(i)
+    i = i % (2 * n - 2)
+    return np.where(i >= n, 2 * n - 2 - i, i)
+
+
+def obs_blur(src, wk, shift: int):
+    """Separable integer blur (weights ``wk``, sum 2^shift each way), BORDER_REFLECT_101, rounded half up."""
+    a = np.asarray(src, dtype=np.float64).astype(np.int64)
+    a4 = a[..., None] if a.ndim == 3 else a
+    C, h, w, nch = a4.shape
+    wk = np.asarray(wk, dtype=np.int64)
+    r = len(wk) // 2
+    xs = _reflect101(np.arange(w)[:, None] + np.arange(len(wk))[None] - r, w)   # (w, k)
+    ys = _reflect101(np.arange(h)[:, None] + np.arange(len(wk))[None] - r, h)
+    rows = (a4[:, :, xs, :] * wk[None, None, None, :, None]).sum(axis=3)       # (C, h, w, nch)
+    acc = (rows[:, ys, :, :] * wk[None, None, :, None, None]).sum(axis=2)
+    s2 = 2 * shift
+    out = (acc + (1 << (s2 - 1) if s2 else 0)) >> s2
+    return (out if a.ndim == 4 else out[..., 0]).astype(_F32)
+
+
+def obs_lab(src, lin):
+    """(C, h, w, 3) BGR integers -> Lab with cv2's 8-bit scaling, rounded (float64 formula)."""
+    a = np.asarray(src).astype(np.int64)
+    lin = np.asarray(lin, dtype=np.float64)
+    B, G, R = lin[a[..., 0]], lin[a[..., 1]], lin[a[..., 2]]
+    X = (0.412453 * R + 0.357580 * G + 0.180423 * B) / 0.950456
+    Y = 0.212671 * R + 0.715160 * G + 0.072169 * B
+    Z = (0.019334 * R + 0.119193 * G + 0.950227 * B) / 1.088754
+    f = lambda t: np.where(t > 0.008856, np.cbrt(t), 7.787 * t + 16.0 / 116.0)  # noqa: E731
+    fX, fY, fZ = f(X), f(Y), f(Z)
+    L = np.where(Y > 0.008856, 116.0 * fY - 16.0, 903.3 * Y)
+    out = np.stack([L * 255.0 / 100.0, 500.0 * (fX - fY) + 128.0, 200.0 * (fY - fZ) + 128.0], axis=-1)
+    return np.clip(np.rint(out), 0, 255).astype(_F32)
+
+
+def obs_ratio_hist(f, b, bins: int = 1024):
+    """(C, bins) histogram of log2((f_L + 1) / (b_L + 1)), bin i centred on -1 + 2 i / bins (clamped), channel 0
+    of (C, h, w[, ch])."""
+    f0 = np.asarray(f, np.float64)
+    b0 = np.asarray(b, np.float64)
+    if f0.ndim == 4:
+        f0, b0 = f0[..., 0], b0[..., 0]
+    t = np.log2((f0 + 1.0) / (b0 + 1.0))
+    idx = np.clip(np.floor((t + 1.0) * (bins // 2) + 0.5), 0, bins - 1).astype(np.int64)
+    return np.stack([np.bincount(i.ravel(), minlength=bins) for i in idx]).astype(_U32)
+
+
+def obs_diff(f, b, gain, luma_weight: float, bins: int = 1024, scale: float = 16.0):
+    """(d (C, h, w), histogram (C, bins) of d with ``scale`` bins per unit, the last bin open)."""
+    f = np.asarray(f, np.float64)
+    b = np.asarray(b, np.float64)
+    g = np.asarray(gain, np.float64)
+    if f.ndim == 3:
+        d = np.abs(f - b * g[:, None, None])
+    else:
+        dl = (f[..., 0] - b[..., 0] * g[:, None, None]) * luma_weight
+        d = np.sqrt(dl * dl + ((f[..., 1:] - b[..., 1:]) ** 2).sum(axis=-1))
+    idx = np.minimum((d * scale).astype(np.int64), bins - 1)
+    hist = np.stack([np.bincount(i.ravel(), minlength=bins) for i in idx]).astype(_U32)
+    return d.astype(_F32), hist
+
+
+def obs_threshold(d, thr, mode: int):
+    """mode 0: d > thr[c]; mode 1: d >= 128 -> uint32 {0, 1}."""
+    d = np.asarray(d, _F32)
+    if mode == 0:
+        return (d > np.asarray(thr, _F32)[:, None, None]).astype(_U32)
+    return (d >= 128).astype(_U32)
+
+
+def obs_morph(src, se, op: int, outside_zero: bool = False):
+    """Erosion (op 0) / dilation (op 1) of (C, h, w) {0, 1} with structuring element ``se`` (centre anchor);
+    outside pixels ignored, or (``outside_zero``) counted as 0."""
+    a = np.asarray(src).astype(bool)
+    se = np.asarray(se).astype(bool)
+    k = se.shape[0]
+    r = k // 2
+    C, h, w = a.shape
+    pad_val = False if (op == 1 or outside_zero) else True
+    p = np.full((C, h + 2 * r, w + 2 * r), pad_val)
+    p[:, r:r + h, r:r + w] = a
+    out = np.full(a.shape, op == 0)
+    for j in range(k):
+        for i in range(k):
+            if se[j, i]:
+                s = p[:, j:j + h, i:i + w]
+                out = (out & s) if op == 0 else (out | s)
+    return out.astype(_U32)
+
+
+def obs_canny_nms(grey, low: int, high: int):
+    """cv2.Canny's first stage (aperture 3, L1): (C, h, w) map 0 / 1 (weak) / 2 (strong)."""
+    g = np.asarray(grey).astype(np.int64)
+    C, h, w = g.shape
+    p = np.pad(g, ((0, 0), (1, 1), (1, 1)), mode="edge")
+    v = lambda j, i: p[:, 1 + j:1 + j + h, 1 + i:1 + i + w]  # noqa: E731
+    dx = (v(-1, 1) + 2 * v(0, 1) + v(1, 1)) - (v(-1, -1) + 2 * v(0, -1) + v(1, -1))
+    dy = (v(1, -1) + 2 * v(1, 0) + v(1, 1)) - (v(-1, -1) + 2 * v(-1, 0) + v(-1, 1))
+    m = np.abs(dx) + np.abs(dy)
+    mp = np.pad(m, ((0, 0), (1, 1), (1, 1)))
+    n = lambda j, i: mp[:, 1 + j:1 + j + h, 1 + i:1 + i + w]  # noqa: E731
+    ax, ay = np.abs(dx), np.abs(dy) << 15
+    tg22x = ax * 13573
+    tg67x = tg22x + (ax << 16)
+    horiz = ay < tg22x
+    vert = ~horiz & (ay > tg67x)
+    diag = ~horiz & ~vert
+    s = np.where((dx ^ dy) < 0, -1, 1)
+    keep_h = (m > n(0, -1)) & (m >= n(0, 1))
+    keep_v = (m > n(-1, 0)) & (m >= n(1, 0))
+    keep_d = np.where(s < 0, (m > n(-1, 1)) & (m > n(1, -1)), (m > n(-1, -1)) & (m > n(1, 1)))
+    keep = (m > low) & ((horiz & keep_h) | (vert & keep_v) | (diag & keep_d))
+    return np.where(keep, np.where(m > high, 2, 1), 0).astype(_U32)
+
+
+def obs_hysteresis(canny_map):
+    """The fixed point of obs_hysteresis: every weak pixel 8-connected (through weak pixels) to a strong one
+    becomes strong."""
+    m = np.asarray(canny_map).astype(np.int64).copy()
+    while True:
+        strong = np.pad(m == 2, ((0, 0), (1, 1), (1, 1)))
+        h, w = m.shape[1:]
+        nb = np.zeros(m.shape, bool)
+        for j in range(3):
+            for i in range(3):
+                nb |= strong[:, j:j + h, i:i + w]
+        grow = (m == 1) & nb
+        if not grow.any():
+            return m.astype(_U32)
+        m[grow] = 2
+
+
+def obs_edges(sil, eroded, near, canny, use_canny: bool = True):
+    e = np.asarray(sil).astype(bool) & ~np.asarray(eroded).astype(bool)
+    if use_canny:
+        e |= (np.asarray(canny) == 2) & np.asarray(near).astype(bool)
+    return e.astype(_U32)
+
+
+def obs_edt(edges, has_edge, d_max: float):
+    """min(d, d_max) / d_max of the exact Euclidean distance to the nearest edge pixel (brute force, float64);
+    1 everywhere for a camera with has_edge 0."""
+    e = np.asarray(edges).astype(bool)
+    C, h, w = e.shape
+    out = np.ones(e.shape, _F32)
+    yy, xx = np.mgrid[0:h, 0:w]
+    for c in range(C):
+        if not has_edge[c]:
+            continue
+        ey, ex = np.nonzero(e[c])
+        d2 = np.full((h, w), np.inf)
+        for k in range(0, ey.size, 256):
+            d2 = np.minimum(d2, ((yy[..., None] - ey[k:k + 256]) ** 2 + (xx[..., None] - ex[k:k + 256]) ** 2).min(-1))
+        out[c] = (np.minimum(np.sqrt(d2), d_max) / d_max).astype(_F32)
+    return out

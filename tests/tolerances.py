@@ -84,3 +84,12 @@ FITNESS_PIPELINE_ATOL = 0.03
 # worth ~1 pixel per model at the test sizes; the IoU bound is the one the design asks for.
 FITNESS_CV2_SUPERSAMPLE = 127
 FITNESS_CV2_MIN_IOU = 0.99
+
+# observe.cl twins vs OpenCV (tests/test_observe_device.py)
+# cv2's INTER_AREA rounds non-integer factors with float32 weights and integer ones half to even in places:
+# one grey level at rounding ties.
+OBS_AREA_LEVELS = 1
+# cv2's 8-bit Lab uses interpolated tables (fixed point); the float formula rounded differs by up to this.
+OBS_LAB_UNITS = 2
+# cv2.distanceTransform(DIST_L2, DIST_MASK_PRECISE) is exact Euclidean in float32; the twin is float64.
+OBS_EDT_PX = 1e-3

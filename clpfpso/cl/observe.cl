@@ -8,7 +8,7 @@
  *
  *   obs_resize_area   cv2.INTER_AREA down-sampling (exact box means for integer factors; overlap weights else),
  *                     rounded to integers like cv2's uint8 result; also the grey image (cv2's fixed-point
- *                     BGR2GRAY: (4899 R + 9617 G + 1868 B + 8192) >> 14).
+ *                     BGR2GRAY: (9798 R + 19235 G + 3735 B + 16384) >> 15).
  *   obs_blur          separable binomial/Gaussian blur with integer weights (sum 2^BLUR_SHIFT each way),
  *                     BORDER_REFLECT_101, rounded half up: bit-exact with cv2.GaussianBlur of uint8 for
  *                     kernels 3, 5, 7 (OpenCV's fixed tables are dyadic).
@@ -35,7 +35,7 @@
 #ifndef CLPFPSO_OBSERVE_CL
 #define CLPFPSO_OBSERVE_CL
 
-#ifndef RATIO_BINS          /* histogram of log2 ratios over [-1, 1): bins of 2 / RATIO_BINS */
+#ifndef RATIO_BINS          /* histogram of log2 ratios, bin i centred on -1 + 2 i / RATIO_BINS (0 = ratio 1 exactly) */
 #define RATIO_BINS 1024
 #endif
 #ifndef DIFF_BINS           /* histogram of d over [0, DIFF_BINS / DIFF_BIN_SCALE) */
@@ -108,7 +108,7 @@ __kernel void obs_resize_area(__global const uchar *src, int sw, int sh, int nch
     for (int ch = 0; ch < nch; ++ch) dst[p * nch + ch] = v[ch];
     if (nch == 3) {
         const uint b = (uint)v[0], g = (uint)v[1], r = (uint)v[2];
-        grey[p] = (float)((r * 4899u + g * 9617u + b * 1868u + 8192u) >> 14);
+        grey[p] = (float)((r * 9798u + g * 19235u + b * 3735u + 16384u) >> 15);
     } else {
         grey[p] = v[0];
     }
@@ -134,7 +134,7 @@ __kernel void obs_blur(__global const float *src, int w, int h, int nch, __globa
             acc += (long)wk[j] * row;
         }
         const int s2 = 2 * shift;
-        dst[(((size_t)c * h + y) * w + x) * nch + ch] = (float)((acc + (1L << (s2 - 1))) >> s2);
+        dst[(((size_t)c * h + y) * w + x) * nch + ch] = (float)(s2 ? (acc + (1L << (s2 - 1))) >> s2 : acc);
     }
 }
 
@@ -163,7 +163,7 @@ __kernel void obs_lab(__global const float *src, int w, int h, __global const fl
 inline int obs_ratio_bin(float f, float b)
 {
     const float t = log2((f + 1.0f) / (b + 1.0f));
-    return clamp((int)floor((t + 1.0f) * (RATIO_BINS / 2)), 0, RATIO_BINS - 1);
+    return clamp((int)floor((t + 1.0f) * (RATIO_BINS / 2) + 0.5f), 0, RATIO_BINS - 1);
 }
 
 /* Work-group histogram in local memory, then added to the global one (uniform control flow: out-of-range
