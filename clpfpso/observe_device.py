@@ -86,10 +86,10 @@ def hist_median(hist: np.ndarray, lo: float, width: float, spread: bool = True) 
 
 
 class DeviceObserver:
-    """``DeviceObserver(observer, dev, stats_every=1, local=(32, 4))``: :meth:`observe` / :meth:`observe_masks`
+    """``DeviceObserver(observer, dev, stats_every=1, local=(64, 1))``: :meth:`observe` / :meth:`observe_masks`
     like ``observer``'s, on ``dev``.  ``local``: the work-group shape (x, y) of the image kernels."""
 
-    def __init__(self, observer: Observer, dev, *, stats_every: int = 1, local=(32, 4)):
+    def __init__(self, observer: Observer, dev, *, stats_every: int = 1, local=(64, 1)):
         if int(stats_every) < 1:
             raise InputError(f"must be >= 1, got {stats_every}", field="stats_every")
         self.obs, self.dev = observer, dev

@@ -138,9 +138,18 @@ __kernel void obs_blur(__global const float *src, int w, int h, int nch, __globa
     }
 }
 
+/* cube root for t in (0.008856, 1.1]: native exp2/log2 guess and two Newton steps (relative error ~1e-7; PoCL's
+ * cbrt is a slow scalar call and this kernel is a large part of the frame) */
+inline float obs_cbrt(float t)
+{
+    float y = native_exp2(native_log2(t) * (1.0f / 3.0f));
+    y = y - (y * y * y - t) / (3.0f * y * y);
+    return y - (y * y * y - t) / (3.0f * y * y);
+}
+
 inline float obs_labf(float t)
 {
-    return t > 0.008856f ? cbrt(t) : 7.787f * t + 16.0f / 116.0f;
+    return t > 0.008856f ? obs_cbrt(t) : 7.787f * t + 16.0f / 116.0f;
 }
 
 /* src (C, h, w, 3) BGR float integers -> dst (C, h, w, 3) Lab, 8-bit scaling, rounded; lin: sRGB table. */
@@ -154,7 +163,7 @@ __kernel void obs_lab(__global const float *src, int w, int h, __global const fl
     const float Y = 0.212671f * R + 0.715160f * G + 0.072169f * B;
     const float Z = (0.019334f * R + 0.119193f * G + 0.950227f * B) / 1.088754f;
     const float fX = obs_labf(X), fY = obs_labf(Y), fZ = obs_labf(Z);
-    const float L = Y > 0.008856f ? 116.0f * fY - 16.0f : 903.3f * Y;
+    const float L = Y > 0.008856f ? 116.0f * fY - 16.0f : 903.3f * Y;  /* fY is the cube root there */
     dst[p] = clamp(rint(L * (255.0f / 100.0f)), 0.0f, 255.0f);
     dst[p + 1] = clamp(rint(500.0f * (fX - fY) + 128.0f), 0.0f, 255.0f);
     dst[p + 2] = clamp(rint(200.0f * (fY - fZ) + 128.0f), 0.0f, 255.0f);
