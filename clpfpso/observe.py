@@ -296,6 +296,10 @@ class Observer:
 
     def _prepare(self, img, i: int, what: str) -> np.ndarray:
         """Validate one full-resolution image of camera ``i`` and resize it to the working resolution."""
+        return self._resize(self.validate_image(img, i, what))
+
+    def validate_image(self, img, i: int, what: str) -> np.ndarray:
+        """One full-resolution image of camera ``i``, checked: contiguous uint8 (H, W) grey or (H, W, 3) BGR."""
         cam = self.full_cameras[i]
         a = np.asarray(img)
         where = f"camera '{cam.name}' (#{i})"
@@ -310,7 +314,7 @@ class Observer:
         if (a.shape[1], a.shape[0]) != (cam.width, cam.height):
             raise InputError(f"{where}: {what} is {a.shape[1]}x{a.shape[0]}, the calibration says "
                              f"{cam.width}x{cam.height}", field=what)
-        return self._resize(np.ascontiguousarray(a))
+        return np.ascontiguousarray(a)
 
     def _per_camera(self, items, what: str) -> list:
         n = len(self.full_cameras)

@@ -188,24 +188,7 @@ class DeviceObserver:
     # ----- inputs -------------------------------------------------------------------------------------------
     def _raw(self, items, what: str) -> tuple[list[np.ndarray], int]:
         """Validated full-resolution uint8 images, all with the same channel count (1 or 3)."""
-        out = []
-        for i, a in enumerate(self.obs._per_camera(items, what)):
-            cam = self.obs.full_cameras[i]
-            a = np.asarray(a)
-            where = f"camera '{cam.name}' (#{i})"
-            if a.dtype != np.uint8:
-                raise InputError(f"{where}: {what} must be uint8, got {a.dtype}", field=what)
-            if a.ndim == 3 and a.shape[2] == 1:
-                a = a[:, :, 0]
-            if a.ndim == 3 and a.shape[2] == 4:
-                a = a[:, :, :3]
-            if not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 3)):
-                raise InputError(f"{where}: {what} must be (H, W) grey or (H, W, 3) BGR, got shape {a.shape}",
-                                 field=what)
-            if (a.shape[1], a.shape[0]) != (cam.width, cam.height):
-                raise InputError(f"{where}: {what} is {a.shape[1]}x{a.shape[0]}, the calibration says "
-                                 f"{cam.width}x{cam.height}", field=what)
-            out.append(np.ascontiguousarray(a))
+        out = [self.obs.validate_image(a, i, what) for i, a in enumerate(self.obs._per_camera(items, what))]
         nch = {1 if a.ndim == 2 else 3 for a in out}
         if len(nch) != 1:
             raise InputError(f"the device observer needs all cameras' {what} grey or all BGR", field=what)

@@ -177,19 +177,19 @@ inline int obs_ratio_bin(float f, float b)
 
 /* Work-group histogram in local memory, then added to the global one (uniform control flow: out-of-range
  * work-items still reach every barrier). */
-#define OBS_HIST_FLUSH(lh, NB, gh)                                                                    \
+#define OBS_HIST_FLUSH(lh, nb_, gh)                                                                    \
     do {                                                                                              \
         barrier(CLK_LOCAL_MEM_FENCE);                                                                 \
-        for (int i_ = lid; i_ < (NB); i_ += lsz) {                                                    \
+        for (int i_ = lid; i_ < (nb_); i_ += lsz) {                                                    \
             const uint v_ = lh[i_];                                                                   \
             if (v_) atomic_add(&(gh)[i_], v_);                                                        \
         }                                                                                             \
     } while (0)
 
-#define OBS_HIST_INIT(lh, NB)                                                                         \
+#define OBS_HIST_INIT(lh, nb_)                                                                         \
     const int lid = get_local_id(0) + get_local_size(0) * (get_local_id(1) + get_local_size(1) * get_local_id(2)); \
     const int lsz = get_local_size(0) * get_local_size(1) * get_local_size(2);                        \
-    for (int i_ = lid; i_ < (NB); i_ += lsz) lh[i_] = 0u;                                             \
+    for (int i_ = lid; i_ < (nb_); i_ += lsz) lh[i_] = 0u;                                             \
     barrier(CLK_LOCAL_MEM_FENCE)
 
 /* f, b: (C, h, w, nch) (Lab or grey); channel 0 is the lightness.  hist: (C, RATIO_BINS) uint, zeroed. */
@@ -247,10 +247,11 @@ __kernel void obs_morph(__global const uint *src, int w, int h, __global const u
     if (x >= w || y >= h) return;
     const int r = ks / 2;
     __global const uint *img = src + (size_t)c * h * w;
-    uint v = op == 0 ? 1u : 0u;
-    for (int j = 0; j < ks; ++j) {
+    const uint done = op == 0 ? 0u : 1u;   /* the value that settles the result: stop there */
+    uint v = 1u - done;
+    for (int j = 0; j < ks && v != done; ++j) {
         const int yy = y + j - r;
-        for (int i = 0; i < ks; ++i) {
+        for (int i = 0; i < ks && v != done; ++i) {
             if (!se[j * ks + i]) continue;
             const int xx = x + i - r;
             uint s;
