@@ -307,6 +307,10 @@ class Observer:
 
     def _prepare(self, img, i: int, what: str) -> np.ndarray:
         """Validate one full-resolution image of camera ``i`` and resize it to the working resolution."""
+        return self._resize(self.validate_image(img, i, what), i)
+
+    def validate_image(self, img, i: int, what: str) -> np.ndarray:
+        """One full-resolution image of camera ``i``, checked: contiguous uint8 (H, W) grey or (H, W, 3) BGR."""
         cam = self.full_cameras[i]
         a = np.asarray(img)
         where = f"camera '{cam.name}' (#{i})"
@@ -321,7 +325,7 @@ class Observer:
         if (a.shape[1], a.shape[0]) != (cam.width, cam.height):
             raise InputError(f"{where}: {what} is {a.shape[1]}x{a.shape[0]}, the calibration says "
                              f"{cam.width}x{cam.height}", field=what)
-        return self._resize(np.ascontiguousarray(a), i)
+        return np.ascontiguousarray(a)
 
     def _per_camera(self, items, what: str) -> list:
         n = len(self.full_cameras)
@@ -439,6 +443,10 @@ class Observer:
             m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _ellipse(self.open_px))
         if self.close_px > 1:
             m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _ellipse(self.close_px))
+        return self.filter_components(m)
+
+    def filter_components(self, m: np.ndarray) -> np.ndarray:
+        """The component filter and hole fill of :meth:`clean` on a {0, 1} uint8 mask (after the morphology)."""
         h, w = m.shape
         n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
         if n > 1:
