@@ -89,6 +89,12 @@ class DeviceObserver:
     """``DeviceObserver(observer, dev, stats_every=1, local=(64, 1))``: :meth:`observe` / :meth:`observe_masks`
     like ``observer``'s, on ``dev``.  ``local``: the work-group shape (x, y) of the image kernels."""
 
+    def __getattr__(self, name):
+        # everything else (cameras, sizes, working_size, full_cameras, ...) is the wrapped Observer's
+        if name == "obs":
+            raise AttributeError(name)
+        return getattr(self.obs, name)
+
     def __init__(self, observer: Observer, dev, *, stats_every: int = 1, local=(64, 1)):
         if int(stats_every) < 1:
             raise InputError(f"must be >= 1, got {stats_every}", field="stats_every")

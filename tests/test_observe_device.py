@@ -291,3 +291,18 @@ def test_device_observer_on_parsec_frames(dev, shared_data):
         fg = [cv2.imread(str(seq / f"FG{i}" / f"image{t:04d}.bmp"), cv2.IMREAD_GRAYSCALE) for i in range(1, 5)]
         frames = [cv2.imread(str(seq / f"CAM{i}" / f"image{t:04d}.bmp"), cv2.IMREAD_GRAYSCALE) for i in range(1, 5)]
         _compare(ob.observe_masks(fg, frames=frames), do.observe_masks(fg, frames=frames), ob.d_max)
+
+
+def test_track_observes_on_the_device(dev, tmp_path):
+    """track(observe_on_device=True): the same run with the observations made by the kernels tracks as the
+    OpenCV path does (not bit for bit: the observations agree within the tolerances above)."""
+    from clpfpso.synth import make_sequence
+    from clpfpso.trackers.run import track
+    d = tmp_path / "seq"
+    make_sequence(d, clip="walk", frames=4, width=320, height=180, seed=6, video=False)
+    kw = dict(algorithm="pso", particles=32, iterations=4, seed=2, device=dev, working_width=160, overlays=False,
+              shape="joints")
+    a = track(d, **kw)
+    b = track(d, observe_on_device=True, **kw)
+    assert b.states.shape == a.states.shape and np.all(np.isfinite(b.states))
+    assert abs(float(np.mean(b.errors)) - float(np.mean(a.errors))) < 25.0

@@ -143,6 +143,9 @@ def add_arguments(p) -> None:
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out (same sequence and options): from its last "
                         "snapshot, with results byte-identical to an uninterrupted run on the same device")
+    p.add_argument("--observe-on-device", action="store_true",
+                   help="make the observations (silhouettes, edges, distance maps) with OpenCL kernels on the "
+                        "tracking device instead of OpenCV on the host (same result within IoU 0.99)")
     p.add_argument("--snapshot-every", type=int, default=10, metavar="N",
                    help="save the tracker's state for --resume every N frames (default 10)")
     p.add_argument("--height-mm", type=float, default=None, metavar="MM",
@@ -181,6 +184,7 @@ def run(args) -> int:
         res = track(seq, frames=frames, out=args.out, working_width=width, overlays=not args.no_overlays,
                     progress=progress, shape=args.shape, smooth=args.smooth, init=args.init,
                     height_mm=args.height_mm, resume=args.resume, snapshot_every=args.snapshot_every,
+                    observe_on_device=args.observe_on_device,
                     **tracking_kwargs(args))
     finally:
         progress.end_line()

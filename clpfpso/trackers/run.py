@@ -88,7 +88,8 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
           seed: int = 0, device=None, frames=None, out=None, working_width: int | None = 480,
           overlays: bool = True, progress=None, observer_kw: dict | None = None, prefetch: bool = True,
           shape: str = "auto", smooth: float | None = None, init: str = "given", height_mm: float | None = None,
-          resume: bool = False, snapshot_every: int = 10, **tuning) -> TrackResult:
+          resume: bool = False, snapshot_every: int = 10, observe_on_device: bool = False,
+          **tuning) -> TrackResult:
     """Track ``sequence`` (a folder or a loaded Sequence) and return a TrackResult (and write ``out``).
 
     The start pose: ``init="given"`` takes the sequence's ``init`` joints at the start frame, else its ground
@@ -100,7 +101,11 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     ``resume=True`` continues an interrupted run in ``out`` (same sequence and settings; ``clpfpso track
     --resume``): the tracker is restored from the last snapshot (``resume.npz``, written every
     ``snapshot_every`` frames and when a run is interrupted between frames) and the frames after it are tracked
-    again, so the result files are byte-identical to an uninterrupted run on the same device."""
+    again, so the result files are byte-identical to an uninterrupted run on the same device.
+
+    ``observe_on_device=True``: the observations are made by OpenCL kernels on the tracking device
+    (clpfpso.observe_device.DeviceObserver; the same Observation as the OpenCV path within IoU 0.99), with
+    frames then decoded and observed in the tracking thread (no prefetch: one queue, one thread)."""
     from ..body import BodyModel
     from ..sequence import Sequence, load_sequence
     from . import Tracker
@@ -119,6 +124,12 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     saved = _resume_state(out) if resume else None
     init_joints, init_source = (None, None) if init == "auto" else _initial_joints(seq, start, missing_ok=True)
     observer = make_observer(seq, working_width, **(observer_kw or {}))
+    if observe_on_device:
+        from ..device import DeviceSet, open_device
+        from ..observe_device import DeviceObserver
+        device = device if isinstance(device, DeviceSet) else open_device(device)
+        observer = DeviceObserver(observer, device[0] if isinstance(device, DeviceSet) else device)
+        prefetch = False
     size = observer.working_size
     auto_info = None
     if saved is not None:  # the resumed run's start pose and body are the interrupted run's
