@@ -36,6 +36,9 @@ def main(argv=None) -> int:
     ap.add_argument("--width", type=int, default=480, help="working width")
     ap.add_argument("--no-mismatch", action="store_true")
     ap.add_argument("--tag", default="")
+    ap.add_argument("--via-track", action="store_true",
+                    help="measure what clpfpso track does: the automatic start, then the body's radii fitted to "
+                         "the start frame (shape='auto') and the first tracked frame (PF-PSO 300x10)")
     args = ap.parse_args(argv)
     import accuracy as A
     import clpfpso
@@ -52,8 +55,15 @@ def main(argv=None) -> int:
         gt = np.asarray(seq.ground_truth, float)
         for s in starts:
             t0 = time.perf_counter()
-            first = [observe_frame(seq, obs, i) for i in range(s, min(s + 9, seq.n_frames))]
-            r = auto_initial_pose(obs.cameras, first, device=dev, size=obs.working_size, fps=seq.fps, frame=s)
+            if args.via_track:
+                from types import SimpleNamespace
+                res = clpfpso.track(seq, init="auto", frames=(s, s + 1), device=dev, working_width=args.width,
+                                    overlays=False)
+                r = SimpleNamespace(joints=res.joints[0], fitness=float(res.fitness[0]),
+                                    info=res.report["settings"]["auto_init"])
+            else:
+                first = [observe_frame(seq, obs, i) for i in range(s, min(s + 9, seq.n_frames))]
+                r = auto_initial_pose(obs.cameras, first, device=dev, size=obs.working_size, fps=seq.fps, frame=s)
             dt = time.perf_counter() - t0
             err = joint_error(r.joints, gt[s])
             turn = abs((heading(r.joints) - heading(gt[s]) + math.pi) % (2 * math.pi) - math.pi)
@@ -67,11 +77,13 @@ def main(argv=None) -> int:
                "mean_error_mm": float(e.mean()), "median_error_mm": float(np.median(e)),
                "heading_within_45_deg": float(np.mean([r["heading_off_deg"] <= 45 for r in rows])),
                "seconds_median": float(np.median([r["seconds"] for r in rows]))}
-    name = f"autoinit{'-nomismatch' if args.no_mismatch else ''}{'-' + args.tag if args.tag else ''}-{device_slug(dev)}"
+    name = (f"autoinit{'-nomismatch' if args.no_mismatch else ''}{'-track' if args.via_track else ''}"
+            f"{'-' + args.tag if args.tag else ''}-{device_slug(dev)}")
     out = {"environment": environment(), "device": dev.describe(), "mismatch": not args.no_mismatch,
            "working_width": args.width, "rows": rows, "summary": summary}
     save_json(f"{name}.json", out)
-    md = [f"Automatic start (`bench/autoinit.py`, clpfpso.autoinit) on the accuracy test set (960x540, 4 cameras, "
+    what = "the first tracked frame of `clpfpso track` without init" if args.via_track else "the automatic start"
+    md = [f"Error of {what} (`bench/autoinit.py`, clpfpso.autoinit) on the accuracy test set (960x540, 4 cameras, "
           f"{'model mismatch' if not args.no_mismatch else 'no mismatch'}, working width {args.width}), device "
           f"{dev.name}: {len(rows)} starts; within 60 mm {100 * summary['within_60_mm']:.0f} %, within 100 mm "
           f"{100 * summary['within_100_mm']:.0f} %, heading within 45 deg {100 * summary['heading_within_45_deg']:.0f} %, "
