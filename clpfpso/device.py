@@ -34,7 +34,7 @@ from .errors import ClpfpsoError
 
 __all__ = [
     "DeviceInfo", "Device", "DeviceSet", "DeviceError", "BuildError",
-    "list_devices", "open_device", "open_devices", "load_source",
+    "list_devices", "open_device", "open_devices", "load_source", "device_fault", "device_faults",
 ]
 
 HOW_TO_GET_A_DEVICE = (
@@ -407,3 +407,77 @@ def open_devices(specs: Sequence[str | Device] | str) -> DeviceSet:
 def working_devices() -> list[DeviceInfo]:
     """Devices that pass the build-and-run check (cached per process)."""
     return [i for i in list_devices() if _works(i)[0]]
+
+
+# ----- device faults during a run --------------------------------------------------------------------------
+# OpenCL status codes that mean "this much work does not fit this device" (what to change: fewer particles, a
+# smaller working width) rather than a bug: allocation failures, out of resources, sizes the device refuses
+_MEMORY_CODES = ("MEM_OBJECT_ALLOCATION_FAILURE", "OUT_OF_RESOURCES", "OUT_OF_HOST_MEMORY", "INVALID_BUFFER_SIZE",
+                 "INVALID_WORK_GROUP_SIZE", "INVALID_GLOBAL_WORK_SIZE", "INVALID_WORK_ITEM_SIZE")
+SMALLER_RUN_HINT = "try fewer particles (--particles), a smaller working width (--width) or another device (--device)"
+
+
+def _device_name(dev) -> str:
+    if dev is None:
+        return "the OpenCL device"
+    if isinstance(dev, DeviceSet):
+        return " + ".join(_device_name(d) for d in dev)
+    info = getattr(dev, "info", None)
+    if isinstance(info, DeviceInfo):
+        return f"'{info.name}' ({info.platform_name}, {info.spec})"
+    return f"'{dev}'"
+
+
+def _status_name(code) -> str:
+    try:
+        return cl.status_code.to_string(int(code))
+    except Exception:  # noqa: BLE001  (an unknown code)
+        return str(code)
+
+
+def device_fault(exc: BaseException, dev=None, particles: int | None = None, width: int | None = None):
+    """A one-line :class:`DeviceError` for an OpenCL failure ``exc`` on ``dev`` (a build failure, out of
+    resources or memory, any other pyopencl error) naming the device, what failed and what to change; None when
+    ``exc`` is not a device fault (the caller re-raises it).  ``particles`` / ``width``: the run's, quoted."""
+    run = ", ".join(x for x in (f"{particles} particles" if particles else "",
+                                f"working width {width}" if width else "") if x)
+    run = f" with {run}" if run else ""
+    where = _device_name(dev)
+    if isinstance(exc, BuildError):
+        if not isinstance(dev, (Device, DeviceSet)):  # a spec or None: the error knows the device it built for
+            where = f"device {exc.device}"
+        first = next((ln.strip() for ln in exc.log.splitlines() if "error" in ln.lower()),
+                     exc.log.strip().splitlines()[0] if exc.log.strip() else "no build log")
+        return DeviceError(f"OpenCL kernels ({', '.join(exc.files)}) failed to build on {where}: {first[:200]}; "
+                           "try another device (--device; 'clpfpso devices' tests each) or a newer OpenCL driver")
+    if isinstance(exc, cl.Error):
+        code = getattr(exc, "code", None)
+        name = _status_name(code) if code is not None else type(exc).__name__
+        routine = getattr(exc, "routine", None) or "an OpenCL call"
+        if isinstance(exc, cl.MemoryError) or name in _MEMORY_CODES:
+            return DeviceError(f"{where} ran out of memory or resources{run} ({routine}: {name}); "
+                               + SMALLER_RUN_HINT)
+        return DeviceError(f"OpenCL error on {where}{run} ({routine}: {name}); " + SMALLER_RUN_HINT
+                           + "; if it persists, report it with 'clpfpso devices' output")
+    if isinstance(exc, MemoryError):
+        return DeviceError(f"the host ran out of memory{run} on {where}; " + SMALLER_RUN_HINT)
+    return None
+
+
+class device_faults:
+    """``with device_faults(dev, particles=..., width=...):`` re-raises an OpenCL failure inside as the one-line
+    DeviceError of :func:`device_fault` (chained to the original); other exceptions pass unchanged."""
+
+    def __init__(self, dev=None, particles: int | None = None, width: int | None = None):
+        self.dev, self.particles, self.width = dev, particles, width
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, et, exc, tb):
+        if exc is None or isinstance(exc, DeviceError):
+            return False
+        fault = device_fault(exc, self.dev, self.particles, self.width)
+        if fault is None:
+            return False
+        raise fault from exc

@@ -50,6 +50,7 @@ import numpy as np
 
 from clpfpso.body import DOF_NAMES, JOINT_NAMES, BodyModel
 from clpfpso.errors import InputError, read_text
+from clpfpso.sequence import MAX_FRAMES
 
 __all__ = ["AXIS_MAP", "FORMATS", "FILE_NAMES", "Result", "load_result", "export", "fill_gaps",
            "write_trc", "write_mot", "write_c3d", "write_bvh", "write_viewer_page", "bvh_motion", "BVH_JOINTS"]
@@ -61,6 +62,9 @@ FILE_NAMES = {"trc": "poses.trc", "mot": "angles.mot", "c3d": "poses.c3d", "bvh"
 AXIS_MAP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 AXIS_MAP.setflags(write=False)
 DEFAULT_FPS = 25.0
+# a result's frames may have gaps (filled or cut by each writer), but its arrays span first..last frame: refuse a
+# span more than MAX_SPAN_RATIO times the frames present (and over MAX_SPAN_MIN), e.g. frames 0 and 10^6 only
+MAX_SPAN_RATIO, MAX_SPAN_MIN = 10, 10_000
 
 
 def _note(msg: str) -> None:
@@ -105,13 +109,16 @@ def _read_states_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
         try:
             frames.append(int(cells[0]))
         except ValueError:
-            raise InputError(f"line {lineno}: frame must be an integer, got {cells[0]!r}", path=path,
+            raise InputError(f"line {lineno}: frame must be an integer, got {cells[0][:40]!r}", path=path,
                              field="frame") from None
+        if not 0 <= frames[-1] < MAX_FRAMES:
+            raise InputError(f"line {lineno}: frame must be in 0..{MAX_FRAMES - 1}, got {cells[0][:40]}",
+                             path=path, field="frame")
         try:
             rows.append([float(c) for c in cells[1:]])
         except ValueError:
             bad = next(i for i, c in enumerate(cells[1:]) if not _is_float(c))
-            raise InputError(f"line {lineno}: not a number: {cells[1 + bad]!r}", path=path,
+            raise InputError(f"line {lineno}: not a number: {cells[1 + bad][:40]!r}", path=path,
                              field=DOF_NAMES[bad]) from None
     f = np.array(frames, dtype=np.int64)
     if len(np.unique(f)) != len(f):
@@ -127,8 +134,10 @@ def _is_float(c: str) -> bool:
         return False
 
 
-def _sequence_body(report: dict, result_dir: Path):
-    """The body.json of the sequence the result was tracked from, or None."""
+def _sequence_body(report: dict, result_dir: Path, allow_outside: bool = False):
+    """The body.json of the sequence the result was tracked from, or None.  Its ``"body"`` path must stay inside
+    that sequence's folder unless ``allow_outside`` (as clpfpso.sequence.load_sequence)."""
+    from clpfpso.sequence import inside_folder
     seq = (report.get("settings") or {}).get("sequence")
     if not isinstance(seq, str):
         return None
@@ -142,13 +151,16 @@ def _sequence_body(report: dict, result_dir: Path):
     rel = obj.get("body") if isinstance(obj, dict) else None
     if not isinstance(rel, str) or not (seq_dir / rel).is_file():
         return None
+    inside_folder(seq_dir, rel, seq_dir / "sequence.json", "body", allow_outside, "body file")
     return BodyModel.load(seq_dir / rel), f"the sequence's {seq_dir / rel}"
 
 
-def load_result(result_dir, smoothed: bool = False, need_states: bool = False, need_body: bool = True) -> Result:
+def load_result(result_dir, smoothed: bool = False, need_states: bool = False, need_body: bool = True,
+                allow_outside: bool = False) -> Result:
     """Read a ``clpfpso track`` output folder (see the module docstring); problems raise InputError naming the
     file and field.  Without ``need_body`` a missing body.json is not looked for elsewhere (nor warned about):
-    the body is then the default one."""
+    the body is then the default one.  ``allow_outside``: the tracked sequence's body.json (looked for when the
+    result has none) may lie outside that sequence's folder."""
     from clpfpso.sequence import read_joints_csv
     root = Path(result_dir)
     if not root.is_dir():
@@ -185,6 +197,10 @@ def load_result(result_dir, smoothed: bool = False, need_states: bool = False, n
         raise InputError("no frame with a joint in the result", path=poses_path)
     lo = int(min(f.min() for f in nonempty))
     hi = int(max(f.max() for f in nonempty))
+    held = len(np.union1d(pf, sf if sf is not None else pf))
+    if hi - lo + 1 > max(MAX_SPAN_RATIO * held, MAX_SPAN_MIN):  # the arrays below span lo..hi
+        raise InputError(f"frames {lo}..{hi} span {hi - lo + 1} frames but only {held} are present: refused "
+                         f"(more than {MAX_SPAN_RATIO}x gaps)", path=poses_path, field="frame")
     frames = np.arange(lo, hi + 1)
     joints = np.full((len(frames), len(JOINT_NAMES), 3), np.nan)
     joints[pf - lo] = pj
@@ -199,7 +215,7 @@ def load_result(result_dir, smoothed: bool = False, need_states: bool = False, n
     elif not need_body:
         body, source = BodyModel(), "the default body"
     else:
-        got = _sequence_body(report, root)
+        got = _sequence_body(report, root, allow_outside)
         if got is not None:
             body, source = got
             notes.append(f"{body_path} not found (a result from before body.json was saved); using {source}")
@@ -543,12 +559,12 @@ def parse_formats(spec) -> tuple[str, ...]:
     return tuple(f for f in FORMATS if f in names)
 
 
-def export(result_dir, formats=FORMATS, out=None, smoothed: bool = False) -> dict:
+def export(result_dir, formats=FORMATS, out=None, smoothed: bool = False, allow_outside: bool = False) -> dict:
     """Write the chosen formats of a result folder into ``out`` (default: the result folder); returns
     ``{format: stats}`` (each writer's dict) plus ``"warnings"``."""
     fmts = parse_formats(formats)
     res = load_result(result_dir, smoothed=smoothed, need_states=bool({"mot", "bvh", "viewer"} & set(fmts)),
-                      need_body=bool({"bvh", "viewer"} & set(fmts)))
+                      need_body=bool({"bvh", "viewer"} & set(fmts)), allow_outside=allow_outside)
     out_dir = Path(out) if out is not None else res.path
     try:
         out_dir.mkdir(parents=True, exist_ok=True)

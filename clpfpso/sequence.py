@@ -33,6 +33,12 @@ A folder holding ``sequence.json``; every path in it is relative to the folder::
   other frames in that file are ignored).  Without it the initial pose is the first ground-truth frame that has
   all 15 joints.
 * ``ground_truth`` (optional): a joint CSV.
+* Every path must stay inside the sequence folder once symlinks are resolved (absolute paths, ``..`` and
+  links pointing out are refused) unless ``load_sequence(..., allow_outside=True)`` (``--allow-outside``):
+  a sequence folder from elsewhere cannot make clpfpso read other files of the machine.
+* Limits checked before anything is allocated: images and videos at most ``MAX_SIDE`` (16384) pixels a side
+  (a PNG's or JPEG's header is read before decoding it), at most ``MAX_FRAMES`` (10^7) frames per view and
+  frame numbers below that in joint CSVs.
 * Unknown keys are ignored with a warning that names them (a misspelt optional key is then visible, and a
   sequence written by a newer or other tool with extra fields still loads).
 
@@ -63,6 +69,7 @@ import json
 import math
 import os
 import re
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -72,7 +79,7 @@ import numpy as np
 from clpfpso.errors import InputError, read_text
 
 __all__ = ["SequenceError", "Sequence", "View", "load_sequence", "read_joints_csv", "write_joints_csv",
-           "JOINT_NAMES", "CSV_HEADER", "DEFAULT_FPS"]
+           "JOINT_NAMES", "CSV_HEADER", "DEFAULT_FPS", "MAX_SIDE", "MAX_FRAMES", "image_header_size"]
 
 JOINT_NAMES = ("pelvis", "thorax", "head", "lshoulder", "lelbow", "lwrist", "rshoulder", "relbow", "rwrist",
                "lhip", "lknee", "lankle", "rhip", "rknee", "rankle")
@@ -80,6 +87,9 @@ CSV_HEADER = ("frame", "joint", "x", "y", "z")
 DEFAULT_FPS = 25.0
 _KEYS = {"fps", "calibration", "views", "masks", "background", "body", "init", "ground_truth", "meta"}
 _JOINT_INDEX = {n: i for i, n in enumerate(JOINT_NAMES)}
+MAX_SIDE = 16384         # pixels a side of any image or video read (a bigger one is refused before decoding)
+MAX_FRAMES = 10_000_000  # frames per view, and the bound on frame numbers (27 hours at 100 frames/s)
+OUTSIDE_HINT = "pass --allow-outside (load_sequence(..., allow_outside=True)) to read files outside the folder"
 
 
 def _foreground(img: np.ndarray) -> np.ndarray:
@@ -108,7 +118,15 @@ def read_joints_csv(path) -> tuple[np.ndarray, np.ndarray]:
     rows = csv.reader(io.StringIO(text))
     header = None
     data: dict[tuple[int, int], tuple[float, float, float]] = {}
-    for lineno, row in enumerate(rows, start=1):
+    lineno = 0
+    while True:
+        try:
+            row = next(rows)
+        except StopIteration:
+            break
+        except csv.Error as e:  # e.g. a field over csv's size limit, a stray quote at the end of the file
+            raise SequenceError(f"line {rows.line_num}: not CSV: {e}", path=path) from None
+        lineno = rows.line_num
         if not row or all(not c.strip() for c in row):
             continue
         cells = [c.strip() for c in row]
@@ -126,8 +144,9 @@ def read_joints_csv(path) -> tuple[np.ndarray, np.ndarray]:
         except ValueError:
             raise SequenceError(f"line {lineno}: frame must be an integer, got {cells[0]!r}", path=path,
                                 field="frame") from None
-        if frame < 0:
-            raise SequenceError(f"line {lineno}: frame must be >= 0, got {frame}", path=path, field="frame")
+        if not 0 <= frame < MAX_FRAMES:
+            raise SequenceError(f"line {lineno}: frame must be in 0..{MAX_FRAMES - 1}, got {cells[0][:40]}",
+                                path=path, field="frame")
         j = _JOINT_INDEX.get(cells[1])
         if j is None:
             raise SequenceError(f"line {lineno}: unknown joint {cells[1]!r} (known: {', '.join(JOINT_NAMES)})",
@@ -215,32 +234,125 @@ def _pattern_regex(pattern: str, where: str, path) -> tuple[str, re.Pattern]:
     return dirname, re.compile(out + r"\Z")
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def image_header_size(file) -> tuple[int, int] | None:
+    """``(width, height)`` read from a PNG's IHDR or a JPEG's frame header without decoding the image; None for
+    another format or a header that cannot be read (the decoder then says what is wrong)."""
+    try:
+        with open(file, "rb") as fh:
+            head = fh.read(24)
+            if head[:8] == _PNG_SIGNATURE and head[12:16] == b"IHDR" and len(head) == 24:
+                w, h = struct.unpack(">II", head[16:24])
+                return int(w), int(h)
+            if head[:2] != b"\xff\xd8":
+                return None
+            fh.seek(2)
+            for _ in range(256):  # markers before the frame header (APPn, DQT, DHT, ...)
+                b = fh.read(2)
+                if len(b) < 2 or b[0] != 0xFF:
+                    return None
+                marker = b[1]
+                while marker == 0xFF:  # fill bytes
+                    nb = fh.read(1)
+                    if not nb:
+                        return None
+                    marker = nb[0]
+                if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:
+                    continue
+                if marker == 0xD9:
+                    return None
+                seg = fh.read(2)
+                if len(seg) < 2:
+                    return None
+                length = struct.unpack(">H", seg)[0]
+                if marker in _JPEG_SOF:
+                    d = fh.read(5)
+                    if len(d) < 5:
+                        return None
+                    h, w = struct.unpack(">HH", d[1:5])
+                    return int(w), int(h)
+                if length < 2:
+                    return None
+                fh.seek(length - 2, os.SEEK_CUR)
+    except OSError:
+        return None
+    return None
+
+
+def _check_side(w: int, h: int, what: str, seq_path, where) -> None:
+    if w > MAX_SIDE or h > MAX_SIDE:
+        raise SequenceError(f"{what} is {w}x{h} pixels, more than {MAX_SIDE} a side (refused before decoding)",
+                            seq_path, where)
+
+
+def read_image(file: Path, flags: int, seq_path, where, what: str = "image"):
+    """``cv2.imread`` of ``file`` after checking the size in its header (:data:`MAX_SIDE`); a file that cannot
+    be read or is too large is a SequenceError naming ``where``."""
+    import cv2
+    size = image_header_size(file)
+    if size is not None:
+        _check_side(*size, f"{what} '{file}'", seq_path, where)
+    try:
+        img = cv2.imread(str(file), flags)
+    except cv2.error:
+        img = None
+    if img is None:
+        raise SequenceError(f"cannot read image '{file}'", seq_path, where)
+    _check_side(img.shape[1], img.shape[0], f"{what} '{file}'", seq_path, where)
+    return img
+
+
+def inside_folder(root: Path, rel: str, seq_path, field: str, allow_outside: bool = False,
+                  what: str = "path") -> Path:
+    """``root / rel``, refused (SequenceError naming ``field``) when it resolves, symlinks followed, outside
+    ``root`` and ``allow_outside`` is off."""
+    p = root / rel
+    try:
+        real = Path(os.path.realpath(p))
+        base = Path(os.path.realpath(root))
+    except (OSError, ValueError) as e:  # an embedded NUL, a name the file system cannot encode
+        raise SequenceError(f"{what} {rel!r} is not a usable path ({e})", seq_path, field) from None
+    if not allow_outside and real != base and base not in real.parents:
+        raise SequenceError(f"{what} {rel!r} resolves to {real}, outside the sequence folder {base}; "
+                            + OUTSIDE_HINT, seq_path, field)
+    return p
+
+
 class View:
     """One camera's images: a frame pattern or a video file.  Frames are read on demand."""
 
     def __init__(self, camera: str, kind: str, spec: str, root: Path, where: str, seq_path: Path,
-                 grey: bool = False):
+                 grey: bool = False, allow_outside: bool = False):
         self.camera, self.kind, self.spec, self.where, self.grey = camera, kind, spec, where, grey
         self._seq = seq_path
         self._cap = None
         self._cap_next = 0
         if kind == "frames":
             dirname, rx = _pattern_regex(spec, where, seq_path)
-            folder = root / dirname
+            folder = inside_folder(root, dirname or ".", seq_path, where, allow_outside, "folder")
             if not folder.is_dir():
                 raise SequenceError(f"folder '{dirname}' of frame pattern {spec!r} not found", seq_path, where)
             numbered = {}
             for name in os.listdir(folder):
                 m = rx.match(name)
                 if m:
+                    if os.path.islink(folder / name):  # a link in the folder may point out of it
+                        inside_folder(root, os.path.join(dirname, name), seq_path, where, allow_outside,
+                                      "frame file")
                     numbered[int(m.group(1))] = folder / name
+                    if len(numbered) > MAX_FRAMES:
+                        raise SequenceError(f"frame pattern {spec!r} matches more than {MAX_FRAMES} files",
+                                            seq_path, where)
             if not numbered:
                 raise SequenceError(f"no files match frame pattern {spec!r} in {folder}", seq_path, where)
             nums = sorted(numbered)
             self.first = nums[0]
-            gaps = [n for n in range(nums[0], nums[-1] + 1) if n not in numbered]
-            if gaps:
-                raise SequenceError(f"frame pattern {spec!r}: file for number {gaps[0]} is missing (frames must be "
+            if nums[-1] - nums[0] + 1 != len(nums):  # (not a scan of the range: numbers may be far apart)
+                gap = next(a + 1 for a, b in zip(nums, nums[1:]) if b != a + 1)
+                raise SequenceError(f"frame pattern {spec!r}: file for number {gap} is missing (frames must be "
                                     f"contiguous from {nums[0]})", seq_path, where)
             self.files = [numbered[n] for n in nums]
             self.n_frames = len(nums)
@@ -248,7 +360,7 @@ class View:
             self.height, self.width = img.shape[:2]
         else:
             import cv2
-            self.file = root / spec
+            self.file = inside_folder(root, spec, seq_path, where, allow_outside, "video file")
             if not self.file.is_file():
                 raise SequenceError(f"video file '{spec}' not found", seq_path, where)
             cap = cv2.VideoCapture(str(self.file))
@@ -257,22 +369,28 @@ class View:
                                     seq_path, where)
             self.width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
             self.height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-            n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-            if n <= 0:  # some containers do not store a count: decode to count
-                n = 0
-                while cap.grab():
-                    n += 1
-            cap.release()
+            try:
+                _check_side(self.width, self.height, f"video '{spec}'", seq_path, where)
+                count = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+                n = int(count) if math.isfinite(count) else 0
+                if n > MAX_FRAMES:
+                    raise SequenceError(f"video '{spec}' says it has {n} frames, more than {MAX_FRAMES}", seq_path,
+                                        where)
+                if n <= 0:  # some containers do not store a count: decode to count (at most MAX_FRAMES)
+                    n = 0
+                    while n <= MAX_FRAMES and cap.grab():
+                        n += 1
+                    if n > MAX_FRAMES:
+                        raise SequenceError(f"video '{spec}' has more than {MAX_FRAMES} frames", seq_path, where)
+            finally:
+                cap.release()
             if n <= 0:
                 raise SequenceError(f"video '{spec}' has no frames", seq_path, where)
             self.n_frames, self.first = n, 0
 
     def _imread(self, file: Path) -> np.ndarray:
         import cv2
-        img = cv2.imread(str(file), cv2.IMREAD_GRAYSCALE if self.grey else cv2.IMREAD_COLOR)
-        if img is None:
-            raise SequenceError(f"cannot read image '{file}'", self._seq, self.where)
-        return img
+        return read_image(file, cv2.IMREAD_GRAYSCALE if self.grey else cv2.IMREAD_COLOR, self._seq, self.where)
 
     def _check(self, img: np.ndarray, i: int) -> np.ndarray:
         if img.shape[:2] != (self.height, self.width):
@@ -372,16 +490,33 @@ class Sequence:
             v.close()
 
 
-def _rel_file(root: Path, value, seq_path: Path, field: str, what: str) -> Path:
+def _as_float(v) -> float:
+    try:
+        return float(v)
+    except OverflowError:  # an integer beyond float range
+        return math.inf
+
+
+def _short(v, n: int = 60) -> str:
+    """``repr(v)`` cut to ``n`` characters (and safe for integers of any size)."""
+    try:
+        r = repr(v)
+    except ValueError:  # an integer of more than 4300 digits (Python refuses to print it) somewhere inside
+        return f"a {type(v).__name__} holding a huge integer"
+    return r if len(r) <= n else r[:n - 3] + "..."
+
+
+def _rel_file(root: Path, value, seq_path: Path, field: str, what: str, allow_outside: bool = False) -> Path:
     if not isinstance(value, str) or not value.strip():
-        raise SequenceError(f"must be a relative file path (string), got {value!r}", seq_path, field)
-    p = root / value
+        raise SequenceError(f"must be a relative file path (string), got {_short(value)}", seq_path, field)
+    p = inside_folder(root, value, seq_path, field, allow_outside, what)
     if not p.is_file():
         raise SequenceError(f"{what} '{value}' not found", seq_path, field)
     return p
 
 
-def _parse_views(obj, field: str, root: Path, seq_path: Path, cams: dict, grey: bool) -> list[View]:
+def _parse_views(obj, field: str, root: Path, seq_path: Path, cams: dict, grey: bool,
+                 allow_outside: bool = False) -> list[View]:
     if not isinstance(obj, list) or not obj:
         raise SequenceError("must be a non-empty list of {\"camera\": ..., \"video\"|\"frames\": ...}", seq_path,
                             field)
@@ -389,7 +524,7 @@ def _parse_views(obj, field: str, root: Path, seq_path: Path, cams: dict, grey: 
     for k, v in enumerate(obj):
         where = f"{field}[{k}]"
         if not isinstance(v, dict):
-            raise SequenceError(f"must be an object, got {v!r}", seq_path, where)
+            raise SequenceError(f"must be an object, got {_short(v)}", seq_path, where)
         extra = sorted(set(v) - {"camera", "video", "frames"})
         if extra:
             _warn_unknown(extra, seq_path, where)
@@ -408,7 +543,8 @@ def _parse_views(obj, field: str, root: Path, seq_path: Path, cams: dict, grey: 
         spec = v[kinds[0]]
         if not isinstance(spec, str) or not spec:
             raise SequenceError("must be a relative path (string)", seq_path, f"{where}.{kinds[0]}")
-        view = View(cam, kinds[0], spec, root, f"{where}.{kinds[0]}", seq_path, grey=grey)
+        view = View(cam, kinds[0], spec, root, f"{where}.{kinds[0]}", seq_path, grey=grey,
+                    allow_outside=allow_outside)
         c = cams[cam]
         if (view.width, view.height) != (c.width, c.height):
             raise SequenceError(f"images are {view.width}x{view.height} but calibration camera {cam!r} is "
@@ -417,11 +553,12 @@ def _parse_views(obj, field: str, root: Path, seq_path: Path, cams: dict, grey: 
     return out
 
 
-def load_sequence(path, require_init: bool = True) -> Sequence:
+def load_sequence(path, require_init: bool = True, allow_outside: bool = False) -> Sequence:
     """Load and validate a sequence folder (or its ``sequence.json``); see the module docstring.
 
     With ``require_init`` (default) a sequence without an initial pose (no ``init`` and no complete
-    ground-truth frame) is an error.
+    ground-truth frame) is an error.  ``allow_outside``: accept paths that lead out of the folder (refused by
+    default: the folder may come from someone else).
     """
     import cv2
 
@@ -438,24 +575,28 @@ def load_sequence(path, require_init: bool = True) -> Sequence:
         raise SequenceError(f"not valid JSON: {e.msg} at line {e.lineno} column {e.colno}", seq_path) from None
     except (OSError, UnicodeDecodeError) as e:
         raise SequenceError(f"cannot read: {e}", seq_path) from None
+    except (ValueError, RecursionError) as e:  # a number of > 4300 digits, nesting deeper than Python's stack
+        raise SequenceError(f"not usable JSON: {str(e)[:120]}", seq_path) from None
     if not isinstance(obj, dict):
         raise SequenceError("must be a JSON object", seq_path)
     unknown = sorted(set(obj) - _KEYS)
     if unknown:
         _warn_unknown(unknown, seq_path, None, f" (known: {', '.join(sorted(_KEYS))})")
     fps = obj.get("fps", DEFAULT_FPS)
-    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
-        raise SequenceError(f"must be a number > 0, got {fps!r}", seq_path, "fps")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < _as_float(fps) < math.inf:
+        raise SequenceError(f"must be a number > 0, got {_short(fps)}", seq_path, "fps")
     if "calibration" not in obj:
         raise SequenceError("missing", seq_path, "calibration")
-    calib_path = _rel_file(root, obj["calibration"], seq_path, "calibration", "calibration file")
+    calib_path = _rel_file(root, obj["calibration"], seq_path, "calibration", "calibration file", allow_outside)
     try:
         cams = {c.name: c for c in load_calibration(calib_path)}
     except CalibrationError:
         raise
+    for c in cams.values():
+        _check_side(int(c.width), int(c.height), f"calibration camera {c.name!r}", calib_path, "width")
     if "views" not in obj:
         raise SequenceError("missing", seq_path, "views")
-    views = _parse_views(obj["views"], "views", root, seq_path, cams, grey=False)
+    views = _parse_views(obj["views"], "views", root, seq_path, cams, grey=False, allow_outside=allow_outside)
     n = views[0].n_frames
     for k, v in enumerate(views[1:], start=1):
         if v.n_frames != n:
@@ -464,7 +605,7 @@ def load_sequence(path, require_init: bool = True) -> Sequence:
     order = [v.camera for v in views]
     masks = None
     if obj.get("masks") is not None:
-        mlist = _parse_views(obj["masks"], "masks", root, seq_path, cams, grey=True)
+        mlist = _parse_views(obj["masks"], "masks", root, seq_path, cams, grey=True, allow_outside=allow_outside)
         by_cam = {m.camera: m for m in mlist}
         missing = [c for c in order if c not in by_cam]
         extra = [c for c in by_cam if c not in order]
@@ -488,10 +629,8 @@ def load_sequence(path, require_init: bool = True) -> Sequence:
                                 seq_path, "background")
         backgrounds = []
         for c in order:
-            f = _rel_file(root, bg[c], seq_path, f"background.{c}", "background image")
-            img = cv2.imread(str(f), cv2.IMREAD_COLOR)
-            if img is None:
-                raise SequenceError(f"cannot read image '{bg[c]}'", seq_path, f"background.{c}")
+            f = _rel_file(root, bg[c], seq_path, f"background.{c}", "background image", allow_outside)
+            img = read_image(f, cv2.IMREAD_COLOR, seq_path, f"background.{c}", "background image")
             if (img.shape[1], img.shape[0]) != (cams[c].width, cams[c].height):
                 raise SequenceError(f"image is {img.shape[1]}x{img.shape[0]} but calibration camera {c!r} is "
                                     f"{cams[c].width}x{cams[c].height}", seq_path, f"background.{c}")
@@ -499,7 +638,7 @@ def load_sequence(path, require_init: bool = True) -> Sequence:
     body = None
     if obj.get("body") is not None:
         from clpfpso.body import BodyModel
-        bpath = _rel_file(root, obj["body"], seq_path, "body", "body file")
+        bpath = _rel_file(root, obj["body"], seq_path, "body", "body file", allow_outside)
         try:
             body = BodyModel.load(bpath)
         except SequenceError:
@@ -508,7 +647,7 @@ def load_sequence(path, require_init: bool = True) -> Sequence:
             raise SequenceError(str(e), None) from None
     gt = None
     if obj.get("ground_truth") is not None:
-        gpath = _rel_file(root, obj["ground_truth"], seq_path, "ground_truth", "ground-truth file")
+        gpath = _rel_file(root, obj["ground_truth"], seq_path, "ground_truth", "ground-truth file", allow_outside)
         frames, J = read_joints_csv(gpath)
         if len(frames) and frames[-1] >= n:
             raise SequenceError(f"frame {int(frames[-1])} is outside the sequence's {n} frames (0..{n - 1})",
@@ -525,8 +664,8 @@ def load_sequence(path, require_init: bool = True) -> Sequence:
             _warn_unknown(extra, seq_path, "init")
         f = ini.get("frame", 0)
         if isinstance(f, bool) or not isinstance(f, int) or not 0 <= f < n:
-            raise SequenceError(f"must be an integer frame in 0..{n - 1}, got {f!r}", seq_path, "init.frame")
-        ipath = _rel_file(root, ini["joints"], seq_path, "init.joints", "init joint file")
+            raise SequenceError(f"must be an integer frame in 0..{n - 1}, got {_short(f)}", seq_path, "init.frame")
+        ipath = _rel_file(root, ini["joints"], seq_path, "init.joints", "init joint file", allow_outside)
         frames, J = read_joints_csv(ipath)
         hit = np.nonzero(frames == f)[0]
         if not len(hit):

@@ -68,6 +68,15 @@ def _test_write(folder: Path) -> None:
         os.unlink(name)
 
 
+ALLOW_OUTSIDE_HELP = ("read files that sequence.json's paths lead to outside the sequence folder (absolute paths, "
+                      "'..', symlinks); refused by default, as a folder from elsewhere could point at any file")
+
+
+def add_allow_outside(p) -> None:
+    """The ``--allow-outside`` flag of every command that loads a sequence folder (clpfpso.sequence)."""
+    p.add_argument("--allow-outside", action="store_true", help=ALLOW_OUTSIDE_HELP)
+
+
 FRAMES_HELP = ("A:B half-open range of frame numbers, e.g. 10:50 (frames 10..49), 10: (from 10 to the end) or "
                ":50 (the first 50); a single number is an error (write N: or :N), and so is a range that "
                "reaches past the sequence's last frame (default: all frames)")

@@ -11,13 +11,15 @@ def add_arguments(p) -> None:
     p.add_argument("out", help="tracking output folder (with poses.csv) or a poses.csv file")
     p.add_argument("sequence", help="sequence folder with ground truth")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    from clpfpso.commands.checks import add_allow_outside
+    add_allow_outside(p)
 
 
-def evaluate(poses_path, sequence) -> dict:
+def evaluate(poses_path, sequence, allow_outside: bool = False) -> dict:
     from clpfpso.errors import InputError
     from clpfpso.output import error_summary, joint_error
     from clpfpso.sequence import Sequence, load_sequence, read_joints_csv
-    seq = sequence if isinstance(sequence, Sequence) else load_sequence(sequence)
+    seq = sequence if isinstance(sequence, Sequence) else load_sequence(sequence, allow_outside=allow_outside)
     if seq.ground_truth is None:
         raise InputError("the sequence has no ground truth", path=seq.path, field="ground_truth")
     p = Path(poses_path)
@@ -46,7 +48,7 @@ def evaluate(poses_path, sequence) -> dict:
 
 
 def run(args) -> int:
-    s = evaluate(args.out, args.sequence)
+    s = evaluate(args.out, args.sequence, allow_outside=args.allow_outside)
     if args.json:
         print(json.dumps(s, indent=1))
         return 0

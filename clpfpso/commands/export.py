@@ -12,6 +12,8 @@ def add_arguments(p) -> None:
     p.add_argument("--out", "-o", default=None, help="output folder (default: the result folder)")
     p.add_argument("--smoothed", action="store_true",
                    help="export the offline-smoothed result (poses_smoothed.csv, from 'track --smooth')")
+    p.add_argument("--allow-outside", action="store_true",
+                   help="for a result without body.json: accept a tracked sequence's body.json outside its folder")
 
 
 def _line(fmt: str, s: dict) -> str:
@@ -33,7 +35,7 @@ def _line(fmt: str, s: dict) -> str:
 
 def run(args) -> int:
     from clpfpso.export import export
-    done = export(args.result, args.format, out=args.out, smoothed=args.smoothed)
+    done = export(args.result, args.format, out=args.out, smoothed=args.smoothed, allow_outside=args.allow_outside)
     for fmt, s in done.items():
         if fmt != "warnings":
             print(f"{s['path']}: {_line(fmt, s)}")

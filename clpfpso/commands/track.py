@@ -145,6 +145,7 @@ def add_arguments(p) -> None:
                         "snapshot, with results byte-identical to an uninterrupted run on the same device")
     p.add_argument("--snapshot-every", type=int, default=10, metavar="N",
                    help="save the tracker's state for --resume every N frames (default 10)")
+    C.add_allow_outside(p)
     p.add_argument("--height-mm", type=float, default=None, metavar="MM",
                    help="the subject's stature, a hint for the automatic start (default: from the visual hull)")
 
@@ -154,7 +155,8 @@ def prepare_sequence(args, command: str = "track"):
     whether the cameras see the initial pose (a warning). Returns (sequence, (start, stop) or None, width)."""
     from clpfpso.sequence import load_sequence
     from clpfpso.trackers.run import _initial_joints
-    seq = load_sequence(args.sequence, require_init=False)  # no start pose: track() finds it (clpfpso.autoinit)
+    seq = load_sequence(args.sequence, require_init=False,  # no start pose: track() finds it (clpfpso.autoinit)
+                        allow_outside=getattr(args, "allow_outside", False))
     frames = C.parse_frames(args.frames, seq.n_frames)
     width = C.check_width(args.width, seq.cameras)
     start = frames[0] if frames else 0
@@ -177,11 +179,13 @@ def run(args) -> int:
     check_unlocked(args.out)  # another run writing there: say so before any work
     seq, frames, width = prepare_sequence(args)
     progress = Progress()
-    try:
-        res = track(seq, frames=frames, out=args.out, working_width=width, overlays=not args.no_overlays,
-                    progress=progress, shape=args.shape, smooth=args.smooth, init=args.init,
-                    height_mm=args.height_mm, resume=args.resume, snapshot_every=args.snapshot_every,
-                    **tracking_kwargs(args))
+    from clpfpso.device import device_faults
+    kw = tracking_kwargs(args)
+    try:  # device faults outside the tracking loop too (automatic start, shape fitting): one line
+        with device_faults(kw["device"], kw["particles"], width):
+            res = track(seq, frames=frames, out=args.out, working_width=width, overlays=not args.no_overlays,
+                        progress=progress, shape=args.shape, smooth=args.smooth, init=args.init,
+                        height_mm=args.height_mm, resume=args.resume, snapshot_every=args.snapshot_every, **kw)
     finally:
         progress.end_line()
     rep = res.report

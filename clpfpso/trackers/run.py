@@ -145,9 +145,11 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
         device, body, body_shape = estimate_at_start(
             body, observer.cameras, observe_frame(seq, observer, start), init_joints, device=device, size=size,
             w1=tuning.get("w1"), w2=tuning.get("w2"), balance=tuning.get("balance"))
-    tracker = Tracker(body, observer.cameras, algorithm=algorithm, particles=particles, iterations=iterations,
-                      swarms=swarms, seed=seed, device=device, fps=seq.fps, size=size, **tuning)
-    tracker.initialize(joints=init_joints, frame=start)
+    from ..device import device_fault, device_faults
+    with device_faults(device, particles, size[0]):  # a failed build or allocation: one line (clpfpso.device)
+        tracker = Tracker(body, observer.cameras, algorithm=algorithm, particles=particles, iterations=iterations,
+                          swarms=swarms, seed=seed, device=device, fps=seq.fps, size=size, **tuning)
+        tracker.initialize(joints=init_joints, frame=start)
     settings = {**tracker.settings(), "sequence": str(seq.path), "frames": [start, stop], "fps": seq.fps,
                 "working_size": list(size), "cameras": [c.name for c in seq.cameras], "init": init_source,
                 **({"auto_init": auto_info} if auto_info is not None else {}),
@@ -173,6 +175,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     completed = False
     pool = None
     last_done = first - 1
+    fault = None
     try:
         def prepare(i):
             ta = time.perf_counter()
@@ -219,6 +222,11 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
             if progress is not None:
                 progress(i - start + 1, stop - start, dt, err)
         completed = True
+    except Exception as e:  # out of device memory or resources mid-run: one line; the frames done are on disk
+        fault = device_fault(e, tracker.dev, particles, size[0])
+        if fault is None:
+            raise
+        raise fault from e
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -236,7 +244,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
             extra.update(_smoothed(res, seq, body, float(smooth), out))
         res.report = {"settings": settings, "error": res.error, **extra}
         if writer is not None:
-            if not completed and tracker.frame == last_done + 1 and last_done >= first:
+            if not completed and fault is None and tracker.frame == last_done + 1 and last_done >= first:
                 # stopped between frames (the tracker's frame counter moves last): its state is whole
                 try:
                     writer.save_snapshot(last_done + 1, _snapshot(tracker))
@@ -287,7 +295,7 @@ def _resume_state(out) -> dict | None:
         warnings.warn(f"{out}: the interrupted run saved no snapshot yet; starting again from its first frame")
         return None
     try:
-        with np.load(snap_path) as z:
+        with np.load(snap_path, allow_pickle=False) as z:
             snap = {k: z[k] for k in z.files}
     except Exception as e:  # noqa: BLE001  (any damage: name the file)
         raise InputError(f"cannot be read ({e})", path=snap_path) from None
