@@ -100,7 +100,7 @@ def _read_states_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     header = [c.strip() for c in lines[0].split(",")]
     if header != ["frame", *DOF_NAMES]:
         raise InputError(f"line 1: expected the header 'frame' + the {len(DOF_NAMES)} DOF names "
-                         f"({','.join(DOF_NAMES[:3])},...), got '{lines[0][:80]}'", path=path, field="header")
+                         f"({','.join(DOF_NAMES[:3])},...), got {lines[0][:80]!r}", path=path, field="header")
     frames, rows = [], []
     for lineno, ln in enumerate(lines[1:], start=2):
         cells = ln.split(",")

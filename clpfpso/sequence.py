@@ -133,7 +133,7 @@ def read_joints_csv(path) -> tuple[np.ndarray, np.ndarray]:
         if header is None:
             if tuple(c.lower() for c in cells) != CSV_HEADER:
                 raise SequenceError(f"line {lineno}: expected the header '{','.join(CSV_HEADER)}', got "
-                                    f"'{','.join(cells)[:80]}'", path=path, field="header")
+                                    f"{','.join(cells)[:80]!r}", path=path, field="header")
             header = cells
             continue
         if len(cells) != 5:
