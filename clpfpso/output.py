@@ -125,7 +125,7 @@ def check_unlocked(out_dir) -> None:
 
 def _frame_of(line: str) -> int | None:
     head = line.split(",", 1)[0]
-    return int(head) if head.isdigit() else None
+    return int(head) if head.isascii() and head.isdigit() else None
 
 
 def _keep_rows_before(path: Path, frame: int, header: bool = True) -> None:
