@@ -142,11 +142,13 @@ def read_joints_csv(path) -> tuple[np.ndarray, np.ndarray]:
         try:
             frame = int(cells[0])
         except ValueError:
-            raise SequenceError(f"line {lineno}: frame must be an integer, got {cells[0]!r}", path=path,
+            raise SequenceError(f"line {lineno}: frame must be an integer, got {cells[0][:40]!r}", path=path,
                                 field="frame") from None
-        if not 0 <= frame < MAX_FRAMES:
-            raise SequenceError(f"line {lineno}: frame must be in 0..{MAX_FRAMES - 1}, got {cells[0][:40]}",
-                                path=path, field="frame")
+        if frame < 0:
+            raise SequenceError(f"line {lineno}: frame must be >= 0, got {cells[0][:40]}", path=path, field="frame")
+        if frame >= MAX_FRAMES:
+            raise SequenceError(f"line {lineno}: frame must be < {MAX_FRAMES}, got {cells[0][:40]}", path=path,
+                                field="frame")
         j = _JOINT_INDEX.get(cells[1])
         if j is None:
             raise SequenceError(f"line {lineno}: unknown joint {cells[1]!r} (known: {', '.join(JOINT_NAMES)})",
@@ -294,14 +296,14 @@ def read_image(file: Path, flags: int, seq_path, where, what: str = "image"):
     import cv2
     size = image_header_size(file)
     if size is not None:
-        _check_side(*size, f"{what} '{file}'", seq_path, where)
+        _check_side(*size, f"{what} {str(file)!r}", seq_path, where)
     try:
         img = cv2.imread(str(file), flags)
     except cv2.error:
         img = None
     if img is None:
-        raise SequenceError(f"cannot read image '{file}'", seq_path, where)
-    _check_side(img.shape[1], img.shape[0], f"{what} '{file}'", seq_path, where)
+        raise SequenceError(f"cannot read image {str(file)!r}", seq_path, where)
+    _check_side(img.shape[1], img.shape[0], f"{what} {str(file)!r}", seq_path, where)
     return img
 
 
@@ -334,7 +336,7 @@ class View:
             dirname, rx = _pattern_regex(spec, where, seq_path)
             folder = inside_folder(root, dirname or ".", seq_path, where, allow_outside, "folder")
             if not folder.is_dir():
-                raise SequenceError(f"folder '{dirname}' of frame pattern {spec!r} not found", seq_path, where)
+                raise SequenceError(f"folder {dirname!r} of frame pattern {spec!r} not found", seq_path, where)
             numbered = {}
             for name in os.listdir(folder):
                 m = rx.match(name)
@@ -362,30 +364,30 @@ class View:
             import cv2
             self.file = inside_folder(root, spec, seq_path, where, allow_outside, "video file")
             if not self.file.is_file():
-                raise SequenceError(f"video file '{spec}' not found", seq_path, where)
+                raise SequenceError(f"video file {spec!r} not found", seq_path, where)
             cap = cv2.VideoCapture(str(self.file))
             if not cap.isOpened():
-                raise SequenceError(f"OpenCV cannot open video '{spec}' (codec or container not supported)",
+                raise SequenceError(f"OpenCV cannot open video {spec!r} (codec or container not supported)",
                                     seq_path, where)
             self.width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
             self.height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
             try:
-                _check_side(self.width, self.height, f"video '{spec}'", seq_path, where)
+                _check_side(self.width, self.height, f"video {spec!r}", seq_path, where)
                 count = cap.get(cv2.CAP_PROP_FRAME_COUNT)
                 n = int(count) if math.isfinite(count) else 0
                 if n > MAX_FRAMES:
-                    raise SequenceError(f"video '{spec}' says it has {n} frames, more than {MAX_FRAMES}", seq_path,
+                    raise SequenceError(f"video {spec!r} says it has {n} frames, more than {MAX_FRAMES}", seq_path,
                                         where)
                 if n <= 0:  # some containers do not store a count: decode to count (at most MAX_FRAMES)
                     n = 0
                     while n <= MAX_FRAMES and cap.grab():
                         n += 1
                     if n > MAX_FRAMES:
-                        raise SequenceError(f"video '{spec}' has more than {MAX_FRAMES} frames", seq_path, where)
+                        raise SequenceError(f"video {spec!r} has more than {MAX_FRAMES} frames", seq_path, where)
             finally:
                 cap.release()
             if n <= 0:
-                raise SequenceError(f"video '{spec}' has no frames", seq_path, where)
+                raise SequenceError(f"video {spec!r} has no frames", seq_path, where)
             self.n_frames, self.first = n, 0
 
     def _imread(self, file: Path) -> np.ndarray:
@@ -412,7 +414,7 @@ class View:
             self._cap.set(cv2.CAP_PROP_POS_FRAMES, i)
         ok, img = self._cap.read()
         if not ok or img is None:
-            raise SequenceError(f"cannot decode frame {i} of video '{self.spec}'", self._seq, self.where)
+            raise SequenceError(f"cannot decode frame {i} of video {self.spec!r}", self._seq, self.where)
         self._cap_next = i + 1
         if self.grey:
             img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
@@ -511,7 +513,7 @@ def _rel_file(root: Path, value, seq_path: Path, field: str, what: str, allow_ou
         raise SequenceError(f"must be a relative file path (string), got {_short(value)}", seq_path, field)
     p = inside_folder(root, value, seq_path, field, allow_outside, what)
     if not p.is_file():
-        raise SequenceError(f"{what} '{value}' not found", seq_path, field)
+        raise SequenceError(f"{what} {value!r} not found", seq_path, field)
     return p
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from test_sequence import _cams, _make
 
@@ -36,9 +36,9 @@ TOKENS = ['"', "'", ",", "{", "}", "[", "]", ":", "=", "0", "-1", "-0", "1e309",
 def mutated(draw, template: str) -> str:
     """``template`` with 1-4 spans replaced by tokens or random text (or cut short)."""
     s = template
-    for _ in range(draw(st.integers(1, 4))):
+    for _ in range(draw(st.sampled_from([1, 1, 1, 2, 4]))):  # mostly one edit: most inputs get deep in
         i = draw(st.integers(0, len(s)))
-        j = draw(st.integers(i, min(len(s), i + 24)))
+        j = draw(st.integers(i, min(len(s), i + draw(st.sampled_from([0, 1, 3, 24])))))
         rep = draw(st.one_of(st.sampled_from(TOKENS), st.text(max_size=10)))
         s = s[:i] + rep + s[j:]
     if draw(st.integers(0, 9)) == 0:
@@ -47,7 +47,7 @@ def mutated(draw, template: str) -> str:
 
 
 def _texts(template: str):
-    return st.one_of(mutated(template), st.text(max_size=200))
+    return st.one_of(mutated(template), mutated(template), mutated(template), st.text(max_size=200))
 
 
 def _write(path: Path, data) -> None:
@@ -62,11 +62,13 @@ def _check(fn, *args, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            return fn(*args, **kw)
+            got = fn(*args, **kw)
         except ClpfpsoError as e:
-            if "BuildError" not in type(e).__name__:
-                assert "\n" not in str(e) and "\r" not in str(e), repr(str(e))
+            assert "\n" not in str(e) and "\r" not in str(e), repr(str(e))
+            event(f"{fn.__name__}: {type(e).__name__}")
             return e
+    event(f"{fn.__name__}: a result")  # --hypothesis-show-statistics: how many inputs got through
+    return got
 
 
 # ----- sequence.json ---------------------------------------------------------------------------------------
@@ -179,8 +181,9 @@ def test_fuzz_calibration_importers(calib_dir, name, data):
     d, templates = calib_dir
     path = d / f"fuzz_{name}"
     _write(path, data.draw(st.one_of(_texts(templates[name]), st.binary(max_size=64))))
-    size = data.draw(st.sampled_from([(34, 18), (1, 1), (0, 5), (10**9, 10**9)]))
-    _check(import_calibration, path, image_size=size, units=data.draw(st.sampled_from([None, "m", 1e-300])))
+    size = data.draw(st.sampled_from([(34, 18), (34, 18), (1, 1), (0, 5), (10**9, 10**9)]))
+    units = None if name == "ours.json" else data.draw(st.sampled_from([None, None, "m", 1e-300]))  # ours: mm
+    _check(import_calibration, path, image_size=size, units=units)
     if name == "ours.json":
         _check(load_calibration, path)
 

@@ -191,7 +191,7 @@ def test_frame_numbers_far_apart_fail_fast_naming_the_first_gap(folder):
 def test_joint_csv_frame_numbers_are_bounded(tmp_path):
     p = tmp_path / "j.csv"
     p.write_text(f"frame,joint,x,y,z\n{MAX_FRAMES},pelvis,1,2,3\n")
-    with pytest.raises(SequenceError, match="frame must be in 0..9999999") as e:
+    with pytest.raises(SequenceError, match="frame must be < 10000000") as e:
         read_joints_csv(p)
     assert e.value.field == "frame"
     p.write_text(f"frame,joint,x,y,z\n{MAX_FRAMES - 1},pelvis,1,2,3\n")
