@@ -138,7 +138,7 @@ def main() -> int:
         "target": "write time per frame flat within 2x from frame 100 to the end",
         "target_met": bool(ratio <= 2.0),
     }
-    name = f"soak-{device_slug(dev)}"
+    name = f"soak-{device_slug(dev)}" + ("" if args.frames == 10_000 else f"-{args.frames}")
     save_json(name + ".json", result)
     md = [f"# Soak: {len(res.frames)} frames on {dev.name} ({'PoCL' if dev.info.is_pocl else dev.platform_name})", "",
           f"{args.algorithm} {args.particles} particles, {len(seq.cameras)} cameras {args.width}x{args.height}, "

@@ -393,12 +393,14 @@ class BodyModel:
         """Read a body.json written by :meth:`save`; any problem raises InputError naming the file."""
         try:
             text = Path(path).read_text(encoding="utf-8")
-        except OSError as e:
-            raise InputError(f"cannot read body file: {e.strerror or e}", path=path) from None
+        except (OSError, UnicodeDecodeError) as e:
+            raise InputError(f"cannot read body file: {getattr(e, 'strerror', None) or e}", path=path) from None
         try:
             d = json.loads(text)
         except json.JSONDecodeError as e:
             raise InputError(f"not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})", path=path) from None
+        except (ValueError, RecursionError) as e:  # > 4300 digits, too deep
+            raise InputError(f"not usable JSON: {str(e)[:120]}", path=path) from None
         return cls.from_dict(d, path=path)
 
     # ---- device layout ------------------------------------------------------------------------------------

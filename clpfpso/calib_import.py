@@ -54,7 +54,7 @@ import numpy as np
 
 from clpfpso.camera import (Camera, CalibrationError, ORTHONORMAL_TOL, _Ctx, _check_unique, cameras_from_json,
                             rodrigues, rotation_to_rvec)
-from clpfpso.errors import read_text
+from clpfpso.errors import parse_json, read_text
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -107,10 +107,7 @@ def import_calibration(path, *, image_size: Sequence[int] | None = None, units=N
         return import_qualisys(path, units=units)
     if ext == ".json":
         text = _read_text(path)
-        try:
-            obj = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise CalibrationError(f"not valid JSON: {e.msg} at line {e.lineno} column {e.colno}", path=path) from None
+        obj = parse_json(text, path, CalibrationError)
         if isinstance(obj, Mapping) and isinstance(obj.get("cameras"), list):
             if units not in (None, "mm", 1, 1.0):
                 raise CalibrationError("our calibration JSON is in mm; 'units' does not apply", path=path,
@@ -141,10 +138,7 @@ def import_opencv(path, *, image_size: Sequence[int] | None = None, units=None,
     path = Path(path)
     if path.suffix.lower() == ".json":
         text = _read_text(path)
-        try:
-            obj = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise CalibrationError(f"not valid JSON: {e.msg} at line {e.lineno} column {e.colno}", path=path) from None
+        obj = parse_json(text, path, CalibrationError)
     else:
         obj = _read_filestorage(path)
     return _opencv_from_obj(obj, path, image_size, units, name)
@@ -154,6 +148,7 @@ def _read_filestorage(path: Path) -> dict:
     import cv2
     if not path.is_file():
         raise CalibrationError("file not found", path=path)
+    _read_text(path)  # cv2 would raise UnicodeDecodeError deep inside for a file that is not UTF-8 text
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError) as e:

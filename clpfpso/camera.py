@@ -85,7 +85,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from clpfpso.errors import InputError, read_text
+from clpfpso.errors import InputError, parse_json, read_text
 
 __all__ = [
     "Camera", "CalibrationError", "load_calibration", "save_calibration", "cameras_from_json",
@@ -651,10 +651,7 @@ def load_calibration(path) -> list[Camera]:
     """Cameras of a calibration JSON file (module docstring), in file order; raises :class:`CalibrationError`."""
     path = Path(path)
     text = read_text(path, "file", CalibrationError)
-    try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise CalibrationError(f"not valid JSON: {e.msg} at line {e.lineno} column {e.colno}", path=path) from None
+    obj = parse_json(text, path, CalibrationError)
     return cameras_from_json(obj, path=path)
 
 

@@ -33,3 +33,16 @@ def read_text(path, what: str = "file", error: type = InputError, encoding: str 
         raise error(f"{what} not found", path=p) from None
     except (OSError, UnicodeDecodeError) as e:
         raise error(f"cannot read {what}: {e}", path=p) from None
+
+
+def parse_json(text: str, path=None, error: type = InputError):
+    """``json.loads(text)``; malformed JSON raises ``error`` naming ``path`` and the line, and so do inputs json
+    refuses with other exceptions (a number of more than 4300 digits, nesting deeper than Python's stack)."""
+    import json
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise error(f"not valid JSON: {e.msg} at line {e.lineno} column {e.colno}", path=path) from None
+    except (ValueError, RecursionError) as e:
+        raise error(f"not usable JSON: {str(e).splitlines()[0][:120] if str(e) else type(e).__name__}",
+                    path=path) from None

@@ -3,7 +3,8 @@
 Everything is written as frames complete, so an interrupted run keeps what it had done: each frame's CSV rows
 are one write, flushed (a file's last row is always a whole frame's, or is cut by a kill mid-write and dropped
 on resume); each frame's record is appended to frames.jsonl (flushed); report.json, the summary, is replaced
-atomically at most every REPORT_EVERY_S seconds and at the end (rewriting it whole per frame cost 725 ms at
+atomically at most every REPORT_EVERY_S seconds (without the per-frame records, which frames.jsonl holds) and
+at the end (with them) (rewriting it whole per frame cost 725 ms at
 30,000 frames); overlay videos are Matroska, readable up to the last written cluster when a run is killed.
 A lock file (``.clpfpso.lock``, an flock held while the writer lives) refuses a second writer into the same
 folder.  ``clpfpso track --resume`` continues an interrupted run from its last tracker snapshot
@@ -389,7 +390,10 @@ class ResultWriter:
         if now - self._last_report >= REPORT_EVERY_S:
             self._last_report = now
             self._summarise()
-            _atomic_json(self.out / "report.json", self.report)
+            # the summary without the per-frame records (they are in frames.jsonl; close() writes them too):
+            # rewriting them took 1.2-1.7 s at 10,000 frames (bench/soak.py), every REPORT_EVERY_S
+            _atomic_json(self.out / "report.json", {**{k: v for k, v in self.report.items() if k != "frames"},
+                                                    "frames_log": "frames.jsonl"})
 
     def _summarise(self) -> None:
         fr = self.report["frames"]

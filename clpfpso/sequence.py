@@ -315,11 +315,13 @@ def inside_folder(root: Path, rel: str, seq_path, field: str, allow_outside: boo
     try:
         real = Path(os.path.realpath(p))
         base = Path(os.path.realpath(root))
-    except (OSError, ValueError) as e:  # an embedded NUL, a name the file system cannot encode
-        raise SequenceError(f"{what} {rel!r} is not a usable path ({e})", seq_path, field) from None
+        p.exists()  # ENAMETOOLONG and the like raise here, not later from is_file() / is_dir()
+    except (OSError, ValueError) as e:  # an embedded NUL, a name the file system cannot encode, too long
+        raise SequenceError(f"{what} {_short(rel, 100)} is not a usable path "
+                            f"({getattr(e, 'strerror', None) or e})", seq_path, field) from None
     if not allow_outside and real != base and base not in real.parents:
-        raise SequenceError(f"{what} {rel!r} resolves to {real}, outside the sequence folder {base}; "
-                            + OUTSIDE_HINT, seq_path, field)
+        raise SequenceError(f"{what} {_short(rel, 100)} resolves to {str(real)!r}, outside the sequence folder "
+                            f"{base}; " + OUTSIDE_HINT, seq_path, field)
     return p
 
 
