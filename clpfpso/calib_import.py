@@ -352,6 +352,8 @@ def import_toml(path, *, units=None) -> list[Camera]:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise CalibrationError(f"not valid TOML: {e}", path=path) from None
+    except (ValueError, RecursionError) as e:  # an integer of > 4300 digits, nesting past the stack
+        raise CalibrationError(f"not usable TOML: {str(e)[:120] or type(e).__name__}", path=path) from None
     cams = []
     for key, table in doc.items():
         if not isinstance(table, Mapping) or key == "metadata":
