@@ -114,7 +114,7 @@ def test_pose2sim_trial(tmp_path):
     rig = _rig(np.random.default_rng(SEED))
     trial = _pose2sim_trial(tmp_path / "Session", rig)
     out = import_pose2sim(trial, tmp_path / "seq")
-    seq = load_sequence(out, require_init=False)
+    seq = load_sequence(out, require_init=False, allow_outside=True)
     assert seq.camera_names == ["cam01", "cam02", "cam03"] and seq.n_frames == 2 and seq.fps == 30
     _assert_projects_like_source(seq, rig, scale_to_file=1e-3, ndist=4)
     obj = json.loads((out / "sequence.json").read_text())
@@ -127,7 +127,7 @@ def test_pose2sim_trial(tmp_path):
     # copied on request
     out2 = import_pose2sim(trial, tmp_path / "seq2", copy_videos=True)
     assert json.loads((out2 / "sequence.json").read_text())["views"][1]["video"] == "videos/cam02.mp4"
-    assert load_sequence(out2, require_init=False).n_frames == 2
+    assert load_sequence(out2, require_init=False, allow_outside=True).n_frames == 2
 
 
 def test_pose2sim_batch_layout_and_intrinsics_names(tmp_path):
@@ -146,7 +146,7 @@ def test_pose2sim_batch_layout_and_intrinsics_names(tmp_path):
     (session / "Trial_1" / "Config.toml").write_text("")
     with pytest.warns(UserWarning, match="using the newest, Calib_scene.toml"):
         out = import_pose2sim(session / "Trial_1", tmp_path / "seq")
-    seq = load_sequence(out, require_init=False)
+    seq = load_sequence(out, require_init=False, allow_outside=True)
     assert seq.camera_names == ["cam01", "cam02", "cam03"]
     _assert_projects_like_source(seq, rig, scale_to_file=1e-3, ndist=4)
     # names spelt differently around the same numbers: matched by number
@@ -154,7 +154,7 @@ def test_pose2sim_batch_layout_and_intrinsics_names(tmp_path):
         (session / "Trial_1" / "videos" / f"{name}.avi").rename(session / "Trial_1" / "videos" /
                                                                  f"Cam_{int(name[3:])}.avi")
     seq = load_sequence(import_pose2sim(session / "Trial_1", tmp_path / "seq2",
-                                        calibration=session / "calibration" / "Calib_scene.toml"), require_init=False)
+                                        calibration=session / "calibration" / "Calib_scene.toml"), require_init=False, allow_outside=True)
     assert seq.camera_names == ["Cam_1", "Cam_2", "Cam_3"]
     _assert_projects_like_source(seq, [("Cam_" + str(int(r[0][3:])), *r[1:]) for r in rig], 1e-3, 4)
     with pytest.raises(SessionError, match="batch session: pass one of its trials \\(Trial_1\\)"):
@@ -177,7 +177,7 @@ def test_pose2sim_qca_calibration_and_padded_video_size(tmp_path):
         out = import_pose2sim(trial, tmp_path / "seq")
     assert [str(r.message).split(": ", 1)[1][:58] for r in rec] == \
         [f"video is 1080x1920, calibrated camera 'cam0{i}' is 1088x1920" for i in (1, 2)]
-    seq = load_sequence(out, require_init=False)
+    seq = load_sequence(out, require_init=False, allow_outside=True)
     assert [(c.width, c.height) for c in seq.cameras] == [(1080, 1920)] * 2 + [(1088, 1920)] * 2
     for a, b in zip(src, seq.cameras):
         np.testing.assert_array_equal(a.K, b.K)
@@ -191,7 +191,7 @@ def test_pose2sim_scaled_video_gets_resized_camera(tmp_path):
     for name, *_ in rig:
         _video(trial / "videos" / f"{name}.mp4")
     with pytest.warns(UserWarning, match="scaling the camera by 0.5"):
-        seq = load_sequence(import_pose2sim(trial, tmp_path / "seq"), require_init=False)
+        seq = load_sequence(import_pose2sim(trial, tmp_path / "seq"), require_init=False, allow_outside=True)
     src = import_toml(trial / "calibration" / "Calib.toml", units="m")
     for a, b in zip(src, seq.cameras):
         np.testing.assert_allclose(b.K, a.resized(W, H).K)
@@ -265,7 +265,7 @@ def test_anipose_project_trials(tmp_path):
                                                              "2024-01-10/walk1, 2024-01-10/walk2")
     assert msg.startswith(str(root))
     out = import_anipose(root, tmp_path / "seq", trial="walk2")
-    seq = load_sequence(out, require_init=False)
+    seq = load_sequence(out, require_init=False, allow_outside=True)
     assert seq.camera_names == ["A", "B", "C"] and seq.n_frames == 2
     assert seq.meta["trial"] == "2024-01-10/walk2"
     assert json.loads((out / "sequence.json").read_text())["views"][0]["video"] == \
@@ -273,7 +273,7 @@ def test_anipose_project_trials(tmp_path):
     _assert_projects_like_source(seq, rig)  # mm, 5 distortions
     assert _no_videos_copied(out)
     # the session folder itself, and a full SESSION/NAME trial; the config is found above the session
-    assert load_sequence(import_anipose(session, tmp_path / "s2", trial="walk1"), require_init=False).n_frames == 2
+    assert load_sequence(import_anipose(session, tmp_path / "s2", trial="walk1"), require_init=False, allow_outside=True).n_frames == 2
     assert import_anipose(root, tmp_path / "s3", trial="2024-01-10/walk1").is_dir()
     _err(lambda: import_anipose(root, tmp_path / "o", trial="run"), "no trial named 'run'; trials: 2024-01-10/walk1")
 
@@ -289,7 +289,7 @@ def test_anipose_defaults_without_config_and_calibration_above_session(tmp_path)
     _video(session / "videos-raw" / "t1-camC.mp4")
     with pytest.warns(UserWarning, match="camera 'D' has no video"):
         out = import_anipose(session, tmp_path / "seq")
-    seq = load_sequence(out, require_init=False)
+    seq = load_sequence(out, require_init=False, allow_outside=True)
     assert seq.camera_names == ["A", "B", "C"]
     _assert_projects_like_source(seq, rig[:3])
 
@@ -366,7 +366,7 @@ def test_pose2sim_package_demo(tmp_path, demo):
         pytest.skip(f"{demo} not in this pose2sim version")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # Demo_SinglePerson's cam01/cam02 videos are 1080 wide, calibrated 1088
-        seq = load_sequence(import_pose2sim(trial, tmp_path / "seq"), require_init=False)
+        seq = load_sequence(import_pose2sim(trial, tmp_path / "seq"), require_init=False, allow_outside=True)
     assert seq.camera_names == ["cam01", "cam02", "cam03", "cam04"] and seq.n_frames == 100 and seq.fps == 60
     assert all(c.height == 1920 and c.width in (1080, 1088) for c in seq.cameras)
     img = seq.frames(0)

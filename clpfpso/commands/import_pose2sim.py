@@ -31,10 +31,13 @@ def run_import(args, importer, **options) -> int:
     units = parse_units(args.units)
     check_out_dir(args.out, "OUT")
     out = importer(args.src, args.out, units=units, copy_videos=args.copy_videos, **options)
-    seq = load_sequence(out, require_init=False)
+    seq = load_sequence(out, require_init=False, allow_outside=True)  # videos may stay in the session (no copy)
     trial = f"trial {seq.meta['trial']}, " if seq.meta.get("source") == "anipose" else ""
     print(f"wrote {out}: {trial}{len(seq.cameras)} cameras ({', '.join(seq.camera_names)}), {seq.n_frames} frames "
           f"at {seq.fps:g} fps; calibration from {seq.meta.get('calibration')}")
+    if not args.copy_videos:
+        print("the videos stay in the session folder, outside the sequence folder: give 'clpfpso track' and "
+              "'evaluate' --allow-outside for it (or import with --copy-videos)")
     return 0
 
 
