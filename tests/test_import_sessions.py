@@ -326,7 +326,7 @@ def test_cli_import_and_export_calibration(tmp_path, capsys):
     assert main(["import-pose2sim", str(trial), str(tmp_path / "seq")]) == 0
     assert "3 cameras (cam01, cam02, cam03), 2 frames at 30 fps" in capsys.readouterr().out
     # back to Pose2Sim's TOML (metres): the same projections as the source file's numbers
-    assert main(["export-calibration", str(tmp_path / "seq"), "--format", "toml", "--units", "m",
+    assert main(["export-calibration", str(tmp_path / "seq"), "--allow-outside", "--format", "toml", "--units", "m",
                  "--out", str(tmp_path / "back.toml")]) == 0
     import tomllib
     doc = tomllib.loads((tmp_path / "back.toml").read_text())
@@ -346,7 +346,7 @@ def test_cli_import_and_export_calibration(tmp_path, capsys):
     assert err.startswith("clpfpso import-anipose: error:") and "no videos-raw/ folder" in err and "\n" not in err
     assert main(["import-pose2sim", str(trial), str(tmp_path / "o"), "--units", "furlong"]) == 2
     assert "unknown unit 'furlong'" in capsys.readouterr().err
-    assert main(["export-calibration", str(tmp_path / "seq"), "--format", "opencv", "--out",
+    assert main(["export-calibration", str(tmp_path / "seq"), "--allow-outside", "--format", "opencv", "--out",
                  str(tmp_path / "x.txt")]) == 2
     assert "must end in .yml" in capsys.readouterr().err
 

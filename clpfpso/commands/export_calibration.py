@@ -16,6 +16,8 @@ def add_arguments(p) -> None:
                                                  "wants m) or a factor to mm; not for --format json")
     p.add_argument("--src-units", default=None, help="unit of SRC's translations when it is a TOML / OpenCV file "
                                                      "(default: taken as mm)")
+    from clpfpso.commands.checks import add_allow_outside
+    add_allow_outside(p)
 
 
 def run(args) -> int:
@@ -32,7 +34,7 @@ def run(args) -> int:
     src = Path(args.src)
     if src.is_dir():
         from clpfpso.sequence import load_sequence
-        cams = load_sequence(src, require_init=False).cameras
+        cams = load_sequence(src, require_init=False, allow_outside=args.allow_outside).cameras
     else:
         cams = import_calibration(src, units=src_units)
     out = Path(args.out)
