@@ -188,7 +188,7 @@ def _matrix_or_dict(d: dict) -> Any:
     if {"rows", "cols", "data"} <= set(d) and isinstance(d["data"], list):
         try:
             return np.asarray(d["data"], dtype=np.float64).reshape(int(d["rows"]), int(d["cols"]))
-        except (ValueError, TypeError):
+        except (ValueError, TypeError, OverflowError):  # OverflowError: rows: 1e3093 (inf) in a YAML
             return d  # reported by the field check with its shape
     return d
 
