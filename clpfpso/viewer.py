@@ -214,7 +214,16 @@ def load_viewer_inputs(result_dir, smoothed: bool = False, result=None) -> dict:
         report = json.loads(rp.read_text(encoding="utf-8"))  # load_result has checked it is valid JSON
     errors = np.full(len(res.frames), np.nan)
     flags = {}
-    for rec in report.get("frames", []) if isinstance(report, dict) else []:
+    records = report.get("frames", []) if isinstance(report, dict) else []
+    log = res.path / "frames.jsonl"
+    if not records and log.is_file():  # a run that was killed: report.json is then only the summary
+        records = []
+        for ln in log.read_text(encoding="utf-8", errors="replace").splitlines():
+            try:
+                records.append(json.loads(ln))
+            except ValueError:
+                continue  # a line cut by the kill
+    for rec in records:
         if not isinstance(rec, dict) or not isinstance(rec.get("frame"), int):
             continue
         i = rec["frame"] - int(res.frames[0])
