@@ -89,7 +89,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
           overlays: bool = True, progress=None, observer_kw: dict | None = None, prefetch: bool = True,
           shape: str = "auto", smooth: float | None = None, init: str = "given", height_mm: float | None = None,
           resume: bool = False, snapshot_every: int = 10, observe_on_device: bool = False,
-          **tuning) -> TrackResult:
+          allow_outside: bool = False, **tuning) -> TrackResult:
     """Track ``sequence`` (a folder or a loaded Sequence) and return a TrackResult (and write ``out``).
 
     The start pose: ``init="given"`` takes the sequence's ``init`` joints at the start frame, else its ground
@@ -103,7 +103,8 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     ``snapshot_every`` frames and when a run is interrupted between frames) and the frames after it are tracked
     again, so the result files are byte-identical to an uninterrupted run on the same device.
 
-    ``observe_on_device=True``: the observations are made by OpenCL kernels on the tracking device
+    ``allow_outside=True``: the sequence folder's paths may point outside it (an imported session's videos;
+    clpfpso.sequence.load_sequence).  ``observe_on_device=True``: the observations are made by OpenCL kernels on the tracking device
     (clpfpso.observe_device.DeviceObserver; the same Observation as the OpenCV path within IoU 0.99), with
     frames then decoded and observed in the tracking thread (no prefetch: one queue, one thread)."""
     from ..body import BodyModel
@@ -111,7 +112,8 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     from . import Tracker
 
     # a sequence without init or ground truth is tracked too: the start pose is then found (clpfpso.autoinit)
-    seq = sequence if isinstance(sequence, Sequence) else load_sequence(sequence, require_init=False)
+    seq = sequence if isinstance(sequence, Sequence) else load_sequence(sequence, require_init=False,
+                                                                         allow_outside=allow_outside)
     start, stop = (0, seq.n_frames) if frames is None else frames
     start = int(start)
     stop = seq.n_frames if stop is None else min(int(stop), seq.n_frames)
