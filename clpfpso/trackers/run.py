@@ -104,8 +104,9 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     again, so the result files are byte-identical to an uninterrupted run on the same device.
 
     ``allow_outside=True``: the sequence folder's paths may point outside it (an imported session's videos;
-    clpfpso.sequence.load_sequence).  ``observe_on_device=True``: the observations are made by OpenCL kernels on the tracking device
-    (clpfpso.observe_device.DeviceObserver; the same Observation as the OpenCV path within IoU 0.99), with
+    clpfpso.sequence.load_sequence).  ``observe_on_device=True``: the observations are made by OpenCL kernels
+    on the tracking device (clpfpso.observe_device.DeviceObserver; the same Observation as the OpenCV path
+    within IoU 0.99), with
     frames then decoded and observed in the tracking thread (no prefetch: one queue, one thread)."""
     from ..body import BodyModel
     from ..sequence import Sequence, load_sequence
