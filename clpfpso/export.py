@@ -134,23 +134,36 @@ def _is_float(c: str) -> bool:
         return False
 
 
-def _sequence_body(report: dict, result_dir: Path, allow_outside: bool = False):
-    """The body.json of the sequence the result was tracked from, or None.  Its ``"body"`` path must stay inside
-    that sequence's folder unless ``allow_outside`` (as clpfpso.sequence.load_sequence)."""
-    from clpfpso.sequence import inside_folder
-    seq = (report.get("settings") or {}).get("sequence")
+def tracked_sequence_file(report: dict, result_dir: Path, key: str):
+    """``(sequence folder, relative path)`` of the file that the sequence a result was tracked from names under
+    ``key`` in its sequence.json (``"body"``, ``"calibration"``), found through report.json's
+    ``settings.sequence`` (relative to the result folder when it does not exist as given); None when the
+    sequence, its sequence.json or that file is not there."""
+    settings = report.get("settings") if isinstance(report.get("settings"), dict) else {}
+    seq = settings.get("sequence")
     if not isinstance(seq, str):
         return None
     seq_dir = Path(seq)
     if not seq_dir.is_absolute() and not seq_dir.exists():
-        seq_dir = result_dir / seq
+        seq_dir = Path(result_dir) / seq
     try:
         obj = json.loads((seq_dir / "sequence.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    rel = obj.get("body") if isinstance(obj, dict) else None
+    rel = obj.get(key) if isinstance(obj, dict) else None
     if not isinstance(rel, str) or not (seq_dir / rel).is_file():
         return None
+    return seq_dir, rel
+
+
+def _sequence_body(report: dict, result_dir: Path, allow_outside: bool = False):
+    """The body.json of the sequence the result was tracked from, or None.  Its ``"body"`` path must stay inside
+    that sequence's folder unless ``allow_outside`` (as clpfpso.sequence.load_sequence)."""
+    from clpfpso.sequence import inside_folder
+    found = tracked_sequence_file(report, result_dir, "body")
+    if found is None:
+        return None
+    seq_dir, rel = found
     inside_folder(seq_dir, rel, seq_dir / "sequence.json", "body", allow_outside, "body file")
     return BodyModel.load(seq_dir / rel), f"the sequence's {seq_dir / rel}"
 

@@ -176,19 +176,9 @@ def _result_cameras(root: Path, report: dict) -> tuple[list, str]:
     settings = report.get("settings") if isinstance(report.get("settings"), dict) else {}
     calib = root / "calibration.json"
     if not calib.is_file():
-        calib = None
-        seq = settings.get("sequence")
-        if isinstance(seq, str):
-            seq_dir = Path(seq)
-            if not seq_dir.is_absolute() and not seq_dir.exists():
-                seq_dir = root / seq
-            try:
-                obj = json.loads((seq_dir / "sequence.json").read_text(encoding="utf-8"))
-            except (OSError, ValueError):
-                obj = None
-            rel = obj.get("calibration") if isinstance(obj, dict) else None
-            if isinstance(rel, str) and (seq_dir / rel).is_file():
-                calib = seq_dir / rel
+        from clpfpso.export import tracked_sequence_file
+        found = tracked_sequence_file(report, root, "calibration")
+        calib = None if found is None else found[0] / found[1]
     if calib is None:
         return [], "no calibration.json in the result and the tracked sequence's calibration was not found"
     cams = load_calibration(calib)
