@@ -41,3 +41,17 @@ def test_restored_tracker_continues_bit_for_bit(dev, tiny_sequence, algorithm):
     other = "pso" if algorithm != "pso" else "pf"
     with pytest.raises(InputError, match="snapshot is of a"):
         restore(_tracker(seq, obs, dev, other), snap)
+
+
+def test_snapshot_key_names_are_never_evaluated(dev, tiny_sequence, tmp_path):
+    seq = tiny_sequence
+    obs = make_observer(seq, WORK)
+    t = _tracker(seq, obs, dev, "pso")
+    t.initialize(joints=seq.ground_truth[0])
+    snap = snapshot(t)
+    target = tmp_path / "written_by_a_key"
+    snap[f"host:lost[open({str(target)!r},'w')].run"] = np.asarray(1)  # code in a key: refused, not run
+    assert "." not in str(target)  # the key must reach the index expression whole
+    with pytest.raises(InputError, match="does not fit this tracker"):
+        restore(_tracker(seq, obs, dev, "pso"), snap)
+    assert not target.exists()

@@ -18,6 +18,8 @@ objects, so the paths of a new tracker match those of the saved one; a mismatch 
 """
 from __future__ import annotations
 
+import ast
+
 import numpy as np
 import pyopencl as cl
 
@@ -133,7 +135,9 @@ def _resolve(obj, head: str):
         name, rest = head.split("[", 1)
         obj = getattr(obj, name) if name else obj
         for k in ("[" + rest).strip("[]").split("]["):
-            obj = obj[int(k)] if k.lstrip("-").isdigit() else obj[eval(k, {})]  # keys are repr()s we wrote
+            # dict keys are repr()s of str/int keys: read back as literals, never evaluated (a resume.npz is a
+            # file on disk, and its key names must not run code)
+            obj = obj[int(k)] if k.lstrip("-").isdigit() else obj[ast.literal_eval(k)]
         return obj
     return getattr(obj, head)
 
@@ -163,6 +167,10 @@ def restore(tracker, snap) -> None:
         cl.enqueue_copy(q, b, a)
     for key, v in snap.items():
         if key.startswith("host:"):
-            _set_host(tracker, key[5:], v)
+            try:
+                _set_host(tracker, key[5:], v)
+            except (ValueError, SyntaxError, KeyError, IndexError, AttributeError, TypeError) as e:
+                raise InputError(f"the snapshot's host value {key[5:]!r} does not fit this tracker ({e})",
+                                 field=key) from None
     q.finish()
     tracker.initialized = True
