@@ -55,3 +55,20 @@ def test_snapshot_key_names_are_never_evaluated(dev, tiny_sequence, tmp_path):
     with pytest.raises(InputError, match="does not fit this tracker"):
         restore(_tracker(seq, obs, dev, "pso"), snap)
     assert not target.exists()
+
+
+@pytest.mark.parametrize("key", ["host:brand_new_field", "host:fitness.w1", "host:__class__", "host:initialize",
+                                 "host:swarm.trk.dev.name"])
+def test_snapshot_cannot_add_or_reach_other_attributes(dev, tiny_sequence, key):
+    # a crafted resume.npz may only set the host fields a snapshot of this tracker holds: not a new attribute,
+    # not the fitness evaluator's or the device's, not a method or a dunder
+    seq = tiny_sequence
+    obs = make_observer(seq, WORK)
+    t = _tracker(seq, obs, dev, "pso")
+    t.initialize(joints=seq.ground_truth[0])
+    snap = snapshot(t)
+    snap[key] = np.asarray(1.0)
+    c = _tracker(seq, obs, dev, "pso")
+    with pytest.raises(InputError, match="does not fit this tracker"):
+        restore(c, snap)
+    assert not hasattr(c, "brand_new_field")

@@ -113,6 +113,11 @@ def _set_host(tracker, path: str, value) -> None:
     while "." in name:
         head, name = name.split(".", 1)
         obj = _resolve(obj, head)
+    # only fields that a snapshot of this tracker can hold: plain attributes of the trackers' own objects that
+    # exist already (a crafted resume.npz must not add attributes or reach into other objects)
+    if (not type(obj).__module__.startswith("clpfpso.trackers") or name.startswith("__") or "[" in name
+            or not hasattr(obj, name) or callable(getattr(obj, name))):
+        raise AttributeError(f"{path!r} is not a host field of this tracker")
     if getattr(obj, name, None) is None:  # a field set on the first frames (or None now): take the saved type
         v = np.asarray(value)
         setattr(obj, name, v.item() if v.ndim == 0 else np.array(v))
