@@ -85,6 +85,7 @@ class Result:
     body: BodyModel
     body_source: str
     warnings: list = field(default_factory=list)
+    allow_outside: bool = False  # files the tracked sequence names may lie outside its folder (--allow-outside)
 
     @property
     def times(self) -> np.ndarray:
@@ -134,11 +135,13 @@ def _is_float(c: str) -> bool:
         return False
 
 
-def tracked_sequence_file(report: dict, result_dir: Path, key: str):
+def tracked_sequence_file(report: dict, result_dir: Path, key: str, allow_outside: bool = False):
     """``(sequence folder, relative path)`` of the file that the sequence a result was tracked from names under
     ``key`` in its sequence.json (``"body"``, ``"calibration"``), found through report.json's
     ``settings.sequence`` (relative to the result folder when it does not exist as given); None when the
-    sequence, its sequence.json or that file is not there."""
+    sequence, its sequence.json or that file is not there.  The file must stay inside that sequence's folder
+    unless ``allow_outside`` (InputError otherwise, as clpfpso.sequence.load_sequence)."""
+    from clpfpso.sequence import inside_folder
     settings = report.get("settings") if isinstance(report.get("settings"), dict) else {}
     seq = settings.get("sequence")
     if not isinstance(seq, str):
@@ -153,18 +156,16 @@ def tracked_sequence_file(report: dict, result_dir: Path, key: str):
     rel = obj.get(key) if isinstance(obj, dict) else None
     if not isinstance(rel, str) or not (seq_dir / rel).is_file():
         return None
+    inside_folder(seq_dir, rel, seq_dir / "sequence.json", key, allow_outside, f"{key} file")
     return seq_dir, rel
 
 
 def _sequence_body(report: dict, result_dir: Path, allow_outside: bool = False):
-    """The body.json of the sequence the result was tracked from, or None.  Its ``"body"`` path must stay inside
-    that sequence's folder unless ``allow_outside`` (as clpfpso.sequence.load_sequence)."""
-    from clpfpso.sequence import inside_folder
-    found = tracked_sequence_file(report, result_dir, "body")
+    """The body.json of the sequence the result was tracked from, or None (:func:`tracked_sequence_file`)."""
+    found = tracked_sequence_file(report, result_dir, "body", allow_outside)
     if found is None:
         return None
     seq_dir, rel = found
-    inside_folder(seq_dir, rel, seq_dir / "sequence.json", "body", allow_outside, "body file")
     return BodyModel.load(seq_dir / rel), f"the sequence's {seq_dir / rel}"
 
 
@@ -243,7 +244,7 @@ def load_result(result_dir, smoothed: bool = False, need_states: bool = False, n
                          "(approximate: see bvh_vs_poses_max_mm)")
     for n in notes:
         _note(n)
-    return Result(root, frames, joints, states, float(fps), body, source, notes)
+    return Result(root, frames, joints, states, float(fps), body, source, notes, allow_outside=bool(allow_outside))
 
 
 # ---- gaps ----------------------------------------------------------------------------------------------------

@@ -168,16 +168,17 @@ def write_viewer(result_dir, body: BodyModel, cameras, states, errors=None, fps:
 
 
 # ---- from a result folder --------------------------------------------------------------------------------------
-def _result_cameras(root: Path, report: dict) -> tuple[list, str]:
+def _result_cameras(root: Path, report: dict, allow_outside: bool = False) -> tuple[list, str]:
     """The calibrated cameras of a result: ``calibration.json`` in the result folder, else the tracked
-    sequence's calibration (``settings.sequence`` -> its sequence.json ``"calibration"``), restricted to the
-    ``settings.cameras`` tracked; ``([], why)`` when neither is found."""
+    sequence's calibration (``settings.sequence`` -> its sequence.json ``"calibration"``, inside that folder
+    unless ``allow_outside``), restricted to the ``settings.cameras`` tracked; ``([], why)`` when neither is
+    found."""
     from clpfpso.camera import load_calibration
     settings = report.get("settings") if isinstance(report.get("settings"), dict) else {}
     calib = root / "calibration.json"
     if not calib.is_file():
         from clpfpso.export import tracked_sequence_file
-        found = tracked_sequence_file(report, root, "calibration")
+        found = tracked_sequence_file(report, root, "calibration", allow_outside)
         calib = None if found is None else found[0] / found[1]
     if calib is None:
         return [], "no calibration.json in the result and the tracked sequence's calibration was not found"
@@ -224,7 +225,7 @@ def load_viewer_inputs(result_dir, smoothed: bool = False, result=None) -> dict:
             errors[i] = float(e)
         if isinstance(rec.get("flags"), list):
             flags[rec["frame"]] = [str(k) for k in rec["flags"]]
-    cams, source = _result_cameras(res.path, report if isinstance(report, dict) else {})
+    cams, source = _result_cameras(res.path, report if isinstance(report, dict) else {}, res.allow_outside)
     if not cams:
         _note(f"{res.path}: {source}; the viewer shows no cameras")
     seq = (report.get("settings") or {}).get("sequence") if isinstance(report, dict) else None

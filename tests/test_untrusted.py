@@ -146,6 +146,31 @@ def test_export_refuses_a_sequence_body_outside_its_folder(tmp_path, capsys):
     assert "elsewhere" in load_result(res, allow_outside=True).body_source
 
 
+def test_viewer_refuses_a_sequence_calibration_outside_its_folder(tmp_path):
+    # the viewer's cameras come from the tracked sequence's calibration when the result has none: the same
+    # inside-the-folder rule as the body's
+    from clpfpso.body import DOF_NAMES, BodyModel
+    from clpfpso.camera import Camera, save_calibration
+    from clpfpso.export import export
+    from clpfpso.sequence import write_joints_csv
+    seq, res = tmp_path / "seq", tmp_path / "res"
+    seq.mkdir(), res.mkdir(), (tmp_path / "elsewhere").mkdir()
+    cam = Camera.look_at("c0", 64, 48, eye=[3000.0, -3000.0, 1500.0], target=[0.0, 0.0, 900.0], focal_px=60.0)
+    save_calibration([cam], tmp_path / "elsewhere" / "calibration.json")
+    (seq / "sequence.json").write_text(json.dumps({"calibration": "../elsewhere/calibration.json"}))
+    BodyModel().save(res / "body.json")
+    states = np.zeros((2, 26))
+    states[:, 2] = 950.0
+    write_joints_csv(res / "poses.csv", [0, 1], BodyModel().joints(states))
+    (res / "states.csv").write_text("frame," + ",".join(DOF_NAMES) + "\n" +
+                                    "".join(f"{k}," + ",".join(str(v) for v in states[k]) + "\n" for k in range(2)))
+    (res / "report.json").write_text(json.dumps({"settings": {"sequence": str(seq), "fps": 25}}))
+    with pytest.raises(SequenceError, match="outside the sequence folder") as e:
+        export(res, "viewer")
+    assert e.value.field == "calibration"
+    assert export(res, "viewer", allow_outside=True)["viewer"]["cameras"] == 1
+
+
 def _png_header(w: int, h: int) -> bytes:
     ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
     return b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr + \
