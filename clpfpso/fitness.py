@@ -90,6 +90,12 @@ from clpfpso.layout import NDOF as N_DOF  # noqa: E402
 
 PROJECT_FILES = ("kinematics.cl", "project.cl", "fitness_project.cl")
 RASTER_FILES = ("raster.cl",)
+# fused launches (issue 11 item 4): particle moves + projection (fused.cl, which lists PROJECT_FILES among its
+# requirements) and the raster with an epilogue (raster.cl's FIT_EPILOGUE after trackers.cl)
+FUSED_PROJECT_FILES = ("fused.cl",)
+FUSED_RASTER_FILES = ("trackers.cl", "raster.cl")
+#: raster.cl FIT_EPILOGUE_* codes
+EPILOGUES = {"combine": 1, "pbest": 2, "logw": 3}
 
 
 def words_per_column(height: int) -> int:
@@ -275,6 +281,7 @@ class FitnessEvaluator:
         self._d_silarea = dev_.empty(self.ncam * 4)
         self.camera_weights = np.ones(self.ncam, np.float32)
         self._d_camw = dev_.to_device(self.camera_weights)
+        self._d_dummy = dev_.empty(4)  # the unused buffer arguments of a fused raster epilogue
         self.silhouette_area = None  # (ncam,) int64 once an observation is set
 
         # launches (clpfpso.launch): arguments set once; the particle count and buffers re-set when they change
@@ -435,6 +442,43 @@ class FitnessEvaluator:
         e = self._launch_combine(n, wait_for)
         k.rebind("fcam", self._d_fcam)
         return e
+
+    # ----- fused launches (the trackers' two-launch iterations, clpfpso.trackers.base) -------------------------
+    def fused_project_launch(self, name: str, n: int, *args, names) -> Launch:
+        """A launch of fused.cl kernel ``name`` (a particle move fused with the projection) for ``n``
+        particles: its arguments are ``args`` (``names``), then this evaluator's body, cameras and records.
+        One work-item per (particle, camera) or per particle as :attr:`project_per_camera` (the raster of
+        :meth:`fused_raster_launch` reads the same records)."""
+        n = self._check_n(n)
+        k = self.dev.kernel(FUSED_PROJECT_FILES, name,
+                            dict(self._size_defines, FUSED_PER_CAMERA=int(self.project_per_camera)))
+        big = self.dev.max_work_group_size >= 64
+        return Launch(self.dev, k, name, cover(n * self.ncam if self.project_per_camera else n, 64),
+                      64 if big else None, *args, self._d_body, self._d_cams, np.uint32(self.ncam), self._d_rec,
+                      names=tuple(names) + ("body", "cams", "ncam", "rec"))
+
+    def fused_raster_launch(self, epilogue: str, n: int, *, counts, f_out, xs=None, pbest=None, pbest_f=None,
+                            gbest_idx=None, gbest_f=None, swarm_size: int = 1, lw=None, beta: float = 0.0,
+                            lw_mode: int = 0, accumulate: bool = False, label: str | None = None) -> Launch:
+        """The raster of the ``n`` particles' records with raster.cl's fused epilogue ``epilogue``
+        (:data:`EPILOGUES`): the last camera group of each particle combines its cameras (the bits of
+        :meth:`enqueue_combine`) into ``f_out`` and then, for ``"pbest"``, updates the p_best of the states
+        ``xs`` and, the last particle of each swarm (``swarm_size`` consecutive particles), the swarm's g_best
+        (``gbest_idx``, ``gbest_f``, segmented_argmin's rule); for ``"logw"`` the log-weights ``lw`` (trackers.cl
+        log_weights with ``beta``, ``lw_mode``, ``accumulate``).  ``counts``: ``n + swarms`` uint32 zeros, reset
+        by the kernel after use.  Needs an observation (:meth:`set_observation`) before it runs."""
+        n = self._check_n(n)
+        mode = EPILOGUES[epilogue]
+        k = self.dev.kernel(FUSED_RASTER_FILES, "fitness_raster", dict(self._raster_defines, FIT_EPILOGUE=mode))
+        def buf(b):
+            return self._d_dummy if b is None else b
+        return Launch(self.dev, k, "fitness_raster", n * self.ncam * self.work_group_size, self.work_group_size,
+                      self._d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(self.ncam),
+                      np.float32(self.w1), np.float32(self.w2), np.float32(self.balance), self._d_fcam,
+                      self._d_camw, np.float32(1.0 / self.mean_over), counts, f_out, buf(xs), buf(pbest),
+                      buf(pbest_f), buf(gbest_idx), buf(gbest_f), np.uint32(swarm_size), np.uint32(n), buf(lw),
+                      np.float32(beta), np.int32(lw_mode), np.int32(bool(accumulate)),
+                      label=label or f"fitness_raster+{epilogue}")
 
     @property
     def project_defines(self) -> dict:

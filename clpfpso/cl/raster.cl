@@ -77,6 +77,20 @@
 #ifndef FIT_VECTOR_SPANS
 #define FIT_VECTOR_SPANS 0
 #endif
+/* fused epilogue (issue 11 item 4; clpfpso.fitness.FitnessEvaluator.fused_raster_launch): what the last camera
+ * group of a particle does after writing its f_cam.  0: nothing (the plain fitness_raster). */
+#define FIT_EPILOGUE_COMBINE 1  /* f_out[p] = the combined fitness (fitness_combine) */
+#define FIT_EPILOGUE_PBEST 2    /* ... + pso_pbest + the swarm's g_best (segmented_argmin) by its last particle */
+#define FIT_EPILOGUE_LOGW 3     /* ... + log_weights */
+#ifndef FIT_EPILOGUE
+#define FIT_EPILOGUE 0
+#endif
+#if FIT_EPILOGUE && (FIT_TERMS || FIT_RENDER)
+#error "the fused epilogue does not combine with FIT_TERMS / FIT_RENDER"
+#endif
+#if FIT_EPILOGUE && !defined(CLPFPSO_TRACKERS_CL)
+#error "raster.cl with FIT_EPILOGUE needs trackers.cl listed before it (trk_swarm_of, trk_log_weight)"
+#endif
 
 /* ---- record layout (same defaults in fitness_project.cl and clpfpso/fitness.py) -------------------------- */
 #ifndef FIT_NSEG
@@ -204,6 +218,55 @@ inline float raster_camera_fitness(uint area, uint overlap, uint outline, float 
     return 1.0f - raster_pow01(f1, w1) * raster_pow01(f2, w2);
 }
 
+/* fitness of particle p from its cameras' f_cam, in camera order (fitness_combine and the fused epilogue) */
+inline float fit_combine(__global const volatile float *fc, __global const float *camw, const uint ncam,
+                         const float scale)
+{
+    float s = 0.0f;
+    for (uint c = 0; c < ncam; ++c) s += camw[c] * fc[c];
+    return s * scale;
+}
+
+#if FIT_EPILOGUE
+/* The fused epilogue of one (particle, camera) group, run by its work-item 0 after it wrote f_cam ("last block
+ * done"): counts[p] counts the particle's finished cameras; the group that finishes the last one combines the
+ * cameras' f_cam in camera order (fit_combine: the bits of fitness_combine), writes f_out[p] and, by mode,
+ * updates p_best (pso_pbest's rule) or the log-weight (log_weights' rule); with FIT_EPILOGUE_PBEST
+ * counts[n + s] then counts the swarm's finished particles, and the group that finishes the swarm's last one
+ * returns s + 1 (its whole group then finds the swarm's g_best), others 0.  Each counter is reset to 0 by the
+ * group that finished it, ready for the next launch.  Writes are fenced before each count; other groups'
+ * values are read through volatile pointers after it. */
+inline uint fit_epilogue_particle(const uint g, const uint ncam, __global float *fcam, __global const float *camw,
+                                  const float scale, __global volatile uint *counts, __global float *f_out,
+                                  __global const float *xs, __global float *pbest, __global float *pbest_f,
+                                  const uint swarm_size, const uint n, __global float *lw, const float beta,
+                                  const int lw_mode, const int accumulate)
+{
+    const uint p = g / ncam;  /* group g = (particle g / ncam, camera g % ncam), as fitness_project writes */
+    mem_fence(CLK_GLOBAL_MEM_FENCE);
+    if (atomic_inc(&counts[p]) != ncam - 1u) return 0u;
+    mem_fence(CLK_GLOBAL_MEM_FENCE);
+    counts[p] = 0u;
+    const float f = fit_combine((__global const volatile float *)fcam + (size_t)p * ncam, camw, ncam, scale);
+    f_out[p] = f;
+#if FIT_EPILOGUE == FIT_EPILOGUE_PBEST
+    if (f < pbest_f[p]) {
+        pbest_f[p] = f;
+        for (int d = 0; d < NDOF; ++d) pbest[(size_t)p * NDOF + d] = xs[(size_t)p * NDOF + d];
+    }
+    const uint s = trk_swarm_of(p, swarm_size), lo = s * swarm_size, members = min(n, lo + swarm_size) - lo;
+    mem_fence(CLK_GLOBAL_MEM_FENCE);
+    if (atomic_inc(&counts[n + s]) != members - 1u) return 0u;
+    mem_fence(CLK_GLOBAL_MEM_FENCE);
+    counts[n + s] = 0u;
+    return s + 1u;
+#elif FIT_EPILOGUE == FIT_EPILOGUE_LOGW
+    lw[p] = trk_log_weight(lw, p, f, beta, lw_mode, accumulate);
+#endif
+    return 0u;
+}
+#endif
+
 __kernel __attribute__((reqd_work_group_size(FIT_WG, 1, 1)))
 void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS) */
                     __global const uint *silbits,   /* (ncam, FIT_NWORDS, W): bit b of [c, w, x] = S[c, 32w+b, x] */
@@ -218,6 +281,14 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                     , __global uint *masks          /* (n * ncam, FIT_NWORDS, W) painted model masks */
                     , __global uint *outlines       /* (n * ncam, FIT_NWORDS, W) outline masks */
 #endif
+#if FIT_EPILOGUE
+                    /* fit_epilogue_particle's; counts: n + nswarm uints, 0 between launches */
+                    , __global const float *camw, const float scale, __global volatile uint *counts,
+                    __global float *f_out, __global const float *xs, __global float *pbest,
+                    __global float *pbest_f, __global int *gbest_idx, __global float *gbest_f,
+                    const uint swarm_size, const uint n, __global float *lw, const float beta,
+                    const int lw_mode, const int accumulate
+#endif
                     )
 {
 #if FIT_VECTOR_SPANS
@@ -228,6 +299,9 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     __local uint lmask[FIT_NWORDS * FIT_WG];
     __local uint lred_u[3 * FIT_WG];
     __local float lred_f[FIT_WG];
+#if FIT_EPILOGUE
+    __local uint l_done;
+#endif
 
     const int lid = (int)get_local_id(0);
     const uint g = get_group_id(0);
@@ -385,7 +459,31 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
         terms[4 * (size_t)g + 2] = (float)outl;
         terms[4 * (size_t)g + 3] = edge;
 #endif
+#if FIT_EPILOGUE
+        l_done = fit_epilogue_particle(g, ncam, fcam, camw, scale, counts, f_out, xs, pbest, pbest_f, swarm_size,
+                                       n, lw, beta, lw_mode, accumulate);
+#endif
     }
+#if FIT_EPILOGUE == FIT_EPILOGUE_PBEST
+    /* The group that finished a swarm finds its g_best with segmented_argmin's rule (REDUCE_ARGMIN_*); every
+     * group runs the (then empty) reduction, so the barriers stay in uniform control flow. */
+    barrier(CLK_LOCAL_MEM_FENCE | CLK_GLOBAL_MEM_FENCE);
+    const uint done = l_done;
+    const uint slo = done ? (done - 1u) * swarm_size : 0u, shi = done ? min(n, slo + swarm_size) : 0u;
+    float bv = INFINITY;
+    uint bi = 0xffffffffu;
+    for (uint j = slo + (uint)lid; j < shi; j += FIT_WG)
+        REDUCE_ARGMIN_TAKE(((__global const volatile float *)pbest_f)[j], j, bv, bi);
+    lred_f[lid] = bv;
+    lred_u[lid] = bi;
+#define RASTER_ARGMIN_STEP(a, b) REDUCE_ARGMIN_STEP(lred_f, lred_u, a, b)
+    CLPFPSO_WG_REDUCE(lid, FIT_WG, RASTER_ARGMIN_STEP);
+#undef RASTER_ARGMIN_STEP
+    if (lid == 0 && done) {
+        gbest_idx[done - 1u] = (int)lred_u[0];
+        gbest_f[done - 1u] = lred_f[0];
+    }
+#endif
 }
 
 /* fitness[p] = scale * sum_c fcam[p, c]; scale = 1 / (number of cameras the mean is over). */
@@ -394,9 +492,7 @@ __kernel void fitness_combine(__global const float *fcam, const uint n, const ui
 {
     const uint p = get_global_id(0);
     if (p >= n) return;
-    float s = 0.0f;
-    for (uint c = 0; c < ncam; ++c) s += camw[c] * fcam[(size_t)p * ncam + c];
-    fitness[p] = s * scale;
+    fitness[p] = fit_combine(fcam + (size_t)p * ncam, camw, ncam, scale);
 }
 
 #endif /* CLPFPSO_RASTER_CL */

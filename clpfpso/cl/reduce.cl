@@ -119,6 +119,23 @@ __kernel void segmented_max(__global const float *values, const uint n, const ui
     }
 }
 
+/* The arg-min rule of the package (segmented_argmin, the swarms' g_best in trackers.cl and raster.cl's fused
+ * epilogue): NaN counts as +inf, ties go to the lowest index, so any reduction order gives the same answer.
+ * REDUCE_ARGMIN_TAKE(v, j, bv, bi): a work-item's running (value bv, index bi), start (INFINITY, 0xffffffff),
+ * indices j visited in increasing order.  REDUCE_ARGMIN_STEP(lval, lidx, a, b): slot b into slot a; empty slots
+ * carry index 0xffffffff and lose every tie. */
+#define REDUCE_ARGMIN_TAKE(v_, j_, bv_, bi_)                                                    \
+    do {                                                                                        \
+        float rv_ = (v_);                                                                       \
+        rv_ = isnan(rv_) ? INFINITY : rv_;                                                      \
+        if (rv_ < (bv_) || (bi_) == 0xffffffffu) { (bv_) = rv_; (bi_) = (j_); }                 \
+    } while (0)
+#define REDUCE_ARGMIN_STEP(lval_, lidx_, a, b) {                                                \
+        const float v2_ = (lval_)[b], v1_ = (lval_)[a];                                         \
+        const uint i2_ = (lidx_)[b], i1_ = (lidx_)[a];                                          \
+        if (v2_ < v1_ || (v2_ == v1_ && i2_ < i1_)) { (lval_)[a] = v2_; (lidx_)[a] = i2_; }     \
+    }
+
 /* Per segment: index (into values, not into the segment) of the minimum and the minimum; NaN counts as +inf,
  * ties go to the lowest index (so the result does not depend on W or on the device). */
 __kernel void segmented_argmin(__global const float *values, const uint n, const uint segment,
@@ -129,20 +146,10 @@ __kernel void segmented_argmin(__global const float *values, const uint n, const
     uint lo, hi = reduce_segment_bounds(n, segment, &lo);
     float bv = INFINITY;
     uint bi = 0xffffffffu;
-    for (uint j = lo + l; j < hi; j += W) {
-        float v = values[j];
-        v = isnan(v) ? INFINITY : v;
-        /* strided j grows, so '<' keeps the lowest index among equal values of this work-item */
-        if (v < bv || bi == 0xffffffffu) { bv = v; bi = j; }
-    }
+    for (uint j = lo + l; j < hi; j += W) REDUCE_ARGMIN_TAKE(values[j], j, bv, bi);
     lval[l] = bv;
     lidx[l] = bi;
-    /* empty slots carry index 0xffffffff and lose every tie */
-#define ARGMIN_STEP(a, b) {                                                                 \
-        const float v2 = lval[b], v1 = lval[a];                                             \
-        const uint i2 = lidx[b], i1 = lidx[a];                                              \
-        if (v2 < v1 || (v2 == v1 && i2 < i1)) { lval[a] = v2; lidx[a] = i2; }               \
-    }
+#define ARGMIN_STEP(a, b) REDUCE_ARGMIN_STEP(lval, lidx, a, b)
     CLPFPSO_WG_REDUCE(l, W, ARGMIN_STEP);
 #undef ARGMIN_STEP
     if (l == 0) {

@@ -34,10 +34,38 @@ inline uint4 trk_ctr(uint block, uint particle, uint frame, uint iter, uint stre
     return (uint4)(block, particle, frame * (uint)ITER_STRIDE + iter, stream);
 }
 
+/* particle -> swarm: the one definition (swarms of swarm_size consecutive particles, the last may be shorter);
+ * SegmentedArgmin's segments, pso_adopt, pso_update, the fused kernels (fused.cl, raster.cl) all use it. */
+inline uint trk_swarm_of(uint i, uint swarm_size) { return i / swarm_size; }
+
 /* x[i] = clamp(src[idx[i]] + drift + scale * sigma * N(0,1)); idx may be NULL-like (use_idx = 0 -> identity).
  * Used for the PF motion model, PSO initialisation around the predicted pose (src = 1 row, all idx 0) and the
  * PF-PSO propagation to the next frame.  ``drift`` (NDOF floats) is the motion model's velocity term
  * (clpfpso/trackers/model.py; zeros for a random walk); ``sigma`` its per-DOF spread of this frame. */
+/* One row of propagate (the fused projection kernels of fused.cl call it too, so both paths give the same
+ * bits): out = clamp(src_row + drift + scale * sigma * N(0,1)), counter (block, i, frame, iter, stream). */
+inline void propagate_row(float *out, __global const float *xs, uint i, __global const float *drift,
+                          __global const float *sigma, const float scale, __constant const float *lower,
+                          __constant const float *upper, const uint2 key, const uint frame, const uint iter,
+                          const uint stream)
+{
+    for (int b = 0; b < NBLOCK; ++b) {
+        float4 g = philox_normal4(key, trk_ctr((uint)b, i, frame, iter, stream));
+        for (int j = 0; j < 4; ++j) {
+            int d = 4 * b + j;
+            if (d >= NDOF) break;
+            float v = (xs[d] + drift[d]) + scale * sigma[d] * pick4(g, j);
+            out[d] = clamp(v, lower[d], upper[d]);
+        }
+    }
+}
+
+/* The source row of particle i: idx[i] with use_idx, else i % src_rows. */
+inline int propagate_source(uint i, __global const int *idx, const int use_idx, const int src_rows)
+{
+    return use_idx ? idx[i] : (int)(i % (uint)src_rows);
+}
+
 __kernel void propagate(__global float *x, __global const float *src, __global const int *idx, const int use_idx,
                         const int src_rows, __global const float *drift, __global const float *sigma,
                         const float scale, __constant const float *lower, __constant const float *upper,
@@ -46,20 +74,12 @@ __kernel void propagate(__global float *x, __global const float *src, __global c
 {
     const uint i = get_global_id(0);
     if (i >= n) return;
-    const uint2 key = (uint2)(key_lo, key_hi);
-    const uint frame = framep[0];
-    int s = use_idx ? idx[i] : (int)(i % (uint)src_rows);
-    __global const float *xs = src + (size_t)s * NDOF;
+    const int s = propagate_source(i, idx, use_idx, src_rows);
+    float out[NDOF];
+    propagate_row(out, src + (size_t)s * NDOF, i, drift, sigma, scale, lower, upper, (uint2)(key_lo, key_hi),
+                  framep[0], iter, stream);
     __global float *xd = x + (size_t)i * NDOF;
-    for (int b = 0; b < NBLOCK; ++b) {
-        float4 g = philox_normal4(key, trk_ctr((uint)b, i, frame, iter, stream));
-        for (int j = 0; j < 4; ++j) {
-            int d = 4 * b + j;
-            if (d >= NDOF) break;
-            float v = (xs[d] + drift[d]) + scale * sigma[d] * pick4(g, j);
-            xd[d] = clamp(v, lower[d], upper[d]);
-        }
-    }
+    for (int d = 0; d < NDOF; ++d) xd[d] = out[d];
 }
 
 /* Motion model update at the start of a frame (one work-item per DOF; clpfpso/trackers/model.py).
@@ -114,20 +134,37 @@ __kernel void motion_update(__global const float *est, __global float *last, __g
 #ifndef LIMB_DOF
 #define LIMB_DOF 4
 #endif
+/* Swap decision of particle i: bit 0 legs, bit 1 arms (counter (0, i, frame * ITER_STRIDE + iter, stream)). */
+inline int swap_choice(uint i, const float frac_legs, const float frac_arms, const uint2 key, const uint frame,
+                       const uint iter, const uint stream)
+{
+    const float4 u = philox_uniform4(key, trk_ctr(0u, i, frame, iter, stream));
+    return (u.x < frac_legs ? 1 : 0) | (u.y < frac_arms ? 2 : 0);
+}
+
+inline void swap_row(float *xi, const int which)
+{
+    if (which & 1) {
+        for (int k = 0; k < LIMB_DOF; ++k) { float t = xi[LLEG0 + k]; xi[LLEG0 + k] = xi[RLEG0 + k]; xi[RLEG0 + k] = t; }
+    }
+    if (which & 2) {
+        for (int k = 0; k < LIMB_DOF; ++k) { float t = xi[LARM0 + k]; xi[LARM0 + k] = xi[RARM0 + k]; xi[RARM0 + k] = t; }
+    }
+}
+
 __kernel void swap_sides(__global float *x, const float frac_legs, const float frac_arms, const uint key_lo,
                          const uint key_hi, __global const uint *framep, const uint iter, const uint stream,
                          const uint n)
 {
     const uint i = get_global_id(0);
     if (i >= n) return;
-    const float4 u = philox_uniform4((uint2)(key_lo, key_hi), trk_ctr(0u, i, framep[0], iter, stream));
-    __global float *xi = x + (size_t)i * NDOF;
-    if (u.x < frac_legs) {
-        for (int k = 0; k < LIMB_DOF; ++k) { float t = xi[LLEG0 + k]; xi[LLEG0 + k] = xi[RLEG0 + k]; xi[RLEG0 + k] = t; }
-    }
-    if (u.y < frac_arms) {
-        for (int k = 0; k < LIMB_DOF; ++k) { float t = xi[LARM0 + k]; xi[LARM0 + k] = xi[RARM0 + k]; xi[RARM0 + k] = t; }
-    }
+    const int which = swap_choice(i, frac_legs, frac_arms, (uint2)(key_lo, key_hi), framep[0], iter, stream);
+    if (!which) return;
+    __global float *xg = x + (size_t)i * NDOF;
+    float xi[NDOF];
+    for (int d = 0; d < NDOF; ++d) xi[d] = xg[d];
+    swap_row(xi, which);
+    for (int d = 0; d < NDOF; ++d) xg[d] = xi[d];
 }
 
 /* Motion prior of the swarm search (a MAP objective instead of the likelihood alone):
@@ -164,6 +201,25 @@ __kernel void gather_rows(__global float *dst, __global const float *src, __glob
 /* PSO start of a frame or of a search stage: pbest = x, pbest_f = f; v = vscale * sigma * N(0,1) (vscale = 0 ->
  * v = 0), counters (block, i, frame, iter, stream).  In PF-PSO the random velocity is the paper's
  * "diversification" after resampling. */
+/* pso_start of particle i from its row xi (global) and fitness fi: p_best row, velocity row, p_best fitness
+ * (returned: NaN -> +inf). */
+inline float pso_start_row(__global const float *xi, const float fi, __global float *v, __global float *pbest,
+                           const uint i, __global const float *sigma, const float vscale, const uint2 key,
+                           const uint frame, const uint iter, const uint stream)
+{
+    for (int b = 0; b < NBLOCK; ++b) {
+        float4 g = vscale != 0.0f ? philox_normal4(key, trk_ctr((uint)b, i, frame, iter, stream)) : (float4)(0.0f);
+        for (int j = 0; j < 4; ++j) {
+            int d = 4 * b + j;
+            if (d >= NDOF) break;
+            size_t k = (size_t)i * NDOF + d;
+            pbest[k] = xi[d];
+            v[k] = vscale * sigma[d] * pick4(g, j);
+        }
+    }
+    return isnan(fi) ? INFINITY : fi;
+}
+
 __kernel void pso_start(__global const float *x, __global const float *f, __global float *v,
                         __global float *pbest, __global float *pbest_f, __global const float *sigma,
                         const float vscale, const uint key_lo, const uint key_hi, __global const uint *framep,
@@ -171,20 +227,49 @@ __kernel void pso_start(__global const float *x, __global const float *f, __glob
 {
     const uint i = get_global_id(0);
     if (i >= n) return;
+    pbest_f[i] = pso_start_row(x + (size_t)i * NDOF, f[i], v, pbest, i, sigma, vscale, (uint2)(key_lo, key_hi),
+                               framep[0], iter, stream);
+}
+
+/* gather_rows (with_f, or the identity without idx: use_idx = 0) + pso_start + the swarms' g_best
+ * (segmented_argmin's rule: NaN as +inf, ties to the lowest index) in one launch: one work-group per swarm
+ * (local size W, a power of two or any size; local arrays of W floats and W uints).  The gathered rows go to
+ * dst / dstf (the swarm's particles), p_best = them, v = vscale * sigma * N(0, 1) (counters as pso_start).
+ * Same bits as gather_rows + pso_start + segmented_argmin. */
+__kernel void pso_gather_start(__global float *dst, __global const float *src, __global float *dstf,
+                               __global const float *srcf, __global const int *idx, const int use_idx,
+                               __global float *v, __global float *pbest, __global float *pbest_f,
+                               __global const float *sigma, const float vscale, const uint key_lo,
+                               const uint key_hi, __global const uint *framep, const uint iter, const uint stream,
+                               const uint swarm_size, const uint n, __global int *gbest_idx,
+                               __global float *gbest_f, __local float *lval, __local uint *lidx)
+{
+    const uint l = get_local_id(0), W = get_local_size(0), sw = get_group_id(0);
+    const uint lo = sw * swarm_size, hi = min(n, lo + swarm_size);
     const uint2 key = (uint2)(key_lo, key_hi);
     const uint frame = framep[0];
-    for (int b = 0; b < NBLOCK; ++b) {
-        float4 g = vscale != 0.0f ? philox_normal4(key, trk_ctr((uint)b, i, frame, iter, stream)) : (float4)(0.0f);
-        for (int j = 0; j < 4; ++j) {
-            int d = 4 * b + j;
-            if (d >= NDOF) break;
-            size_t k = (size_t)i * NDOF + d;
-            pbest[k] = x[k];
-            v[k] = vscale * sigma[d] * pick4(g, j);
+    float bv = INFINITY;
+    uint bi = 0xffffffffu;
+    for (uint i = lo + l; i < hi; i += W) {
+        if (use_idx) {
+            const int s = idx[i];
+            for (int d = 0; d < NDOF; ++d) dst[(size_t)i * NDOF + d] = src[(size_t)s * NDOF + d];
+            dstf[i] = srcf[s];
         }
+        const float pf = pso_start_row(dst + (size_t)i * NDOF, dstf[i], v, pbest, i, sigma, vscale, key, frame,
+                                       iter, stream);
+        pbest_f[i] = pf;
+        REDUCE_ARGMIN_TAKE(pf, i, bv, bi);
     }
-    float fi = f[i];
-    pbest_f[i] = isnan(fi) ? INFINITY : fi;
+    lval[l] = bv;
+    lidx[l] = bi;
+#define GS_ARGMIN_STEP(a, b) REDUCE_ARGMIN_STEP(lval, lidx, a, b)
+    CLPFPSO_WG_REDUCE(l, W, GS_ARGMIN_STEP);
+#undef GS_ARGMIN_STEP
+    if (l == 0) {
+        gbest_idx[sw] = (int)lidx[0];
+        gbest_f[sw] = lval[0];
+    }
 }
 
 /* Start of a partitioned search stage (hierarchical PSO): every particle takes its swarm's g_best for the DOFs
@@ -196,7 +281,7 @@ __kernel void pso_adopt(__global float *x, __global const float *pbest, __global
 {
     const uint i = get_global_id(0);
     if (i >= n) return;
-    const int g = gbest_idx[i / swarm_size];
+    const int g = gbest_idx[trk_swarm_of(i, swarm_size)];
     __global const float *mask = masks + (size_t)iter * NDOF;
     for (int d = 0; d < NDOF; ++d) {
         size_t k = (size_t)i * NDOF + d;
@@ -208,6 +293,38 @@ __kernel void pso_adopt(__global float *x, __global const float *pbest, __global
  * gbest_idx[swarm]:  v <- w v + c1 r1 (p - x) + c2 r2 (g - x);  |v_d| <= vmax_scale * sigma_d;  x <- clamp(x + v).
  * DOFs with mask[iter * NDOF + d] == 0 are outside this iteration's search stage: x stays, v = 0.
  * r1 uses counter blocks [0, NBLOCK), r2 blocks [NBLOCK, 2 NBLOCK) of the same (particle, frame, iter). */
+/* One particle's move (the body of pso_update; fused.cl's pso_move_project calls it too): new position and
+ * velocity of particle i into xn, vn (private rows). */
+inline void pso_move(float *xn, float *vn, __global const float *x, __global const float *v,
+                     __global const float *pbest, __global const int *gbest_idx, const uint i, const uint swarm_size,
+                     const float w, const float c1, const float c2, __global const float *sigma,
+                     const float vmax_scale, __global const float *mk, __constant const float *lower,
+                     __constant const float *upper, const uint2 key, const uint frame, const uint iter,
+                     const uint stream)
+{
+    const int g = gbest_idx[trk_swarm_of(i, swarm_size)];
+    for (int b = 0; b < NBLOCK; ++b) {
+        float4 r1 = philox_uniform4(key, trk_ctr((uint)b, i, frame, iter, stream));
+        float4 r2 = philox_uniform4(key, trk_ctr((uint)(b + NBLOCK), i, frame, iter, stream));
+        for (int j = 0; j < 4; ++j) {
+            int d = 4 * b + j;
+            if (d >= NDOF) break;
+            size_t k = (size_t)i * NDOF + d;
+            float xi = x[k];
+            if (mk[d] == 0.0f) { xn[d] = xi; vn[d] = 0.0f; continue; }
+            const float vmax = vmax_scale * sigma[d];
+            float vi = w * v[k] + c1 * pick4(r1, j) * (pbest[k] - xi)
+                     + c2 * pick4(r2, j) * (pbest[(size_t)g * NDOF + d] - xi);
+            vi = clamp(vi, -vmax, vmax);
+            float xnew = xi + vi;
+            if (xnew < lower[d]) { xnew = lower[d]; vi = 0.0f; }
+            if (xnew > upper[d]) { xnew = upper[d]; vi = 0.0f; }
+            xn[d] = xnew;
+            vn[d] = vi;
+        }
+    }
+}
+
 __kernel void pso_update(__global float *x, __global float *v, __global const float *pbest,
                          __global const int *gbest_idx, const uint swarm_size,
                          const float w, const float c1, const float c2, __global const float *sigma,
@@ -218,29 +335,12 @@ __kernel void pso_update(__global float *x, __global float *v, __global const fl
 {
     const uint i = get_global_id(0);
     if (i >= n) return;
-    const uint2 key = (uint2)(key_lo, key_hi);
-    const uint frame = framep[0];
-    const int g = gbest_idx[i / swarm_size];
-    __global const float *mk = mask + (size_t)iter * NDOF;
-    for (int b = 0; b < NBLOCK; ++b) {
-        float4 r1 = philox_uniform4(key, trk_ctr((uint)b, i, frame, iter, stream));
-        float4 r2 = philox_uniform4(key, trk_ctr((uint)(b + NBLOCK), i, frame, iter, stream));
-        for (int j = 0; j < 4; ++j) {
-            int d = 4 * b + j;
-            if (d >= NDOF) break;
-            size_t k = (size_t)i * NDOF + d;
-            float xi = x[k];
-            if (mk[d] == 0.0f) { v[k] = 0.0f; continue; }
-            const float vmax = vmax_scale * sigma[d];
-            float vi = w * v[k] + c1 * pick4(r1, j) * (pbest[k] - xi)
-                     + c2 * pick4(r2, j) * (pbest[(size_t)g * NDOF + d] - xi);
-            vi = clamp(vi, -vmax, vmax);
-            float xn = xi + vi;
-            if (xn < lower[d]) { xn = lower[d]; vi = 0.0f; }
-            if (xn > upper[d]) { xn = upper[d]; vi = 0.0f; }
-            x[k] = xn;
-            v[k] = vi;
-        }
+    float xn[NDOF], vn[NDOF];
+    pso_move(xn, vn, x, v, pbest, gbest_idx, i, swarm_size, w, c1, c2, sigma, vmax_scale,
+             mask + (size_t)iter * NDOF, lower, upper, (uint2)(key_lo, key_hi), framep[0], iter, stream);
+    for (int d = 0; d < NDOF; ++d) {
+        x[(size_t)i * NDOF + d] = xn[d];
+        v[(size_t)i * NDOF + d] = vn[d];
     }
 }
 
@@ -278,15 +378,21 @@ __kernel void select_best(__global const float *states, __global const int *gbes
 /* Log-weights of the particle filter: lw[i] = (accumulate ? lw[i] : 0) - beta * g(f_i), where g(f) = f^2 / 2
  * for the PF likelihood exp(-f^2 / (2 sigma^2)) with beta = 1 / sigma^2, and g(f) = f for APF layers
  * (w = exp(-beta f), Deutscher et al.). mode: 0 -> f^2/2, 1 -> f. NaN fitness gives -inf (weight 0). */
+/* the new log-weight of particle i with fitness fi (log_weights' rule; raster.cl's fused epilogue too) */
+inline float trk_log_weight(__global const float *lw, const uint i, const float fi, const float beta,
+                            const int mode, const int accumulate)
+{
+    float g = mode == 0 ? 0.5f * fi * fi : fi;
+    float v = isnan(fi) ? -INFINITY : -beta * g;
+    return accumulate ? lw[i] + v : v;
+}
+
 __kernel void log_weights(__global float *lw, __global const float *f, const float beta, const int mode,
                           const int accumulate, const uint n)
 {
     const uint i = get_global_id(0);
     if (i >= n) return;
-    float fi = f[i];
-    float g = mode == 0 ? 0.5f * fi * fi : fi;
-    float v = isnan(fi) ? -INFINITY : -beta * g;
-    lw[i] = accumulate ? lw[i] + v : v;
+    lw[i] = trk_log_weight(lw, i, f[i], beta, mode, accumulate);
 }
 
 /* APF layer weights: lw[i] = -beta[0] * f[i], beta from apf_beta (stays on the device). */

@@ -47,6 +47,15 @@ class APFTracker(TrackerBase):
         self._c_diffuse = [self._propagate_call(self.d_x2, self.d_x, self.d_idx, n, self.decay ** (layer + 1),
                                                 layer + 1, P.STREAM_APF) for layer in range(self.layers - 1)]
         self._c_mean = self._weighted_mean_call(self.d_x)
+        if self.fused:  # each move projects its rows; the layer's evaluation is the raster + combine
+            self._c_prop_resampled = self._propagate_project_call(self.d_x2, self.d_x, self.d_idx, n, 1.0, 0,
+                                                                  P.STREAM_PF_NOISE, drift=True)
+            self._c_prop_kept = self._propagate_project_call(self.d_x2, self.d_x, None, n, 1.0, 0,
+                                                             P.STREAM_PF_NOISE, drift=True)
+            self._c_diffuse = [self._propagate_project_call(self.d_x2, self.d_x, self.d_idx, n,
+                                                            self.decay ** (layer + 1), layer + 1, P.STREAM_APF)
+                               for layer in range(self.layers - 1)]
+            self._f_raster = self._raster_call("combine", self.d_f)
 
     @property
     def evaluations_per_frame(self) -> int:
@@ -67,7 +76,10 @@ class APFTracker(TrackerBase):
             self._c_prop_kept()
         self._copy_states(self.d_x, self.d_x2)
         for layer in range(self.layers):
-            self._evaluate(self.d_x, self.d_f)
+            if self.fused:
+                self._f_raster()
+            else:
+                self._evaluate(self.d_x, self.d_f)
             self._c_beta()
             self._c_lw()
             if layer < self.layers - 1:

@@ -113,6 +113,12 @@ class TrackerBase:
         self.lost = LostTrackDetector(delta=t.setdefault("lost_delta", 0.05), boost=t.setdefault("lost_boost", 2.0))
         self.recover_mm = float(t.setdefault("recover_mm", 250.0))
         self.camera_weighting = bool(t.setdefault("camera_weighting", False))
+        # fused launches (issue 11 item 4): moves fused with the projection, the raster with its epilogue; the
+        # same bits as the un-fused launches.  Only over one FitnessEvaluator holding all particles (not with
+        # cameras split over devices); algorithms switch it off where their stages cannot fuse.
+        from ..fitness import FitnessEvaluator
+        self.fused = (bool(t.setdefault("fused", True)) and type(self.fitness) is FitnessEvaluator
+                      and self.fitness.max_particles >= self.n)
         self._camw = None          # this frame's camera weights, when camera_weighting is on
         self._boost, self._corr = 1.0, (0.0, 0.0)
         self.frame = 0
@@ -142,6 +148,8 @@ class TrackerBase:
         self.d_upper = cl.Buffer(dev.ctx, ro, hostbuf=self.upper)
         self.d_zero_idx = dev.to_device(np.zeros(1, np.int32))
         self.d_zero_drift = dev.to_device(np.zeros(NDOF, np.float32))
+        # counters of the fused raster's "last block done" epilogue: per particle, then per swarm; 0 between launches
+        self.d_counts = dev.to_device(np.zeros(n + self.swarms, np.uint32))
         # motion model state (model.py): last estimate, velocity, drift, predicted pose, this frame's spread
         self.d_last, self.d_vel, self.d_drift, self.d_center, self.d_spread = (dev.empty(NDOF * f4) for _ in range(5))
         m = self.motion
@@ -187,6 +195,27 @@ class TrackerBase:
     def _weighted_mean_call(self, states_buf) -> L.Launch:
         return self._call("weighted_mean", 256, states_buf, self.d_lw, self.d_f, self.d_est, np.uint32(self.n),
                           local=256)
+
+    # ----- fused launches (self.fused; clpfpso.fitness.FitnessEvaluator.fused_*_launch) ----------------------
+    def _propagate_project_call(self, dst, src, idx, src_rows: int, scale: float, iteration: int, stream: int,
+                                drift: bool = False, swap=(0.0, 0.0, 0, 0)) -> L.Launch:
+        """_propagate_call (+ _swap_call's swap of ``swap = (frac_legs, frac_arms, iteration, stream)``) fused
+        with the fitness projection of the new rows (fused.cl propagate_project): the records for
+        :meth:`_raster_call`."""
+        use_idx = idx is not None
+        u32, f32 = np.uint32, np.float32
+        args = (dst, src, idx if use_idx else self.d_zero_idx, np.int32(use_idx), np.int32(src_rows),
+                self.d_drift if drift else self.d_zero_drift, self.d_spread, f32(scale), self.d_lower, self.d_upper,
+                self.key[0], self.key[1], self.d_frame, u32(iteration), u32(stream), f32(swap[0]), f32(swap[1]),
+                u32(swap[2]), u32(swap[3]), u32(self.n))
+        names = ("x", "src", "idx", "use_idx", "src_rows", "drift", "sigma", "scale", "lower", "upper", "key_lo",
+                 "key_hi", "framep", "iter", "stream", "frac_legs", "frac_arms", "swap_iter", "swap_stream", "n")
+        return self.fitness.fused_project_launch("propagate_project", self.n, *args, names=names)
+
+    def _raster_call(self, epilogue: str, f_out, **kw) -> L.Launch:
+        """The fitness of the records of the last fused projection into ``f_out``, with raster.cl's epilogue
+        ``epilogue`` (FitnessEvaluator.fused_raster_launch; counters: ``self.d_counts``)."""
+        return self.fitness.fused_raster_launch(epilogue, self.n, counts=self.d_counts, f_out=f_out, **kw)
 
     def _copy_states(self, dst, src):
         return L.copy(self.dev, dst, src, self.n * NDOF * 4, label="states")

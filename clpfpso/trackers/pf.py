@@ -35,6 +35,13 @@ class PFTracker(TrackerBase):
                                                       P.STREAM_PF_NOISE, drift=True)
         self._c_prop_kept = self._propagate_call(self.d_x2, self.d_x, None, self.n, 1.0, 0, P.STREAM_PF_NOISE,
                                                  drift=True)
+        if self.fused:  # prediction + projection, raster + combine + log-weights
+            self._c_prop_resampled = self._propagate_project_call(self.d_x2, self.d_x, self.d_idx, self.n, 1.0, 0,
+                                                                  P.STREAM_PF_NOISE, drift=True)
+            self._c_prop_kept = self._propagate_project_call(self.d_x2, self.d_x, None, self.n, 1.0, 0,
+                                                             P.STREAM_PF_NOISE, drift=True)
+            self._f_lw = {acc: self._raster_call("logw", self.d_f, lw=self.d_lw, beta=beta, accumulate=acc)
+                          for acc in (False, True)}
         self._c_lw_new = self._log_weights_call(self.d_f, beta, 0, False)
         self._c_lw_acc = self._log_weights_call(self.d_f, beta, 0, True)
         self._c_mean = self._weighted_mean_call(self.d_x)
@@ -53,8 +60,11 @@ class PFTracker(TrackerBase):
             self._c_prop_kept()
             lw = self._c_lw_acc if self._started else self._c_lw_new
         self._copy_states(self.d_x, self.d_x2)
-        self._evaluate(self.d_x, self.d_f)
-        lw()
+        if self.fused:  # the prediction launch projected the rows: raster, combine and log-weights
+            self._f_lw[lw is self._c_lw_acc]()
+        else:
+            self._evaluate(self.d_x, self.d_f)
+            lw()
         self._c_mean()
         self._started = True
 

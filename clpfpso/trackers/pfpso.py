@@ -37,6 +37,15 @@ class PFPSOTracker(SwarmTracker):
         # synthetic walk, 4 seeds: 49 mm mean error at 2 sigma, 42 at 3, 36 at 4, 40 at 5; PSO alone is best at 2).
         self._build_swarm(vmax_default=4.0)
         self.resampler = P.Resampler(self.dev, self.n, self.scheme, counter_buf=self.d_frame)  # counter = frame
+        if self.fused:  # prediction + swap + projection, raster + combine + log-weights, resampling,
+            # gather + diversification + p_best + g_best
+            self._f_init = self._propagate_project_call(self.d_x2, self.d_pbest, None, self.n, self.init_scale, 0,
+                                                        P.STREAM_PF_NOISE, drift=True,
+                                                        swap=(self.swap_legs, self.swap_arms, 0, P.STREAM_SWAP))
+            self._f_raster = self._raster_call("logw", self.d_f, lw=self.d_lw, beta=1.0 / self.sigma_l ** 2)
+            self._f_start = self.swarm.start_gather_call(self.d_x, self.d_f2, self.div_scale, P.STREAM_DIVERSIFY,
+                                                         src=self.d_x2, src_f=self.d_f, idx=self.d_idx)
+            return
         # prediction into d_x2 from last frame's p_best; resampled particles gathered into d_x (the swarms')
         self._c_init = self._propagate_call(self.d_x2, self.d_pbest, None, self.n, self.init_scale, 0,
                                             P.STREAM_PF_NOISE, drift=True)
@@ -50,6 +59,13 @@ class PFPSOTracker(SwarmTracker):
         self._propagate_call(self.d_pbest, self.d_center, None, 1, 0.0, 0, P.STREAM_PF_NOISE)()
 
     def _enqueue_frame(self, k: int) -> None:
+        if self.fused:
+            self._f_init()
+            self._f_raster()
+            self.resampler.enqueue(self.d_lw, self.d_idx, self.seed)
+            self._f_start()
+            self.swarm.iterate()
+            return
         self._c_init()
         if self._c_swap is not None:
             self._c_swap()

@@ -43,6 +43,13 @@ class PSOTracker(SwarmTracker):
 
     def _build_algorithm(self) -> None:
         self._build_swarm(vmax_default=2.0)
+        if self.fused:  # 3 launches: initialisation + swap + projection, raster + combine, pso_start + g_best
+            self._f_init = self._propagate_project_call(self.d_x, self.d_center, None, 1, self.init_scale, 0,
+                                                        P.STREAM_PSO_INIT,
+                                                        swap=(self.swap_legs, self.swap_arms, 0, P.STREAM_SWAP))
+            self._f_raster = self._raster_call("combine", self.d_f)
+            self._f_start = self.swarm.start_gather_call(self.d_x, self.d_f, 0.0, P.STREAM_PSO_INIT)
+            return
         self._c_init = self._propagate_call(self.d_x, self.d_center, None, 1, self.init_scale, 0, P.STREAM_PSO_INIT)
         self._c_swap = self._swap_call(self.d_x, self.swap_legs, self.swap_arms, 0, P.STREAM_SWAP)
         self._c_start = self.swarm.start_call(self.d_f, 0.0, P.STREAM_PSO_INIT)
@@ -52,6 +59,12 @@ class PSOTracker(SwarmTracker):
 
     def _enqueue_frame(self, k: int) -> None:
         # the motion model (TrackerBase) has put the predicted pose in d_center and this frame's spread in d_spread
+        if self.fused:
+            self._f_init()
+            self._f_raster()
+            self._f_start()
+            self.swarm.iterate()
+            return
         self._c_init()
         if self._c_swap is not None:
             self._c_swap()

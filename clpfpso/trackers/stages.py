@@ -8,7 +8,9 @@ other's launches.
 from __future__ import annotations
 
 import numpy as np
+import pyopencl as cl
 
+from .. import launch as L
 from .. import primitives as P
 from .model import NDOF, iteration_masks, parse_partition
 
@@ -70,6 +72,50 @@ class SwarmStage:
                          for it in range(1, trk.iterations) if self.stage_start[it]}
         self._c_select = call("select_best", 1, self.d_pbest, self.d_gidx, self.d_gf, u32(swarms), trk.d_est)
         self._c_prior = self.prior_call(x, trk.d_f)
+        # fused iterations: two launches each (see iterate); not with stage starts or the motion prior, whose
+        # launches sit between the update and the evaluation
+        self.fused = trk.fused = bool(trk.fused and not any(self.stage_start[1:]) and self._c_prior is None)
+        if self.fused:
+            self._build_fused()
+
+    def _build_fused(self) -> None:
+        """Iteration ``it``: fused.cl pso_move_project (pso_update of the rows in X[(it - 1) % 2], V[..] into
+        X[it % 2], V[it % 2], then their projection; X = (trk.d_x, trk.d_x2), V = (d_v, d_v2): a camera's
+        work-item may still read a row that camera 0's item writes) and the raster with the "pbest" epilogue
+        (combine, pso_pbest, g_best per swarm).  The frame's start (``start_gather_call``) leaves its rows in
+        trk.d_x and d_v, X[0] and V[0]."""
+        trk = self.trk
+        n, u32, f32 = trk.n, np.uint32, np.float32
+        self.d_v2 = trk.dev.empty(n * NDOF * 4)
+        X, V = (trk.d_x, trk.d_x2), (self.d_v, self.d_v2)
+        names = ("x", "v", "xo", "vo", "pbest", "gbest_idx", "swarm_size", "w", "c1", "c2", "sigma", "vmax_scale",
+                 "mask", "lower", "upper", "key_lo", "key_hi", "framep", "iter", "stream", "n")
+        self._f_move, self._f_raster = {}, {}
+        for it in range(1, trk.iterations):
+            a, b = (it - 1) % 2, it % 2
+            self._f_move[it] = trk.fitness.fused_project_launch(
+                "pso_move_project", n, X[a], V[a], X[b], V[b], self.d_pbest, self.d_gidx, u32(self.swarm_size),
+                f32(self._inertia(it)), f32(self.c1), f32(self.c2), trk.d_spread, f32(self.vmax_scale), self.d_masks,
+                trk.d_lower, trk.d_upper, trk.key[0], trk.key[1], trk.d_frame, u32(it), u32(P.STREAM_PSO_R), u32(n),
+                names=names)
+            self._f_raster[it] = trk._raster_call("pbest", trk.d_f, xs=X[b], pbest=self.d_pbest,
+                                                  pbest_f=self.d_pbest_f, gbest_idx=self.d_gidx, gbest_f=self.d_gf,
+                                                  swarm_size=self.swarm_size)
+
+    def start_gather_call(self, dst, dst_f, vscale: float, stream: int, src=None, src_f=None, idx=None):
+        """trackers.cl pso_gather_start: (rows src[idx], fitness src_f[idx] gathered into dst, dst_f when idx is
+        given) p_best = the rows, v = vscale * spread * N(0, 1), and each swarm's g_best: start_call + begin
+        (and the gather before them) in one launch, one work-group per swarm."""
+        trk = self.trk
+        use_idx = idx is not None
+        wg = min(64, trk.dev.max_work_group_size, 1 << max(0, (self.swarm_size - 1).bit_length()))
+        u32 = np.uint32
+        return L.Launch(trk.dev, trk._prg, "pso_gather_start", trk.swarms * wg, wg, dst,
+                        src if use_idx else dst, dst_f, src_f if use_idx else dst_f,
+                        idx if use_idx else trk.d_zero_idx, np.int32(use_idx), self.d_v, self.d_pbest,
+                        self.d_pbest_f, trk.d_spread, np.float32(vscale), trk.key[0], trk.key[1], trk.d_frame,
+                        u32(0), u32(stream), u32(self.swarm_size), u32(trk.n), self.d_gidx, self.d_gf,
+                        cl.LocalMemory(4 * wg), cl.LocalMemory(4 * wg))
 
     def prior_call(self, x_buf, f_buf):
         """The motion-prior launch adding to ``f_buf`` for the states in ``x_buf`` (None when it is off).
@@ -109,6 +155,12 @@ class SwarmStage:
         """Iterations 2..K: an update (eq. 1-2) or a stage start, evaluate, p_best, g_best per swarm; then the
         best swarm's best into ``trk.d_est``."""
         trk = self.trk
+        if self.fused:
+            for it in range(1, trk.iterations):
+                self._f_move[it]()
+                self._f_raster[it]()
+            self._c_select()
+            return
         for it in range(1, trk.iterations):
             if it in self._c_adopt:
                 adopt, start = self._c_adopt[it]

@@ -1,0 +1,71 @@
+"""Fused vs un-fused launches (issue 11 item 4): ms per frame and kernel launches per frame of one tracker
+configuration, both paths in one process on the same observations, alternating, so a shared machine's load
+hits both alike.
+
+  python bench/fused.py [--algorithm pfpso] [--particles 300] [--iterations 10] [--frames 10] [--rounds 3]
+
+Tracking time only (clpfpso.benchmark.time_config: observation uploaded untimed, median over frames after
+the warm-up). Prints one line per path: host and device ms per frame (median over rounds) and launches.
+"""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+import common  # noqa: F401  (sys.path for a checkout)
+from common import observations, sequence
+
+
+def main(argv=None) -> int:
+    import clpfpso
+    from clpfpso import launch
+    from clpfpso.benchmark import time_config
+    from clpfpso.device import open_device
+    from clpfpso.trackers import Tracker
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default=None)
+    ap.add_argument("--algorithm", default="pfpso")
+    ap.add_argument("--particles", type=int, default=300)
+    ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--paths", default="unfused,fused", help="comma list of unfused, fused (old code: unfused)")
+    args = ap.parse_args(argv)
+    dev = open_device(args.device)
+    seq, observer, obs = observations(sequence("walk", frames=12, width=1920, height=1080, seed=0),
+                                      frames=(0, args.frames))
+    cams = observer.cameras
+    init = seq.init_joints if seq.init_joints is not None else seq.ground_truth[0]
+    body = seq.body if seq.body is not None else clpfpso.BodyModel.from_joints(init)
+    paths = args.paths.split(",")
+    res = {p: ([], []) for p in paths}
+    kw = dict(iterations=args.iterations) if args.algorithm != "pf" else {}
+    for _ in range(args.rounds):
+        for p in paths:
+            tuning = {} if p == "unfused" and args.paths == "unfused" else {"fused": p == "fused"}
+            t = time_config(dev, body, cams, obs, seq.ground_truth[:args.frames], init, args.algorithm, args.particles,
+                            args.iterations, warmup=args.warmup, **tuning)
+            res[p][0].append(t.host_ms)
+            res[p][1].append(t.device_ms)
+    for p in paths:
+        tuning = {} if p == "unfused" and args.paths == "unfused" else {"fused": p == "fused"}
+        W, H = cams[0].width, cams[0].height
+        tr = Tracker(body, cams, algorithm=args.algorithm, particles=args.particles, device=dev, size=(W, H),
+                     **kw, **tuning)
+        tr.initialize(joints=init)
+        tr.fitness.set_observation(obs[0])
+        tr.track_frame()
+        tr.fitness.set_observation(obs[1])
+        with launch.record() as rec:
+            tr.track_frame()
+        print(f"{args.algorithm} {args.particles}x{args.iterations} {p:8s} host {np.median(res[p][0]):7.2f} ms  "
+              f"device {np.median(res[p][1]):7.2f} ms per frame (median of {args.rounds} rounds, "
+              f"{args.frames - args.warmup} frames each; rounds {', '.join(f'{v:.1f}' for v in res[p][0])})  "
+              f"{rec.kernels} kernel launches + {rec.copies} copies  [{dev.name}]")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
