@@ -20,6 +20,13 @@ Pipeline per evaluation (3 launches, arguments set once):
    compute only the overlapping trapezoids, front to back.  Both give the same masks.
 3. ``fitness_combine``: the (weighted) mean over cameras.
 
+Fused launches (the trackers' default, tuning ``fused``; issue 11 item 4): :meth:`FitnessEvaluator.fused_project_launch`
+runs a fused.cl kernel that moves the particles (a PSO update or a prediction, the same inline functions as the
+trackers' own kernels) and writes their records in the same launch, and :meth:`FitnessEvaluator.fused_raster_launch`
+runs the raster with an epilogue (raster.cl ``FIT_EPILOGUE``): the last camera group of each particle combines
+the cameras in camera order (the bits of step 3) and then updates p_best and, the last particle of each swarm,
+the swarm's g_best, or the particle's log-weight.  Two launches instead of 3 + the trackers' own; the same bits.
+
 Definitions (the oracle is :func:`clpfpso.reference.fitness_reference`, section "fitness")
 -----------------------------------------------------------------------------------------
 * Pixel rule: pixel ``(x, y)`` belongs to the model ``M`` when its centre lies inside or on the boundary of a
@@ -459,14 +466,17 @@ class FitnessEvaluator:
 
     def fused_raster_launch(self, epilogue: str, n: int, *, counts, f_out, xs=None, pbest=None, pbest_f=None,
                             gbest_idx=None, gbest_f=None, swarm_size: int = 1, lw=None, beta: float = 0.0,
-                            lw_mode: int = 0, accumulate: bool = False, label: str | None = None) -> Launch:
+                            lw_mode: int = 0, accumulate: bool = False, select=None,
+                            label: str | None = None) -> Launch:
         """The raster of the ``n`` particles' records with raster.cl's fused epilogue ``epilogue``
         (:data:`EPILOGUES`): the last camera group of each particle combines its cameras (the bits of
         :meth:`enqueue_combine`) into ``f_out`` and then, for ``"pbest"``, updates the p_best of the states
         ``xs`` and, the last particle of each swarm (``swarm_size`` consecutive particles), the swarm's g_best
         (``gbest_idx``, ``gbest_f``, segmented_argmin's rule); for ``"logw"`` the log-weights ``lw`` (trackers.cl
-        log_weights with ``beta``, ``lw_mode``, ``accumulate``).  ``counts``: ``n + swarms`` uint32 zeros, reset
-        by the kernel after use.  Needs an observation (:meth:`set_observation`) before it runs."""
+        log_weights with ``beta``, ``lw_mode``, ``accumulate``).  ``select = (nswarm, est_buf)`` (``"pbest"``
+        only): the group that finishes the last swarm also writes the estimate record (trackers.cl select_best)
+        into ``est_buf``.  ``counts``: ``n + nswarm + 1`` uint32 zeros, reset by the kernel after use.  Needs
+        an observation (:meth:`set_observation`) before it runs."""
         n = self._check_n(n)
         mode = EPILOGUES[epilogue]
         k = self.dev.kernel(FUSED_RASTER_FILES, "fitness_raster", dict(self._raster_defines, FIT_EPILOGUE=mode))
@@ -478,6 +488,7 @@ class FitnessEvaluator:
                       self._d_camw, np.float32(1.0 / self.mean_over), counts, f_out, buf(xs), buf(pbest),
                       buf(pbest_f), buf(gbest_idx), buf(gbest_f), np.uint32(swarm_size), np.uint32(n), buf(lw),
                       np.float32(beta), np.int32(lw_mode), np.int32(bool(accumulate)),
+                      np.uint32(select[0] if select else 0), buf(select[1] if select else None),
                       label=label or f"fitness_raster+{epilogue}")
 
     @property

@@ -10,7 +10,7 @@ import pytest
 from clpfpso import launch
 from clpfpso.body import BodyModel
 from clpfpso.camera import Camera
-from clpfpso.fitness import FitnessEvaluator
+from clpfpso.fitness import REC_FLOATS, FitnessEvaluator
 from clpfpso.trackers import Tracker
 
 W, H = 48, 36
@@ -122,3 +122,159 @@ def test_fused_counters_are_reset(dev):
     _, t = _run(dev, "pfpso", True, frames=2, particles=37, iterations=3, swarms=3)
     counts = t.dev.from_device(t.d_counts, t.n + t.swarms, np.uint32)
     assert not counts.any()
+
+
+# ---- the fused kernels against the un-fused ones and the numpy twins ------------------------------------------
+def _kernel_inputs(dev, n, swarm, rng, body):
+    x = np.zeros((n, 26), np.float32)
+    x[:, 2] = 900.0
+    x += rng.normal(0, 0.2, (n, 26)).astype(np.float32) * (np.asarray(body.upper) > np.asarray(body.lower))
+    x[:, :3] += rng.normal(0, 40.0, (n, 3)).astype(np.float32)
+    x = np.clip(x, body.lower, body.upper).astype(np.float32)
+    v = rng.normal(0, 0.05, (n, 26)).astype(np.float32)
+    pbest = np.clip(x + rng.normal(0, 0.1, (n, 26)), body.lower, body.upper).astype(np.float32)
+    pbest_f = rng.uniform(0.3, 1.0, n).astype(np.float32)
+    pbest_f[rng.integers(0, n)] = np.inf  # a p_best never evaluated (NaN fitness at the start)
+    nsw = -(-n // swarm)
+    gidx = np.array([rng.integers(s * swarm, min(n, (s + 1) * swarm)) for s in range(nsw)], np.int32)
+    return x, v, pbest, pbest_f, gidx
+
+
+@pytest.mark.parametrize("n,swarm", [(1, 1), (15, 4), (16, 16), (17, 5)])
+@pytest.mark.parametrize("per_camera,wg", [(True, 3), (False, 8), (True, None)])
+def test_fused_pso_iteration_kernels(dev, n, swarm, per_camera, wg):
+    """pso_move_project = pso_update + fitness_project, and the raster's "pbest" epilogue = fitness_combine +
+    pso_pbest + segmented_argmin (+ select_best), bit for bit; the moves against the numpy twin."""
+    import pyopencl as cl
+    from clpfpso import reference as R
+    rng = np.random.default_rng(1000 * n + swarm)
+    body = BodyModel()
+    cams = _cameras(2 if n % 2 else 3)
+    ev = FitnessEvaluator(dev, body, cams, size=(W, H), max_particles=n, work_group_size=wg,
+                          project_per_camera=per_camera)
+    _, obs = _observations(dev, body, cams, 1, seed=n)
+    ev.set_observation(obs[0])
+    x, v, pbest, pbest_f, gidx = _kernel_inputs(dev, n, swarm, rng, body)
+    nsw = len(gidx)
+    sigma = np.full(26, 0.05, np.float32)
+    sigma[:3] = 30.0
+    masks = np.ones((3, 26), np.float32)
+    lo, hi = np.asarray(body.lower, np.float32), np.asarray(body.upper, np.float32)
+    u32, f32 = np.uint32, np.float32
+    frame = dev.to_device(np.array([7, 0, 0, 0], np.uint32))
+    d = {k: dev.to_device(a) for k, a in dict(x=x, v=v, pbest=pbest, pbest_f=pbest_f, gidx=gidx, sigma=sigma,
+                                                masks=masks, lo=lo, hi=hi).items()}
+    xo, vo = dev.empty(x.nbytes), dev.empty(v.nbytes)
+    move = ev.fused_project_launch(
+        "pso_move_project", n, d["x"], d["v"], xo, vo, d["pbest"], d["gidx"], u32(swarm), f32(0.7), f32(1.5),
+        f32(1.5), d["sigma"], f32(2.0), d["masks"], d["lo"], d["hi"], u32(11), u32(3), frame, u32(2), u32(5), u32(n),
+        names=("x", "v", "xo", "vo", "pbest", "gbest_idx", "swarm_size", "w", "c1", "c2", "sigma", "vmax_scale",
+               "mask", "lower", "upper", "key_lo", "key_hi", "framep", "iter", "stream", "n"))
+    move()
+    gx = dev.from_device(xo, (n, 26), np.float32)
+    gv = dev.from_device(vo, (n, 26), np.float32)
+    rec = dev.from_device(ev._d_rec, (n, len(cams), REC_FLOATS), np.float32)
+    # the un-fused pso_update on copies: the same bits
+    prg = dev.program(("philox.cl", "trackers.cl"))
+    ux, uv = dev.to_device(x), dev.to_device(v)
+    k = cl.Kernel(prg, "pso_update")
+    args = [ux, uv, d["pbest"], d["gidx"], u32(swarm), f32(0.7), f32(1.5), f32(1.5), d["sigma"], f32(2.0),
+            d["masks"], d["lo"], d["hi"], u32(11), u32(3), frame, u32(2), u32(5), u32(n)]
+    k.set_args(*args)
+    cl.enqueue_nd_range_kernel(dev.queue, k, (n,), None)
+    assert gx.tobytes() == dev.from_device(ux, (n, 26), np.float32).tobytes()
+    assert gv.tobytes() == dev.from_device(uv, (n, 26), np.float32).tobytes()
+    wx, wv = R.trk_pso_update(x, v, pbest, gidx, swarm, 0.7, 1.5, 1.5, sigma, 2.0, masks, lo, hi,
+                              (3 << 32) | 11, 7, 2, 5)
+    np.testing.assert_allclose(gx, wx, atol=2e-4, rtol=1e-5)  # fma contraction on a device: a few ulp
+    assert np.any(gx != x)
+    # the records: those of fitness_project for the moved rows
+    assert rec.tobytes() == ev.records(gx).tobytes()
+
+    # the raster with the p_best epilogue, selecting the estimate as the last iteration does
+    counts = dev.to_device(np.zeros(n + nsw + 1, np.uint32))
+    f_out, gf, est = dev.empty(4 * n), dev.empty(4 * nsw), dev.empty(4 * 29)
+    ev_f = ev.evaluate(gx)  # un-fused: project + raster + combine (overwrites the records: project again)
+    move()
+    raster = ev.fused_raster_launch("pbest", n, counts=counts, f_out=f_out, xs=xo, pbest=d["pbest"],
+                                    pbest_f=d["pbest_f"], gbest_idx=d["gidx"], gbest_f=gf, swarm_size=swarm,
+                                    select=(nsw, est))
+    raster()
+    got_f = dev.from_device(f_out, n, np.float32)
+    assert got_f.tobytes() == ev_f.tobytes()
+    better = ev_f < pbest_f
+    want_pf = np.where(better, ev_f, pbest_f).astype(np.float32)
+    want_pb = np.where(better[:, None], gx, pbest)
+    got_pf = dev.from_device(d["pbest_f"], n, np.float32)
+    got_pb = dev.from_device(d["pbest"], (n, 26), np.float32)
+    assert got_pf.tobytes() == want_pf.tobytes() and got_pb.tobytes() == want_pb.tobytes()
+    wi, wvals = R.segmented_argmin(want_pf, swarm)
+    assert np.array_equal(dev.from_device(d["gidx"], nsw, np.int32), wi)
+    assert dev.from_device(gf, nsw, np.float32).tobytes() == np.asarray(wvals, np.float32).tobytes()
+    b = int(np.argmin(wvals))
+    got_est = dev.from_device(est, 29, np.float32)
+    assert got_est[:26].tobytes() == want_pb[wi[b]].tobytes() and got_est[26] == wvals[b] and got_est[27] == wi[b]
+    assert not dev.from_device(counts, n + nsw + 1, np.uint32).any()  # reset for the next launch
+    # a second launch on the same counters gives the same answer (nothing improves: p_best = these rows)
+    raster()
+    assert dev.from_device(d["pbest_f"], n, np.float32).tobytes() == want_pf.tobytes()
+    assert np.array_equal(dev.from_device(d["gidx"], nsw, np.int32), wi)
+
+
+@pytest.mark.parametrize("n", [1, 31, 32, 33])
+def test_fused_predict_and_log_weight_kernels(dev, n):
+    """propagate_project = propagate + swap_sides + fitness_project, and the raster's "logw" epilogue =
+    fitness_combine + log_weights, bit for bit (forced raster work-group of 5)."""
+    import pyopencl as cl
+    rng = np.random.default_rng(n)
+    body = BodyModel()
+    cams = _cameras()
+    ev = FitnessEvaluator(dev, body, cams, size=(W, H), max_particles=n, work_group_size=5,
+                          project_per_camera=bool(n % 2))
+    _, obs = _observations(dev, body, cams, 1, seed=n)
+    ev.set_observation(obs[0])
+    src, _, _, _, _ = _kernel_inputs(dev, n, 1, rng, body)
+    idx = rng.integers(0, n, n).astype(np.int32)
+    sigma = np.full(26, 0.05, np.float32)
+    lo, hi = np.asarray(body.lower, np.float32), np.asarray(body.upper, np.float32)
+    drift = rng.normal(0, 0.01, 26).astype(np.float32)
+    u32, f32, i32 = np.uint32, np.float32, np.int32
+    frame = dev.to_device(np.array([4, 0, 0, 0], np.uint32))
+    d = {k: dev.to_device(a) for k, a in dict(src=src, idx=idx, sigma=sigma, lo=lo, hi=hi, drift=drift).items()}
+    xo = dev.empty(src.nbytes)
+    names = ("x", "src", "idx", "use_idx", "src_rows", "drift", "sigma", "scale", "lower", "upper", "key_lo",
+             "key_hi", "framep", "iter", "stream", "frac_legs", "frac_arms", "swap_iter", "swap_stream", "n")
+    pred = ev.fused_project_launch("propagate_project", n, xo, d["src"], d["idx"], i32(1), i32(n), d["drift"],
+                                   d["sigma"], f32(0.8), d["lo"], d["hi"], u32(5), u32(0), frame, u32(1), u32(2),
+                                   f32(0.4), f32(0.3), u32(0), u32(9), u32(n), names=names)
+    pred()
+    got = dev.from_device(xo, (n, 26), np.float32)
+    rec = dev.from_device(ev._d_rec, (n, len(cams), REC_FLOATS), np.float32)
+    prg = dev.program(("philox.cl", "trackers.cl"))
+    ux = dev.empty(src.nbytes)
+    k1, k2 = cl.Kernel(prg, "propagate"), cl.Kernel(prg, "swap_sides")
+    a1 = [ux, d["src"], d["idx"], i32(1), i32(n), d["drift"], d["sigma"], f32(0.8), d["lo"], d["hi"], u32(5), u32(0),
+          frame, u32(1), u32(2), u32(n)]
+    a2 = [ux, f32(0.4), f32(0.3), u32(5), u32(0), frame, u32(0), u32(9), u32(n)]
+    k1.set_args(*a1)
+    cl.enqueue_nd_range_kernel(dev.queue, k1, (n,), None)
+    k2.set_args(*a2)
+    cl.enqueue_nd_range_kernel(dev.queue, k2, (n,), None)
+    want = dev.from_device(ux, (n, 26), np.float32)
+    assert got.tobytes() == want.tobytes()
+    assert rec.tobytes() == ev.records(got).tobytes()
+    # raster + combine + log-weights (accumulating onto the previous ones)
+    lw0 = rng.normal(-1, 0.5, n).astype(np.float32)
+    d_lw, f_out = dev.to_device(lw0), dev.empty(4 * n)
+    counts = dev.to_device(np.zeros(n + 2, np.uint32))
+    want_f = ev.evaluate(got)
+    pred()
+    ev.fused_raster_launch("logw", n, counts=counts, f_out=f_out, lw=d_lw, beta=25.0, accumulate=True)()
+    assert dev.from_device(f_out, n, np.float32).tobytes() == want_f.tobytes()
+    kl = cl.Kernel(prg, "log_weights")
+    d_lw2 = dev.to_device(lw0)
+    a3 = [d_lw2, dev.to_device(want_f), f32(25.0), i32(0), i32(1), u32(n)]
+    kl.set_args(*a3)
+    cl.enqueue_nd_range_kernel(dev.queue, kl, (n,), None)
+    assert dev.from_device(d_lw, n, np.float32).tobytes() == dev.from_device(d_lw2, n, np.float32).tobytes()
+    assert not dev.from_device(counts, n + 2, np.uint32).any()

@@ -1,7 +1,7 @@
-"""Kernel launches per tracker frame, counted with clpfpso.launch.record().  The bounds are today's counts (the
-issue 11 fusion may only lower them): a change that adds launches to a frame fails here.  The settings are those
-of the benchmarks (PF 4000, PSO and PF-PSO 300 x 10, APF 5 layers); the images are tiny, since the count does
-not depend on them (it does on the particle count through the scan levels)."""
+"""Kernel launches per tracker frame, counted with clpfpso.launch.record().  The bounds are the counts of the
+fused path (tuning ``fused``, the default; issue 11 item 4): a change that adds launches to a frame fails here.
+The settings are those of the benchmarks (PF 4000, PSO and PF-PSO 300 x 10, APF 5 layers); the images are tiny,
+since the count does not depend on them (it does on the particle count through the scan levels)."""
 from __future__ import annotations
 
 import numpy as np
@@ -14,12 +14,18 @@ from clpfpso.trackers import Tracker
 
 W, H = 32, 24
 # algorithm -> (settings, kernel launches per frame at most, device-to-device copies per frame at most), counted
-# on 2026-12 at the launch-layer commit (not counted: the frame-word write and the estimate read-back, 1 each)
+# on 2026-12-16 at the fused-launch commit (not counted: the frame-word write and the estimate read-back, 1 each).
+# Before the fusion: PF 18, PSO 62, PF-PSO 71, APF 67.  What is left per frame: motion_update 1; PSO: predict +
+# projection 1, raster + combine 1, pso_start + g_best 1, 2 per further iteration (the last one also selects
+# the estimate); PF-PSO: predict + projection 1, raster + combine + log-weights 1, resampling 7 (11 at 4000
+# particles: 2 max, weights, 3 + 3 scan levels, normalise, search), gather + start + g_best 1, 2 per iteration;
+# PF: resampling 11, predict + projection 1, raster + combine + log-weights 1, weighted mean 1; APF per layer:
+# resampling 7, diffuse + projection 1, raster + combine 1, beta + log-weights 1.
 BOUNDS = {
-    "pf": (dict(particles=4000), 18, 1),
-    "pso": (dict(particles=300, iterations=10, swarms=1), 62, 0),
-    "pfpso": (dict(particles=300, iterations=10, swarms=4), 71, 0),
-    "apf": (dict(particles=500, layers=5), 67, 5),
+    "pf": (dict(particles=4000), 15, 1),
+    "pso": (dict(particles=300, iterations=10, swarms=1), 22, 0),
+    "pfpso": (dict(particles=300, iterations=10, swarms=4), 29, 0),
+    "apf": (dict(particles=500, layers=5), 52, 5),
 }
 
 

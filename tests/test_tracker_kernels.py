@@ -179,10 +179,14 @@ def test_apf_beta_gives_the_survival_rate(dev, n):
     f = rng.uniform(0.2, 0.6, n).astype(np.float32)
     k = cl.Kernel(_prog(dev), "apf_beta")
     d_out = dev.empty(4)
-    args = [dev.to_device(f), np.float32(0.5), np.float32(1e4), d_out, np.uint32(n)]
+    d_lw = dev.empty(4 * n)
+    args = [dev.to_device(f), np.float32(0.5), np.float32(1e4), d_out, np.uint32(n), d_lw, np.int32(1)]
     k.set_args(*args)
     cl.enqueue_nd_range_kernel(dev.queue, k, (256,), (256,))
     beta = float(dev.from_device(d_out, 1, np.float32)[0])
+    # with write_lw the layer's log-weights, apf_log_weights' rule (-beta f, NaN -> -inf), bit for bit
+    lw = dev.from_device(d_lw, n, np.float32)
+    assert lw.tobytes() == (-np.float32(beta) * f).astype(np.float32).tobytes()
     want = R.trk_apf_beta(f, 0.5, 1e4)
     assert beta == pytest.approx(want, rel=TRK_APF_BETA_RTOL)
     w = np.exp(-beta * (f - f.min()))

@@ -89,7 +89,7 @@
 #error "the fused epilogue does not combine with FIT_TERMS / FIT_RENDER"
 #endif
 #if FIT_EPILOGUE && !defined(CLPFPSO_TRACKERS_CL)
-#error "raster.cl with FIT_EPILOGUE needs trackers.cl listed before it (trk_swarm_of, trk_log_weight)"
+#error "raster.cl with FIT_EPILOGUE needs trackers.cl listed before it (trk_swarm_of, trk_log_weight, trk_select_best)"
 #endif
 
 /* ---- record layout (same defaults in fitness_project.cl and clpfpso/fitness.py) -------------------------- */
@@ -287,7 +287,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                     __global float *f_out, __global const float *xs, __global float *pbest,
                     __global float *pbest_f, __global int *gbest_idx, __global float *gbest_f,
                     const uint swarm_size, const uint n, __global float *lw, const float beta,
-                    const int lw_mode, const int accumulate
+                    const int lw_mode, const int accumulate, const uint nswarm, __global float *est
 #endif
                     )
 {
@@ -482,6 +482,16 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     if (lid == 0 && done) {
         gbest_idx[done - 1u] = (int)lred_u[0];
         gbest_f[done - 1u] = lred_f[0];
+        /* with est (nswarm > 0: the frame's last iteration) the group that finished the last swarm writes the
+         * estimate record as select_best does; counts[n + nswarm] counts the finished swarms */
+        if (nswarm) {
+            mem_fence(CLK_GLOBAL_MEM_FENCE);
+            if (atomic_inc(&counts[n + nswarm]) == nswarm - 1u) {
+                mem_fence(CLK_GLOBAL_MEM_FENCE);
+                counts[n + nswarm] = 0u;
+                trk_select_best(pbest, gbest_idx, gbest_f, nswarm, est);
+            }
+        }
     }
 #endif
 }

@@ -359,10 +359,9 @@ __kernel void pso_pbest(__global const float *x, __global const float *f, __glob
 
 /* Copy the state of the best of nswarm swarm bests (gbest_idx, gbest_f) into out[0..NDOF), its fitness into
  * out[NDOF] and the index of the winning particle into out_idx[0]. One work-item. Ties -> lowest swarm. */
-__kernel void select_best(__global const float *states, __global const int *gbest_idx,
-                          __global const float *gbest_f, const uint nswarm, __global float *out)
+inline void trk_select_best(__global const float *states, __global const volatile int *gbest_idx,
+                            __global const volatile float *gbest_f, const uint nswarm, __global float *out)
 {
-    if (get_global_id(0) != 0) return;
     uint best = 0;
     float bf = gbest_f[0];
     for (uint s = 1; s < nswarm; ++s) {
@@ -373,6 +372,13 @@ __kernel void select_best(__global const float *states, __global const int *gbes
     for (int d = 0; d < NDOF; ++d) out[d] = states[(size_t)p * NDOF + d];
     out[NDOF] = bf;
     out[NDOF + 1] = (float)p;
+}
+
+__kernel void select_best(__global const float *states, __global const int *gbest_idx,
+                          __global const float *gbest_f, const uint nswarm, __global float *out)
+{
+    if (get_global_id(0) != 0) return;
+    trk_select_best(states, gbest_idx, gbest_f, nswarm, out);
 }
 
 /* Log-weights of the particle filter: lw[i] = (accumulate ? lw[i] : 0) - beta * g(f_i), where g(f) = f^2 / 2
@@ -396,12 +402,16 @@ __kernel void log_weights(__global float *lw, __global const float *f, const flo
 }
 
 /* APF layer weights: lw[i] = -beta[0] * f[i], beta from apf_beta (stays on the device). */
+inline float apf_log_weight(const float fi, const float beta)
+{
+    return isnan(fi) ? -INFINITY : -beta * fi;
+}
+
 __kernel void apf_log_weights(__global float *lw, __global const float *f, __global const float *beta, const uint n)
 {
     const uint i = get_global_id(0);
     if (i >= n) return;
-    float fi = f[i];
-    lw[i] = isnan(fi) ? -INFINITY : -beta[0] * fi;
+    lw[i] = apf_log_weight(f[i], beta[0]);
 }
 
 #ifndef RED_WG
@@ -468,13 +478,14 @@ void weighted_mean(__global const float *states, __global const float *lw, __glo
 
 /* APF annealing rate (Deutscher et al.): find beta >= 0 with ESS(beta) / n = survival for weights
  * exp(-beta (f - f_min)), by bisection on log(beta) (ESS falls monotonically as beta grows). One work-group.
- * out[0] = beta. A population with no spread in f gives beta = beta_max. */
+ * out[0] = beta. A population with no spread in f gives beta = beta_max.  With write_lw it also writes the
+ * layer's log-weights lw[i] = -beta f[i] (apf_log_weights' rule: the fused path's one launch for both). */
 #ifndef APF_BISECT
 #define APF_BISECT 40
 #endif
 __kernel __attribute__((reqd_work_group_size(RED_WG, 1, 1)))
 void apf_beta(__global const float *f, const float survival, const float beta_max, __global float *out,
-              const uint n)
+              const uint n, __global float *lw, const int write_lw)
 {
     __local float red[RED_WG];
     __local float red2[RED_WG];
@@ -503,7 +514,11 @@ void apf_beta(__global const float *f, const float survival, const float beta_ma
         barrier(CLK_LOCAL_MEM_FENCE);
         if (ess > survival * (float)n) lo = mid; else hi = mid;
     }
-    if (t == 0) out[0] = exp(0.5f * (lo + hi));
+    const float beta = exp(0.5f * (lo + hi));  /* lo, hi: the same in every work-item */
+    if (t == 0) out[0] = beta;
+    if (write_lw) {
+        for (uint i = t; i < n; i += RED_WG) lw[i] = apf_log_weight(f[i], beta);
+    }
 }
 
 #endif /* CLPFPSO_TRACKERS_CL */

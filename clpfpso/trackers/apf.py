@@ -41,8 +41,9 @@ class APFTracker(TrackerBase):
         self._c_prop_resampled = self._propagate_call(self.d_x2, self.d_x, self.d_idx, n, 1.0, 0, P.STREAM_PF_NOISE,
                                                       drift=True)
         self._c_prop_kept = self._propagate_call(self.d_x2, self.d_x, None, n, 1.0, 0, P.STREAM_PF_NOISE, drift=True)
+        # fused: apf_beta writes the log-weights too (one launch for apf_beta + apf_log_weights)
         self._c_beta = self._call("apf_beta", 256, self.d_f, np.float32(self.survival), np.float32(self.beta_max),
-                                  self.d_beta, np.uint32(n), local=256)
+                                  self.d_beta, np.uint32(n), self.d_lw, np.int32(self.fused), local=256)
         self._c_lw = self._call("apf_log_weights", n, self.d_lw, self.d_f, self.d_beta, np.uint32(n))
         self._c_diffuse = [self._propagate_call(self.d_x2, self.d_x, self.d_idx, n, self.decay ** (layer + 1),
                                                 layer + 1, P.STREAM_APF) for layer in range(self.layers - 1)]
@@ -81,7 +82,8 @@ class APFTracker(TrackerBase):
             else:
                 self._evaluate(self.d_x, self.d_f)
             self._c_beta()
-            self._c_lw()
+            if not self.fused:
+                self._c_lw()
             if layer < self.layers - 1:
                 self.resampler.enqueue(self.d_lw, self.d_idx, self.seed, layer + 1)
                 self._c_diffuse[layer]()

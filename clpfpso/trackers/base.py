@@ -16,6 +16,17 @@ only orchestrates kernels over the buffers owned here. Contract common to all tr
   device at the start of every frame, ``sigma = body.motion_sigma(fps) * noise_scale``.
 * A frame whose fitness jumps above the recent ones is flagged ``info["lost"]`` and the next frame searches
   wider (:class:`clpfpso.trackers.model.LostTrackDetector`).
+
+Launches (issue 11 item 4): with tuning ``fused`` (default True) every move that is followed by an evaluation is
+one launch with the fitness projection (fused.cl ``propagate_project``, ``pso_move_project``), and the
+evaluation's raster carries what follows it per particle (raster.cl's epilogue: combine over cameras, then
+p_best + per-swarm g_best + the estimate, or the log-weight), so a PSO iteration is 2 launches and PF-PSO 300x10
+29 per frame (71 un-fused; tests/test_launch_counts.py).  The fused path gives the same bits as ``fused=False``
+(tests/test_fused.py).  It is off (``self.fused`` False) where it cannot apply: cameras split over several
+devices (clpfpso.trackers.multi), a fitness evaluator smaller than the particle count, and in the swarm stage
+partitioned searches and the motion prior (their launches sit between the move and the evaluation).
+Indexing for later batched trackers: particle -> swarm is trackers.cl ``trk_swarm_of``; the raster's group
+``g`` is (particle ``g / ncam``, camera ``g % ncam``), as the records are written.
 """
 from __future__ import annotations
 
@@ -149,7 +160,7 @@ class TrackerBase:
         self.d_zero_idx = dev.to_device(np.zeros(1, np.int32))
         self.d_zero_drift = dev.to_device(np.zeros(NDOF, np.float32))
         # counters of the fused raster's "last block done" epilogue: per particle, then per swarm; 0 between launches
-        self.d_counts = dev.to_device(np.zeros(n + self.swarms, np.uint32))
+        self.d_counts = dev.to_device(np.zeros(n + self.swarms + 1, np.uint32))
         # motion model state (model.py): last estimate, velocity, drift, predicted pose, this frame's spread
         self.d_last, self.d_vel, self.d_drift, self.d_center, self.d_spread = (dev.empty(NDOF * f4) for _ in range(5))
         m = self.motion

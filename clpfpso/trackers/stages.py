@@ -28,7 +28,11 @@ class SwarmStage:
 
     Use: ``start_call(f_buf, vscale, stream)`` makes the launch that sets p_best = x (with fitness ``f_buf``) and
     fresh velocities; after it ``begin()`` finds each swarm's g_best, ``iterate()`` runs iterations 2..K and
-    writes the best swarm's best into ``trk.d_est``."""
+    writes the best swarm's best into ``trk.d_est``.
+
+    Fused (``self.fused``: ``trk.fused`` and no stage starts and no motion prior): the frame starts with
+    ``start_gather_call`` (gather, start and g_best in one launch) and each iteration is 2 launches
+    (``_build_fused``); the last one writes the estimate too.  Else 4-6 launches per iteration."""
 
     def __init__(self, trk, vmax_default: float = 2.0):
         t = trk.tuning
@@ -98,9 +102,11 @@ class SwarmStage:
                 f32(self._inertia(it)), f32(self.c1), f32(self.c2), trk.d_spread, f32(self.vmax_scale), self.d_masks,
                 trk.d_lower, trk.d_upper, trk.key[0], trk.key[1], trk.d_frame, u32(it), u32(P.STREAM_PSO_R), u32(n),
                 names=names)
+            last = it == trk.iterations - 1  # the last iteration writes the estimate too (select_best)
             self._f_raster[it] = trk._raster_call("pbest", trk.d_f, xs=X[b], pbest=self.d_pbest,
                                                   pbest_f=self.d_pbest_f, gbest_idx=self.d_gidx, gbest_f=self.d_gf,
-                                                  swarm_size=self.swarm_size)
+                                                  swarm_size=self.swarm_size,
+                                                  select=(trk.swarms, trk.d_est) if last else None)
 
     def start_gather_call(self, dst, dst_f, vscale: float, stream: int, src=None, src_f=None, idx=None):
         """trackers.cl pso_gather_start: (rows src[idx], fitness src_f[idx] gathered into dst, dst_f when idx is
@@ -159,7 +165,8 @@ class SwarmStage:
             for it in range(1, trk.iterations):
                 self._f_move[it]()
                 self._f_raster[it]()
-            self._c_select()
+            if trk.iterations == 1:
+                self._c_select()
             return
         for it in range(1, trk.iterations):
             if it in self._c_adopt:
