@@ -467,7 +467,7 @@ class FitnessEvaluator:
     def fused_raster_launch(self, epilogue: str, n: int, *, counts, f_out, xs=None, pbest=None, pbest_f=None,
                             gbest_idx=None, gbest_f=None, swarm_size: int = 1, lw=None, beta: float = 0.0,
                             lw_mode: int = 0, accumulate: bool = False, select=None,
-                            label: str | None = None) -> Launch:
+                            group_argmin: bool | None = None, label: str | None = None) -> Launch:
         """The raster of the ``n`` particles' records with raster.cl's fused epilogue ``epilogue``
         (:data:`EPILOGUES`): the last camera group of each particle combines its cameras (the bits of
         :meth:`enqueue_combine`) into ``f_out`` and then, for ``"pbest"``, updates the p_best of the states
@@ -476,10 +476,15 @@ class FitnessEvaluator:
         log_weights with ``beta``, ``lw_mode``, ``accumulate``).  ``select = (nswarm, est_buf)`` (``"pbest"``
         only): the group that finishes the last swarm also writes the estimate record (trackers.cl select_best)
         into ``est_buf``.  ``counts``: ``n + nswarm + 1`` uint32 zeros, reset by the kernel after use.  Needs
-        an observation (:meth:`set_observation`) before it runs."""
+        an observation (:meth:`set_observation`) before it runs.  ``group_argmin``: the swarm's arg-min by
+        the whole work-group (default on GPUs) or by its work-item 0 (default elsewhere); the same answer."""
         n = self._check_n(n)
         mode = EPILOGUES[epilogue]
-        k = self.dev.kernel(FUSED_RASTER_FILES, "fitness_raster", dict(self._raster_defines, FIT_EPILOGUE=mode))
+        # the swarm's arg-min by the whole group on GPUs, by work-item 0 on CPUs: PoCL (2-core Xeon, PF-PSO
+        # 300x10, contended) ran the raster with the group-wide version ~1.6x slower than the plain raster
+        k = self.dev.kernel(FUSED_RASTER_FILES, "fitness_raster",
+                            dict(self._raster_defines, FIT_EPILOGUE=mode,
+                                 FIT_GROUP_ARGMIN=int(self.dev.is_gpu if group_argmin is None else group_argmin)))
         def buf(b):
             return self._d_dummy if b is None else b
         return Launch(self.dev, k, "fitness_raster", n * self.ncam * self.work_group_size, self.work_group_size,

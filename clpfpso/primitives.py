@@ -550,11 +550,17 @@ class Resampler:
     -> every weight 1 (uniform resampling); :meth:`status` reads the FLAG_* bits of the last call.
     ``bit_exact`` is True when the device has IEEE division, which makes indices identical to
     :func:`clpfpso.reference.resample` for the same seed and counter.
+
+    ``fused=True`` (the trackers' fused path): everything up to the positions in one launch of one work-group
+    (search.cl ``resample_prepare``: the same Blelloch tree in local memory), then the pick: 2 launches instead
+    of 7 (n <= 512) to 11 (n = 4000), the same bits in every buffer read afterwards (indices, ``weights_buf``,
+    ``cdf_buf``, flags).  Only where a tree of the next power of two >= n floats and uints fits the device's
+    local memory (``self.fused`` says; else the multi-launch path).
     """
 
     def __init__(self, dev: Device, n: int, scheme: str = "systematic", n_out: int | None = None,
                  work_group_size: int | None = None, stream: int = STREAM_RESAMPLE, counter_buf=None,
-                 counter_stride: int = 1):
+                 counter_stride: int = 1, fused: bool = False):
         self.dev = dev
         self.n = _check_n("n", n)
         self.n_out = self.n if n_out is None else _check_n("n_out", n_out)
@@ -589,6 +595,39 @@ class Resampler:
         self._bound = (None, None)
         self._seed = None
         self.last_events: list = []
+        # fused (issue 11 item 4): max, weights, both scans, normalisation and the positions in one launch of
+        # one work-group (search.cl resample_prepare), then the pick: 2 launches, the same bits; only where
+        # the whole tree (P >= n floats and uints) fits the group's local memory
+        self._tree = 1 << max(0, (self.n - 1).bit_length())
+        k = cl.Kernel(prg, "resample_prepare")
+        pwg = min(_pow2_floor(min(dev.max_work_group_size, _kernel_wg_limit(dev, k))), wg)
+        self.fused = bool(fused) and 8 * self._tree + 8 * pwg + 64 <= dev.local_mem_size
+        if self.fused:
+            self._prep_wg = pwg
+            self._pos = dev.empty(4 * self.n_out)
+            self._preps: dict = {}
+            self._pick = _elementwise(dev, cl.Kernel(prg, "resample_pick"), self.n_out, self.cdf_buf,
+                                      self.weights_buf, self._prev, np.uint32(self.n), np.uint32(self.n_out),
+                                      self._pos, None)
+
+    def _prepare(self, counter: int) -> Launch:
+        """The resample_prepare launch for this counter offset (as _search)."""
+        key = counter if self._counter_stride else 0
+        launch = self._preps.get(key)
+        if launch is None:
+            lo, hi = seed_key(self._seed)
+            wg, P = self._prep_wg, self._tree
+            launch = Launch(self.dev, cl.Kernel(self._prg, "resample_prepare"), "resample_prepare", wg, wg,
+                            self._bound[0], np.uint32(self.n), np.uint32(P), self._mx.max_buf, self._mx.flags_buf,
+                            self.weights_buf, self.cdf_buf, self._prev, np.uint32(self.n_out),
+                            np.uint32(RESAMPLE_SCHEMES[self.scheme]), lo, hi, np.uint32(counter), self._counter_buf,
+                            np.uint32(self._counter_stride), np.uint32(self.stream), self._pos,
+                            cl.LocalMemory(4 * P), cl.LocalMemory(4 * P), cl.LocalMemory(4 * wg),
+                            cl.LocalMemory(4 * wg))
+            self._preps[key] = launch
+        launch.set(12, counter)
+        launch.rebind(0, self._bound[0])
+        return launch
 
     def _search(self, counter: int) -> Launch:
         """The resample_search launch for this counter (offset): one per offset with a device counter (a
@@ -621,6 +660,14 @@ class Resampler:
             for launch in self._searches.values():
                 launch.set(6, lo)
                 launch.set(7, hi)
+            for launch in getattr(self, "_preps", {}).values():
+                launch.set(10, lo)
+                launch.set(11, hi)
+        if self.fused:
+            prep = self._prepare(_check_int("counter", counter, 0, 1 << 32))
+            self._pick.rebind(6, out_index_buf)
+            self.last_events = _run([prep, self._pick], wait_for)
+            return self.last_events[-1]
         search = self._search(_check_int("counter", counter, 0, 1 << 32))
         ev = _run(self._pre, wait_for)
         self._scanner.enqueue(self.weights_buf, self._cdf_raw, inclusive=True)

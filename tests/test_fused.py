@@ -141,8 +141,9 @@ def _kernel_inputs(dev, n, swarm, rng, body):
 
 
 @pytest.mark.parametrize("n,swarm", [(1, 1), (15, 4), (16, 16), (17, 5)])
-@pytest.mark.parametrize("per_camera,wg", [(True, 3), (False, 8), (True, None)])
-def test_fused_pso_iteration_kernels(dev, n, swarm, per_camera, wg):
+@pytest.mark.parametrize("per_camera,wg,group_argmin", [(True, 3, True), (False, 8, False), (True, None, True),
+                                                         (False, None, False)])
+def test_fused_pso_iteration_kernels(dev, n, swarm, per_camera, wg, group_argmin):
     """pso_move_project = pso_update + fitness_project, and the raster's "pbest" epilogue = fitness_combine +
     pso_pbest + segmented_argmin (+ select_best), bit for bit; the moves against the numpy twin."""
     import pyopencl as cl
@@ -198,7 +199,7 @@ def test_fused_pso_iteration_kernels(dev, n, swarm, per_camera, wg):
     move()
     raster = ev.fused_raster_launch("pbest", n, counts=counts, f_out=f_out, xs=xo, pbest=d["pbest"],
                                     pbest_f=d["pbest_f"], gbest_idx=d["gidx"], gbest_f=gf, swarm_size=swarm,
-                                    select=(nsw, est))
+                                    select=(nsw, est), group_argmin=group_argmin)
     raster()
     got_f = dev.from_device(f_out, n, np.float32)
     assert got_f.tobytes() == ev_f.tobytes()

@@ -17,15 +17,15 @@ W, H = 32, 24
 # on 2026-12-16 at the fused-launch commit (not counted: the frame-word write and the estimate read-back, 1 each).
 # Before the fusion: PF 18, PSO 62, PF-PSO 71, APF 67.  What is left per frame: motion_update 1; PSO: predict +
 # projection 1, raster + combine 1, pso_start + g_best 1, 2 per further iteration (the last one also selects
-# the estimate); PF-PSO: predict + projection 1, raster + combine + log-weights 1, resampling 7 (11 at 4000
-# particles: 2 max, weights, 3 + 3 scan levels, normalise, search), gather + start + g_best 1, 2 per iteration;
-# PF: resampling 11, predict + projection 1, raster + combine + log-weights 1, weighted mean 1; APF per layer:
-# resampling 7, diffuse + projection 1, raster + combine 1, beta + log-weights 1.
+# the estimate); PF-PSO: predict + projection 1, raster + combine + log-weights 1, resampling 2 (resample_prepare:
+# max, weights, both scans, normalisation, positions; resample_pick), gather + start + g_best 1, 2 per
+# iteration; PF: resampling 2, predict + projection 1, raster + combine + log-weights 1, weighted mean 1; APF per
+# layer: resampling 2, diffuse + projection 1, raster + combine 1, beta + log-weights 1; + weighted mean 1.
 BOUNDS = {
-    "pf": (dict(particles=4000), 15, 1),
+    "pf": (dict(particles=4000), 6, 1),
     "pso": (dict(particles=300, iterations=10, swarms=1), 22, 0),
-    "pfpso": (dict(particles=300, iterations=10, swarms=4), 29, 0),
-    "apf": (dict(particles=500, layers=5), 52, 5),
+    "pfpso": (dict(particles=300, iterations=10, swarms=4), 24, 0),
+    "apf": (dict(particles=500, layers=5), 27, 5),
 }
 
 

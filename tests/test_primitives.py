@@ -236,14 +236,19 @@ def _lw(rng, n, spread=3.0):
 
 @pytest.mark.parametrize("scheme", ["multinomial", "stratified", "systematic"])
 @pytest.mark.parametrize("wg", [4, 32, None])
-def test_resample_bit_exact_vs_reference(dev, scheme, wg):
+@pytest.mark.parametrize("fused", [False, True])
+def test_resample_bit_exact_vs_reference(dev, scheme, wg, fused):
+    """Both paths: the multi-launch one and the fused one (search.cl resample_prepare + resample_pick)."""
     rng = np.random.default_rng(hash((scheme, wg)) % 2**32)
     for n in [1, 2, 7, 8, 9, 255, 256, 257, 1000]:
         for n_out in sorted({n, max(1, n // 3), 2 * n + 1}):
             lw = _lw(rng, n)
             lw[rng.random(n) < 0.1] = -np.inf
             lw[rng.integers(n)] = 0.5  # at least one finite
-            r = P.Resampler(dev, n, scheme, n_out, work_group_size=wg)
+            if n > 2:
+                lw[rng.integers(n)] = np.nan  # NaN -> weight 0
+            r = P.Resampler(dev, n, scheme, n_out, work_group_size=wg, fused=fused)
+            assert r.fused == fused
             assert r.bit_exact  # PoCL and mainstream GPUs offer IEEE division
             out = dev.empty(4 * n_out)
             ev = r.enqueue(dev.to_device(lw), out, seed=n * 1000 + n_out, counter=9)
@@ -296,6 +301,10 @@ def test_resample_never_returns_a_zero_weight_particle_from_a_cdf_sliver(dev):
     assert (w[raw] == 0).sum() >= 1  # the case really exercises the sliver rule
     got = P.resample(dev, lw, "multinomial", seed=0, n_out=m)
     assert (w[got] > 0).all()
+    r = P.Resampler(dev, n, "multinomial", m, fused=True)  # the fused path's pick follows the same rule
+    out = dev.empty(4 * m)
+    ev = r.enqueue(dev.to_device(lw), out, seed=0)
+    assert np.array_equal(dev.from_device(out, m, np.int32, wait_for=[ev]), got)
     assert np.array_equal(got, R.resample(lw, "multinomial", R.resample_uniforms(0, m, "multinomial"), m))
 
 
@@ -321,8 +330,10 @@ def test_resample_degenerate_weights(dev):
     assert P.resample(dev, lw, "multinomial", seed=2, n_out=5000).max() < 50
 
 
-def test_resampler_device_rules_for_bad_log_weights(dev):
-    r = P.Resampler(dev, 8, "systematic")
+@pytest.mark.parametrize("fused", [False, True])
+def test_resampler_device_rules_for_bad_log_weights(dev, fused):
+    r = P.Resampler(dev, 8, "systematic", fused=fused)
+    assert r.fused == fused
     out = dev.empty(32)
     lw = np.zeros(8, np.float32)
     lw[3] = np.nan

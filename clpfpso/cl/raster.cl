@@ -85,6 +85,12 @@
 #ifndef FIT_EPILOGUE
 #define FIT_EPILOGUE 0
 #endif
+/* how the group that finished a swarm finds its g_best: 1 the whole group (a tree in local memory, for GPUs),
+ * 0 its work-item 0 alone (for CPUs, where PoCL runs a group as loops over its items: the extra barriers cost
+ * more than the loop; measured, see clpfpso/fitness.py fused_raster_launch).  The same answer. */
+#ifndef FIT_GROUP_ARGMIN
+#define FIT_GROUP_ARGMIN 1
+#endif
 #if FIT_EPILOGUE && (FIT_TERMS || FIT_RENDER)
 #error "the fused epilogue does not combine with FIT_TERMS / FIT_RENDER"
 #endif
@@ -233,14 +239,16 @@ inline float fit_combine(__global const volatile float *fc, __global const float
  * cameras' f_cam in camera order (fit_combine: the bits of fitness_combine), writes f_out[p] and, by mode,
  * updates p_best (pso_pbest's rule) or the log-weight (log_weights' rule); with FIT_EPILOGUE_PBEST
  * counts[n + s] then counts the swarm's finished particles, and the group that finishes the swarm's last one
- * returns s + 1 (its whole group then finds the swarm's g_best), others 0.  Each counter is reset to 0 by the
+ * returns s + 1 (and, FIT_GROUP_ARGMIN 0, has written the swarm's g_best; 1: its whole group finds it next),
+ * others 0.  Each counter is reset to 0 by the
  * group that finished it, ready for the next launch.  Writes are fenced before each count; other groups'
  * values are read through volatile pointers after it. */
 inline uint fit_epilogue_particle(const uint g, const uint ncam, __global float *fcam, __global const float *camw,
                                   const float scale, __global volatile uint *counts, __global float *f_out,
                                   __global const float *xs, __global float *pbest, __global float *pbest_f,
-                                  const uint swarm_size, const uint n, __global float *lw, const float beta,
-                                  const int lw_mode, const int accumulate)
+                                  __global int *gbest_idx, __global float *gbest_f, const uint swarm_size,
+                                  const uint n, __global float *lw, const float beta, const int lw_mode,
+                                  const int accumulate)
 {
     const uint p = g / ncam;  /* group g = (particle g / ncam, camera g % ncam), as fitness_project writes */
     mem_fence(CLK_GLOBAL_MEM_FENCE);
@@ -259,6 +267,14 @@ inline uint fit_epilogue_particle(const uint g, const uint ncam, __global float 
     if (atomic_inc(&counts[n + s]) != members - 1u) return 0u;
     mem_fence(CLK_GLOBAL_MEM_FENCE);
     counts[n + s] = 0u;
+#if !FIT_GROUP_ARGMIN
+    float bv = INFINITY;
+    uint bi = 0xffffffffu;
+    for (uint j = lo; j < lo + members; ++j)
+        REDUCE_ARGMIN_TAKE(((__global const volatile float *)pbest_f)[j], j, bv, bi);
+    gbest_idx[s] = (int)bi;
+    gbest_f[s] = bv;
+#endif
     return s + 1u;
 #elif FIT_EPILOGUE == FIT_EPILOGUE_LOGW
     lw[p] = trk_log_weight(lw, p, f, beta, lw_mode, accumulate);
@@ -460,11 +476,12 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
         terms[4 * (size_t)g + 3] = edge;
 #endif
 #if FIT_EPILOGUE
-        l_done = fit_epilogue_particle(g, ncam, fcam, camw, scale, counts, f_out, xs, pbest, pbest_f, swarm_size,
-                                       n, lw, beta, lw_mode, accumulate);
+        l_done = fit_epilogue_particle(g, ncam, fcam, camw, scale, counts, f_out, xs, pbest, pbest_f, gbest_idx,
+                                       gbest_f, swarm_size, n, lw, beta, lw_mode, accumulate);
 #endif
     }
 #if FIT_EPILOGUE == FIT_EPILOGUE_PBEST
+#if FIT_GROUP_ARGMIN
     /* The group that finished a swarm finds its g_best with segmented_argmin's rule (REDUCE_ARGMIN_*); every
      * group runs the (then empty) reduction, so the barriers stay in uniform control flow. */
     barrier(CLK_LOCAL_MEM_FENCE | CLK_GLOBAL_MEM_FENCE);
@@ -482,6 +499,9 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     if (lid == 0 && done) {
         gbest_idx[done - 1u] = (int)lred_u[0];
         gbest_f[done - 1u] = lred_f[0];
+#else
+    if (lid == 0 && l_done) {  /* work-item 0 found the swarm's g_best in fit_epilogue_particle */
+#endif
         /* with est (nswarm > 0: the frame's last iteration) the group that finished the last swarm writes the
          * estimate record as select_best does; counts[n + nswarm] counts the finished swarms */
         if (nswarm) {

@@ -99,6 +99,16 @@ inline float clpfpso_resample_position(uint i, uint m, uint scheme, uint2 key, u
     return scheme == RESAMPLE_MULTINOMIAL ? u : ((float)i + u) / (float)m;
 }
 
+/* The particle position u falls on: the CDF entry (side "right", clamped to n - 1), or for a zero-weight
+ * particle the previous non-zero one (resample_search and resample_pick). */
+inline uint clpfpso_resample_choose(__global const float *c, __global const float *w, __global const uint *prev,
+                                    const uint n, const float u)
+{
+    uint j = min(clpfpso_upper_bound(c, n, u), n - 1);
+    if (w[j] == 0.0f && prev[j] > 0u) j = prev[j] - 1;
+    return j;
+}
+
 /* The uniforms' counter is counter + counter_stride * counterp[0]: a tracker passes its frame word (written once
  * per frame) so no argument changes inside a frame; counter_stride = 0 gives the plain host counter. */
 __kernel void resample_search(__global const float *c, __global const float *w, __global const uint *prev,
@@ -110,9 +120,98 @@ __kernel void resample_search(__global const float *c, __global const float *w, 
     if (i >= m) return;
     const uint ctr = counter + counter_stride * counterp[0];
     float u = clpfpso_resample_position(i, m, scheme, philox_key(seed_lo, seed_hi), ctr, stream);
-    uint j = min(clpfpso_upper_bound(c, n, u), n - 1);
-    if (w[j] == 0.0f && prev[j] > 0u) j = prev[j] - 1;
-    out[i] = (int)j;
+    out[i] = (int)clpfpso_resample_choose(c, w, prev, n, u);
+}
+
+/* Everything of a resampling before the search in one launch of ONE work-group (the fused resampler,
+ * clpfpso.primitives.Resampler(fused=True)): the same values, bit for bit, as segmented_max (two passes) +
+ * resample_weights + the float scan (scan.cl: one Blelloch tree over the weights zero-padded to a power of two
+ * P, so the same tree computed here in one group's local memory gives the same additions) + the max scan of
+ * nz + resample_normalise, then the search positions u of the n_out outputs (resample_search's, stored in pos).
+ * Local memory: lf, lu of P >= n floats / uints (P a power of two), lrf, lru of W.  Every loop that holds a
+ * barrier has a trip count that depends only on P and W: uniform.  Outputs: lw_max[0], flags[0] (as
+ * segmented_max's finalising pass), w (weights), c (normalised CDF), prev (inclusive max scan of nz), pos. */
+__kernel void resample_prepare(__global const float *lw, const uint n, const uint P, __global float *lw_max,
+                               __global uint *flags, __global float *w, __global float *c, __global uint *prev,
+                               const uint m, const uint scheme, const uint seed_lo, const uint seed_hi,
+                               const uint counter, __global const uint *counterp, const uint counter_stride,
+                               const uint stream, __global float *pos, __local float *lf, __local uint *lu,
+                               __local float *lrf, __local uint *lru)
+{
+    const uint l = get_local_id(0), W = get_local_size(0);
+    __local float l_last;
+    /* ---- max of the non-NaN log-weights and the flags (segmented_max's rules) ---- */
+    float mx = -INFINITY;
+    uint fl = 0;
+    for (uint j = l; j < n; j += W) {
+        const float v = lw[j];
+        if (isnan(v)) fl |= REDUCE_FLAG_NAN;
+        else mx = fmax(mx, v);
+    }
+    if (mx == INFINITY) fl |= REDUCE_FLAG_POSINF;
+    lrf[l] = mx;
+    lru[l] = fl;
+#define PREP_MAXFLAGS_STEP(a, b) { lrf[a] = fmax(lrf[a], lrf[b]); lru[a] |= lru[b]; }
+    CLPFPSO_WG_REDUCE(l, W, PREP_MAXFLAGS_STEP);
+#undef PREP_MAXFLAGS_STEP
+    mx = lrf[0];
+    fl = lru[0] | ((mx == -INFINITY) ? REDUCE_FLAG_ALL_NEGINF : 0u);
+    if (l == 0) { lw_max[0] = mx; flags[0] = fl; }
+    /* ---- weights and nz into the tree (zero padding up to P) ---- */
+    for (uint j = l; j < P; j += W) {
+        const float wj = j < n ? clpfpso_weight(lw[j], mx, fl) : 0.0f;
+        if (j < n) w[j] = wj;
+        if (j == n - 1) l_last = wj;
+        lf[j] = wj;
+        lu[j] = wj > 0.0f ? j + 1 : 0u;
+    }
+    /* ---- up-sweep, root 0, down-sweep (scan.cl's additions: right += left; left <- parent, right += left) ---- */
+    uint step = 1;
+    for (; step < P; step <<= 1) {
+        barrier(CLK_LOCAL_MEM_FENCE);
+        for (uint k = l; k < P / (2 * step); k += W) {
+            const uint ai = 2 * step * k + step - 1, bi = 2 * step * k + 2 * step - 1;
+            lf[bi] = lf[bi] + lf[ai];
+            lu[bi] = max(lu[bi], lu[ai]);
+        }
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (l == 0) { lf[P - 1] = 0.0f; lu[P - 1] = 0u; }
+    for (; step > 1;) {
+        step >>= 1;
+        barrier(CLK_LOCAL_MEM_FENCE);
+        for (uint k = l; k < P / (2 * step); k += W) {
+            const uint ai = 2 * step * k + step - 1, bi = 2 * step * k + 2 * step - 1;
+            const float tf = lf[ai];
+            lf[ai] = lf[bi];
+            lf[bi] = lf[bi] + tf;
+            const uint tu = lu[ai];
+            lu[ai] = lu[bi];
+            lu[bi] = max(lu[bi], tu);
+        }
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    /* ---- inclusive = exclusive + x; normalised CDF (resample_normalise's rule); prev ---- */
+    const float total = lf[n - 1] + l_last;
+    for (uint j = l; j < n; j += W) {
+        const float wj = w[j];  /* written by this work-item above (same stride) */
+        const float q = (j == n - 1) ? 1.0f : (lf[j] + wj) / total;
+        c[j] = q < FLT_MIN ? 0.0f : q;
+        prev[j] = max(lu[j], wj > 0.0f ? j + 1 : 0u);
+    }
+    /* ---- the outputs' search positions ---- */
+    const uint ctr = counter + counter_stride * counterp[0];
+    const uint2 key = philox_key(seed_lo, seed_hi);
+    for (uint i = l; i < m; i += W) pos[i] = clpfpso_resample_position(i, m, scheme, key, ctr, stream);
+}
+
+/* resample_search after resample_prepare: out[i] = the pick for position pos[i] (the same rule). */
+__kernel void resample_pick(__global const float *c, __global const float *w, __global const uint *prev,
+                            const uint n, const uint m, __global const float *pos, __global int *out)
+{
+    uint i = get_global_id(0);
+    if (i >= m) return;
+    out[i] = (int)clpfpso_resample_choose(c, w, prev, n, pos[i]);
 }
 
 #endif /* CLPFPSO_SEARCH_CL */

@@ -35,7 +35,7 @@ class APFTracker(TrackerBase):
         self.scheme = str(t.setdefault("resample", "systematic"))
         # counter = frame * ITER_STRIDE + layer, the frame from the device frame word
         self.resampler = P.Resampler(self.dev, self.n, self.scheme, counter_buf=self.d_frame,
-                                     counter_stride=ITER_STRIDE)
+                                     counter_stride=ITER_STRIDE, fused=self.fused)
         self.d_beta = self.dev.empty(4)
         n = self.n
         self._c_prop_resampled = self._propagate_call(self.d_x2, self.d_x, self.d_idx, n, 1.0, 0, P.STREAM_PF_NOISE,

@@ -18,13 +18,15 @@ only orchestrates kernels over the buffers owned here. Contract common to all tr
   wider (:class:`clpfpso.trackers.model.LostTrackDetector`).
 
 Launches (issue 11 item 4): with tuning ``fused`` (default True) every move that is followed by an evaluation is
-one launch with the fitness projection (fused.cl ``propagate_project``, ``pso_move_project``), and the
-evaluation's raster carries what follows it per particle (raster.cl's epilogue: combine over cameras, then
-p_best + per-swarm g_best + the estimate, or the log-weight), so a PSO iteration is 2 launches and PF-PSO 300x10
-29 per frame (71 un-fused; tests/test_launch_counts.py).  The fused path gives the same bits as ``fused=False``
-(tests/test_fused.py).  It is off (``self.fused`` False) where it cannot apply: cameras split over several
-devices (clpfpso.trackers.multi), a fitness evaluator smaller than the particle count, and in the swarm stage
-partitioned searches and the motion prior (their launches sit between the move and the evaluation).
+one launch with the fitness projection (fused.cl ``propagate_project``, ``pso_move_project``), the evaluation's
+raster carries what follows it per particle (raster.cl's epilogue: combine over cameras, then p_best +
+per-swarm g_best + the estimate, or the log-weight), and a resampling is 2 launches (Resampler(fused=True)):
+a PSO iteration is 2 launches, PF-PSO 300x10 24 per frame (71 un-fused; tests/test_launch_counts.py).  The
+fused path gives the same bits as ``fused=False`` (tests/test_fused.py).  It is off (``self.fused`` False)
+where it cannot apply: cameras split over several devices (clpfpso.trackers.multi), a fitness evaluator
+smaller than the particle count, and in the swarm stage partitioned searches and the motion prior (their
+launches sit between the move and the evaluation); the resampler keeps its multi-launch path where its tree
+does not fit the device's local memory.
 Indexing for later batched trackers: particle -> swarm is trackers.cl ``trk_swarm_of``; the raster's group
 ``g`` is (particle ``g / ncam``, camera ``g % ncam``), as the records are written.
 """

@@ -27,7 +27,8 @@ class PFTracker(TrackerBase):
         self.scheme = str(t.setdefault("resample", "systematic"))
         self.every_frame = bool(t.setdefault("resample_every_frame", True))
         self.ess_threshold = float(t.setdefault("ess_threshold", 0.5))
-        self.resampler = P.Resampler(self.dev, self.n, self.scheme, counter_buf=self.d_frame)  # counter = frame
+        self.resampler = P.Resampler(self.dev, self.n, self.scheme, counter_buf=self.d_frame,  # counter = frame
+                                     fused=self.fused)
         self.ess = float(self.n)
         beta = 1.0 / self.sigma_l ** 2
         # prediction into d_x2 (from resampled ancestors or from the particles themselves), copied back to d_x
