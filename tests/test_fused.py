@@ -5,27 +5,20 @@ sizes around powers of two, odd swarms and small forced work-groups."""
 from __future__ import annotations
 
 import numpy as np
+import pyopencl as cl
 import pytest
 
 from clpfpso import launch
 from clpfpso.body import BodyModel
-from clpfpso.camera import Camera
 from clpfpso.fitness import REC_FLOATS, FitnessEvaluator
 from clpfpso.trackers import Tracker
+from rig import ring_cameras
 
 W, H = 48, 36
 
 
 def _cameras(k=3):
-    K = np.array([[40.0, 0, W / 2], [0, 40.0, H / 2], [0, 0, 1]])
-    cams = []
-    for i, a in enumerate(np.linspace(0, 2 * np.pi, k, endpoint=False) + 0.3):
-        c = np.array([4000 * np.cos(a), 4000 * np.sin(a), 1000.0])
-        z = -c / np.linalg.norm(c)
-        x = np.cross(z, [0, 0, 1.0]); x /= np.linalg.norm(x)
-        R = np.stack([x, np.cross(z, x), z])
-        cams.append(Camera.opencv(f"c{i}", W, H, K, np.zeros(5), R, -R @ c))
-    return cams
+    return ring_cameras(k, W, H, 40.0, phase=0.3)
 
 
 def _observations(dev, body, cams, frames, seed=0):
@@ -146,13 +139,13 @@ def _kernel_inputs(dev, n, swarm, rng, body):
 def test_fused_pso_iteration_kernels(dev, n, swarm, per_camera, wg, group_argmin):
     """pso_move_project = pso_update + fitness_project, and the raster's "pbest" epilogue = fitness_combine +
     pso_pbest + segmented_argmin (+ select_best), bit for bit; the moves against the numpy twin."""
-    import pyopencl as cl
     from clpfpso import reference as R
     rng = np.random.default_rng(1000 * n + swarm)
     body = BodyModel()
     cams = _cameras(2 if n % 2 else 3)
+    # group_argmin True: the GPU defaults' combination (scalar spans, per-camera projection where per_camera)
     ev = FitnessEvaluator(dev, body, cams, size=(W, H), max_particles=n, work_group_size=wg,
-                          project_per_camera=per_camera)
+                          project_per_camera=per_camera, vector_spans=not group_argmin)
     _, obs = _observations(dev, body, cams, 1, seed=n)
     ev.set_observation(obs[0])
     x, v, pbest, pbest_f, gidx = _kernel_inputs(dev, n, swarm, rng, body)
@@ -226,7 +219,6 @@ def test_fused_pso_iteration_kernels(dev, n, swarm, per_camera, wg, group_argmin
 def test_fused_predict_and_log_weight_kernels(dev, n):
     """propagate_project = propagate + swap_sides + fitness_project, and the raster's "logw" epilogue =
     fitness_combine + log_weights, bit for bit (forced raster work-group of 5)."""
-    import pyopencl as cl
     rng = np.random.default_rng(n)
     body = BodyModel()
     cams = _cameras()
@@ -279,3 +271,82 @@ def test_fused_predict_and_log_weight_kernels(dev, n):
     cl.enqueue_nd_range_kernel(dev.queue, kl, (n,), None)
     assert dev.from_device(d_lw, n, np.float32).tobytes() == dev.from_device(d_lw2, n, np.float32).tobytes()
     assert not dev.from_device(counts, n + 2, np.uint32).any()
+
+
+def test_fused_snapshot_leaves_the_fitness_out_and_resumes_bit_for_bit(dev):
+    """A fused launch's arguments reach the fitness evaluator's buffers (observation, records): snapshots still
+    leave them out, and a restored tracker continues with the same bits."""
+    from clpfpso.trackers.snapshot import _parts, restore, snapshot
+    body = BodyModel()
+    cams = _cameras()
+    init, obs = _observations(dev, body, cams, 3)
+    kw = dict(algorithm="pfpso", device=dev, size=(W, H), seed=5, particles=20, iterations=3, swarms=2)
+    a = Tracker(body, cams, **kw)
+    assert a.fused
+    a.initialize(state=init)
+    for o in obs[:2]:
+        a.fitness.set_observation(o)
+        a.track_frame()
+    fit_ids = {id(v) for v in vars(a.fitness).values() if isinstance(v, cl.Buffer)}
+    assert fit_ids and not fit_ids & {id(b) for b in _parts(a)[0].values()}
+    snap = snapshot(a)
+    b = Tracker(body, cams, **kw)
+    restore(b, snap)
+    ests = []
+    for t in (a, b):
+        t.fitness.set_observation(obs[2])
+        e = t.track_frame()
+        ests.append(np.concatenate([e.state, [e.fitness]]))
+    assert ests[0].tobytes() == ests[1].tobytes()
+
+
+@pytest.mark.parametrize("n,swarm", [(1, 1), (15, 4), (16, 16), (17, 5)])
+@pytest.mark.parametrize("wg", [1, 4, 64])
+@pytest.mark.parametrize("use_idx", [False, True])
+def test_pso_gather_start_is_gather_start_and_argmin(dev, n, swarm, wg, use_idx):
+    """trackers.cl pso_gather_start = gather_rows + pso_start + segmented_argmin, bit for bit (NaN fitness
+    included; one work-group per swarm of any size)."""
+    from clpfpso import reference as R
+    rng = np.random.default_rng(7 * n + swarm + wg)
+    src = rng.normal(size=(n, 26)).astype(np.float32)
+    srcf = rng.uniform(size=n).astype(np.float32)
+    srcf[rng.integers(0, n)] = np.nan
+    idx = rng.integers(0, n, n).astype(np.int32)
+    sigma = rng.uniform(0.1, 0.3, 26).astype(np.float32)
+    nsw = -(-n // swarm)
+    u32, f32, i32 = np.uint32, np.float32, np.int32
+    frame = dev.to_device(np.array([6, 0, 0, 0], np.uint32))
+    prg = dev.program(("philox.cl", "trackers.cl"))
+    d_src, d_srcf, d_idx, d_sig = (dev.to_device(a) for a in (src, srcf, idx, sigma))
+    outs = []
+    for fused in (True, False):
+        dst = dev.to_device(src) if not use_idx else dev.empty(src.nbytes)
+        dstf = dev.to_device(srcf) if not use_idx else dev.empty(srcf.nbytes)
+        v, pb, pf = dev.empty(src.nbytes), dev.empty(src.nbytes), dev.empty(4 * n)
+        gi, gf = dev.empty(4 * nsw), dev.empty(4 * nsw)
+        keep = [dst, dstf, v, pb, pf, gi, gf]
+        if fused:
+            k = cl.Kernel(prg, "pso_gather_start")
+            args = [dst, d_src if use_idx else dst, dstf, d_srcf if use_idx else dstf, d_idx, i32(use_idx), v, pb,
+                    pf, d_sig, f32(0.5), u32(3), u32(1), frame, u32(0), u32(6), u32(swarm), u32(n), gi, gf,
+                    cl.LocalMemory(4 * wg), cl.LocalMemory(4 * wg)]
+            k.set_args(*args)
+            cl.enqueue_nd_range_kernel(dev.queue, k, (nsw * wg,), (wg,))
+        else:
+            if use_idx:
+                kg = cl.Kernel(prg, "gather_rows")
+                ag = [dst, d_src, dstf, d_srcf, d_idx, i32(1), u32(n)]
+                kg.set_args(*ag)
+                cl.enqueue_nd_range_kernel(dev.queue, kg, (n,), None)
+            ks = cl.Kernel(prg, "pso_start")
+            a_s = [dst, dstf, v, pb, pf, d_sig, f32(0.5), u32(3), u32(1), frame, u32(0), u32(6), u32(n)]
+            ks.set_args(*a_s)
+            cl.enqueue_nd_range_kernel(dev.queue, ks, (n,), None)
+            i, val = R.segmented_argmin(dev.from_device(pf, n, np.float32), swarm)
+            dev.write(gi, i)
+            dev.write(gf, val)
+        outs.append([dev.from_device(b, b.size // 4, np.float32).tobytes() for b in keep])
+    assert outs[0] == outs[1]
+    got_pf = np.frombuffer(outs[0][4], np.float32)
+    f_in = srcf[idx] if use_idx else srcf
+    assert np.array_equal(np.isinf(got_pf), np.isnan(f_in)) and not np.isnan(got_pf).any()  # NaN -> +inf

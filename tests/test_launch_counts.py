@@ -9,8 +9,8 @@ import pytest
 
 from clpfpso import launch
 from clpfpso.body import BodyModel
-from clpfpso.camera import Camera
 from clpfpso.trackers import Tracker
+from rig import ring_cameras
 
 W, H = 32, 24
 # algorithm -> (settings, kernel launches per frame at most, device-to-device copies per frame at most), counted
@@ -30,15 +30,7 @@ BOUNDS = {
 
 
 def _cameras():
-    K = np.array([[30.0, 0, W / 2], [0, 30.0, H / 2], [0, 0, 1]])
-    cams = []
-    for i, a in enumerate(np.linspace(0, 2 * np.pi, 4, endpoint=False)):
-        c = np.array([4000 * np.cos(a), 4000 * np.sin(a), 1000.0])
-        z = -c / np.linalg.norm(c)
-        x = np.cross(z, [0, 0, 1.0]); x /= np.linalg.norm(x)
-        R = np.stack([x, np.cross(z, x), z])
-        cams.append(Camera.opencv(f"c{i}", W, H, K, np.zeros(5), R, -R @ c))
-    return cams
+    return ring_cameras(4, W, H, 30.0)
 
 
 @pytest.mark.parametrize("algorithm", sorted(BOUNDS))

@@ -94,8 +94,10 @@
 #if FIT_EPILOGUE && (FIT_TERMS || FIT_RENDER)
 #error "the fused epilogue does not combine with FIT_TERMS / FIT_RENDER"
 #endif
-#if FIT_EPILOGUE && !defined(CLPFPSO_TRACKERS_CL)
-#error "raster.cl with FIT_EPILOGUE needs trackers.cl listed before it (trk_swarm_of, trk_log_weight, trk_select_best)"
+/* with FIT_EPILOGUE list trackers.cl before raster.cl (trk_swarm_of, trk_log_weight, trk_select_best;
+ * clpfpso.fitness.FUSED_RASTER_FILES) */
+#ifndef NDOF
+#define NDOF 26  /* the state rows the "pbest" epilogue copies (clpfpso/layout.py) */
 #endif
 
 /* ---- record layout (same defaults in fitness_project.cl and clpfpso/fitness.py) -------------------------- */
@@ -491,14 +493,12 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     uint bi = 0xffffffffu;
     for (uint j = slo + (uint)lid; j < shi; j += FIT_WG)
         REDUCE_ARGMIN_TAKE(((__global const volatile float *)pbest_f)[j], j, bv, bi);
-    lred_f[lid] = bv;
-    lred_u[lid] = bi;
-#define RASTER_ARGMIN_STEP(a, b) REDUCE_ARGMIN_STEP(lred_f, lred_u, a, b)
-    CLPFPSO_WG_REDUCE(lid, FIT_WG, RASTER_ARGMIN_STEP);
-#undef RASTER_ARGMIN_STEP
+    __local float *lval = lred_f;  /* the reduction arrays, free again */
+    __local uint *lidx = lred_u;
+    REDUCE_GROUP_ARGMIN(lid, FIT_WG, bv, bi);
     if (lid == 0 && done) {
-        gbest_idx[done - 1u] = (int)lred_u[0];
-        gbest_f[done - 1u] = lred_f[0];
+        gbest_idx[done - 1u] = (int)lidx[0];
+        gbest_f[done - 1u] = lval[0];
 #else
     if (lid == 0 && l_done) {  /* work-item 0 found the swarm's g_best in fit_epilogue_particle */
 #endif

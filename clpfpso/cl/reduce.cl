@@ -86,39 +86,6 @@ inline uint reduce_segment_bounds(uint n, uint segment, uint *lo)
     return min(n, *lo + segment);
 }
 
-/* out_max[g] = max of non-NaN values of segment g (-inf if none); out_flags[g] = NAN/POSINF bits, OR-ed with
- * in_flags[j] of the segment's elements when use_in_flags (second pass over first-pass partials); finalize
- * adds ALL_NEGINF when the maximum is -inf. */
-__kernel void segmented_max(__global const float *values, const uint n, const uint segment,
-                            __global const uint *in_flags, const uint use_in_flags, const uint finalize,
-                            __global float *out_max, __global uint *out_flags,
-                            __local float *lmax, __local uint *lflags)
-{
-    const uint l = get_local_id(0), W = get_local_size(0);
-    uint lo, hi = reduce_segment_bounds(n, segment, &lo);
-    float m = -INFINITY;
-    uint f = 0;
-    for (uint j = lo + l; j < hi; j += W) {
-        float v = values[j];
-        if (isnan(v)) f |= REDUCE_FLAG_NAN;
-        else m = fmax(m, v);
-        if (use_in_flags) f |= in_flags[j];
-    }
-    if (m == INFINITY) f |= REDUCE_FLAG_POSINF;
-    lmax[l] = m;
-    lflags[l] = f;
-#define MAXFLAGS_STEP(a, b) { lmax[a] = fmax(lmax[a], lmax[b]); lflags[a] |= lflags[b]; }
-    CLPFPSO_WG_REDUCE(l, W, MAXFLAGS_STEP);
-#undef MAXFLAGS_STEP
-    if (l == 0) {
-        float mm = lmax[0];
-        uint ff = lflags[0];
-        if (finalize && mm == -INFINITY) ff |= REDUCE_FLAG_ALL_NEGINF;
-        out_max[get_group_id(0)] = mm;
-        out_flags[get_group_id(0)] = ff;
-    }
-}
-
 /* The arg-min rule of the package (segmented_argmin, the swarms' g_best in trackers.cl and raster.cl's fused
  * epilogue): NaN counts as +inf, ties go to the lowest index, so any reduction order gives the same answer.
  * REDUCE_ARGMIN_TAKE(v, j, bv, bi): a work-item's running (value bv, index bi), start (INFINITY, 0xffffffff),
@@ -136,6 +103,64 @@ __kernel void segmented_max(__global const float *values, const uint n, const ui
         if (v2_ < v1_ || (v2_ == v1_ && i2_ < i1_)) { (lval_)[a] = v2_; (lidx_)[a] = i2_; }     \
     }
 
+/* The whole group's arg-min of the work-items' running (bv, bi) into slot 0 of the local arrays named lval and
+ * lidx in scope (float and uint, W each); uniform control flow only (CLPFPSO_WG_REDUCE). */
+#define REDUCE_ARGMIN_STEP_L(a, b) REDUCE_ARGMIN_STEP(lval, lidx, a, b)
+#define REDUCE_GROUP_ARGMIN(l_, w_, bv_, bi_)                                                   \
+    do {                                                                                        \
+        lval[l_] = (bv_);                                                                       \
+        lidx[l_] = (bi_);                                                                       \
+        CLPFPSO_WG_REDUCE(l_, w_, REDUCE_ARGMIN_STEP_L);                                        \
+    } while (0)
+
+/* Max of the non-NaN values and the flags (segmented_max's rules; search.cl resample_prepare too): a work-item's
+ * running (m, f), start (-INFINITY, 0), then REDUCE_MAXFLAGS_END(m, f) (the POSINF bit), then the group's
+ * REDUCE_MAXFLAGS_STEP over local arrays lmax_, lflags_. */
+#define REDUCE_MAXFLAGS_TAKE(v_, m_, f_)                                                        \
+    do {                                                                                        \
+        const float rv_ = (v_);                                                                 \
+        if (isnan(rv_)) (f_) |= REDUCE_FLAG_NAN;                                                \
+        else (m_) = fmax((m_), rv_);                                                            \
+    } while (0)
+#define REDUCE_MAXFLAGS_END(m_, f_) do { if ((m_) == INFINITY) (f_) |= REDUCE_FLAG_POSINF; } while (0)
+#define REDUCE_MAXFLAGS_STEP(lmax_, lflags_, a, b)                                              \
+    { (lmax_)[a] = fmax((lmax_)[a], (lmax_)[b]); (lflags_)[a] |= (lflags_)[b]; }
+/* the group's (max, flags) into slot 0 of the local arrays named lmax and lflags in scope (W each) */
+#define REDUCE_MAXFLAGS_STEP_L(a, b) REDUCE_MAXFLAGS_STEP(lmax, lflags, a, b)
+#define REDUCE_GROUP_MAXFLAGS(l_, w_, m_, f_)                                                   \
+    do {                                                                                        \
+        REDUCE_MAXFLAGS_END(m_, f_);                                                            \
+        lmax[l_] = (m_);                                                                        \
+        lflags[l_] = (f_);                                                                      \
+        CLPFPSO_WG_REDUCE(l_, w_, REDUCE_MAXFLAGS_STEP_L);                                      \
+    } while (0)
+
+/* out_max[g] = max of non-NaN values of segment g (-inf if none); out_flags[g] = NAN/POSINF bits, OR-ed with
+ * in_flags[j] of the segment's elements when use_in_flags (second pass over first-pass partials); finalize
+ * adds ALL_NEGINF when the maximum is -inf. */
+__kernel void segmented_max(__global const float *values, const uint n, const uint segment,
+                            __global const uint *in_flags, const uint use_in_flags, const uint finalize,
+                            __global float *out_max, __global uint *out_flags,
+                            __local float *lmax, __local uint *lflags)
+{
+    const uint l = get_local_id(0), W = get_local_size(0);
+    uint lo, hi = reduce_segment_bounds(n, segment, &lo);
+    float m = -INFINITY;
+    uint f = 0;
+    for (uint j = lo + l; j < hi; j += W) {
+        REDUCE_MAXFLAGS_TAKE(values[j], m, f);
+        if (use_in_flags) f |= in_flags[j];
+    }
+    REDUCE_GROUP_MAXFLAGS(l, W, m, f);
+    if (l == 0) {
+        float mm = lmax[0];
+        uint ff = lflags[0];
+        if (finalize && mm == -INFINITY) ff |= REDUCE_FLAG_ALL_NEGINF;
+        out_max[get_group_id(0)] = mm;
+        out_flags[get_group_id(0)] = ff;
+    }
+}
+
 /* Per segment: index (into values, not into the segment) of the minimum and the minimum; NaN counts as +inf,
  * ties go to the lowest index (so the result does not depend on W or on the device). */
 __kernel void segmented_argmin(__global const float *values, const uint n, const uint segment,
@@ -147,11 +172,7 @@ __kernel void segmented_argmin(__global const float *values, const uint n, const
     float bv = INFINITY;
     uint bi = 0xffffffffu;
     for (uint j = lo + l; j < hi; j += W) REDUCE_ARGMIN_TAKE(values[j], j, bv, bi);
-    lval[l] = bv;
-    lidx[l] = bi;
-#define ARGMIN_STEP(a, b) REDUCE_ARGMIN_STEP(lval, lidx, a, b)
-    CLPFPSO_WG_REDUCE(l, W, ARGMIN_STEP);
-#undef ARGMIN_STEP
+    REDUCE_GROUP_ARGMIN(l, W, bv, bi);
     if (l == 0) {
         out_index[get_group_id(0)] = (int)lidx[0];
         out_value[get_group_id(0)] = lval[0];

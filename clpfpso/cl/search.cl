@@ -143,19 +143,12 @@ __kernel void resample_prepare(__global const float *lw, const uint n, const uin
     /* ---- max of the non-NaN log-weights and the flags (segmented_max's rules) ---- */
     float mx = -INFINITY;
     uint fl = 0;
-    for (uint j = l; j < n; j += W) {
-        const float v = lw[j];
-        if (isnan(v)) fl |= REDUCE_FLAG_NAN;
-        else mx = fmax(mx, v);
-    }
-    if (mx == INFINITY) fl |= REDUCE_FLAG_POSINF;
-    lrf[l] = mx;
-    lru[l] = fl;
-#define PREP_MAXFLAGS_STEP(a, b) { lrf[a] = fmax(lrf[a], lrf[b]); lru[a] |= lru[b]; }
-    CLPFPSO_WG_REDUCE(l, W, PREP_MAXFLAGS_STEP);
-#undef PREP_MAXFLAGS_STEP
-    mx = lrf[0];
-    fl = lru[0] | ((mx == -INFINITY) ? REDUCE_FLAG_ALL_NEGINF : 0u);
+    for (uint j = l; j < n; j += W) REDUCE_MAXFLAGS_TAKE(lw[j], mx, fl);
+    __local float *lmax = lrf;
+    __local uint *lflags = lru;
+    REDUCE_GROUP_MAXFLAGS(l, W, mx, fl);
+    mx = lmax[0];
+    fl = lflags[0] | ((mx == -INFINITY) ? REDUCE_FLAG_ALL_NEGINF : 0u);
     if (l == 0) { lw_max[0] = mx; flags[0] = fl; }
     /* ---- weights and nz into the tree (zero padding up to P) ---- */
     for (uint j = l; j < P; j += W) {

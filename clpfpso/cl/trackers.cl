@@ -261,11 +261,7 @@ __kernel void pso_gather_start(__global float *dst, __global const float *src, _
         pbest_f[i] = pf;
         REDUCE_ARGMIN_TAKE(pf, i, bv, bi);
     }
-    lval[l] = bv;
-    lidx[l] = bi;
-#define GS_ARGMIN_STEP(a, b) REDUCE_ARGMIN_STEP(lval, lidx, a, b)
-    CLPFPSO_WG_REDUCE(l, W, GS_ARGMIN_STEP);
-#undef GS_ARGMIN_STEP
+    REDUCE_GROUP_ARGMIN(l, W, bv, bi);
     if (l == 0) {
         gbest_idx[sw] = (int)lidx[0];
         gbest_f[sw] = lval[0];

@@ -86,9 +86,14 @@ def _parts(tracker):
     bound, so only primary paths are compared between a snapshot and a new tracker."""
     bufs, host = {}, {}
     _walk(tracker, "", set(), bufs, host)
+    # the fitness evaluator's buffers (the frame's observation, records, camera blocks) are left out also where
+    # a fused launch's arguments reach them (clpfpso.trackers.base, fused launches)
+    fit = getattr(tracker, "fitness", None)
+    skip = {id(v) for v in (vars(fit).values() if hasattr(fit, "__dict__") else ()) if isinstance(v, cl.Buffer)}
     by_id: dict = {}
     for p, b in bufs.items():
-        by_id.setdefault(id(b), (b, []))[1].append(p)
+        if id(b) not in skip:
+            by_id.setdefault(id(b), (b, []))[1].append(p)
     primary = {min(ps, key=lambda p: ("args[" in p, p.count(".") + p.count("["), p)): b for b, ps in by_id.values()}
     return primary, host
 
