@@ -86,6 +86,55 @@ inline uint reduce_segment_bounds(uint n, uint segment, uint *lo)
     return min(n, *lo + segment);
 }
 
+/* The arg-min rule of the package (segmented_argmin, the swarms' g_best in trackers.cl and raster.cl's fused
+ * epilogue): NaN counts as +inf, ties go to the lowest index, so any reduction order gives the same answer.
+ * REDUCE_ARGMIN_TAKE(v, j, bv, bi): a work-item's running (value bv, index bi), start (INFINITY, 0xffffffff),
+ * indices j visited in increasing order.  REDUCE_ARGMIN_STEP(lval, lidx, a, b): slot b into slot a; empty slots
+ * carry index 0xffffffff and lose every tie. */
+#define REDUCE_ARGMIN_TAKE(v_, j_, bv_, bi_)                                                    \
+    do {                                                                                        \
+        float rv_ = (v_);                                                                       \
+        rv_ = isnan(rv_) ? INFINITY : rv_;                                                      \
+        if (rv_ < (bv_) || (bi_) == 0xffffffffu) { (bv_) = rv_; (bi_) = (j_); }                 \
+    } while (0)
+#define REDUCE_ARGMIN_STEP(lval_, lidx_, a, b) {                                                \
+        const float v2_ = (lval_)[b], v1_ = (lval_)[a];                                         \
+        const uint i2_ = (lidx_)[b], i1_ = (lidx_)[a];                                          \
+        if (v2_ < v1_ || (v2_ == v1_ && i2_ < i1_)) { (lval_)[a] = v2_; (lidx_)[a] = i2_; }     \
+    }
+
+/* The whole group's arg-min of the work-items' running (bv, bi) into slot 0 of the local arrays named lval and
+ * lidx in scope (float and uint, W each); uniform control flow only (CLPFPSO_WG_REDUCE). */
+#define REDUCE_ARGMIN_STEP_L(a, b) REDUCE_ARGMIN_STEP(lval, lidx, a, b)
+#define REDUCE_GROUP_ARGMIN(l_, w_, bv_, bi_)                                                   \
+    do {                                                                                        \
+        lval[l_] = (bv_);                                                                       \
+        lidx[l_] = (bi_);                                                                       \
+        CLPFPSO_WG_REDUCE(l_, w_, REDUCE_ARGMIN_STEP_L);                                        \
+    } while (0)
+
+/* Max of the non-NaN values and the flags (segmented_max's rules; search.cl resample_prepare too): a work-item's
+ * running (m, f), start (-INFINITY, 0), then REDUCE_MAXFLAGS_END(m, f) (the POSINF bit), then the group's
+ * REDUCE_MAXFLAGS_STEP over local arrays lmax_, lflags_. */
+#define REDUCE_MAXFLAGS_TAKE(v_, m_, f_)                                                        \
+    do {                                                                                        \
+        const float rv_ = (v_);                                                                 \
+        if (isnan(rv_)) (f_) |= REDUCE_FLAG_NAN;                                                \
+        else (m_) = fmax((m_), rv_);                                                            \
+    } while (0)
+#define REDUCE_MAXFLAGS_END(m_, f_) do { if ((m_) == INFINITY) (f_) |= REDUCE_FLAG_POSINF; } while (0)
+#define REDUCE_MAXFLAGS_STEP(lmax_, lflags_, a, b)                                              \
+    { (lmax_)[a] = fmax((lmax_)[a], (lmax_)[b]); (lflags_)[a] |= (lflags_)[b]; }
+/* the group's (max, flags) into slot 0 of the local arrays named lmax and lflags in scope (W each) */
+#define REDUCE_MAXFLAGS_STEP_L(a, b) REDUCE_MAXFLAGS_STEP(lmax, lflags, a, b)
+#define REDUCE_GROUP_MAXFLAGS(l_, w_, m_, f_)                                                   \
+    do {                                                                                        \
+        REDUCE_MAXFLAGS_END(m_, f_);                                                            \
+        lmax[l_] = (m_);                                                                        \
+        lflags[l_] = (f_);                                                                      \
+        CLPFPSO_WG_REDUCE(l_, w_, REDUCE_MAXFLAGS_STEP_L);                                      \
+    } while (0)
+
 /* out_max[g] = max of non-NaN values of segment g (-inf if none); out_flags[g] = NAN/POSINF bits, OR-ed with
  * in_flags[j] of the segment's elements when use_in_flags (second pass over first-pass partials); finalize
  * adds ALL_NEGINF when the maximum is -inf. */
@@ -99,17 +148,10 @@ __kernel void segmented_max(__global const float *values, const uint n, const ui
     float m = -INFINITY;
     uint f = 0;
     for (uint j = lo + l; j < hi; j += W) {
-        float v = values[j];
-        if (isnan(v)) f |= REDUCE_FLAG_NAN;
-        else m = fmax(m, v);
+        REDUCE_MAXFLAGS_TAKE(values[j], m, f);
         if (use_in_flags) f |= in_flags[j];
     }
-    if (m == INFINITY) f |= REDUCE_FLAG_POSINF;
-    lmax[l] = m;
-    lflags[l] = f;
-#define MAXFLAGS_STEP(a, b) { lmax[a] = fmax(lmax[a], lmax[b]); lflags[a] |= lflags[b]; }
-    CLPFPSO_WG_REDUCE(l, W, MAXFLAGS_STEP);
-#undef MAXFLAGS_STEP
+    REDUCE_GROUP_MAXFLAGS(l, W, m, f);
     if (l == 0) {
         float mm = lmax[0];
         uint ff = lflags[0];
@@ -129,22 +171,8 @@ __kernel void segmented_argmin(__global const float *values, const uint n, const
     uint lo, hi = reduce_segment_bounds(n, segment, &lo);
     float bv = INFINITY;
     uint bi = 0xffffffffu;
-    for (uint j = lo + l; j < hi; j += W) {
-        float v = values[j];
-        v = isnan(v) ? INFINITY : v;
-        /* strided j grows, so '<' keeps the lowest index among equal values of this work-item */
-        if (v < bv || bi == 0xffffffffu) { bv = v; bi = j; }
-    }
-    lval[l] = bv;
-    lidx[l] = bi;
-    /* empty slots carry index 0xffffffff and lose every tie */
-#define ARGMIN_STEP(a, b) {                                                                 \
-        const float v2 = lval[b], v1 = lval[a];                                             \
-        const uint i2 = lidx[b], i1 = lidx[a];                                              \
-        if (v2 < v1 || (v2 == v1 && i2 < i1)) { lval[a] = v2; lidx[a] = i2; }               \
-    }
-    CLPFPSO_WG_REDUCE(l, W, ARGMIN_STEP);
-#undef ARGMIN_STEP
+    for (uint j = lo + l; j < hi; j += W) REDUCE_ARGMIN_TAKE(values[j], j, bv, bi);
+    REDUCE_GROUP_ARGMIN(l, W, bv, bi);
     if (l == 0) {
         out_index[get_group_id(0)] = (int)lidx[0];
         out_value[get_group_id(0)] = lval[0];

@@ -35,18 +35,28 @@ class APFTracker(TrackerBase):
         self.scheme = str(t.setdefault("resample", "systematic"))
         # counter = frame * ITER_STRIDE + layer, the frame from the device frame word
         self.resampler = P.Resampler(self.dev, self.n, self.scheme, counter_buf=self.d_frame,
-                                     counter_stride=ITER_STRIDE)
+                                     counter_stride=ITER_STRIDE, fused=self.fused)
         self.d_beta = self.dev.empty(4)
         n = self.n
         self._c_prop_resampled = self._propagate_call(self.d_x2, self.d_x, self.d_idx, n, 1.0, 0, P.STREAM_PF_NOISE,
                                                       drift=True)
         self._c_prop_kept = self._propagate_call(self.d_x2, self.d_x, None, n, 1.0, 0, P.STREAM_PF_NOISE, drift=True)
+        # fused: apf_beta writes the log-weights too (one launch for apf_beta + apf_log_weights)
         self._c_beta = self._call("apf_beta", 256, self.d_f, np.float32(self.survival), np.float32(self.beta_max),
-                                  self.d_beta, np.uint32(n), local=256)
+                                  self.d_beta, np.uint32(n), self.d_lw, np.int32(self.fused), local=256)
         self._c_lw = self._call("apf_log_weights", n, self.d_lw, self.d_f, self.d_beta, np.uint32(n))
         self._c_diffuse = [self._propagate_call(self.d_x2, self.d_x, self.d_idx, n, self.decay ** (layer + 1),
                                                 layer + 1, P.STREAM_APF) for layer in range(self.layers - 1)]
         self._c_mean = self._weighted_mean_call(self.d_x)
+        if self.fused:  # each move projects its rows; the layer's evaluation is the raster + combine
+            self._c_prop_resampled = self._propagate_project_call(self.d_x2, self.d_x, self.d_idx, n, 1.0, 0,
+                                                                  P.STREAM_PF_NOISE, drift=True)
+            self._c_prop_kept = self._propagate_project_call(self.d_x2, self.d_x, None, n, 1.0, 0,
+                                                             P.STREAM_PF_NOISE, drift=True)
+            self._c_diffuse = [self._propagate_project_call(self.d_x2, self.d_x, self.d_idx, n,
+                                                            self.decay ** (layer + 1), layer + 1, P.STREAM_APF)
+                               for layer in range(self.layers - 1)]
+            self._f_raster = self._raster_call("combine", self.d_f)
 
     @property
     def evaluations_per_frame(self) -> int:
@@ -67,9 +77,13 @@ class APFTracker(TrackerBase):
             self._c_prop_kept()
         self._copy_states(self.d_x, self.d_x2)
         for layer in range(self.layers):
-            self._evaluate(self.d_x, self.d_f)
+            if self.fused:
+                self._f_raster()
+            else:
+                self._evaluate(self.d_x, self.d_f)
             self._c_beta()
-            self._c_lw()
+            if not self.fused:
+                self._c_lw()
             if layer < self.layers - 1:
                 self.resampler.enqueue(self.d_lw, self.d_idx, self.seed, layer + 1)
                 self._c_diffuse[layer]()

@@ -27,7 +27,8 @@ class PFTracker(TrackerBase):
         self.scheme = str(t.setdefault("resample", "systematic"))
         self.every_frame = bool(t.setdefault("resample_every_frame", True))
         self.ess_threshold = float(t.setdefault("ess_threshold", 0.5))
-        self.resampler = P.Resampler(self.dev, self.n, self.scheme, counter_buf=self.d_frame)  # counter = frame
+        self.resampler = P.Resampler(self.dev, self.n, self.scheme, counter_buf=self.d_frame,  # counter = frame
+                                     fused=self.fused)
         self.ess = float(self.n)
         beta = 1.0 / self.sigma_l ** 2
         # prediction into d_x2 (from resampled ancestors or from the particles themselves), copied back to d_x
@@ -35,6 +36,13 @@ class PFTracker(TrackerBase):
                                                       P.STREAM_PF_NOISE, drift=True)
         self._c_prop_kept = self._propagate_call(self.d_x2, self.d_x, None, self.n, 1.0, 0, P.STREAM_PF_NOISE,
                                                  drift=True)
+        if self.fused:  # prediction + projection, raster + combine + log-weights
+            self._c_prop_resampled = self._propagate_project_call(self.d_x2, self.d_x, self.d_idx, self.n, 1.0, 0,
+                                                                  P.STREAM_PF_NOISE, drift=True)
+            self._c_prop_kept = self._propagate_project_call(self.d_x2, self.d_x, None, self.n, 1.0, 0,
+                                                             P.STREAM_PF_NOISE, drift=True)
+            self._f_lw = {acc: self._raster_call("logw", self.d_f, lw=self.d_lw, beta=beta, accumulate=acc)
+                          for acc in (False, True)}
         self._c_lw_new = self._log_weights_call(self.d_f, beta, 0, False)
         self._c_lw_acc = self._log_weights_call(self.d_f, beta, 0, True)
         self._c_mean = self._weighted_mean_call(self.d_x)
@@ -53,8 +61,11 @@ class PFTracker(TrackerBase):
             self._c_prop_kept()
             lw = self._c_lw_acc if self._started else self._c_lw_new
         self._copy_states(self.d_x, self.d_x2)
-        self._evaluate(self.d_x, self.d_f)
-        lw()
+        if self.fused:  # the prediction launch projected the rows: raster, combine and log-weights
+            self._f_lw[lw is self._c_lw_acc]()
+        else:
+            self._evaluate(self.d_x, self.d_f)
+            lw()
         self._c_mean()
         self._started = True
 
