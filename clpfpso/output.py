@@ -30,6 +30,7 @@ Files in the output folder:
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -413,29 +414,120 @@ class ResultWriter:
     def close(self, extra: dict | None = None, complete: bool = True) -> dict:
         """Finish the files; ``complete`` False marks an interrupted run (what was done stays, and resume.npz
         for ``--resume``).  A second Ctrl-C or a SIGTERM during this is held back until it is done."""
-        import signal
-        import threading
-        held = []
-        main = threading.current_thread() is threading.main_thread()
-        if main:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                held.append((sig, signal.signal(sig, lambda *a: None)))
-        try:
-            for fh in (self._poses, self._states, self._log):
-                fh.close()
-            self.overlay.close()
-            if extra:
-                self.report.update(extra)
-            self.report["complete"] = bool(complete)
-            self._summarise()
-            _atomic_json(self.out / "report.json", self.report)
-            if complete and (self.out / "resume.npz").exists():
-                (self.out / "resume.npz").unlink()
-            if self._errors:
-                f, e = zip(*self._errors)
-                plot_errors(self.out / "error.png", f, e)
-        finally:
-            for sig, old in held:
-                signal.signal(sig, old)
-            self._lock.release()
+        with held_signals():
+            try:
+                for fh in (self._poses, self._states, self._log):
+                    fh.close()
+                self.overlay.close()
+                if extra:
+                    self.report.update(extra)
+                self.report["complete"] = bool(complete)
+                self._summarise()
+                _atomic_json(self.out / "report.json", self.report)
+                if complete and (self.out / "resume.npz").exists():
+                    (self.out / "resume.npz").unlink()
+                if self._errors:
+                    f, e = zip(*self._errors)
+                    plot_errors(self.out / "error.png", f, e)
+            finally:
+                self._lock.release()
         return self.report
+
+
+@contextlib.contextmanager
+def held_signals():
+    """Ctrl-C and SIGTERM are ignored inside (in the main thread; elsewhere nothing changes): what runs there
+    (closing the result files, writing the frames already tracked) is not cut short by a second interrupt."""
+    import signal
+    import threading
+    held = []
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            held.append((sig, signal.signal(sig, lambda *a: None)))
+    try:
+        yield
+    finally:
+        for sig, old in held:
+            signal.signal(sig, old)
+
+
+class AsyncWriter:
+    """A :class:`ResultWriter` fed through a bounded queue and written by a thread of its own, so that the
+    tracking loop does not wait for the disk or the overlay encoder (issue 14 item 3).
+
+    The same calls as ResultWriter (:meth:`add`, :meth:`save_snapshot`), done in the order given: a snapshot
+    is on disk only after the rows of every frame before it.  A failure in the thread (a full disk) is raised
+    by the next :meth:`add` / :meth:`save_snapshot` / :meth:`drain` in the caller's thread, and nothing after
+    the failed item is written.  :meth:`drain` waits until everything queued is written (signals held: an
+    interrupt never drops frames already tracked); :meth:`close` drains, then closes the ResultWriter.
+    ``seconds``: the thread's busy time (the "write" stage of the report)."""
+
+    def __init__(self, writer: "ResultWriter", depth: int = 4, nice: int = 0):
+        import queue
+        import threading
+        self.writer = writer
+        self.q: "queue.Queue" = queue.Queue(maxsize=max(1, int(depth)))
+        self.error: BaseException | None = None
+        self.seconds = 0.0
+        self.written = -1   # the last frame whose rows are on disk
+        self._nice = nice
+        self._thread = threading.Thread(target=self._run, name="clpfpso-writer", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from .sequence import lower_priority
+        lower_priority(self._nice)
+        while True:
+            item = self.q.get()
+            try:
+                if item is None:
+                    return
+                if self.error is not None:
+                    continue  # after a failure nothing more is written (a later snapshot would skip frames)
+                t0 = time.perf_counter()
+                kind, args, kw = item
+                try:
+                    getattr(self.writer, kind)(*args, **kw)
+                    if kind == "add":
+                        self.written = int(args[0])
+                except BaseException as e:  # noqa: BLE001  (handed to the caller's thread)
+                    self.error = e
+                self.seconds += time.perf_counter() - t0
+            finally:
+                self.q.task_done()
+
+    def _raise(self) -> None:
+        if self.error is not None:
+            raise self.error
+
+    def _put(self, item) -> None:
+        self._raise()
+        if not self._thread.is_alive():
+            raise RuntimeError("the result writer thread has stopped")
+        self.q.put(item)
+
+    def add(self, frame: int, state, joints, fitness, seconds, error=None, images=None, masks=None, info=None,
+            observation=None) -> None:
+        # copies of what the caller may reuse for the next frame (small: a state, joints, the overlay masks)
+        copy = (lambda a: None if a is None else np.array(a, copy=True))
+        self._put(("add", (frame, copy(state), copy(joints), fitness, seconds, error),
+                   {"images": images, "masks": copy(masks), "info": dict(info) if info else info,
+                    "observation": observation}))
+
+    def save_snapshot(self, next_frame: int, snap: dict) -> None:
+        self._put(("save_snapshot", (next_frame, snap), {}))
+
+    def drain(self, check: bool = True) -> None:
+        """Wait until everything queued is written; ``check``: raise the thread's failure, if any."""
+        with held_signals():
+            if self._thread.is_alive():
+                self.q.join()
+        if check:
+            self._raise()
+
+    def close(self, extra: dict | None = None, complete: bool = True) -> dict:
+        self.drain(check=False)
+        if self._thread.is_alive():
+            self.q.put(None)
+            self._thread.join()
+        return self.writer.close(extra, complete=complete and self.error is None)

@@ -68,8 +68,11 @@ import io
 import json
 import math
 import os
+import queue
 import re
 import struct
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -79,7 +82,7 @@ import numpy as np
 from clpfpso.errors import InputError, read_text
 
 __all__ = ["SequenceError", "Sequence", "View", "load_sequence", "read_joints_csv", "write_joints_csv",
-           "JOINT_NAMES", "CSV_HEADER", "DEFAULT_FPS", "MAX_SIDE", "MAX_FRAMES", "image_header_size"]
+           "FrameSource", "DECODERS", "JOINT_NAMES", "CSV_HEADER", "DEFAULT_FPS", "MAX_SIDE", "MAX_FRAMES", "image_header_size"]
 
 JOINT_NAMES = ("pelvis", "thorax", "head", "lshoulder", "lelbow", "lwrist", "rshoulder", "relbow", "rwrist",
                "lhip", "lknee", "lankle", "rhip", "rknee", "rankle")
@@ -426,6 +429,198 @@ class View:
         if self._cap is not None:
             self._cap.release()
             self._cap = None
+
+
+# ----- decoding ahead: one thread per view ----------------------------------------------------------------
+DECODERS = ("opencv", "pyav")   # video backends of FrameSource (image-folder views always use cv2.imread)
+
+
+def default_decoder() -> str:
+    """The faster video backend that is installed: OpenCV's VideoCapture (bench/pipeline.py measured both:
+    README "End to end"); PyAV is selectable with ``decoder="pyav"`` (``--decoder pyav``)."""
+    return "opencv"
+
+
+def _pyav():
+    try:
+        import av
+    except ImportError:
+        raise InputError("the 'pyav' decoder needs PyAV: pip install av (or clpfpso[video])",
+                         field="decoder") from None
+    return av
+
+
+def _view_frames(view: "View", start: int, stop: int, decoder: str):
+    """Frames ``start..stop-1`` of ``view`` in order, as the view's :meth:`View.read` gives them, from a reader
+    of their own (a new VideoCapture / PyAV container: the view's cached one stays the main thread's)."""
+    import cv2
+    if view.kind == "frames":
+        for i in range(start, stop):
+            yield view._check(view._imread(view.files[i]), i)
+        return
+    if decoder == "pyav":
+        av = _pyav()
+        try:
+            container = av.open(str(view.file))
+        except Exception as e:  # noqa: BLE001  (any FFmpeg failure: name the file)
+            raise SequenceError(f"PyAV cannot open video {view.spec!r}: {e}", view._seq, view.where) from None
+        try:
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"
+            i = 0
+            for frame in container.decode(stream):
+                if i >= stop:
+                    break
+                if i >= start:  # (frames before start are decoded and dropped: exact indices, no seeking)
+                    img = frame.to_ndarray(format="gray" if view.grey else "bgr24")
+                    yield view._check(img, i)
+                i += 1
+            if i < stop:
+                raise SequenceError(f"cannot decode frame {i} of video {view.spec!r} (PyAV: the stream ended)",
+                                    view._seq, view.where)
+        finally:
+            container.close()
+        return
+    cap = cv2.VideoCapture(str(view.file))
+    try:
+        if not cap.isOpened():
+            raise SequenceError(f"OpenCV cannot open video {view.spec!r}", view._seq, view.where)
+        if start:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, start)
+        for i in range(start, stop):
+            ok, img = cap.read()
+            if not ok or img is None:
+                raise SequenceError(f"cannot decode frame {i} of video {view.spec!r}", view._seq, view.where)
+            if view.grey:
+                img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            yield view._check(img, i)
+    finally:
+        cap.release()
+
+
+class _Decoder(threading.Thread):
+    """One view's frames ``start..stop-1`` into a bounded queue: ``(i, image, seconds)``, then None; a failure
+    is put as ``(i, exception, 0)`` and ends the thread."""
+
+    def __init__(self, view: "View", start: int, stop: int, depth: int, decoder: str, halt: threading.Event,
+                 mask: bool, nice: int):
+        super().__init__(name=f"clpfpso-decode-{view.camera}{'-mask' if mask else ''}", daemon=True)
+        self.view, self.start_, self.stop_, self.decoder, self.halt, self.mask = view, start, stop, decoder, halt, mask
+        self.nice = nice
+        self.q: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
+
+    def _put(self, item) -> bool:
+        while not self.halt.is_set():
+            try:
+                self.q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def run(self) -> None:
+        lower_priority(self.nice)
+        i = self.start_
+        try:
+            it = _view_frames(self.view, self.start_, self.stop_, self.decoder)
+            while i < self.stop_:
+                t0 = time.perf_counter()
+                img = next(it)
+                if self.mask:
+                    img = _foreground(img)
+                if not self._put((i, img, time.perf_counter() - t0)):
+                    it.close()
+                    return
+                i += 1
+            it.close()
+            self._put(None)
+        except BaseException as e:  # noqa: BLE001  (handed to the reader, which raises it)
+            self._put((i, e, 0.0))
+
+
+def lower_priority(nice: int) -> None:
+    """Raise the calling thread's nice value by ``nice`` (Linux: a thread's own priority; threads it starts
+    inherit it), so that helper threads give way to the OpenCL device's worker threads on a small CPU."""
+    if nice and hasattr(os, "setpriority"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), int(nice))
+        except (OSError, AttributeError):
+            pass
+
+
+class FrameSource:
+    """Frames ``start..stop-1`` of a sequence decoded ahead: one thread per view (and per mask view), each
+    with a bounded queue of ``depth`` frames.  :meth:`get` returns the frames of the next index in order; a
+    decoder's failure is raised there as the :class:`SequenceError` naming the file and frame (any other
+    exception as a SequenceError naming them); :meth:`close` stops the threads (also on an interrupt).
+
+    ``decoder``: ``"opencv"`` (VideoCapture) or ``"pyav"`` for video views (image folders: cv2.imread).
+    ``nice``: added to each decoder thread's nice value (0: unchanged)."""
+
+    def __init__(self, seq: "Sequence", start: int, stop: int, depth: int = 2, decoder: str | None = None,
+                 nice: int = 0):
+        decoder = decoder or default_decoder()
+        if decoder not in DECODERS:
+            raise InputError(f"must be one of {', '.join(DECODERS)}, got {decoder!r}", field="decoder")
+        if decoder == "pyav":
+            _pyav()
+        if isinstance(depth, bool) or int(depth) != depth or depth < 1:
+            raise InputError(f"must be a positive integer, got {depth!r}", field="queue_depth")
+        self.seq, self.next, self.stop = seq, int(start), int(stop)
+        self.halt = threading.Event()
+        self.views = [_Decoder(v, self.next, self.stop, depth, decoder, self.halt, False, nice) for v in seq.views]
+        self.masks = [_Decoder(v, self.next, self.stop, depth, decoder, self.halt, True, nice)
+                      for v in (seq.mask_views or [])]
+        self.decode_seconds = 0.0   # summed over views (the decoders' work, not the wait)
+        for d in self.views + self.masks:
+            d.start()
+
+    def _take(self, d: _Decoder, i: int):
+        while True:
+            try:
+                item = d.q.get(timeout=0.2)
+                break
+            except queue.Empty:
+                if not d.is_alive() and d.q.empty():  # ended without a word (cannot happen; never hang on it)
+                    raise SequenceError(f"the decoder of camera {d.view.camera!r} stopped before frame {i}",
+                                        d.view._seq, d.view.where) from None
+        if item is None:
+            raise IndexError(f"frame {i} is past the decoded range (stop {self.stop})")
+        k, img, dt = item
+        if isinstance(img, BaseException):
+            self.close()
+            if isinstance(img, InputError):
+                raise img
+            name = str(d.view.files[k]) if d.view.kind == "frames" and k < len(d.view.files) else d.view.spec
+            raise SequenceError(f"cannot decode frame {k} of {name!r}: {type(img).__name__}: {img}",
+                                d.view._seq, d.view.where) from img
+        if k != i:
+            raise RuntimeError(f"decoder of camera {d.view.camera!r} gave frame {k}, expected {i}")
+        self.decode_seconds += dt
+        return img
+
+    def get(self) -> tuple[int, list, list | None, float]:
+        """``(i, frames, masks, seconds)`` of the next frame: BGR images in views order, foreground masks or
+        None, and the seconds its decoders spent on it (summed over views)."""
+        i = self.next
+        if i >= self.stop:
+            raise IndexError(f"frame {i} is past the decoded range (stop {self.stop})")
+        before = self.decode_seconds
+        frames = [self._take(d, i) for d in self.views]
+        masks = [self._take(d, i) for d in self.masks] if self.masks else None
+        self.next = i + 1
+        return i, frames, masks, self.decode_seconds - before
+
+    def close(self) -> None:
+        self.halt.set()
+        for d in self.views + self.masks:
+            d.join(timeout=5.0)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 # ----- the sequence ----------------------------------------------------------------------------------------

@@ -13,19 +13,25 @@ frames=None, out=None, working_width=480, overlays=True, progress=None, **tuning
 * ``frames``: ``(start, stop)`` half-open, or None for all. Tracking starts at ``start`` from the initial pose
   (which must then be given for that frame: init at ``start`` or ground truth there).
 * With ``out``, results are written frame by frame (clpfpso.output.ResultWriter).
-* ``prefetch``: decode and observe frame i+1 in a host thread while the device tracks frame i (OpenCV releases
-  the GIL); the report's ``seconds_per_frame_by_stage`` then sums more than the wall time per frame.
+* ``prefetch`` (default True): the pipelined frame loop (:func:`pipeline_plan`, :class:`FrameFeed`): one
+  decoder thread per view reading ``queue_depth`` frames ahead (``decoder``: "opencv" or "pyav"), the
+  observation of frame k+1 in a thread while frame k is tracked, results and overlays written by a thread
+  (clpfpso.output.AsyncWriter); the estimates are the same bytes as the serial loop's (``prefetch=False``).
+  The report's ``seconds_per_frame_by_stage`` is each stage's work (summed over its threads, so more than the
+  wall time per frame), and ``wait`` the tracking thread's wait for observations.
 """
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
+import os
+import queue
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import InputError
-from ..output import ResultWriter, error_summary, joint_error
+from ..output import AsyncWriter, ResultWriter, error_summary, joint_error
 
 
 @dataclass
@@ -84,12 +90,134 @@ def observe_frame(seq, observer, i: int, frames=None):
     return observer.observe(frames)
 
 
+def _prepare(seq, observer, i: int):
+    """The serial loop's frame ``i``: ``(observation, decode seconds, observe seconds)``."""
+    ta = time.perf_counter()
+    frames_i = seq.frames(i)
+    tb = time.perf_counter()
+    o = observe_frame(seq, observer, i, frames_i)
+    return o, tb - ta, time.perf_counter() - tb
+
+
+def pipeline_plan(prefetch: bool = True, queue_depth: int | None = None, decoder: str | None = None,
+                  helper_nice: int | None = None, observe_on_device: bool = False, cores: int | None = None) -> dict:
+    """How track()'s frame loop runs (issue 14 item 3), from the options and the number of cores.
+
+    ``threads`` (``prefetch``): decoders (one thread per view), the observation of the next frame and the
+    writing in threads of their own, the tracking in the caller's; False: one thread, frame after frame (the
+    reference: the same estimates bytes either way).  ``decode_depth``: frames each decoder reads ahead
+    (default 2: frame k+2 decodes while k+1 is observed and k tracked); ``write_depth``: frames queued for the
+    writer; ``nice``: added to the helper threads' nice value (default 10 on <= 4 cores, where they would
+    otherwise take the cores from the OpenCL device's worker threads at every launch, 0 above);
+    ``observe_in_thread``: False with ``observe_on_device`` (the device observation shares the tracker's
+    queue and buffers, so it runs between the tracker's frames in the tracking thread)."""
+    from ..errors import InputError
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    depth = 2 if queue_depth is None else queue_depth
+    if isinstance(depth, bool) or int(depth) != depth or not 1 <= depth <= 64:
+        raise InputError(f"must be an integer in 1..64, got {queue_depth!r}", field="queue_depth")
+    nice = (10 if cores <= 4 else 0) if helper_nice is None else helper_nice
+    if isinstance(nice, bool) or int(nice) != nice or not 0 <= nice <= 19:
+        raise InputError(f"must be an integer in 0..19, got {helper_nice!r}", field="helper_nice")
+    from ..sequence import DECODERS, default_decoder
+    decoder = decoder or default_decoder()
+    if decoder not in DECODERS:
+        raise InputError(f"must be one of {', '.join(DECODERS)}, got {decoder!r}", field="decoder")
+    return {"threads": bool(prefetch), "decode_depth": int(depth), "write_depth": max(2, 2 * int(depth)),
+            "nice": int(nice), "decoder": decoder, "observe_in_thread": not observe_on_device, "cores": cores}
+
+
+class FrameFeed:
+    """Observations of frames ``start..stop-1`` in order for the tracking loop: a FrameSource decoding ahead
+    (one thread per view) and, unless ``plan["observe_in_thread"]`` is off, a thread observing frame k+1
+    while the caller tracks frame k (a queue of one).  A failure in any of them is raised by :meth:`get`;
+    :meth:`close` stops them all.  ``wait_seconds``: how long the caller waited for observations (the
+    pipeline's stall: zero when tracking is the slowest stage)."""
+
+    def __init__(self, seq, observer, start: int, stop: int, plan: dict):
+        from ..sequence import FrameSource
+        self.seq, self.observer = seq, observer
+        self.source = FrameSource(seq, start, stop, depth=plan["decode_depth"], decoder=plan["decoder"],
+                                  nice=plan["nice"])
+        self.wait_seconds = 0.0
+        self.halt = threading.Event()
+        self.q: queue.Queue = queue.Queue(maxsize=1)
+        self.thread = None
+        self.nice = plan["nice"]
+        self.stop = stop
+        if plan["observe_in_thread"]:
+            self.thread = threading.Thread(target=self._run, name="clpfpso-observe", daemon=True)
+            self.thread.start()
+
+    def _observe(self):
+        i, frames, masks, t_dec = self.source.get()
+        t0 = time.perf_counter()
+        if masks is not None:
+            o = self.observer.observe_masks(masks, frames=frames)
+        else:
+            o = self.observer.observe(frames)
+        return i, o, t_dec, time.perf_counter() - t0
+
+    def _run(self) -> None:
+        from ..sequence import lower_priority
+        lower_priority(self.nice)
+        try:
+            for _ in range(self.source.next, self.stop):
+                item = self._observe()
+                while not self.halt.is_set():
+                    try:
+                        self.q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if self.halt.is_set():
+                    return
+        except BaseException as e:  # noqa: BLE001  (raised by get() in the tracking thread)
+            self.q.put(e)
+
+    def get(self, i: int):
+        """``(observation, decode seconds, observe seconds)`` of frame ``i`` (the next one)."""
+        t0 = time.perf_counter()
+        if self.thread is None:
+            k, o, t_dec, t_obs = self._observe()
+            t_wait = time.perf_counter() - t0 - t_obs
+        else:
+            while True:
+                try:
+                    item = self.q.get(timeout=0.2)
+                    break
+                except queue.Empty:
+                    if not self.thread.is_alive() and self.q.empty():
+                        raise RuntimeError(f"the observation thread stopped before frame {i}") from None
+            if isinstance(item, BaseException):
+                raise item
+            k, o, t_dec, t_obs = item
+            t_wait = time.perf_counter() - t0
+        if k != i:
+            raise RuntimeError(f"observation of frame {k} arrived for frame {i}")
+        self.wait_seconds += t_wait
+        return o, t_dec, t_obs
+
+    def close(self) -> None:
+        self.halt.set()
+        self.source.close()
+        if self.thread is not None:
+            try:
+                while True:
+                    self.q.get_nowait()
+            except queue.Empty:
+                pass
+            self.thread.join(timeout=10.0)
+
+
 def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: int = 10, swarms=None,
           seed: int = 0, device=None, frames=None, out=None, working_width: int | None = 480,
           overlays: bool = True, progress=None, observer_kw: dict | None = None, prefetch: bool = True,
           shape: str = "auto", smooth: float | None = None, init: str = "given", height_mm: float | None = None,
           resume: bool = False, snapshot_every: int = 10, observe_on_device: bool = False,
-          allow_outside: bool = False, **tuning) -> TrackResult:
+          allow_outside: bool = False, queue_depth: int | None = None, decoder: str | None = None,
+          helper_nice: int | None = None, **tuning) -> TrackResult:
     """Track ``sequence`` (a folder or a loaded Sequence) and return a TrackResult (and write ``out``).
 
     The start pose: ``init="given"`` takes the sequence's ``init`` joints at the start frame, else its ground
@@ -107,7 +235,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     clpfpso.sequence.load_sequence).  ``observe_on_device=True``: the observations are made by OpenCL kernels
     on the tracking device (clpfpso.observe_device.DeviceObserver; the same Observation as the OpenCV path
     within IoU 0.99), with
-    frames then decoded and observed in the tracking thread (no prefetch: one queue, one thread)."""
+    frames then observed in the tracking thread between its frames (one queue), still decoded ahead."""
     from ..body import BodyModel
     from ..sequence import Sequence, load_sequence
     from . import Tracker
@@ -124,6 +252,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
         raise InputError(f"must be 'given' or 'auto', got {init!r}", field="init")
     if isinstance(snapshot_every, bool) or int(snapshot_every) != snapshot_every or snapshot_every < 1:
         raise InputError(f"must be a positive integer, got {snapshot_every!r}", field="snapshot_every")
+    plan = pipeline_plan(prefetch, queue_depth, decoder, helper_nice, observe_on_device)
     saved = _resume_state(out) if resume else None
     init_joints, init_source = (None, None) if init == "auto" else _initial_joints(seq, start, missing_ok=True)
     observer = make_observer(seq, working_width, **(observer_kw or {}))
@@ -132,7 +261,6 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
         from ..observe_device import DeviceObserver
         device = device if isinstance(device, DeviceSet) else open_device(device)
         observer = DeviceObserver(observer, device[0] if isinstance(device, DeviceSet) else device)
-        prefetch = False
     size = observer.working_size
     auto_info = None
     if saved is not None:  # the resumed run's start pose and body are the interrupted run's
@@ -187,26 +315,19 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     t_all = time.perf_counter()
     stages = {"decode": 0.0, "observe": 0.0, "track": 0.0, "write": 0.0}
     completed = False
-    pool = None
     last_done = first - 1
     fault = None
+    feed, sink = None, writer
     try:
-        def prepare(i):
-            ta = time.perf_counter()
-            frames_i = seq.frames(i)
-            tb = time.perf_counter()
-            o = observe_frame(seq, observer, i, frames_i)
-            return o, tb - ta, time.perf_counter() - tb
-
-        pool = ThreadPoolExecutor(max_workers=1) if prefetch else None
-        nxt = pool.submit(prepare, first) if pool else None
+        if plan["threads"]:  # decoders (one per view), observation and writing in threads (issue 14 item 3)
+            feed = FrameFeed(seq, observer, first, stop, plan)
+            if writer is not None:
+                sink = AsyncWriter(writer, depth=plan["write_depth"], nice=plan["nice"])
         for i in range(first, stop):
-            if pool:
-                obs, t_dec, t_obs = nxt.result()
-                if i + 1 < stop:  # decode + observe frame i+1 on the host while the device tracks frame i
-                    nxt = pool.submit(prepare, i + 1)
+            if feed is not None:
+                obs, t_dec, t_obs = feed.get(i)
             else:
-                obs, t_dec, t_obs = prepare(i)
+                obs, t_dec, t_obs = _prepare(seq, observer, i)
             t0 = time.perf_counter()
             est = tracker.step(obs)
             dt = time.perf_counter() - t0
@@ -222,19 +343,21 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
             secs.append(dt)
             errs.append(np.nan if err is None else err)
             res.frames.append(i)
-            if writer is not None:
+            if sink is not None:
                 masks = tracker.fitness.render(est.state[None].astype(np.float32))[0] if overlays else None
                 images = obs.images if obs.images is not None else None
                 if images is None and overlays:
                     images = [(s * 255).astype(np.uint8) for s in obs.silhouettes]
-                writer.add(i, est.state, est.joints, est.fitness, dt, err, images=images, masks=masks,
-                           info=est.info, observation=obs)
+                sink.add(i, est.state, est.joints, est.fitness, dt, err, images=images, masks=masks,
+                         info=est.info, observation=obs)
                 last_done = i
                 if (i + 1 - start) % int(snapshot_every) == 0 and i + 1 < stop:
-                    writer.save_snapshot(i + 1, _snapshot(tracker))
+                    sink.save_snapshot(i + 1, _snapshot(tracker))
             stages["write"] += time.perf_counter() - t0 - dt
             if progress is not None:
                 progress(i - start + 1, stop - start, dt, err)
+        if sink is not writer:
+            sink.drain()  # a failure of the last frames' writing is the run's failure
         completed = True
     except Exception as e:  # out of device memory or resources mid-run: one line; the frames done are on disk
         fault = device_fault(e, tracker.dev, particles, size[0])
@@ -242,8 +365,15 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
             raise
         raise fault from e
     finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+        if feed is not None:
+            feed.close()
+        written_ok = True
+        if sink is not None and sink is not writer:
+            sink.drain(check=False)  # every frame tracked is written before the files close
+            written_ok = sink.error is None
+            stages["write"] += sink.seconds  # the writer thread's work (the loop's share is the overlay render)
+        if feed is not None:
+            stages["wait"] = feed.wait_seconds
         res.states = np.asarray(states).reshape(-1, 26)
         res.joints = np.asarray(joints).reshape(-1, 15, 3)
         res.fitness = np.asarray(fits, float)
@@ -258,13 +388,14 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
             extra.update(_smoothed(res, seq, body, float(smooth), out))
         res.report = {"settings": settings, "error": res.error, **extra}
         if writer is not None:
-            if not completed and fault is None and tracker.frame == last_done + 1 and last_done >= first:
+            if not completed and fault is None and written_ok and tracker.frame == last_done + 1 \
+                    and last_done >= first:
                 # stopped between frames (the tracker's frame counter moves last): its state is whole
                 try:
                     writer.save_snapshot(last_done + 1, _snapshot(tracker))
                 except Exception:  # noqa: BLE001  (the periodic snapshot stays; the files must still close)
                     pass
-            res.report = writer.close(extra, complete=completed)
+            res.report = sink.close(extra, complete=completed)
             if res.report.get("frames"):
                 _write_viewer(out)
     return res
