@@ -93,3 +93,10 @@ OBS_AREA_LEVELS = 1
 OBS_LAB_UNITS = 2
 # cv2.distanceTransform(DIST_L2, DIST_MASK_PRECISE) is exact Euclidean in float32; the twin is float64.
 OBS_EDT_PX = 1e-3
+
+# ---- decoding (clpfpso.sequence.FrameSource) --------------------------------------------------------------
+# PyAV and OpenCV's VideoCapture each bundle their own FFmpeg; the synthetic mp4v (MPEG-4 part 2) streams
+# decode to the same pixels with both here (measured max difference 0), but MPEG-4 part 2 allows an IDCT
+# mismatch of +-1 per coefficient between conforming decoders, and the yuv420p -> BGR conversion may round
+# differently between swscale versions: a couple of levels per pixel.
+PYAV_VS_OPENCV_MAX_LEVELS = 3

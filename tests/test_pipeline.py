@@ -1,0 +1,222 @@
+"""The pipelined frame loop (issue 14 items 2-3): decoders per view (clpfpso.sequence.FrameSource), the
+observation thread (clpfpso.trackers.run.FrameFeed), the writer thread (clpfpso.output.AsyncWriter): the same
+results as the serial loop, every failure raised where the user sees it, nothing tracked lost."""
+from __future__ import annotations
+
+import json
+import threading
+
+import cv2
+import numpy as np
+import pytest
+
+from clpfpso.errors import InputError
+from clpfpso.sequence import FrameSource, SequenceError, load_sequence
+from tolerances import PYAV_VS_OPENCV_MAX_LEVELS
+
+FRAMES = 7  # 2^3 - 1: the queues fill and drain at odd and even offsets
+
+
+def _make(tmp_path_factory, video: bool):
+    from clpfpso.synth import make_sequence
+    d = tmp_path_factory.mktemp("video" if video else "png")
+    make_sequence(d, clip="walk", frames=FRAMES, width=160, height=90, seed=3, video=video)
+    return d
+
+
+@pytest.fixture(scope="module")
+def png_seq(tmp_path_factory):
+    return _make(tmp_path_factory, False)
+
+
+@pytest.fixture(scope="module")
+def video_seq(tmp_path_factory):
+    d = _make(tmp_path_factory, True)
+    if "video" not in json.loads((d / "sequence.json").read_text())["views"][0]:
+        pytest.skip("no working video codec here: the synthetic sequence was written as PNG")
+    return d
+
+
+def _threads():
+    return {t.name for t in threading.enumerate() if t.name.startswith("clpfpso-")}
+
+
+@pytest.mark.parametrize("depth", [1, 2, 3])
+@pytest.mark.parametrize("start", [0, 1, 4])
+def test_frame_source_gives_the_serial_frames(png_seq, video_seq, depth, start):
+    for d in (png_seq, video_seq):
+        seq = load_sequence(d)
+        with FrameSource(seq, start, FRAMES, depth=depth) as src:
+            for i in range(start, FRAMES):
+                k, frames, masks, secs = src.get()
+                assert k == i and masks is None and secs >= 0
+                ref = seq.frames(i)
+                assert len(frames) == len(ref) == 4
+                assert all(np.array_equal(a, b) for a, b in zip(frames, ref)), (d, i)
+            with pytest.raises(IndexError):
+                src.get()
+    assert not _threads()  # every decoder ended
+
+
+def test_pyav_decodes_the_same_frames(video_seq):
+    pytest.importorskip("av")
+    seq = load_sequence(video_seq)
+    for start in (0, 3):
+        with FrameSource(seq, start, FRAMES, decoder="pyav") as src:
+            for i in range(start, FRAMES):
+                k, frames, _, _ = src.get()
+                assert k == i
+                for a, b in zip(frames, seq.frames(i)):
+                    assert a.shape == b.shape and a.dtype == np.uint8
+                    assert int(np.abs(a.astype(int) - b).max()) <= PYAV_VS_OPENCV_MAX_LEVELS
+
+
+def test_masks_are_decoded_with_the_frames(tmp_path, png_seq):
+    import shutil
+    d = tmp_path / "m"
+    shutil.copytree(png_seq, d)
+    spec = json.loads((d / "sequence.json").read_text())
+    seq0 = load_sequence(d)
+    spec["masks"] = []
+    for v, cam in zip(seq0.views, seq0.cameras):
+        (d / f"mask_{cam.name}").mkdir()
+        for i in range(FRAMES):
+            m = np.zeros((90, 160), np.uint8)
+            m[10 + i:40 + i, 20:60] = 255
+            cv2.imwrite(str(d / f"mask_{cam.name}" / f"{i:06d}.png"), m)
+        spec["masks"].append({"camera": cam.name, "frames": f"mask_{cam.name}/%06d.png"})
+    (d / "sequence.json").write_text(json.dumps(spec))
+    seq = load_sequence(d)
+    with FrameSource(seq, 2, FRAMES) as src:
+        for i in range(2, FRAMES):
+            _, _, masks, _ = src.get()
+            ref = seq.masks(i)
+            assert len(masks) == 4 and all(np.array_equal(a, b) for a, b in zip(masks, ref))
+            assert masks[0].dtype == bool and masks[0][10 + i, 20] and not masks[0][9 + i, 20]
+
+
+def _broken_copy(tmp_path, png_seq, frame: int, how: str):
+    import shutil
+    d = tmp_path / how
+    shutil.copytree(png_seq, d)
+    seq = load_sequence(d)
+    f = seq.views[1].files[frame]
+    if how == "garbage":
+        f.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 40)
+    else:
+        cv2.imwrite(str(f), np.zeros((45, 80, 3), np.uint8))
+    return d, f
+
+
+@pytest.mark.parametrize("how", ["garbage", "size"])
+def test_a_decoder_failure_is_an_input_error_naming_file_and_frame(tmp_path, png_seq, how):
+    d, f = _broken_copy(tmp_path, png_seq, 4, how)
+    seq = load_sequence(d)
+    with FrameSource(seq, 0, FRAMES, depth=2) as src:
+        for _ in range(4):
+            src.get()
+        with pytest.raises(SequenceError) as e:
+            src.get()
+    msg = str(e.value)
+    assert (f.name in msg) if how == "garbage" else ("frame 4" in msg)
+    assert "views[1]" in msg
+    assert not _threads()
+
+
+def test_a_decoder_failure_stops_track_without_hanging(dev, tmp_path, png_seq):
+    from clpfpso.trackers.run import track
+    d, f = _broken_copy(tmp_path, png_seq, 5, "garbage")
+    out = tmp_path / "out"
+    with pytest.raises(InputError) as e:
+        track(d, algorithm="pso", particles=8, iterations=2, device=dev, out=out, working_width=80,
+              overlays=False, shape="joints")
+    assert f.name in str(e.value)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["complete"] is False and rep["frames_done"] == 5  # the frames before the bad one are written
+    assert len((out / "frames.jsonl").read_text().splitlines()) == 5
+    assert not _threads()
+
+
+def _run(d, dev, out, **kw):
+    from clpfpso.trackers.run import track
+    kw = {"algorithm": "pfpso", "particles": 16, "iterations": 2, "swarms": 2, "device": dev, "out": out,
+          "working_width": 80, "seed": 11, **kw}
+    return track(d, **kw)
+
+
+@pytest.mark.parametrize("depth", [1, 3])
+def test_pipelined_results_are_the_serial_bytes(dev, tmp_path, png_seq, video_seq, depth):
+    for d in (png_seq, video_seq):
+        a = _run(d, dev, tmp_path / f"serial{depth}{d.name}", prefetch=False)
+        b = _run(d, dev, tmp_path / f"pipe{depth}{d.name}", prefetch=True, queue_depth=depth, snapshot_every=2)
+        assert a.states.tobytes() == b.states.tobytes() and a.fitness.tobytes() == b.fitness.tobytes()
+        for name in ("poses.csv", "states.csv"):
+            assert (tmp_path / f"serial{depth}{d.name}" / name).read_bytes() == \
+                (tmp_path / f"pipe{depth}{d.name}" / name).read_bytes()
+        ra = json.loads((tmp_path / f"serial{depth}{d.name}" / "report.json").read_text())
+        rb = json.loads((tmp_path / f"pipe{depth}{d.name}" / "report.json").read_text())
+        assert [f["fitness"] for f in ra["frames"]] == [f["fitness"] for f in rb["frames"]]
+        assert rb["complete"] and set(rb["seconds_per_frame_by_stage"]) >= {"decode", "observe", "track", "write"}
+        assert "wait" in rb["seconds_per_frame_by_stage"] and "wait" not in ra["seconds_per_frame_by_stage"]
+        assert any(p.name.startswith("overlay_c2") for p in (tmp_path / f"pipe{depth}{d.name}").iterdir())
+    assert not _threads()
+
+
+def test_interrupt_writes_every_tracked_frame_and_resumes_identically(dev, tmp_path, png_seq):
+    ref = _run(png_seq, dev, tmp_path / "ref", prefetch=False, overlays=False)
+    out = tmp_path / "cut"
+
+    def stop_at_5(done, total, dt, err):
+        if done == 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        _run(png_seq, dev, out, prefetch=True, overlays=False, progress=stop_at_5, snapshot_every=2)
+    assert not _threads()
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["complete"] is False and rep["frames_done"] == 5  # the writer thread's queue was drained
+    with np.load(out / "resume.npz") as z:
+        assert int(z["next_frame"]) == 5  # the snapshot taken when the run stopped (after the periodic one)
+    _run(png_seq, dev, out, prefetch=True, overlays=False, resume=True, snapshot_every=2)
+    for name in ("poses.csv", "states.csv"):
+        assert (out / name).read_bytes() == (tmp_path / "ref" / name).read_bytes()
+    assert ref.states.shape == (FRAMES, 26)
+
+
+def test_a_writer_failure_is_raised_and_nothing_after_it_is_written(dev, tmp_path, png_seq, monkeypatch):
+    from clpfpso import output
+    real = output.ResultWriter.add
+
+    def full_disk(self, frame, *a, **kw):
+        if frame == 3:
+            raise OSError(28, "No space left on device")
+        return real(self, frame, *a, **kw)
+
+    monkeypatch.setattr(output.ResultWriter, "add", full_disk)
+    out = tmp_path / "full"
+    with pytest.raises(OSError, match="No space"):
+        _run(png_seq, dev, out, prefetch=True, overlays=False, snapshot_every=2)
+    assert not _threads()
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["complete"] is False and rep["frames_done"] == 3
+    with np.load(out / "resume.npz") as z:  # the periodic snapshot before the failure, none after it
+        assert int(z["next_frame"]) == 2
+
+
+@pytest.mark.parametrize("kw, field", [({"queue_depth": 0}, "queue_depth"), ({"queue_depth": 1.5}, "queue_depth"),
+                                       ({"decoder": "gstreamer"}, "decoder"), ({"helper_nice": 20}, "helper_nice")])
+def test_bad_pipeline_options_are_input_errors(png_seq, tmp_path, kw, field):
+    from clpfpso.trackers.run import track
+    with pytest.raises(InputError) as e:
+        track(png_seq, out=tmp_path / "o", **kw)
+    assert e.value.field == field
+    assert not (tmp_path / "o").exists()  # refused before any work
+
+
+def test_plan_defaults_follow_the_cores():
+    from clpfpso.trackers.run import pipeline_plan
+    small, big = pipeline_plan(cores=2), pipeline_plan(cores=16)
+    assert small["threads"] and small["nice"] == 10 and big["nice"] == 0
+    assert small["decode_depth"] == 2 and small["write_depth"] >= 2
+    assert not pipeline_plan(observe_on_device=True)["observe_in_thread"]
+    assert not pipeline_plan(prefetch=False)["threads"]
