@@ -220,3 +220,17 @@ def test_plan_defaults_follow_the_cores():
     assert small["decode_depth"] == 2 and small["write_depth"] >= 2
     assert not pipeline_plan(observe_on_device=True)["observe_in_thread"]
     assert not pipeline_plan(prefetch=False)["threads"]
+
+
+def test_cli_frame_loop_options(dev, png_seq, tmp_path, capsys):
+    from clpfpso.cli import main
+    base = ["track", str(png_seq), "--particles", "8", "--iterations", "2", "--algorithm", "pso", "--width", "80",
+            "--device", dev.info.spec, "--no-overlays", "--shape", "joints", "--frames", "0:3"]
+    assert main(base + ["--out", str(tmp_path / "s"), "--serial"]) == 0
+    assert main(base + ["--out", str(tmp_path / "p"), "--queue-depth", "1", "--helper-nice", "0"]) == 0
+    assert (tmp_path / "s" / "states.csv").read_bytes() == (tmp_path / "p" / "states.csv").read_bytes()
+    capsys.readouterr()
+    for opt, bad in (("--queue-depth", "0"), ("--queue-depth", "65"), ("--helper-nice", "-1")):
+        assert main(base + ["--out", str(tmp_path / "x"), opt, bad]) == 2
+        assert opt in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -146,6 +146,16 @@ def add_arguments(p) -> None:
     p.add_argument("--observe-on-device", action="store_true",
                    help="make the observations (silhouettes, edges, distance maps) with OpenCL kernels on the "
                         "tracking device instead of OpenCV on the host (same result within IoU 0.99)")
+    g = p.add_argument_group("frame loop (decoding, observation and writing in threads beside the tracking)")
+    g.add_argument("--serial", action="store_true",
+                   help="one thread, frame after frame (the same results; for measuring or a very small CPU)")
+    g.add_argument("--queue-depth", type=int, default=None, metavar="N",
+                   help="frames each camera's decoder reads ahead, 1..64 (default 2)")
+    g.add_argument("--decoder", choices=("opencv", "pyav"), default=None,
+                   help="video decoder: OpenCV's VideoCapture (default) or PyAV (pip install av)")
+    g.add_argument("--helper-nice", type=int, default=None, metavar="N",
+                   help="nice value added to the decoder, observation and writer threads, 0..19 (default 10 on "
+                        "<= 4 cores, where they would take the cores from the OpenCL device's threads; else 0)")
     p.add_argument("--snapshot-every", type=int, default=10, metavar="N",
                    help="save the tracker's state for --resume every N frames (default 10)")
     C.add_allow_outside(p)
@@ -177,6 +187,11 @@ def run(args) -> int:
     C.parse_frames(args.frames)
     C.check_positive("--smooth", args.smooth)
     C.check_positive("--snapshot-every", args.snapshot_every)
+    C.check_int("--queue-depth", args.queue_depth, 1, 64)
+    C.check_int("--helper-nice", args.helper_nice, 0, 19)
+    if args.decoder == "pyav":
+        from clpfpso.sequence import _pyav
+        _pyav()  # not installed: say so before any work
     C.check_out_dir(args.out)
     from clpfpso.output import check_unlocked
     check_unlocked(args.out)  # another run writing there: say so before any work
@@ -189,7 +204,8 @@ def run(args) -> int:
             res = track(seq, frames=frames, out=args.out, working_width=width, overlays=not args.no_overlays,
                         progress=progress, shape=args.shape, smooth=args.smooth, init=args.init,
                         height_mm=args.height_mm, resume=args.resume, snapshot_every=args.snapshot_every,
-                        observe_on_device=args.observe_on_device, **kw)
+                        observe_on_device=args.observe_on_device, prefetch=not args.serial,
+                        queue_depth=args.queue_depth, decoder=args.decoder, helper_nice=args.helper_nice, **kw)
     finally:
         progress.end_line()
     rep = res.report
