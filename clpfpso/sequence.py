@@ -555,10 +555,11 @@ class FrameSource:
     exception as a SequenceError naming them); :meth:`close` stops the threads (also on an interrupt).
 
     ``decoder``: ``"opencv"`` (VideoCapture) or ``"pyav"`` for video views (image folders: cv2.imread).
-    ``nice``: added to each decoder thread's nice value (0: unchanged)."""
+    ``nice``: added to each decoder thread's nice value (0: unchanged).  ``threads=False``: the same decoding
+    in the caller's thread, frame by frame (the serial frame loop: the same frames, no read-ahead)."""
 
     def __init__(self, seq: "Sequence", start: int, stop: int, depth: int = 2, decoder: str | None = None,
-                 nice: int = 0):
+                 nice: int = 0, threads: bool = True):
         decoder = decoder or default_decoder()
         if decoder not in DECODERS:
             raise InputError(f"must be one of {', '.join(DECODERS)}, got {decoder!r}", field="decoder")
@@ -572,24 +573,36 @@ class FrameSource:
         self.masks = [_Decoder(v, self.next, self.stop, depth, decoder, self.halt, True, nice)
                       for v in (seq.mask_views or [])]
         self.decode_seconds = 0.0   # summed over views (the decoders' work, not the wait)
+        self.threads = bool(threads)
         for d in self.views + self.masks:
-            d.start()
+            if self.threads:
+                d.start()
+            else:
+                d.frames = _view_frames(d.view, self.next, self.stop, decoder)
 
     def _take(self, d: _Decoder, i: int):
-        while True:
+        if not self.threads:
+            t0 = time.perf_counter()
             try:
-                item = d.q.get(timeout=0.2)
-                break
-            except queue.Empty:
-                if not d.is_alive() and d.q.empty():  # ended without a word (cannot happen; never hang on it)
-                    raise SequenceError(f"the decoder of camera {d.view.camera!r} stopped before frame {i}",
-                                        d.view._seq, d.view.where) from None
+                img = next(d.frames)
+                item = (i, _foreground(img) if d.mask else img, time.perf_counter() - t0)
+            except BaseException as e:  # noqa: BLE001  (named below as the threads' failures are)
+                item = (i, e, 0.0)
+        else:
+            while True:
+                try:
+                    item = d.q.get(timeout=0.2)
+                    break
+                except queue.Empty:
+                    if not d.is_alive() and d.q.empty():  # ended without a word (cannot happen; never hang)
+                        raise SequenceError(f"the decoder of camera {d.view.camera!r} stopped before frame {i}",
+                                            d.view._seq, d.view.where) from None
         if item is None:
             raise IndexError(f"frame {i} is past the decoded range (stop {self.stop})")
         k, img, dt = item
         if isinstance(img, BaseException):
             self.close()
-            if isinstance(img, InputError):
+            if isinstance(img, InputError) or not isinstance(img, Exception):  # (an interrupt stays one)
                 raise img
             name = str(d.view.files[k]) if d.view.kind == "frames" and k < len(d.view.files) else d.view.spec
             raise SequenceError(f"cannot decode frame {k} of {name!r}: {type(img).__name__}: {img}",
@@ -614,7 +627,10 @@ class FrameSource:
     def close(self) -> None:
         self.halt.set()
         for d in self.views + self.masks:
-            d.join(timeout=5.0)
+            if self.threads:
+                d.join(timeout=5.0)
+            elif getattr(d, "frames", None) is not None:
+                d.frames.close()  # releases its VideoCapture / container
 
     def __enter__(self):
         return self

@@ -90,15 +90,6 @@ def observe_frame(seq, observer, i: int, frames=None):
     return observer.observe(frames)
 
 
-def _prepare(seq, observer, i: int):
-    """The serial loop's frame ``i``: ``(observation, decode seconds, observe seconds)``."""
-    ta = time.perf_counter()
-    frames_i = seq.frames(i)
-    tb = time.perf_counter()
-    o = observe_frame(seq, observer, i, frames_i)
-    return o, tb - ta, time.perf_counter() - tb
-
-
 def pipeline_plan(prefetch: bool = True, queue_depth: int | None = None, decoder: str | None = None,
                   helper_nice: int | None = None, observe_on_device: bool = False, cores: int | None = None) -> dict:
     """How track()'s frame loop runs (issue 14 item 3), from the options and the number of cores.
@@ -131,7 +122,8 @@ def pipeline_plan(prefetch: bool = True, queue_depth: int | None = None, decoder
 class FrameFeed:
     """Observations of frames ``start..stop-1`` in order for the tracking loop: a FrameSource decoding ahead
     (one thread per view) and, unless ``plan["observe_in_thread"]`` is off, a thread observing frame k+1
-    while the caller tracks frame k (a queue of one).  A failure in any of them is raised by :meth:`get`;
+    while the caller tracks frame k (a queue of one); with ``plan["threads"]`` off, the same decoding and
+    observation in the caller's thread (the serial loop).  A failure in any of them is raised by :meth:`get`;
     :meth:`close` stops them all.  ``wait_seconds``: how long the caller waited for observations (the
     pipeline's stall: zero when tracking is the slowest stage)."""
 
@@ -139,14 +131,14 @@ class FrameFeed:
         from ..sequence import FrameSource
         self.seq, self.observer = seq, observer
         self.source = FrameSource(seq, start, stop, depth=plan["decode_depth"], decoder=plan["decoder"],
-                                  nice=plan["nice"])
+                                  nice=plan["nice"], threads=plan["threads"])
         self.wait_seconds = 0.0
         self.halt = threading.Event()
         self.q: queue.Queue = queue.Queue(maxsize=1)
         self.thread = None
         self.nice = plan["nice"]
         self.stop = stop
-        if plan["observe_in_thread"]:
+        if plan["threads"] and plan["observe_in_thread"]:
             self.thread = threading.Thread(target=self._run, name="clpfpso-observe", daemon=True)
             self.thread.start()
 
@@ -312,22 +304,19 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
                               resume_from=first if saved is not None else None)
     res = TrackResult()
     states, joints, fits, secs, errs = [], [], [], [], []
-    t_all = time.perf_counter()
+    t_all, cpu_all = time.perf_counter(), time.process_time()
     stages = {"decode": 0.0, "observe": 0.0, "track": 0.0, "write": 0.0}
     completed = False
     last_done = first - 1
     fault = None
     feed, sink = None, writer
     try:
-        if plan["threads"]:  # decoders (one per view), observation and writing in threads (issue 14 item 3)
-            feed = FrameFeed(seq, observer, first, stop, plan)
-            if writer is not None:
-                sink = AsyncWriter(writer, depth=plan["write_depth"], nice=plan["nice"])
+        # threads: decoders (one per view), the observation and the writing beside the tracking (issue 14 item 3)
+        feed = FrameFeed(seq, observer, first, stop, plan)
+        if plan["threads"] and writer is not None:
+            sink = AsyncWriter(writer, depth=plan["write_depth"], nice=plan["nice"])
         for i in range(first, stop):
-            if feed is not None:
-                obs, t_dec, t_obs = feed.get(i)
-            else:
-                obs, t_dec, t_obs = _prepare(seq, observer, i)
+            obs, t_dec, t_obs = feed.get(i)
             t0 = time.perf_counter()
             est = tracker.step(obs)
             dt = time.perf_counter() - t0
@@ -372,7 +361,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
             sink.drain(check=False)  # every frame tracked is written before the files close
             written_ok = sink.error is None
             stages["write"] += sink.seconds  # the writer thread's work (the loop's share is the overlay render)
-        if feed is not None:
+        if feed is not None and plan["threads"]:
             stages["wait"] = feed.wait_seconds
         res.states = np.asarray(states).reshape(-1, 26)
         res.joints = np.asarray(joints).reshape(-1, 15, 3)
@@ -382,6 +371,9 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
         wall = time.perf_counter() - t_all
         done = max(len(res.frames), 1)
         extra = {"wall_seconds": wall, "end_to_end_frames_per_second": len(res.frames) / wall if wall > 0 else None,
+                 # the process's CPU time (all threads, the OpenCL CPU device's too) per frame: what the frame loop
+                 # costs the machine, whatever else runs on it
+                 "cpu_seconds_per_frame": (time.process_time() - cpu_all) / done, "frame_loop": plan,
                  "seconds_per_frame_by_stage": {k: v / done for k, v in stages.items()}}
         res.body = body
         if smooth is not None and len(res.frames):
