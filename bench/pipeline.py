@@ -120,7 +120,7 @@ def main(argv=None) -> int:
     ap.add_argument("--particles", type=int, default=300)
     ap.add_argument("--iterations", type=int, default=10)
     ap.add_argument("--variants", action="store_true",
-                    help="also the pipelined loop with helper_nice 0 and 10, queue_depth 1 and 4, and decoder pyav")
+                    help="also the pipelined loop with helper_nice 0 and 10, queue_depth 1 and 4, and the other decoder")
     ap.add_argument("--observe-on-device", action="store_true",
                     help="also the runs with the observations on the device (clpfpso.observe_device), serial and "
                          "pipelined (their estimates differ from the OpenCV observations' within IoU 0.99)")
@@ -145,12 +145,9 @@ def main(argv=None) -> int:
             variants = [] if args.no_serial else [{"prefetch": False}]
             variants.append({})
             if args.variants:
+                from clpfpso.sequence import DECODERS, default_decoder
                 variants += [{"helper_nice": 0}, {"helper_nice": 10}, {"queue_depth": 1}, {"queue_depth": 4}]
-                try:
-                    import av  # noqa: F401
-                    variants.append({"decoder": "pyav"})
-                except ImportError:
-                    pass
+                variants += [{"decoder": d} for d in DECODERS if d != default_decoder()]
             if args.observe_on_device:
                 variants += [{"observe_on_device": True, "prefetch": False}, {"observe_on_device": True}]
             refs = {}

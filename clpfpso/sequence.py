@@ -49,6 +49,16 @@ or malformed joint files, an init frame outside the sequence.  Every problem rai
 frame pattern (and each video's header) is read up front; a later image that is unreadable or has another size
 raises :class:`SequenceError` when it is read.
 
+Decoding ahead
+--------------
+:class:`FrameSource` reads frames ``start..stop-1`` with one thread per view (and per mask view), each a
+bounded queue of ``depth`` frames, for the pipelined frame loop of :func:`clpfpso.trackers.run.track`; it
+gives the images of :meth:`Sequence.frames`.  Videos decode with PyAV when it is installed (``pip install av``;
+faster here, :func:`default_decoder`), else OpenCV's VideoCapture (``decoder="opencv"``, what
+:meth:`Sequence.frames` uses; the two gave the same pixels on the synthetic videos).  PyAV does not apply a
+video's rotation metadata (OpenCV does): such a video is refused with a hint to use the opencv decoder.  A decoder's failure is raised by
+:meth:`FrameSource.get` in the caller's thread as a :class:`SequenceError` naming the file and the frame.
+
 Joint CSV
 ---------
 Header ``frame,joint,x,y,z`` (exactly these columns, in this order), then one row per (frame, joint):
@@ -436,9 +446,14 @@ DECODERS = ("opencv", "pyav")   # video backends of FrameSource (image-folder vi
 
 
 def default_decoder() -> str:
-    """The faster video backend that is installed: OpenCV's VideoCapture (bench/pipeline.py measured both:
-    README "End to end"); PyAV is selectable with ``decoder="pyav"`` (``--decoder pyav``)."""
-    return "opencv"
+    """The faster video backend that is installed: PyAV when it is (4 threads decoding 4 1920x1080 mp4v videos
+    on 2 cores: 12-15 frames/s and 39-47 ms of CPU a frame, against OpenCV's 10-11 frames/s and 46-51 ms; README
+    "End to end"), else OpenCV's VideoCapture; either is selectable (``decoder=``, ``--decoder``)."""
+    try:
+        import av  # noqa: F401
+    except ImportError:
+        return "opencv"
+    return "pyav"
 
 
 def _pyav():
@@ -471,6 +486,10 @@ def _view_frames(view: "View", start: int, stop: int, decoder: str):
             for frame in container.decode(stream):
                 if i >= stop:
                     break
+                if i == 0 and (frame.width, frame.height) == (view.height, view.width) != (view.width, view.height):
+                    raise SequenceError(f"PyAV decodes video {view.spec!r} as {frame.width}x{frame.height}, OpenCV "
+                                        f"as {view.width}x{view.height} (rotation metadata, which PyAV does not "
+                                        "apply): use the opencv decoder (--decoder opencv)", view._seq, view.where)
                 if i >= start:  # (frames before start are decoded and dropped: exact indices, no seeking)
                     img = frame.to_ndarray(format="gray" if view.grey else "bgr24")
                     yield view._check(img, i)

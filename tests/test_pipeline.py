@@ -46,7 +46,7 @@ def _threads():
 def test_frame_source_gives_the_serial_frames(png_seq, video_seq, depth, start):
     for d in (png_seq, video_seq):
         seq = load_sequence(d)
-        with FrameSource(seq, start, FRAMES, depth=depth) as src:
+        with FrameSource(seq, start, FRAMES, depth=depth, decoder="opencv") as src:  # Sequence.frames' decoder
             for i in range(start, FRAMES):
                 k, frames, masks, secs = src.get()
                 assert k == i and masks is None and secs >= 0
@@ -144,11 +144,14 @@ def _run(d, dev, out, **kw):
     return track(d, **kw)
 
 
-@pytest.mark.parametrize("depth", [1, 3])
-def test_pipelined_results_are_the_serial_bytes(dev, tmp_path, png_seq, video_seq, depth):
+@pytest.mark.parametrize("depth, decoder", [(1, "opencv"), (3, "pyav")])
+def test_pipelined_results_are_the_serial_bytes(dev, tmp_path, png_seq, video_seq, depth, decoder):
+    if decoder == "pyav":
+        pytest.importorskip("av")
     for d in (png_seq, video_seq):
-        a = _run(d, dev, tmp_path / f"serial{depth}{d.name}", prefetch=False)
-        b = _run(d, dev, tmp_path / f"pipe{depth}{d.name}", prefetch=True, queue_depth=depth, snapshot_every=2)
+        a = _run(d, dev, tmp_path / f"serial{depth}{d.name}", prefetch=False, decoder=decoder)
+        b = _run(d, dev, tmp_path / f"pipe{depth}{d.name}", prefetch=True, queue_depth=depth, snapshot_every=2,
+                 decoder=decoder)
         assert a.states.tobytes() == b.states.tobytes() and a.fitness.tobytes() == b.fitness.tobytes()
         for name in ("poses.csv", "states.csv"):
             assert (tmp_path / f"serial{depth}{d.name}" / name).read_bytes() == \
@@ -162,9 +165,18 @@ def test_pipelined_results_are_the_serial_bytes(dev, tmp_path, png_seq, video_se
     assert not _threads()
 
 
-def test_interrupt_writes_every_tracked_frame_and_resumes_identically(dev, tmp_path, png_seq):
+def test_interrupt_writes_every_tracked_frame_and_resumes_identically(dev, tmp_path, png_seq, monkeypatch):
+    import time
+    from clpfpso import output
     ref = _run(png_seq, dev, tmp_path / "ref", prefetch=False, overlays=False)
     out = tmp_path / "cut"
+    real = output.ResultWriter.add
+
+    def slow_disk(self, *a, **kw):  # frames are still queued for the writer when the interrupt comes
+        time.sleep(0.3)
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(output.ResultWriter, "add", slow_disk)
 
     def stop_at_5(done, total, dt, err):
         if done == 5:
@@ -175,6 +187,7 @@ def test_interrupt_writes_every_tracked_frame_and_resumes_identically(dev, tmp_p
     assert not _threads()
     rep = json.loads((out / "report.json").read_text())
     assert rep["complete"] is False and rep["frames_done"] == 5  # the writer thread's queue was drained
+    monkeypatch.setattr(output.ResultWriter, "add", real)
     with np.load(out / "resume.npz") as z:
         assert int(z["next_frame"]) == 5  # the snapshot taken when the run stopped (after the periodic one)
     _run(png_seq, dev, out, prefetch=True, overlays=False, resume=True, snapshot_every=2)
@@ -218,6 +231,11 @@ def test_plan_defaults_follow_the_cores():
     small, big = pipeline_plan(cores=2), pipeline_plan(cores=16)
     assert small["threads"] and small["nice"] == 10 and big["nice"] == 0
     assert small["decode_depth"] == 2 and small["write_depth"] >= 2
+    try:
+        import av  # noqa: F401
+        assert small["decoder"] == "pyav"  # the faster one where installed (README "End to end")
+    except ImportError:
+        assert small["decoder"] == "opencv"
     assert not pipeline_plan(observe_on_device=True)["observe_in_thread"]
     assert not pipeline_plan(prefetch=False)["threads"]
 

@@ -152,7 +152,8 @@ def add_arguments(p) -> None:
     g.add_argument("--queue-depth", type=int, default=None, metavar="N",
                    help="frames each camera's decoder reads ahead, 1..64 (default 2)")
     g.add_argument("--decoder", choices=("opencv", "pyav"), default=None,
-                   help="video decoder: OpenCV's VideoCapture (default) or PyAV (pip install av)")
+                   help="video decoder: PyAV (default when installed: pip install av; faster here) or OpenCV's "
+                        "VideoCapture (default otherwise; applies rotation metadata)")
     g.add_argument("--helper-nice", type=int, default=None, metavar="N",
                    help="nice value added to the decoder, observation and writer threads, 0..19 (default 10 on "
                         "<= 4 cores, where they would take the cores from the OpenCL device's threads; else 0)")
