@@ -68,11 +68,12 @@ def rig(base: Path, cameras: int) -> Path:
 def decode_alone(seq_dir: Path, frames: int) -> dict:
     from clpfpso.sequence import DECODERS, FrameSource, load_sequence
     out = {}
+    cpu = {}
     seq = load_sequence(seq_dir, allow_outside=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(frames):
         seq.frames(i)
-    out["serial_opencv"] = time.perf_counter() - t0
+    out["serial_opencv"], cpu["serial_opencv"] = time.perf_counter() - t0, time.process_time() - c0
     seq.close()
     for dec in DECODERS:
         try:
@@ -80,12 +81,13 @@ def decode_alone(seq_dir: Path, frames: int) -> dict:
         except ImportError:
             continue
         seq = load_sequence(seq_dir, allow_outside=True)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with FrameSource(seq, 0, frames, depth=2, decoder=dec) as src:
             for _ in range(frames):
                 src.get()
-        out[f"threads_{dec}"] = time.perf_counter() - t0
-    return {k: {"seconds": v, "frames_per_second": frames / v} for k, v in out.items()}
+        out[f"threads_{dec}"], cpu[f"threads_{dec}"] = time.perf_counter() - t0, time.process_time() - c0
+    return {k: {"seconds": v, "frames_per_second": frames / v, "cpu_seconds_per_frame": cpu[k] / frames}
+            for k, v in out.items()}
 
 
 def track_run(seq_dir: Path, dev, args, **kw) -> tuple[dict, bytes]:
@@ -163,15 +165,17 @@ def main(argv=None) -> int:
                       f"{fmt_stages(row['seconds_per_frame_by_stage'])}; same estimates "
                       f"{row['same_estimates_as_first_run']}", flush=True)
             out["rigs"].append(r)
-            md += [f"## {ncam} cameras", "", "| decode alone | frames/s |", "| --- | --- |"]
-            md += [f"| {k} | {v['frames_per_second']:.1f} |" for k, v in r["decode_alone"].items()]
-            md += ["", "| frame loop | end to end frames/s | x decode alone (threads) | per frame ms: "
-                   "decode, observe, track, write (work; wait = tracking thread idle) | same estimates |",
-                   "| --- | --- | --- | --- | --- |"]
+            md += [f"## {ncam} cameras", "", "| decode alone | frames/s | CPU ms a frame |", "| --- | --- | --- |"]
+            md += [f"| {k} | {v['frames_per_second']:.1f} | {1e3 * v['cpu_seconds_per_frame']:.0f} |"
+                   for k, v in r["decode_alone"].items()]
+            md += ["", "| frame loop | end to end frames/s | x decode alone (threads, faster decoder) | CPU ms a frame "
+                   "(all threads) | per frame ms: decode, observe, track, write (work; wait = tracking thread "
+                   "idle) | same estimates |", "| --- | --- | --- | --- | --- | --- |"]
             for row in r["runs"]:
                 name = "serial" if row["options"].get("prefetch") is False else \
                     ("pipelined " + ", ".join(f"{k}={v}" for k, v in row["options"].items())).strip()
                 md.append(f"| {name} | {row['end_to_end_fps']:.2f} | {row['end_to_end_over_decode_alone']:.1f} | "
+                          f"{1e3 * row['cpu_seconds_per_frame']:.0f} | "
                           f"{fmt_stages(row['seconds_per_frame_by_stage'])} | {row['same_estimates_as_first_run']} |")
             md.append("")
         name = f"pipeline-{device_slug(dev)}{args.tag}"

@@ -529,13 +529,7 @@ class _Decoder(threading.Thread):
         self.q: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
 
     def _put(self, item) -> bool:
-        while not self.halt.is_set():
-            try:
-                self.q.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
+        return put_unless_halted(self.q, item, self.halt)
 
     def run(self) -> None:
         lower_priority(self.nice)
@@ -555,6 +549,18 @@ class _Decoder(threading.Thread):
             self._put(None)
         except BaseException as e:  # noqa: BLE001  (handed to the reader, which raises it)
             self._put((i, e, 0.0))
+
+
+def put_unless_halted(q: queue.Queue, item, halt: threading.Event) -> bool:
+    """Put ``item`` into the bounded queue ``q``, waiting while it is full, unless ``halt`` is set first (then
+    False): a producer thread never blocks for ever on a consumer that stopped."""
+    while not halt.is_set():
+        try:
+            q.put(item, timeout=0.1)
+            return True
+        except queue.Full:
+            continue
+    return False
 
 
 def lower_priority(nice: int) -> None:

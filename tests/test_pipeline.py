@@ -252,3 +252,31 @@ def test_cli_frame_loop_options(dev, png_seq, tmp_path, capsys):
         assert main(base + ["--out", str(tmp_path / "x"), opt, bad]) == 2
         assert opt in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_an_interrupt_while_handing_a_frame_to_the_writer_loses_nothing(dev, tmp_path, png_seq, monkeypatch):
+    from clpfpso import output
+    real = output.AsyncWriter._put
+
+    def interrupted(self, item):
+        if item[0] == "add" and item[1][0] == 3:
+            raise KeyboardInterrupt  # before the frame reached the queue
+        return real(self, item)
+
+    monkeypatch.setattr(output.AsyncWriter, "_put", interrupted)
+    out = tmp_path / "cut"
+    with pytest.raises(KeyboardInterrupt):
+        _run(png_seq, dev, out, prefetch=True, overlays=False, snapshot_every=100)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["complete"] is False and rep["frames_done"] == 4 and [r["frame"] for r in rep["frames"]] == [0, 1, 2, 3]
+    with np.load(out / "resume.npz") as z:
+        assert int(z["next_frame"]) == 4
+    assert not _threads()
+
+
+def test_device_observation_in_the_pipelined_loop(dev, tmp_path, png_seq):
+    a = _run(png_seq, dev, tmp_path / "s", prefetch=False, observe_on_device=True, overlays=False)
+    b = _run(png_seq, dev, tmp_path / "p", prefetch=True, observe_on_device=True, overlays=False)
+    assert a.states.tobytes() == b.states.tobytes()
+    assert b.report["frame_loop"]["observe_in_thread"] is False and "wait" in b.report["seconds_per_frame_by_stage"]
+    assert not _threads()

@@ -152,21 +152,14 @@ class FrameFeed:
         return i, o, t_dec, time.perf_counter() - t0
 
     def _run(self) -> None:
-        from ..sequence import lower_priority
+        from ..sequence import lower_priority, put_unless_halted
         lower_priority(self.nice)
         try:
             for _ in range(self.source.next, self.stop):
-                item = self._observe()
-                while not self.halt.is_set():
-                    try:
-                        self.q.put(item, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if self.halt.is_set():
+                if not put_unless_halted(self.q, self._observe(), self.halt):
                     return
         except BaseException as e:  # noqa: BLE001  (raised by get() in the tracking thread)
-            self.q.put(e)
+            put_unless_halted(self.q, e, self.halt)
 
     def get(self, i: int):
         """``(observation, decode seconds, observe seconds)`` of frame ``i`` (the next one)."""
@@ -309,7 +302,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     completed = False
     last_done = first - 1
     fault = None
-    feed, sink = None, writer
+    feed, sink, pending = None, writer, None
     try:
         # threads: decoders (one per view), the observation and the writing beside the tracking (issue 14 item 3)
         feed = FrameFeed(seq, observer, first, stop, plan)
@@ -337,9 +330,10 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
                 images = obs.images if obs.images is not None else None
                 if images is None and overlays:
                     images = [(s * 255).astype(np.uint8) for s in obs.silhouettes]
-                sink.add(i, est.state, est.joints, est.fitness, dt, err, images=images, masks=masks,
-                         info=est.info, observation=obs)
-                last_done = i
+                pending = ((i, est.state, est.joints, est.fitness, dt, err),
+                           {"images": images, "masks": masks, "info": est.info, "observation": obs})
+                sink.add(*pending[0], **pending[1])
+                pending, last_done = None, i
                 if (i + 1 - start) % int(snapshot_every) == 0 and i + 1 < stop:
                     sink.save_snapshot(i + 1, _snapshot(tracker))
             stages["write"] += time.perf_counter() - t0 - dt
@@ -360,6 +354,14 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
         if sink is not None and sink is not writer:
             sink.drain(check=False)  # every frame tracked is written before the files close
             written_ok = sink.error is None
+            last_done = max(last_done, sink.written)  # (an interrupt may come between the add and last_done)
+            if pending is not None and written_ok and sink.written < pending[0][0]:
+                # interrupted while handing a tracked frame to the writer: written here
+                try:
+                    writer.add(*pending[0], **pending[1])
+                    last_done = pending[0][0]
+                except Exception:  # noqa: BLE001  (the run's own exception is the one to show)
+                    written_ok = False
             stages["write"] += sink.seconds  # the writer thread's work (the loop's share is the overlay render)
         if feed is not None and plan["threads"]:
             stages["wait"] = feed.wait_seconds
