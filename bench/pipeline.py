@@ -22,13 +22,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
 import common  # noqa: F401
 from common import CACHE, RESULTS, device_slug, environment, save_json, sequence

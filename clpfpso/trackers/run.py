@@ -22,10 +22,10 @@ frames=None, out=None, working_width=480, overlays=True, progress=None, **tuning
 """
 from __future__ import annotations
 
-import time
 import os
 import queue
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -102,7 +102,6 @@ def pipeline_plan(prefetch: bool = True, queue_depth: int | None = None, decoder
     otherwise take the cores from the OpenCL device's worker threads at every launch, 0 above);
     ``observe_in_thread``: False with ``observe_on_device`` (the device observation shares the tracker's
     queue and buffers, so it runs between the tracker's frames in the tracking thread)."""
-    from ..errors import InputError
     if cores is None:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     depth = 2 if queue_depth is None else queue_depth
