@@ -26,7 +26,6 @@ import tempfile
 import time
 from pathlib import Path
 
-
 import common  # noqa: F401
 from common import CACHE, RESULTS, device_slug, environment, save_json, sequence
 

@@ -63,8 +63,9 @@ LOCK_NAME = ".clpfpso.lock"
 
 
 def _tmp_name(path: Path) -> Path:
-    """A temporary name next to ``path`` that no other process uses (two writers never share one)."""
-    return path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    """A temporary name next to ``path`` that no other process or thread uses (two writers never share one)."""
+    import threading
+    return path.with_name(f"{path.name}.{os.getpid()}.{threading.get_native_id()}.tmp")
 
 
 def _atomic_json(path: Path, obj) -> None:

@@ -280,3 +280,48 @@ def test_device_observation_in_the_pipelined_loop(dev, tmp_path, png_seq):
     assert a.states.tobytes() == b.states.tobytes()
     assert b.report["frame_loop"]["observe_in_thread"] is False and "wait" in b.report["seconds_per_frame_by_stage"]
     assert not _threads()
+
+
+_SLOW = ("import sys, time\n"
+         "from clpfpso import output\n"
+         "from clpfpso.trackers import base\n"
+         "step, add = base.TrackerBase.step, output.ResultWriter.add\n"
+         "base.TrackerBase.step = lambda self, obs: (time.sleep(0.15), step(self, obs))[1]\n"
+         "output.ResultWriter.add = lambda self, *a, **k: (time.sleep(0.3), add(self, *a, **k))[1]\n"
+         "from clpfpso.cli import main\n"
+         "sys.exit(main(sys.argv[1:]))\n")
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_signal_writes_every_tracked_frame_and_resume_is_byte_identical(dev, tmp_path, png_seq, sig):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from clpfpso.cli import main
+    argv = ["track", str(png_seq), "--algorithm", "pfpso", "--particles", "16", "--iterations", "2", "--swarms", "2",
+            "--width", "80", "--seed", "11", "--no-overlays", "--device", dev.info.spec, "--snapshot-every", "2"]
+    assert main(argv + ["--out", str(tmp_path / "ref"), "--serial"]) == 0
+    out = tmp_path / "cut"
+    proc = subprocess.Popen([sys.executable, "-c", _SLOW, *argv, "--out", str(out)], stderr=subprocess.PIPE,
+                            env=dict(os.environ))
+    t0 = time.time()
+    while time.time() - t0 < 120:  # the writer (slowed down) has written 2 frames: more are tracked, queued
+        log = out / "frames.jsonl"
+        if log.exists() and log.read_text().count("\n") >= 2:
+            break
+        assert proc.poll() is None, proc.stderr.read().decode()[-500:]
+        time.sleep(0.02)
+    proc.send_signal(getattr(signal, sig))
+    assert proc.wait(timeout=120) == 130
+    assert "interrupted" in proc.stderr.read().decode()
+    rep = json.loads((out / "report.json").read_text())
+    done = rep["frames_done"]
+    assert rep["complete"] is False and 2 <= done < FRAMES
+    assert len((out / "states.csv").read_text().splitlines()) == 1 + done
+    with np.load(out / "resume.npz") as z:
+        assert int(z["next_frame"]) == done  # every frame tracked was written; the snapshot follows the last
+    assert main(argv + ["--out", str(out), "--resume"]) == 0
+    for name in ("poses.csv", "states.csv"):
+        assert (out / name).read_bytes() == (tmp_path / "ref" / name).read_bytes()
