@@ -282,7 +282,9 @@ def test_device_observation_in_the_pipelined_loop(dev, tmp_path, png_seq):
     assert not _threads()
 
 
-_SLOW = ("import sys, time\n"
+_SLOW = ("import signal, sys, time\n"
+         # Ctrl-C as in a terminal: a shell's background job (CI, a script) inherits SIGINT ignored
+         "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
          "from clpfpso import output\n"
          "from clpfpso.trackers import base\n"
          "step, add = base.TrackerBase.step, output.ResultWriter.add\n"
