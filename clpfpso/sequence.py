@@ -49,6 +49,16 @@ or malformed joint files, an init frame outside the sequence.  Every problem rai
 frame pattern (and each video's header) is read up front; a later image that is unreadable or has another size
 raises :class:`SequenceError` when it is read.
 
+Decoding ahead
+--------------
+:class:`FrameSource` reads frames ``start..stop-1`` with one thread per view (and per mask view), each a
+bounded queue of ``depth`` frames, for the pipelined frame loop of :func:`clpfpso.trackers.run.track`; it
+gives the images of :meth:`Sequence.frames`.  Videos decode with PyAV when it is installed (``pip install av``;
+faster here, :func:`default_decoder`), else OpenCV's VideoCapture (``decoder="opencv"``, what
+:meth:`Sequence.frames` uses; the two gave the same pixels on the synthetic videos).  PyAV does not apply a
+video's rotation metadata (OpenCV does): such a video is refused with a hint to use the opencv decoder.  A decoder's failure is raised by
+:meth:`FrameSource.get` in the caller's thread as a :class:`SequenceError` naming the file and the frame.
+
 Joint CSV
 ---------
 Header ``frame,joint,x,y,z`` (exactly these columns, in this order), then one row per (frame, joint):
@@ -68,8 +78,11 @@ import io
 import json
 import math
 import os
+import queue
 import re
 import struct
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -79,7 +92,7 @@ import numpy as np
 from clpfpso.errors import InputError, read_text
 
 __all__ = ["SequenceError", "Sequence", "View", "load_sequence", "read_joints_csv", "write_joints_csv",
-           "JOINT_NAMES", "CSV_HEADER", "DEFAULT_FPS", "MAX_SIDE", "MAX_FRAMES", "image_header_size"]
+           "FrameSource", "DECODERS", "JOINT_NAMES", "CSV_HEADER", "DEFAULT_FPS", "MAX_SIDE", "MAX_FRAMES", "image_header_size"]
 
 JOINT_NAMES = ("pelvis", "thorax", "head", "lshoulder", "lelbow", "lwrist", "rshoulder", "relbow", "rwrist",
                "lhip", "lknee", "lankle", "rhip", "rknee", "rankle")
@@ -426,6 +439,229 @@ class View:
         if self._cap is not None:
             self._cap.release()
             self._cap = None
+
+
+# ----- decoding ahead: one thread per view ----------------------------------------------------------------
+DECODERS = ("opencv", "pyav")   # video backends of FrameSource (image-folder views always use cv2.imread)
+
+
+def default_decoder() -> str:
+    """The faster video backend that is installed: PyAV when it is (4 threads decoding 4 1920x1080 mp4v videos
+    on 2 cores: 12-15 frames/s and 39-47 ms of CPU a frame, against OpenCV's 10-11 frames/s and 46-51 ms; README
+    "End to end"), else OpenCV's VideoCapture; either is selectable (``decoder=``, ``--decoder``)."""
+    try:
+        import av  # noqa: F401
+    except ImportError:
+        return "opencv"
+    return "pyav"
+
+
+def _pyav():
+    try:
+        import av
+    except ImportError:
+        raise InputError("the 'pyav' decoder needs PyAV: pip install av (or clpfpso[video])",
+                         field="decoder") from None
+    return av
+
+
+def _view_frames(view: "View", start: int, stop: int, decoder: str):
+    """Frames ``start..stop-1`` of ``view`` in order, as the view's :meth:`View.read` gives them, from a reader
+    of their own (a new VideoCapture / PyAV container: the view's cached one stays the main thread's)."""
+    import cv2
+    if view.kind == "frames":
+        for i in range(start, stop):
+            yield view._check(view._imread(view.files[i]), i)
+        return
+    if decoder == "pyav":
+        av = _pyav()
+        try:
+            container = av.open(str(view.file))
+        except Exception as e:  # noqa: BLE001  (any FFmpeg failure: name the file)
+            raise SequenceError(f"PyAV cannot open video {view.spec!r}: {e}", view._seq, view.where) from None
+        try:
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"
+            i = 0
+            for frame in container.decode(stream):
+                if i >= stop:
+                    break
+                if i == 0 and (frame.width, frame.height) == (view.height, view.width) != (view.width, view.height):
+                    raise SequenceError(f"PyAV decodes video {view.spec!r} as {frame.width}x{frame.height}, OpenCV "
+                                        f"as {view.width}x{view.height} (rotation metadata, which PyAV does not "
+                                        "apply): use the opencv decoder (--decoder opencv)", view._seq, view.where)
+                if i >= start:  # (frames before start are decoded and dropped: exact indices, no seeking)
+                    img = frame.to_ndarray(format="gray" if view.grey else "bgr24")
+                    yield view._check(img, i)
+                i += 1
+            if i < stop:
+                raise SequenceError(f"cannot decode frame {i} of video {view.spec!r} (PyAV: the stream ended)",
+                                    view._seq, view.where)
+        finally:
+            container.close()
+        return
+    cap = cv2.VideoCapture(str(view.file))
+    try:
+        if not cap.isOpened():
+            raise SequenceError(f"OpenCV cannot open video {view.spec!r}", view._seq, view.where)
+        if start:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, start)
+        for i in range(start, stop):
+            ok, img = cap.read()
+            if not ok or img is None:
+                raise SequenceError(f"cannot decode frame {i} of video {view.spec!r}", view._seq, view.where)
+            if view.grey:
+                img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            yield view._check(img, i)
+    finally:
+        cap.release()
+
+
+class _Decoder(threading.Thread):
+    """One view's frames ``start..stop-1`` into a bounded queue: ``(i, image, seconds)``, then None; a failure
+    is put as ``(i, exception, 0)`` and ends the thread."""
+
+    def __init__(self, view: "View", start: int, stop: int, depth: int, decoder: str, halt: threading.Event,
+                 mask: bool, nice: int):
+        super().__init__(name=f"clpfpso-decode-{view.camera}{'-mask' if mask else ''}", daemon=True)
+        self.view, self.start_, self.stop_, self.decoder, self.halt, self.mask = view, start, stop, decoder, halt, mask
+        self.nice = nice
+        self.q: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
+
+    def _put(self, item) -> bool:
+        return put_unless_halted(self.q, item, self.halt)
+
+    def run(self) -> None:
+        lower_priority(self.nice)
+        i = self.start_
+        try:
+            it = _view_frames(self.view, self.start_, self.stop_, self.decoder)
+            while i < self.stop_:
+                t0 = time.perf_counter()
+                img = next(it)
+                if self.mask:
+                    img = _foreground(img)
+                if not self._put((i, img, time.perf_counter() - t0)):
+                    it.close()
+                    return
+                i += 1
+            it.close()
+            self._put(None)
+        except BaseException as e:  # noqa: BLE001  (handed to the reader, which raises it)
+            self._put((i, e, 0.0))
+
+
+def put_unless_halted(q: queue.Queue, item, halt: threading.Event) -> bool:
+    """Put ``item`` into the bounded queue ``q``, waiting while it is full, unless ``halt`` is set first (then
+    False): a producer thread never blocks for ever on a consumer that stopped."""
+    while not halt.is_set():
+        try:
+            q.put(item, timeout=0.1)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
+def lower_priority(nice: int) -> None:
+    """Raise the calling thread's nice value by ``nice`` (Linux: a thread's own priority; threads it starts
+    inherit it), so that helper threads give way to the OpenCL device's worker threads on a small CPU."""
+    if nice and hasattr(os, "setpriority"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), int(nice))
+        except (OSError, AttributeError):
+            pass
+
+
+class FrameSource:
+    """Frames ``start..stop-1`` of a sequence decoded ahead: one thread per view (and per mask view), each
+    with a bounded queue of ``depth`` frames.  :meth:`get` returns the frames of the next index in order; a
+    decoder's failure is raised there as the :class:`SequenceError` naming the file and frame (any other
+    exception as a SequenceError naming them); :meth:`close` stops the threads (also on an interrupt).
+
+    ``decoder``: ``"opencv"`` (VideoCapture) or ``"pyav"`` for video views (image folders: cv2.imread).
+    ``nice``: added to each decoder thread's nice value (0: unchanged).  ``threads=False``: the same decoding
+    in the caller's thread, frame by frame (the serial frame loop: the same frames, no read-ahead)."""
+
+    def __init__(self, seq: "Sequence", start: int, stop: int, depth: int = 2, decoder: str | None = None,
+                 nice: int = 0, threads: bool = True):
+        decoder = decoder or default_decoder()
+        if decoder not in DECODERS:
+            raise InputError(f"must be one of {', '.join(DECODERS)}, got {decoder!r}", field="decoder")
+        if decoder == "pyav":
+            _pyav()
+        if isinstance(depth, bool) or int(depth) != depth or depth < 1:
+            raise InputError(f"must be a positive integer, got {depth!r}", field="queue_depth")
+        self.seq, self.next, self.stop = seq, int(start), int(stop)
+        self.halt = threading.Event()
+        self.views = [_Decoder(v, self.next, self.stop, depth, decoder, self.halt, False, nice) for v in seq.views]
+        self.masks = [_Decoder(v, self.next, self.stop, depth, decoder, self.halt, True, nice)
+                      for v in (seq.mask_views or [])]
+        self.decode_seconds = 0.0   # summed over views (the decoders' work, not the wait)
+        self.threads = bool(threads)
+        for d in self.views + self.masks:
+            if self.threads:
+                d.start()
+            else:
+                d.frames = _view_frames(d.view, self.next, self.stop, decoder)
+
+    def _take(self, d: _Decoder, i: int):
+        if not self.threads:
+            t0 = time.perf_counter()
+            try:
+                img = next(d.frames)
+                item = (i, _foreground(img) if d.mask else img, time.perf_counter() - t0)
+            except BaseException as e:  # noqa: BLE001  (named below as the threads' failures are)
+                item = (i, e, 0.0)
+        else:
+            while True:
+                try:
+                    item = d.q.get(timeout=0.2)
+                    break
+                except queue.Empty:
+                    if not d.is_alive() and d.q.empty():  # ended without a word (cannot happen; never hang)
+                        raise SequenceError(f"the decoder of camera {d.view.camera!r} stopped before frame {i}",
+                                            d.view._seq, d.view.where) from None
+        if item is None:
+            raise IndexError(f"frame {i} is past the decoded range (stop {self.stop})")
+        k, img, dt = item
+        if isinstance(img, BaseException):
+            self.close()
+            if isinstance(img, InputError) or not isinstance(img, Exception):  # (an interrupt stays one)
+                raise img
+            name = str(d.view.files[k]) if d.view.kind == "frames" and k < len(d.view.files) else d.view.spec
+            raise SequenceError(f"cannot decode frame {k} of {name!r}: {type(img).__name__}: {img}",
+                                d.view._seq, d.view.where) from img
+        if k != i:
+            raise RuntimeError(f"decoder of camera {d.view.camera!r} gave frame {k}, expected {i}")
+        self.decode_seconds += dt
+        return img
+
+    def get(self) -> tuple[int, list, list | None, float]:
+        """``(i, frames, masks, seconds)`` of the next frame: BGR images in views order, foreground masks or
+        None, and the seconds its decoders spent on it (summed over views)."""
+        i = self.next
+        if i >= self.stop:
+            raise IndexError(f"frame {i} is past the decoded range (stop {self.stop})")
+        before = self.decode_seconds
+        frames = [self._take(d, i) for d in self.views]
+        masks = [self._take(d, i) for d in self.masks] if self.masks else None
+        self.next = i + 1
+        return i, frames, masks, self.decode_seconds - before
+
+    def close(self) -> None:
+        self.halt.set()
+        for d in self.views + self.masks:
+            if self.threads:
+                d.join(timeout=5.0)
+            elif getattr(d, "frames", None) is not None:
+                d.frames.close()  # releases its VideoCapture / container
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 # ----- the sequence ----------------------------------------------------------------------------------------
