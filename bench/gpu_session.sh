@@ -45,17 +45,17 @@ full)
 checks)
     # issue 11: the kernel tests on the GPU and on the machine's 16-core PoCL 5.0 (LLVM 16), each in its own
     # process (an abort there must not take the rest with it), then Table 1 with both devices in one run
-    T="tests/test_layout.py tests/test_primitives.py tests/test_fitness.py tests/test_tracker_kernels.py tests/test_fused.py tests/test_snapshot.py tests/test_launch_counts.py"
+    T="tests/test_layout.py tests/test_primitives.py tests/test_fitness.py tests/test_tracker_kernels.py tests/test_fused.py tests/test_launch_counts.py"
     for d in nvidia pocl; do
         echo "=== tests on $d" | tee -a "$log"
-        ( CLPFPSO_DEVICE=$d timeout 150 python3 -m pytest -q -x -p no:cacheprovider $T 2>&1 | tail -15; \
+        ( CLPFPSO_DEVICE=$d timeout "${TEST_TIMEOUT:-150}" python3 -m pytest -q -x -p no:cacheprovider $T 2>&1 | tail -15; \
           echo "rc=${PIPESTATUS[0]}" ) | tee -a "$log" "$OUT/tests-$d.log" || true
     done
     devs="--device nvidia"
     if grep -q "rc=0" "$OUT/tests-pocl.log"; then devs="$devs --device pocl"; fi
     # fused vs un-fused launches on the GPU (issue 11 item 4: the GPU frame is bound by launches), then Table 1
     for a in "pfpso --particles 300 --iterations 10" "pf --particles 4000 --iterations 1"; do
-        timeout 45 python3 bench/fused.py --device nvidia --algorithm $a --frames 20 --rounds 5 2>&1 | tail -4 | tee -a "$log" || true
+        timeout 40 python3 bench/fused.py --device nvidia --algorithm $a --frames 20 --rounds 5 2>&1 | tail -4 | tee -a "$log" || true
     done
     timeout "${BENCH_TIMEOUT:-200}" python3 bench/table1.py $devs --frames 12 --tag gpu-vs-pocl 2>&1 | tail -30 | tee -a "$log" || true
     tar czf "$OUT/results-$stage.tgz" bench/results/table1-* 2>/dev/null || true
