@@ -83,7 +83,7 @@ import numpy as np
 from clpfpso.errors import InputError
 
 __all__ = [
-    "BodyModel", "SEGMENT_NAMES", "JOINT_NAMES", "DOF_NAMES", "JOINT_ENDPOINTS", "LOWER", "UPPER",
+    "BodyModel", "SEGMENT_NAMES", "SEGMENT_PARENT", "JOINT_NAMES", "DOF_NAMES", "JOINT_ENDPOINTS", "LOWER", "UPPER",
     "DEFAULT_DIMS", "PACKED_SIZE", "PACKED_LIMBS", "PACKED_RADII", "forward_packed", "forward_on_device",
 ]
 
@@ -92,6 +92,9 @@ from .layout import NSEG as N_SEGMENTS  # noqa: E402
 N_JOINTS = 15
 
 SEGMENT_NAMES = ("pelvis", "torso", "head", "luarm", "llarm", "ruarm", "rlarm", "luleg", "llleg", "ruleg", "rlleg")
+# the segment each one hangs from (-1: the root): torso, legs on the pelvis; head, upper arms on the torso; the
+# lower limbs on the upper ones (raster.cl FIT_SEG_PARENT: the parts that meet at a joint)
+SEGMENT_PARENT = (-1, 0, 1, 1, 3, 1, 5, 0, 7, 0, 9)
 JOINT_NAMES = ("pelvis", "thorax", "head", "lshoulder", "lelbow", "lwrist", "rshoulder", "relbow", "rwrist",
                "lhip", "lknee", "lankle", "rhip", "rknee", "rankle")
 # (segment index, 0 = A / 1 = B) of every joint: joints are segment endpoints, never computed separately.

@@ -29,6 +29,18 @@ Definitions (the oracle is :func:`clpfpso.reference.fitness_reference`, section 
   per frame.
 * Outline ``O``: model pixels with at least one 4-neighbour (left, right, up, down) *inside the image* that is
   not a model pixel.  Pixels outside the image count as model pixels, so the image border is not an outline.
+  This is ``contours="outer"`` (:data:`DEFAULT_CONTOURS`).  ``contours="internal"`` adds the internal contours
+  between visible parts: every model pixel is labelled with its *front-most* trapezoid (the first, in the
+  record's front-to-back order, that covers it); a model pixel is also in ``O`` when a 4-neighbour inside the
+  image is a model pixel labelled with a trapezoid that comes *later* in that order (a farther part).  So the
+  boundary between two visible parts counts once, on the nearer part's side, as the outer outline counts on
+  the model's side: an arm in front of the torso has an outline, and hiding it inside the torso's silhouette
+  costs edge fitness.  Every pair of parts counts, also two that meet at a joint (where the nearer part's
+  end line crosses the farther one: a short line, about a limb's width); the order is fitness_project.cl's
+  (camera depth of each cone's centre, ties by segment), so it is the painting order, not a per-pixel depth.
+  ``contours="internal_nonadjacent"``: the same, less the boundaries between two parts that meet at a joint
+  (a segment and its parent, :data:`clpfpso.body.SEGMENT_PARENT`): no joint lines, but also no contour of an
+  upper arm in front of the torso or of a forearm across its upper arm.
 * ``f1 = b |M & S| / |M| + (1 - b) |M & S| / |S|``: the two-way overlap (model -> silhouette and silhouette ->
   model), in [0, 1]; ``b = balance`` in [0, 1] weighs the model side (0.5: the paper's symmetric form).
 * ``f2 = 1 - mean(edge_dist over O)``: edge_dist is the normalised distance to the nearest image edge, in
@@ -70,13 +82,18 @@ from clpfpso.errors import InputError
 from clpfpso.launch import Launch, cover
 
 __all__ = [
-    "FitnessEvaluator", "DEFAULT_W1", "DEFAULT_W2", "DEFAULT_BALANCE", "NSEG", "HDR_FLOATS", "TRAP_FLOATS", "REC_FLOATS",
+    "FitnessEvaluator", "DEFAULT_W1", "DEFAULT_W2", "DEFAULT_BALANCE", "DEFAULT_CONTOURS", "CONTOURS", "NSEG", "HDR_FLOATS", "TRAP_FLOATS", "REC_FLOATS",
     "words_per_column", "pack_columns", "unpack_columns", "edge_prefix", "default_work_group_size",
 ]
 
 DEFAULT_W1 = 1.0
 DEFAULT_W2 = 1.0
 DEFAULT_BALANCE = 0.5
+#: outline of the edge term: "outer" (the model's outer outline only) or "internal" (also the contours between
+#: visible parts; module docstring, "Outline")
+DEFAULT_CONTOURS = "outer"
+CONTOURS = {"outer": 0, "internal": 1, "internal_nonadjacent": 2}  # raster.cl FIT_CONTOURS
+RANK_BITS = 4  # raster.cl FIT_RANK_BITS: bit planes of the front-most trapezoid's rank
 # fitness_raster's argument list: rec, silbits, edp, silarea, ncam, w1, w2, balance, fcam, ...
 RASTER_OUT_ARG = 8
 
@@ -132,13 +149,14 @@ def edge_prefix(edge_dist: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.cumsum(pad.reshape(C, W, nw, 32), axis=-1), dtype=np.float32)
 
 
-def _local_bytes(wg: int, height: int) -> int:
+def _local_bytes(wg: int, height: int, contours: str = DEFAULT_CONTOURS) -> int:
     """Local memory of one raster work-group: trapezoid constraints (at most 20 x 16 floats), the column
-    masks and the 4 reduction arrays."""
-    return 4 * (20 * 16 + words_per_column(height) * wg + 4 * wg)
+    masks (and with internal contours RANK_BITS rank planes of the same size) and the 4 reduction arrays."""
+    planes = 1 + (RANK_BITS if CONTOURS[contours] else 0)
+    return 4 * (20 * 16 + planes * words_per_column(height) * wg + 4 * wg)
 
 
-def default_work_group_size(dev, width: int, height: int) -> int:
+def default_work_group_size(dev, width: int, height: int, contours: str = DEFAULT_CONTOURS) -> int:
     """The raster work-group size used when none is forced.
 
     GPUs: 64 (two warps / one wavefront; bounding boxes of a person at 480 px are ~50-200 columns, so wider
@@ -147,7 +165,7 @@ def default_work_group_size(dev, width: int, height: int) -> int:
     local memory fits the device."""
     wg = 64 if dev.is_gpu else 32
     wg = min(wg, max(3, int(dev.max_work_group_size)))
-    while wg > 3 and _local_bytes(wg, height) > dev.local_mem_size:
+    while wg > 3 and _local_bytes(wg, height, contours) > dev.local_mem_size:
         wg //= 2
     return max(wg, 3)
 
@@ -157,7 +175,7 @@ class FitnessEvaluator:
 
     ``FitnessEvaluator(dev, body, cameras, size=None, w1=DEFAULT_W1, w2=DEFAULT_W2, max_particles=4096,
     work_group_size=None, mean_over=None, camera_index=None, project_per_camera=None, vector_spans=None,
-    balance=DEFAULT_BALANCE)``
+    balance=DEFAULT_BALANCE, contours=DEFAULT_CONTOURS)``
 
     * ``cameras``: :class:`clpfpso.camera.Camera` objects at their working resolutions, which may differ; ``size
       = (W, H)`` is the canvas holding them all (default: the largest width x the largest height), the size of
@@ -172,6 +190,8 @@ class FitnessEvaluator:
     * ``mean_over``: the fitness is ``sum over these cameras of f_cam / mean_over`` (default: the number of
       cameras, i.e. the mean); ``camera_index``: which cameras of the observation these are (default: all of
       them, in order).  See the module docstring for splitting cameras over devices.
+    * ``contours``: the outline of the edge term, ``"outer"``, ``"internal"`` or ``"internal_nonadjacent"``
+      (module docstring, "Outline").
 
     Host API: :meth:`set_observation` once per frame, then :meth:`evaluate` / :meth:`evaluate_per_camera` /
     :meth:`render` / :meth:`terms` / :meth:`records`.  Device API (no host round trip): :meth:`enqueue`,
@@ -183,7 +203,7 @@ class FitnessEvaluator:
                  w2: float = DEFAULT_W2, max_particles: int = 4096, work_group_size: int | None = None,
                  mean_over: int | None = None, camera_index: Sequence[int] | None = None,
                  project_per_camera: bool | None = None, vector_spans: bool | None = None,
-                 balance: float = DEFAULT_BALANCE):
+                 balance: float = DEFAULT_BALANCE, contours: str = DEFAULT_CONTOURS):
         from clpfpso.device import open_device
 
         self.dev = open_device(dev)
@@ -211,6 +231,9 @@ class FitnessEvaluator:
         self.balance = self._weight(balance, "balance")
         if self.balance > 1.0:
             raise InputError(f"must be in [0, 1], got {balance!r}", field="balance")
+        if not isinstance(contours, str) or contours not in CONTOURS:
+            raise InputError(f"must be one of {', '.join(CONTOURS)}, got {contours!r}", field="contours")
+        self.contours = contours
         if isinstance(max_particles, bool) or int(max_particles) != max_particles or int(max_particles) < 1:
             raise InputError(f"must be a positive integer, got {max_particles!r}", field="max_particles")
         self.max_particles = int(max_particles)
@@ -230,21 +253,24 @@ class FitnessEvaluator:
 
         dev_ = self.dev
         if work_group_size is None:
-            wg = default_work_group_size(dev_, W, H)
+            wg = default_work_group_size(dev_, W, H, contours)
         else:
             if isinstance(work_group_size, bool) or int(work_group_size) != work_group_size or work_group_size < 3:
                 raise InputError(f"must be an integer >= 3, got {work_group_size!r}", field="work_group_size")
             wg = int(work_group_size)
-            if wg > dev_.max_work_group_size or _local_bytes(wg, H) > dev_.local_mem_size:
+            need = _local_bytes(wg, H, contours)
+            if wg > dev_.max_work_group_size or need > dev_.local_mem_size:
                 raise InputError(f"{wg} does not fit device '{dev_.name}' (max work-group "
                                  f"{dev_.max_work_group_size}, local memory {dev_.local_mem_size} B, needed "
-                                 f"{_local_bytes(wg, H)} B)", field="work_group_size")
+                                 f"{need} B)", field="work_group_size")
         self.work_group_size = wg
         self._size_defines = {"FIT_IMG_W": W, "FIT_IMG_H": H}
         # float16 span arithmetic for all trapezoids at once on CPUs, scalar per overlapping trapezoid on
         # GPUs (raster.cl FIT_VECTOR_SPANS; identical results)
         self.vector_spans = (not dev_.is_gpu) if vector_spans is None else bool(vector_spans)
         self._raster_defines = dict(self._size_defines, FIT_WG=wg, FIT_VECTOR_SPANS=int(self.vector_spans))
+        if CONTOURS[contours]:  # the outer outline's program keeps its defines (and its cached binary)
+            self._raster_defines["FIT_CONTOURS"] = CONTOURS[contours]
 
         # one projection work-item per (particle, camera) on GPUs (parallelism), per particle elsewhere
         # (kinematics once for all cameras); both write the same records
@@ -496,8 +522,11 @@ class FitnessEvaluator:
         n = rec.shape[0]
         defines = dict(self._raster_defines, FIT_TERMS=1, FIT_RENDER=1)
         k = dev.kernel(RASTER_FILES, "fitness_raster", defines)
+        ranked = bool(CONTOURS[self.contours])
         out = {"fcam": np.empty((n, C), np.float32), "terms": np.empty((n, C, 4), np.float32),
                "masks": np.empty((n, C, H, W), np.uint8), "outlines": np.empty((n, C, H, W), np.uint8)}
+        if ranked:
+            out["ranks"] = np.empty((n, C, H, W), np.int8)
         for i in range(0, n, batch):
             m = min(batch, n - i)
             words = m * C * self.nwords * W
@@ -507,15 +536,24 @@ class FitnessEvaluator:
             zero = np.zeros(1, np.uint32)
             cl.enqueue_fill_buffer(q, d_m, zero, 0, words * 4)
             cl.enqueue_fill_buffer(q, d_o, zero, 0, words * 4)
+            extra = ()
+            if ranked:
+                d_r = dev.empty(RANK_BITS * words * 4)
+                cl.enqueue_fill_buffer(q, d_r, zero, 0, RANK_BITS * words * 4)
+                extra = (d_r,)
             launch = Launch(dev, k, "fitness_raster", m * C * self.work_group_size, self.work_group_size, d_rec,
                             self._d_sil, self._d_edt, self._d_silarea, np.uint32(C), np.float32(self.w1),
-                            np.float32(self.w2), np.float32(self.balance), d_f, d_t, d_m, d_o,
+                            np.float32(self.w2), np.float32(self.balance), d_f, d_t, d_m, d_o, *extra,
                             label="fitness_raster_debug")
             e = launch()
             out["fcam"][i:i + m] = dev.from_device(d_f, (m, C), np.float32, wait_for=[e])
             out["terms"][i:i + m] = dev.from_device(d_t, (m, C, 4), np.float32)
             out["masks"][i:i + m] = unpack_columns(dev.from_device(d_m, (m, C, self.nwords, W), np.uint32), H)
             out["outlines"][i:i + m] = unpack_columns(dev.from_device(d_o, (m, C, self.nwords, W), np.uint32), H)
+            if ranked:  # rank of the front-most trapezoid per pixel, -1 off the model
+                planes = unpack_columns(dev.from_device(d_r, (m, C, RANK_BITS, self.nwords, W), np.uint32), H)
+                rank = sum(planes[:, :, b].astype(np.int8) << b for b in range(RANK_BITS))
+                out["ranks"][i:i + m] = np.where(out["masks"][i:i + m] != 0, rank, -1)
         return out
 
     def render(self, states, outline: bool = False) -> np.ndarray:
@@ -524,6 +562,13 @@ class FitnessEvaluator:
         pixels instead."""
         d = self._debug(states)
         return d["outlines"] if outline else d["masks"]
+
+    def ranks(self, states) -> np.ndarray:
+        """Rank (0 = nearest, in the record's front-to-back order) of each pixel's front-most trapezoid ``(n,
+        ncam, H, W)`` int8, -1 off the model, as the raster kernel labels them (internal contours only)."""
+        if not CONTOURS[self.contours]:
+            raise RuntimeError("FitnessEvaluator.ranks: only with contours='internal' or 'internal_nonadjacent'")
+        return self._debug(states)["ranks"]
 
     def terms(self, states) -> dict:
         """The raw per-camera terms ``(n, ncam)``: ``area`` |M|, ``overlap`` |M & S|, ``outline`` |O| (int64),

@@ -402,8 +402,15 @@ def fitness_rasterize(corners, width: int, height: int) -> np.ndarray:
     Pixel ``(x, y)`` is set when the point ``(x, y)`` lies inside or on the boundary of triangle
     ``(q0, q1, q2)`` or ``(q0, q2, q3)`` of a quad: a per-pixel sign test of the three edge cross products.
     """
-    mask = np.zeros((height, width), dtype=bool)
-    for q in np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2):
+    return fitness_rasterize_ranks(corners, width, height) >= 0
+
+
+def fitness_rasterize_ranks(corners, width: int, height: int) -> np.ndarray:
+    """Front-most quad per pixel ``(H, W)`` int64: the index ``k`` of the first quad of ``corners`` ``(k, 4,
+    2)`` (given front to back, as the record stores them) that covers the pixel, -1 where none does (the
+    pixel rule of :func:`fitness_rasterize`, whose mask is ``ranks >= 0``)."""
+    rank = np.full((height, width), -1, dtype=np.int64)
+    for k, q in enumerate(np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)):
         if not np.all(np.isfinite(q)):
             continue
         xa = max(int(np.ceil(q[:, 0].min())), 0)
@@ -421,36 +428,78 @@ def fitness_rasterize(corners, width: int, height: int) -> np.ndarray:
                 d.append((b[0] - a[0]) * (py - a[1]) - (b[1] - a[1]) * (px - a[0]))
             d = np.stack(d)
             hit |= np.all(d >= 0, axis=0) | np.all(d <= 0, axis=0)
-        mask[ya:yb + 1, xa:xb + 1] |= hit
-    return mask
+        view = rank[ya:yb + 1, xa:xb + 1]
+        view[hit & (view < 0)] = k  # nearer quads came first: only pixels not covered yet
+    return rank
 
 
-def fitness_outline(mask, size=None) -> np.ndarray:
+def fitness_outline(mask, size=None, ranks=None, rank_segments=None) -> np.ndarray:
     """Outline ``(..., H, W)`` bool of model masks: model pixels with a 4-neighbour inside the image that is
     not a model pixel (pixels outside the image count as model).  ``size = (w, h)``: the image is only the
-    top-left w x h of the canvas (a camera of a mixed rig): the rest counts as outside."""
+    top-left w x h of the canvas (a camera of a mixed rig): the rest counts as outside.
+
+    ``ranks`` (same shape, :func:`fitness_rasterize_ranks`, -1 off the model): the outline with internal
+    contours (clpfpso/fitness.py, ``contours="internal"``): also the model pixels with a 4-neighbour inside
+    the image whose front-most quad comes later in the order (a larger rank).  ``rank_segments`` (``(..., k)``,
+    the segment of each rank, -1 padding): contours="internal_nonadjacent": not where the two pixels' segments
+    meet at a joint (one is the other's parent, clpfpso.body.SEGMENT_PARENT)."""
     m = np.asarray(mask, dtype=bool)
     if size is not None:
         w, h = int(size[0]), int(size[1])
         out = np.zeros_like(m)
-        out[..., :h, :w] = fitness_outline(m[..., :h, :w])
+        out[..., :h, :w] = fitness_outline(m[..., :h, :w], None,
+                                           None if ranks is None else np.asarray(ranks)[..., :h, :w], rank_segments)
         return out
-    pad = np.pad(m, [(0, 0)] * (m.ndim - 2) + [(1, 1), (1, 1)], constant_values=True)
+    pads = [(0, 0)] * (m.ndim - 2) + [(1, 1), (1, 1)]
+    pad = np.pad(m, pads, constant_values=True)
     interior = (pad[..., :-2, 1:-1] & pad[..., 2:, 1:-1] & pad[..., 1:-1, :-2] & pad[..., 1:-1, 2:])
-    return m & ~interior
+    out = m & ~interior
+    if ranks is not None:
+        r = np.asarray(ranks, dtype=np.int64)
+        rp = np.pad(r, pads, constant_values=-1)  # outside the image: never a farther part
+        sl = ((slice(None, -2), slice(1, -1)), (slice(2, None), slice(1, -1)), (slice(1, -1), slice(None, -2)),
+              (slice(1, -1), slice(2, None)))  # up, down, left, right
+        farther = np.zeros(r.shape, dtype=bool)
+        if rank_segments is None:
+            for a, b in sl:
+                farther |= rp[..., a, b] > r
+        else:
+            from .body import SEGMENT_PARENT
+            par = np.append(np.asarray(SEGMENT_PARENT), -2)  # par[-1] = -2: off the model has no parent
+            sp = _segments_of(rp, rank_segments)  # -1 off the model
+            s0 = sp[..., 1:-1, 1:-1]
+            for a, b in sl:
+                sq = sp[..., a, b]
+                joint = (s0 >= 0) & (sq >= 0) & ((par[s0] == sq) | (par[sq] == s0))
+                farther |= (rp[..., a, b] > r) & ~joint
+        out |= m & farther
+    return out
 
 
-def fitness_terms(masks, silhouettes, edge_dist, sizes=None) -> dict:
+def _segments_of(ranks, rank_segments) -> np.ndarray:
+    """Segment map of rank maps ``(..., H, W)`` (-1 off the model) from ``rank_segments`` ``(..., k)``."""
+    r = np.asarray(ranks, dtype=np.int64)
+    rs = np.asarray(rank_segments, dtype=np.int64)
+    rs = np.broadcast_to(rs, r.shape[:-2] + rs.shape[-1:])
+    lut = np.concatenate([rs, np.full(rs.shape[:-1] + (1,), -1)], -1)  # rank -1 -> the last entry, -1
+    b = int(np.prod(r.shape[:-2], dtype=np.int64))
+    return np.take_along_axis(lut.reshape(b, -1), r.reshape(b, -1), 1).reshape(r.shape)
+
+
+def fitness_terms(masks, silhouettes, edge_dist, sizes=None, ranks=None, rank_segments=None) -> dict:
     """Terms of masks ``(n, C, H, W)`` against silhouettes / edge_dist ``(C, H, W)``: ``area``, ``overlap``,
     ``outline`` (int64, (n, C)) and ``edge`` (float64 sum of edge_dist over the outline); ``sizes``: each
-    camera's ``(w, h)`` on the canvas (default: the whole canvas)."""
+    camera's ``(w, h)`` on the canvas (default: the whole canvas); ``ranks`` ``(n, C, H, W)``: the outline
+    with internal contours and ``rank_segments`` ``(n, C, k)`` without the joints' (:func:`fitness_outline`)."""
     m = np.asarray(masks, dtype=bool)
     s = np.asarray(silhouettes) != 0
     e = np.asarray(edge_dist, dtype=np.float64)
     if sizes is None:
-        o = fitness_outline(m)
+        o = fitness_outline(m, None, ranks, rank_segments)
     else:
-        o = np.stack([fitness_outline(m[:, c], sz) for c, sz in enumerate(sizes)], axis=1)
+        o = np.stack([fitness_outline(m[:, c], sz, None if ranks is None else ranks[:, c],
+                                      None if rank_segments is None else rank_segments[:, c])
+                      for c, sz in enumerate(sizes)], axis=1)
     return {"area": m.sum((-2, -1)).astype(np.int64), "overlap": (m & s[None]).sum((-2, -1)).astype(np.int64),
             "outline": o.sum((-2, -1)).astype(np.int64), "edge": (o * e[None]).sum((-2, -1))}
 
@@ -472,27 +521,38 @@ def fitness_from_terms(area, overlap, outline, edge, silhouette_area, w1: float 
 
 
 def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float = 1.0, w2: float = 1.0,
-                      mean_over: int | None = None, camera_weights=None, balance: float = 0.5) -> dict:
+                      mean_over: int | None = None, camera_weights=None, balance: float = 0.5,
+                      contours: str = "outer") -> dict:
     """The whole fitness in numpy: trapezoids (Camera.project), per-pixel rasterisation, terms, f_cam, f.
 
-    Returns ``fitness`` (n,), ``fcam`` (n, C), ``masks`` (n, C, H, W) bool, the ``terms`` and the
-    ``trapezoids`` of :func:`fitness_trapezoids`.  ``mean_over`` defaults to the number of cameras."""
+    Returns ``fitness`` (n,), ``fcam`` (n, C), ``masks`` (n, C, H, W) bool, ``ranks`` (n, C, H, W) (the
+    front-most drawable trapezoid's rank in the front-to-back order, -1 off the model), the ``terms`` and the
+    ``trapezoids`` of :func:`fitness_trapezoids`.  ``mean_over`` defaults to the number of cameras;
+    ``contours``: ``"outer"`` or ``"internal"`` (clpfpso/fitness.py)."""
+    if contours not in ("outer", "internal", "internal_nonadjacent"):
+        raise ValueError(f"contours must be 'outer', 'internal' or 'internal_nonadjacent', got {contours!r}")
     sil = np.asarray(silhouettes)
     C, H, W = sil.shape
     tz = fitness_trapezoids(body, cameras, states, W, H)
     n = tz["corners"].shape[0]
-    masks = np.zeros((n, C, H, W), dtype=bool)
+    ranks = np.full((n, C, H, W), -1, dtype=np.int64)
+    rank_segments = np.full((n, C, FITNESS_NSEG), -1, dtype=np.int64)
     for p in range(n):
         for c in range(C):
-            d = tz["drawable"][p, c]
+            order = tz["order"][p, c]
+            d = order[tz["drawable"][p, c][order]]  # drawable segments, front to back
+            rank_segments[p, c, :len(d)] = d
             cw, ch = min(cameras[c].width, W), min(cameras[c].height, H)  # the camera's own size on the canvas
-            masks[p, c, :ch, :cw] = fitness_rasterize(tz["corners"][p, c][d], cw, ch)
-    t = fitness_terms(masks, sil, edge_dist, [(min(c.width, W), min(c.height, H)) for c in cameras])
+            ranks[p, c, :ch, :cw] = fitness_rasterize_ranks(tz["corners"][p, c][d], cw, ch)
+    masks = ranks >= 0
+    t = fitness_terms(masks, sil, edge_dist, [(min(c.width, W), min(c.height, H)) for c in cameras],
+                      None if contours == "outer" else ranks,
+                      rank_segments if contours == "internal_nonadjacent" else None)
     S = (sil != 0).reshape(C, -1).sum(1)
     fcam = fitness_from_terms(t["area"], t["overlap"], t["outline"], t["edge"], S[None, :], w1, w2, balance)
     cw = np.ones(C) if camera_weights is None else np.asarray(camera_weights, np.float64)
     fit = (fcam * cw[None, :]).sum(1) / (C if mean_over is None else mean_over)
-    return {"fitness": fit, "fcam": fcam, "masks": masks, "terms": t, "trapezoids": tz}
+    return {"fitness": fit, "fcam": fcam, "masks": masks, "ranks": ranks, "terms": t, "trapezoids": tz}
 
 
 # =============================================================================================================

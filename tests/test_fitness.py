@@ -12,7 +12,8 @@ from clpfpso.errors import InputError
 from clpfpso.fitness import (HDR_FLOATS, REC_FLOATS, TRAP_FLOATS, FitnessEvaluator, pack_columns,
                              unpack_columns)
 from tolerances import (FITNESS_CV2_MIN_IOU, FITNESS_CV2_SUPERSAMPLE, FITNESS_MASK_MISMATCH_PX,
-                        FITNESS_PIPELINE_ATOL, FITNESS_SAME_MASK_ATOL, FITNESS_UV_ATOL_PX)
+                        FITNESS_PIPELINE_ATOL, FITNESS_RANK_MISMATCH_PX, FITNESS_SAME_MASK_ATOL,
+                        FITNESS_UV_ATOL_PX)
 
 SEED = 20240611
 BODY = BodyModel()
@@ -494,3 +495,180 @@ def test_tracker_camera_weights_lower_a_view_that_disagrees():
     assert w[2] < 0.2 * w[0] and abs(w[0] - w[1]) < 0.01
     np.testing.assert_array_equal(camera_weights([0.2, 0.21, 0.19, 0.2]), np.ones(4, np.float32))
     np.testing.assert_array_equal(camera_weights([0.1, 0.9]), np.ones(2, np.float32))  # no majority of 2
+
+
+# ---- internal contours (contours="internal") -------------------------------------------------------------
+def oracle_ranks_on_records(rec, W, H):
+    """Oracle front-most ranks (n, C, H, W) from the kernel's own corners, in the record's order."""
+    n, C = rec.shape[:2]
+    return np.stack([np.stack([ref.fitness_rasterize_ranks(drawable_corners(rec[p, c]), W, H) for c in range(C)])
+                     for p in range(n)])
+
+
+def oracle_rank_segments(rec):
+    """(n, C, 11) segment of each rank of the records (-1 past the drawable ones)."""
+    t = rec[..., HDR_FLOATS:].reshape(rec.shape[:2] + (11, TRAP_FLOATS))
+    return np.where(np.arange(11) < rec[..., :1], t[..., 11], -1).astype(np.int64)
+
+
+# (W, H, variants (work-group size, vector_spans, contours)): both span code paths (the CPU's float16 lanes and
+# the GPU's scalar loop), both internal rules, groups that do and do not divide the box, widths 2^k - 1, 2^k,
+# 2^k + 1
+CONTOUR_CASES = [(63, 48, ((3, False, "internal"), (16, True, "internal_nonadjacent"))),
+                 (64, 32, ((5, True, "internal"), (16, False, "internal_nonadjacent"))),
+                 (65, 33, ((3, True, "internal_nonadjacent"), (7, False, "internal")))]
+
+
+@pytest.mark.parametrize("W,H,variants", CONTOUR_CASES)
+def test_internal_contours_match_oracle_on_kernel_trapezoids(dev, W, H, variants):
+    """Ranks, outline and terms of the internal contours against the oracle painting the kernel's corners in
+    the record's order: identical where the ranks agree, for both span code paths, both rules and small
+    groups; the mask, area and overlap are those of the outer outline, whose outline is a subset of the
+    internal one (and "internal_nonadjacent"'s of "internal"'s)."""
+    rng = np.random.default_rng(SEED + 30 + W)
+    cams = cameras(W, H, n=2, radius=2200.0 * max(1.0, 48.0 / H))
+    obs = observation(cams, W, H, rng)
+    st = poses(rng, 5, spread=150.0)
+    results = []
+    for wg, vec, contours in variants:
+        ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=wg, vector_spans=vec, contours=contours)
+        ev.set_observation(obs)
+        results.append((wg, vec, ev, ev.ranks(st), ev.render(st, outline=True), ev.terms(st)))
+    rec = results[0][2].records(st)
+    want_r = oracle_ranks_on_records(rec, W, H)
+    segs = oracle_rank_segments(rec)
+    want = {c: np.stack([[ref.fitness_outline(want_r[p, k] >= 0, None, want_r[p, k],
+                                              segs[p, k] if c == "internal_nonadjacent" else None)
+                          for k in range(2)] for p in range(5)]) for c in ("internal", "internal_nonadjacent")}
+    assert np.all(want["internal"] >= want["internal_nonadjacent"])
+    assert want["internal"].sum() > want["internal_nonadjacent"].sum(), "joints exist"
+    S = (obs.silhouettes != 0).reshape(2, -1).sum(1)
+    exact = 0
+    for (wg, vec, ev, rk, o, t), (_, _, contours) in zip(results, variants):
+        want_o = want[contours]
+        m = rk >= 0
+        np.testing.assert_array_equal(t["area"], m.sum((2, 3)))
+        np.testing.assert_array_equal(t["overlap"], (m & (obs.silhouettes[None] != 0)).sum((2, 3)))
+        o_out = ref.fitness_outline(m)
+        assert np.all(o >= o_out), "the outer outline is part of the internal one"
+        assert (o.sum((2, 3)) > o_out.sum((2, 3))).sum() >= 3, "parts overlap: internal contours exist"
+        np.testing.assert_array_equal(rk, results[0][3], err_msg=f"wg {wg} vec {vec}: ranks differ by variant")
+        np.testing.assert_allclose(ev.evaluate_per_camera(st), t["fcam"], atol=0)  # the cheap path
+        for p in range(5):
+            for c in range(2):
+                bad = np.count_nonzero(rk[p, c] != want_r[p, c])
+                assert bad <= FITNESS_RANK_MISMATCH_PX, (wg, vec, p, c, bad)
+                if bad:
+                    continue
+                exact += 1
+                np.testing.assert_array_equal(o[p, c], want_o[p, c])
+                assert t["outline"][p, c] == want_o[p, c].sum()
+                e = float((want_o[p, c] * obs.edge_dist[c].astype(np.float64)).sum())
+                np.testing.assert_allclose(t["edge"][p, c], e, rtol=2e-6, atol=1e-4)
+                f = ref.fitness_from_terms(t["area"][p, c], t["overlap"][p, c], want_o[p, c].sum(), e, S[c])
+                np.testing.assert_allclose(t["fcam"][p, c], f, atol=FITNESS_SAME_MASK_ATOL)
+    assert exact >= len(variants) * 8
+    assert (rec[:, :, 2] - rec[:, :, 1] + 1).max() > 16 - 2, "a box wider than the small groups (chunk loop)"
+
+
+def _two_quads_record(W, H, front, back, segments=(0, 2)):
+    """A record of two axis-aligned rectangles (x0, y0, x1, y1) (pixel centres, closed), front one first."""
+    r = np.zeros(REC_FLOATS, np.float32)
+    boxes = [front, back]
+    r[0] = 2
+    r[1], r[2] = min(b[0] for b in boxes), max(b[2] for b in boxes)
+    r[4], r[5] = min(b[1] for b in boxes), max(b[3] for b in boxes)
+    r[6], r[7] = W, H
+    for k, (x0, y0, x1, y1) in enumerate(boxes):
+        t = r[HDR_FLOATS + k * TRAP_FLOATS:HDR_FLOATS + (k + 1) * TRAP_FLOATS]
+        # corners a little outside the closed pixel rectangle, so no pixel centre lies on an edge
+        t[:8] = [x0 - 0.25, y0 - 0.25, x1 + 0.25, y0 - 0.25, x1 + 0.25, y1 + 0.25, x0 - 0.25, y1 + 0.25]
+        t[8], t[9], t[10], t[11] = x0, x1, 1000.0 * (k + 1), segments[k]
+    return r
+
+
+@pytest.mark.parametrize("vec", [True, False])
+def test_internal_contours_of_a_part_in_front_of_another(dev, vec):
+    """A small rectangle in front of a big one: the outer outline is the big one's border only; the internal
+    outline adds the small one's border (its own pixels next to the big one), also without the joints when
+    the two are not adjacent (pelvis and head), but not then when they are (pelvis and torso).  With the big
+    one in front the small one is hidden and adds nothing; rows and columns cross word boundaries."""
+    W, H = 48, 70
+    cams = cameras(W, H, n=1)
+    sil = np.zeros((1, H, W), np.uint8)
+    edt = np.ones((1, H, W), np.float32)
+    small, big = (20, 30, 27, 40), (5, 20, 40, 60)
+    edt[0, 30:41, 20:28] = 0.0  # the small part's pixels lie on image edges
+    evs = {c: FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=5, vector_spans=vec, contours=c)
+           for c in ("outer", "internal", "internal_nonadjacent")}
+    for ev in evs.values():
+        ev.set_observation(Obs(sil, edt))
+    box = np.zeros((H, W), bool)
+    box[big[1]:big[3] + 1, big[0]:big[2] + 1] = True
+    ring_big = ref.fitness_outline(box)
+    sm = np.zeros((H, W), bool)
+    sm[small[1]:small[3] + 1, small[0]:small[2] + 1] = True
+    ring_small = ref.fitness_outline(sm)
+    both = ring_big | ring_small
+    for front, back, segments, want_int, want_na in ((small, big, (0, 2), both, both),
+                                                      (small, big, (0, 1), both, ring_big),
+                                                      (small, big, (1, 0), both, ring_big),
+                                                      (big, small, (0, 2), ring_big, ring_big)):
+        rec = _two_quads_record(W, H, front, back, segments)[None, None]
+        d_out, d_int = evs["outer"]._debug(records=rec), evs["internal"]._debug(records=rec)
+        d_na = evs["internal_nonadjacent"]._debug(records=rec)
+        np.testing.assert_array_equal(d_na["outlines"][0, 0], want_na)
+        np.testing.assert_array_equal(d_out["masks"][0, 0], box)
+        np.testing.assert_array_equal(d_out["outlines"][0, 0], ring_big)
+        np.testing.assert_array_equal(d_int["outlines"][0, 0], want_int)
+        np.testing.assert_array_equal(d_int["ranks"][0, 0], ref.fitness_rasterize_ranks(
+            drawable_corners(rec[0, 0]), W, H))
+        # edge term: the small part's pixels lie on edges (0), the rest not (1)
+        assert d_int["terms"][0, 0, 2] == want_int.sum()
+        np.testing.assert_allclose(d_int["terms"][0, 0, 3], (want_int & ~sm).sum(), atol=1e-4)
+
+
+@pytest.mark.parametrize("contours", ["internal", "internal_nonadjacent"])
+def test_internal_contours_full_pipeline_matches_the_oracle(dev, contours):
+    """fitness_reference(contours="internal") against the whole device pipeline (its own float64 trapezoids and
+    depth order): identical f_cam where the ranks agree; a mixed rig (cameras of different sizes)."""
+    sizes = [(64, 48), (47, 63)]
+    rng = np.random.default_rng(SEED + 40)
+    cams = [Camera.look_at(f"m{i}", w, h, eye=(3000 * np.cos(0.4 + 3.1 * i), 3000 * np.sin(0.4 + 3.1 * i), 1400.0),
+                           target=(0, 0, 900), focal_px=0.8 * max(w, h)) for i, (w, h) in enumerate(sizes)]
+    W, H = 64, 63
+    obs = observation(cams, W, H, rng)
+    for c, (w, h) in enumerate(sizes):
+        obs.silhouettes[c, h:], obs.silhouettes[c, :, w:] = 0, 0
+        obs.edge_dist[c, h:], obs.edge_dist[c, :, w:] = 1.0, 1.0
+    ev = FitnessEvaluator(dev, BODY, cams, work_group_size=8, contours=contours)
+    ev.set_observation(obs)
+    st = poses(rng, 8)
+    got = ev.evaluate_per_camera(st)
+    want = ref.fitness_reference(BODY, cams, st, obs.silhouettes, obs.edge_dist, contours=contours)
+    outer = ref.fitness_reference(BODY, cams, st, obs.silhouettes, obs.edge_dist)
+    assert np.all(want["terms"]["outline"] >= outer["terms"]["outline"])
+    assert np.any(want["fcam"] != outer["fcam"])
+    same = np.all(ev.ranks(st) == want["ranks"], axis=(2, 3))
+    assert same.mean() > 0.8
+    np.testing.assert_allclose(got[same], want["fcam"][same], atol=FITNESS_SAME_MASK_ATOL)
+    np.testing.assert_allclose(ev.evaluate(st), got.mean(1), rtol=1e-6, atol=1e-7)
+
+
+def test_seg_parent_table_matches_the_body():
+    import re
+    from importlib import resources
+
+    from clpfpso.body import SEGMENT_PARENT
+    src = resources.files("clpfpso.cl").joinpath("raster.cl").read_text()
+    table = re.search(r"#define FIT_SEG_PARENT \{([^}]*)\}", src).group(1)
+    assert tuple(int(v) for v in table.split(",")) == SEGMENT_PARENT
+
+
+def test_contours_setting_is_checked(dev):
+    with pytest.raises(InputError, match="contours"):
+        FitnessEvaluator(dev, BODY, cameras(32, 24, n=1), (32, 24), contours="inner")
+    ev = FitnessEvaluator(dev, BODY, cameras(32, 24, n=1), (32, 24))
+    assert ev.contours == "outer"
+    with pytest.raises(RuntimeError, match="internal"):
+        ev.ranks(np.zeros((1, 26)))

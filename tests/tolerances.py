@@ -79,6 +79,10 @@ FITNESS_SAME_MASK_ATOL = 1e-5
 # ~1/|M| and f2 by ~1/|O|; the test models have |M| >= ~100 and |O| >= ~80 pixels, so 2 pixels -> < 0.03.
 # Most cases are identical masks and agree to FITNESS_SAME_MASK_ATOL; this bound is for the rare others.
 FITNESS_PIPELINE_ATOL = 0.03
+# Front-most trapezoid per pixel (contours="internal"): besides the mask's mismatches, a pixel whose centre
+# lies within the corner error of the edge of a nearer trapezoid *inside* a farther one may take either rank
+# (the same band as FITNESS_MASK_MISMATCH_PX, along the internal boundaries too: about twice the length).
+FITNESS_RANK_MISMATCH_PX = 4
 # cv2.fillConvexPoly is inclusive (it also draws the polygon's outline), so it is run on a grid supersampled
 # FITNESS_CV2_SUPERSAMPLE (odd) times and read at the pixel centres: its boundary band shrinks to ~0.5/127 px,
 # worth ~1 pixel per model at the test sizes; the IoU bound is the one the design asks for.

@@ -33,6 +33,18 @@
  *   outline  |O|       model pixels with at least one 4-neighbour (left, right, up, down) inside the image that
  *                      is not a model pixel.  Neighbours outside the image count as model pixels: the image
  *                      border is not an edge of the model, so a model cut by the border has no outline there.
+ *                      FIT_CONTOURS = 1 ("internal" contours) adds the model pixels with a 4-neighbour inside
+ *                      the image whose front-most trapezoid comes later in the front-to-back order than the
+ *                      pixel's own (the near side of every boundary between two visible parts: an arm in front
+ *                      of the torso has an outline).  The front-most trapezoid of each pixel is kept as its
+ *                      rank in the record's order (0 = nearest, < 16) in FIT_RANK_BITS bit planes of the
+ *                      column words (lrank), so the comparison with the 4 neighbours is a bit-sliced
+ *                      "greater than" on whole words (raster_rank_gt); outside the image and off the model
+ *                      the planes are 0, which is never greater.  FIT_CONTOURS = 2 ("internal_nonadjacent")
+ *                      leaves out the boundaries between two parts that meet at a joint (FIT_SEG_PARENT, the
+ *                      kinematic tree of clpfpso.body.SEGMENT_PARENT): the pairs of ranks of the drawable
+ *                      adjacent segments are listed per record (lpair), and a candidate pixel of rank a next
+ *                      to rank b is dropped for each listed pair (a, b) (bit-sliced equality tests).
  *   edge     sum of edge_dist over O (edge_dist in [0, 1], distance to the nearest image edge, normalised),
  *            summed one run of consecutive outline rows at a time from per-word inclusive prefix sums of the
  *            map, P[c, x, w, b] = sum of edge_dist[c, 32 w .. 32 w + b, x] (made on the host once per frame;
@@ -54,7 +66,9 @@
  * Macros: FIT_IMG_W, FIT_IMG_H (working image size), FIT_WG (work-group size, >= 3; the kernel requires it),
  * FIT_TERMS (also write the 4 raw terms), FIT_RENDER (also write the painted and outline masks),
  * FIT_VECTOR_SPANS (1: all spans of a column in one float16 computation, for CPUs; 0: one overlapping
- * trapezoid at a time, for GPUs; the same results).
+ * trapezoid at a time, for GPUs; the same results), FIT_CONTOURS (0: outer outline only; 1: also the internal
+ * contours between visible parts, see "outline" above; with FIT_RENDER it also writes the rank planes,
+ * ranks (n*ncam, FIT_RANK_BITS, NWORDS, W), as the last argument).
  */
 #ifndef CLPFPSO_RASTER_CL
 #define CLPFPSO_RASTER_CL
@@ -77,6 +91,14 @@
 #ifndef FIT_VECTOR_SPANS
 #define FIT_VECTOR_SPANS 0
 #endif
+#ifndef FIT_CONTOURS
+#define FIT_CONTOURS 0
+#endif
+/* bit planes of the front-most trapezoid's rank per pixel (FIT_CONTOURS 1): ranks < 2^4 = 16 >= FIT_NSEG */
+#define FIT_RANK_BITS 4
+/* parent segment of each segment (-1: the root), clpfpso.body.SEGMENT_PARENT (tests/test_fitness.py checks) */
+#define FIT_SEG_PARENT {-1, 0, 1, 1, 3, 1, 5, 0, 7, 0, 9}
+#define FIT_NPAIRS (FIT_NSEG - 1)
 
 /* ---- record layout (same defaults in fitness_project.cl and clpfpso/fitness.py) -------------------------- */
 #ifndef FIT_NSEG
@@ -115,6 +137,42 @@ inline void raster_paint_span(__local uint *lmask, int slot, int r0, int r1)
         lmask[w * FIT_WG + slot] = old | (bits & ~old);  /* "already painted" rows are not painted over */
     }
 }
+
+#if FIT_CONTOURS
+/* As raster_paint_span, and the newly painted rows get rank t in the bit planes lrank. */
+inline void raster_paint_span_ranked(__local uint *lmask, __local uint *lrank, int slot, int r0, int r1, int t)
+{
+    int w0 = r0 >> 5, w1 = r1 >> 5;
+    for (int w = w0; w <= w1; ++w) {
+        int lo = max(r0 - 32 * w, 0), hi = min(r1 - 32 * w, 31);
+        uint bits = (0xffffffffu >> (31 - hi)) & (0xffffffffu << lo);
+        uint old = lmask[w * FIT_WG + slot];
+        const uint nw = bits & ~old;  /* rows this trapezoid is the front-most of */
+        lmask[w * FIT_WG + slot] = old | nw;
+        for (int k = 0; k < FIT_RANK_BITS; ++k)
+            if ((t >> k) & 1) lrank[(k * FIT_NWORDS + w) * FIT_WG + slot] |= nw;
+    }
+}
+
+/* Bits where the rank (bit planes p[0..3]) equals v. */
+inline uint raster_rank_eq(const uint *p, int v)
+{
+    uint e = 0xffffffffu;
+    for (int k = 0; k < FIT_RANK_BITS; ++k) e &= ((v >> k) & 1) ? p[k] : ~p[k];
+    return e;
+}
+
+/* Bits where the rank a (bit planes a[0..3], least significant first) is greater than the rank b. */
+inline uint raster_rank_gt(const uint *a, const uint *b)
+{
+    uint gt = 0u, eq = 0xffffffffu;
+    for (int k = FIT_RANK_BITS - 1; k >= 0; --k) {
+        gt |= eq & a[k] & ~b[k];
+        eq &= ~(a[k] ^ b[k]);
+    }
+    return gt;
+}
+#endif
 
 /* Per-trapezoid edge constraints in local memory, FIT_EDGE_FLOATS floats:
  *   [0] x0, [1] x1 (column range, x1 < x0 when empty),
@@ -217,6 +275,9 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #if FIT_RENDER
                     , __global uint *masks          /* (n * ncam, FIT_NWORDS, W) painted model masks */
                     , __global uint *outlines       /* (n * ncam, FIT_NWORDS, W) outline masks */
+#if FIT_CONTOURS
+                    , __global uint *ranks          /* (n * ncam, FIT_RANK_BITS, FIT_NWORDS, W) rank planes */
+#endif
 #endif
                     )
 {
@@ -226,6 +287,12 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     __local float ltrap[FIT_NSEG * FIT_EDGE_FLOATS];
 #endif
     __local uint lmask[FIT_NWORDS * FIT_WG];
+#if FIT_CONTOURS
+    __local uint lrank[FIT_RANK_BITS * FIT_NWORDS * FIT_WG];  /* [(k * NWORDS + w) * WG + slot] */
+#endif
+#if FIT_CONTOURS == 2
+    __local int lpair[2 * FIT_NPAIRS];  /* (nearer rank, farther rank) of each joint; -1 when not both drawn */
+#endif
     __local uint lred_u[3 * FIT_WG];
     __local float lred_f[FIT_WG];
 
@@ -255,6 +322,21 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     for (int t = lid; t < nvalid; t += FIT_WG)
         raster_setup_trapezoid(r + FIT_HDR_FLOATS + t * FIT_TRAP_FLOATS, ltrap + t * FIT_EDGE_FLOATS, 1);
 #endif
+#if FIT_CONTOURS == 2
+    if (lid == 0) {
+        const int parent[FIT_NSEG] = FIT_SEG_PARENT;
+        int rank_of[FIT_NSEG];
+        for (int s = 0; s < FIT_NSEG; ++s) rank_of[s] = -1;
+        for (int t = 0; t < nvalid; ++t)
+            rank_of[(int)clamp(r[FIT_HDR_FLOATS + t * FIT_TRAP_FLOATS + 11], 0.0f, (float)(FIT_NSEG - 1))] = t;
+        for (int s = 1; s < FIT_NSEG; ++s) {
+            const int a = rank_of[s], b = rank_of[parent[s]];
+            const int ok = (a >= 0) && (b >= 0);
+            lpair[2 * (s - 1)] = ok ? min(a, b) : -1;
+            lpair[2 * (s - 1) + 1] = ok ? max(a, b) : -1;
+        }
+    }
+#endif
     barrier(CLK_LOCAL_MEM_FENCE);
 
     uint acc_area = 0u, acc_ov = 0u, acc_out = 0u;
@@ -274,6 +356,10 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                 /* past the box and its right halo column: nobody reads this slot */
             } else if (x < 0 || x >= cw) {
                 for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0xffffffffu;  /* outside = model */
+#if FIT_CONTOURS
+                for (int k = 0; k < FIT_RANK_BITS; ++k)
+                    for (int w = wlo; w <= whi; ++w) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
+#endif
             } else {
                 const float xc = (float)x;
 #if FIT_VECTOR_SPANS
@@ -296,13 +382,31 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                     const uint16 bits = select((uint16)(0u),
                                                ((uint16)(0xffffffffu) >> convert_uint16(32 - len)) << convert_uint16(b0),
                                                len > 0);
+#if FIT_CONTOURS
+                    /* front to back over the lanes: each pixel gets the rank of the first span holding it */
+                    uint bl[FIT_VLANES];
+                    vstore16(bits, 0, bl);
+                    uint painted = 0u, pl[FIT_RANK_BITS] = {0u, 0u, 0u, 0u};
+                    for (int t = 0; t < nvalid; ++t) {
+                        const uint nw = bl[t] & ~painted;
+                        painted |= nw;
+                        for (int k = 0; k < FIT_RANK_BITS; ++k) pl[k] |= ((t >> k) & 1) ? nw : 0u;
+                    }
+                    lmask[w * FIT_WG + lid] = painted;  /* = the OR of all lanes (lanes >= nvalid are empty) */
+                    for (int k = 0; k < FIT_RANK_BITS; ++k) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = pl[k];
+#else
                     const uint8 o8 = bits.lo | bits.hi;
                     const uint4 o4 = o8.lo | o8.hi;
                     const uint2 o2 = o4.lo | o4.hi;
                     lmask[w * FIT_WG + lid] = o2.x | o2.y;
+#endif
                 }
 #else
                 for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0u;
+#if FIT_CONTOURS
+                for (int k = 0; k < FIT_RANK_BITS; ++k)
+                    for (int w = wlo; w <= whi; ++w) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
+#endif
                 for (int t = 0; t < nvalid; ++t) {
                     __local const float *tp = ltrap + t * FIT_EDGE_FLOATS;
                     if (xc < tp[0] || xc > tp[1]) continue;  /* constrained rasterisation area */
@@ -312,7 +416,11 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                     int r1 = (int)floor(clamp(span.y, -1.0f, (float)ch));
                     r0 = max(r0, by0);  /* = max(r0, 0) up to float rounding at a corner */
                     r1 = min(r1, by1);
+#if FIT_CONTOURS
+                    if (r0 <= r1) raster_paint_span_ranked(lmask, lrank, lid, r0, r1, t);
+#else
                     if (r0 <= r1) raster_paint_span(lmask, lid, r0, r1);
+#endif
                 }
 #endif
             }
@@ -321,8 +429,15 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
             if (lid >= 1 && lid <= FIT_WG - 2 && x <= bx1) {
                 /* rows above / below the box rows are empty, or outside the image (= model) at its border */
                 uint prev = (wlo == 0) ? 0xffffffffu : 0u;
+#if FIT_CONTOURS
+                /* rank planes of this word, of the previous one (0 above the box / the image: never greater) */
+                uint rk[FIT_RANK_BITS], rprev[FIT_RANK_BITS] = {0u, 0u, 0u, 0u};
+#endif
                 for (int w = wlo; w <= whi; ++w) {
                     const uint m = lmask[w * FIT_WG + lid];
+#if FIT_CONTOURS
+                    for (int k = 0; k < FIT_RANK_BITS; ++k) rk[k] = lrank[(k * FIT_NWORDS + w) * FIT_WG + lid];
+#endif
                     /* the word after the box's last: outside the image (= model) when it starts at or past
                      * the camera's last row, else empty rows of the image */
                     const uint next = (w < whi) ? lmask[(w + 1) * FIT_WG + lid]
@@ -335,6 +450,41 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                         const uint up = (m << 1) | (prev >> 31);               /* row - 1 */
                         const uint down = ((m | below) >> 1) | (next << 31);   /* row + 1 */
                         outl = m & ~(left & right & up & down);
+#if FIT_CONTOURS
+                        /* internal contours: a 4-neighbour whose front-most trapezoid is farther in the order */
+                        uint rl[FIT_RANK_BITS], rr[FIT_RANK_BITS], ru[FIT_RANK_BITS], rd[FIT_RANK_BITS];
+                        for (int k = 0; k < FIT_RANK_BITS; ++k) {
+                            const int i = (k * FIT_NWORDS + w) * FIT_WG + lid;
+                            /* the word after the box's last: empty or outside the image, rank planes 0 */
+                            const uint rnext = (w < whi) ? lrank[i + FIT_WG] : 0u;
+                            rl[k] = lrank[i - 1];
+                            rr[k] = lrank[i + 1];
+                            ru[k] = (rk[k] << 1) | (rprev[k] >> 31);
+                            rd[k] = (rk[k] >> 1) | (rnext << 31);
+                        }
+#if FIT_CONTOURS == 2
+                        /* per direction: candidates, less the pixels of a joint's nearer part next to its
+                         * farther part */
+                        uint cand[4] = {m & raster_rank_gt(rl, rk), m & raster_rank_gt(rr, rk),
+                                        m & raster_rank_gt(ru, rk), m & raster_rank_gt(rd, rk)};
+                        if (cand[0] | cand[1] | cand[2] | cand[3]) {
+                            for (int j = 0; j < FIT_NPAIRS; ++j) {
+                                const int a = lpair[2 * j], b = lpair[2 * j + 1];
+                                if (a < 0) continue;
+                                const uint ea = raster_rank_eq(rk, a);
+                                if (!ea) continue;
+                                cand[0] &= ~(ea & raster_rank_eq(rl, b));
+                                cand[1] &= ~(ea & raster_rank_eq(rr, b));
+                                cand[2] &= ~(ea & raster_rank_eq(ru, b));
+                                cand[3] &= ~(ea & raster_rank_eq(rd, b));
+                            }
+                        }
+                        outl |= cand[0] | cand[1] | cand[2] | cand[3];
+#else
+                        outl |= m & (raster_rank_gt(rl, rk) | raster_rank_gt(rr, rk) | raster_rank_gt(ru, rk)
+                                     | raster_rank_gt(rd, rk));
+#endif
+#endif
                         acc_area += popcount(m);
                         acc_ov += popcount(m & sil[w * FIT_IMG_W + x]);
                         acc_out += popcount(outl);
@@ -354,8 +504,15 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #if FIT_RENDER
                     masks[((size_t)g * FIT_NWORDS + w) * FIT_IMG_W + x] = m;
                     outlines[((size_t)g * FIT_NWORDS + w) * FIT_IMG_W + x] = outl;
+#if FIT_CONTOURS
+                    for (int k = 0; k < FIT_RANK_BITS; ++k)
+                        ranks[(((size_t)g * FIT_RANK_BITS + k) * FIT_NWORDS + w) * FIT_IMG_W + x] = rk[k];
+#endif
 #endif
                     prev = m;
+#if FIT_CONTOURS
+                    for (int k = 0; k < FIT_RANK_BITS; ++k) rprev[k] = rk[k];
+#endif
                 }
             }
             barrier(CLK_LOCAL_MEM_FENCE);  /* the next chunk reuses lmask */
