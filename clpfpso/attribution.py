@@ -15,7 +15,7 @@ compared with random poses about ``distance_mm`` (mean joint displacement) away 
 init_joints, body_shape)``: the body and initial joints clpfpso.track uses.
 ``neighbours(body, state, n=16, distance_mm=50.0, rng=None, fps=25.0) -> (states (n, 26), distances_mm (n,))``.
 ``attribute(seq, body, observer, runs, frames, device=None, seed=0, n_neighbours=16, distance_mm=50.0,
-far_mm=50.0, w1=None, w2=None, observations=None, balance=None) -> dict`` (per-frame records and a summary per run label).
+far_mm=50.0, w1=None, w2=None, observations=None, balance=None, contours=None) -> dict`` (per-frame records and a summary per run label).
 ``summarize(records, far_mm=50.0) -> dict``.
 """
 from __future__ import annotations
@@ -100,7 +100,7 @@ def _as_runs(runs) -> dict:
 
 def attribute(seq, body, observer, runs, frames, device=None, seed: int = 0, n_neighbours: int = 16,
               distance_mm: float = 50.0, far_mm: float = 50.0, w1=None, w2=None, observations=None,
-              balance=None) -> dict:
+              balance=None, contours=None) -> dict:
     """Fitness of the fitted truth, of each run's estimate and of ``n_neighbours`` poses ``distance_mm`` from
     the truth, at each of ``frames`` (sequence frame indices).
 
@@ -108,7 +108,8 @@ def attribute(seq, body, observer, runs, frames, device=None, seed: int = 0, n_n
       (:func:`tracking_setup`); ``observer``: made as the tracker made it
       (``clpfpso.trackers.run.make_observer(seq, working_width)``): each frame's observation is
       ``observe_frame(seq, observer, i)`` and the evaluator is ``FitnessEvaluator(dev, body,
-      observer.cameras, size=observer.working_size)`` (``w1``/``w2``/``balance`` as given to the tracker, if any);
+      observer.cameras, size=observer.working_size)`` (``w1``/``w2``/``balance``/``contours`` as given to the
+      tracker, if any);
       ``observations``: those observations already made (a list indexed by frame), to save the host work.
     * ``runs``: ``{label: states}`` with ``states`` ``(F, 26)`` (row i = sequence frame i, i.e. tracked from
       frame 0) or a list of such arrays (one per seed).
@@ -136,7 +137,8 @@ def attribute(seq, body, observer, runs, frames, device=None, seed: int = 0, n_n
                                  field=f"runs.{label}")
     dev = device if isinstance(device, DeviceSet) else open_device(device)
     dev = dev[0] if isinstance(dev, DeviceSet) else dev
-    kw = {k: v for k, v in (("w1", w1), ("w2", w2), ("balance", balance)) if v is not None}
+    kw = {k: v for k, v in (("w1", w1), ("w2", w2), ("balance", balance), ("contours", contours))
+          if v is not None}
     n_runs = sum(len(a) for a in R.values())
     ev = FitnessEvaluator(dev, body, observer.cameras, size=observer.working_size,
                           max_particles=max(64, 1 + n_neighbours + n_runs), **kw)

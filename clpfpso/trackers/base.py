@@ -67,7 +67,8 @@ class TrackerBase:
 
     def __init__(self, body, cameras, *, particles: int, iterations: int = 1, swarms: int = 1, seed: int = 0,
                  device=None, fps: float = 25.0, size=None, noise_scale: float = 1.0, fitness=None,
-                 w1: float | None = None, w2: float | None = None, balance: float | None = None, **tuning):
+                 w1: float | None = None, w2: float | None = None, balance: float | None = None,
+                 contours: str | None = None, **tuning):
         """Common settings (all algorithms): ``noise_scale`` (at-rest spread of the motion model),
         ``motion_gain`` (velocity term, default 0), ``motion_smooth`` (velocity smoothing, 0.5),
         ``motion_adapt`` (spread from the velocity, default 0), ``motion_cap`` (spread at most this many sigma, 4);
@@ -79,7 +80,9 @@ class TrackerBase:
         ``camera_weighting`` (each frame, cameras whose view the predicted pose explains much worse than the
         others' count less: clpfpso.trackers.model.camera_weights; needs 3+ cameras; default off: it silenced
         the very view that showed an error, mismatched walk 94 vs 79 mm, jump 69 vs 68, 2 seeds, PoCL,
-        bench/results/accuracy-camw-*)."""
+        bench/results/accuracy-camw-*);
+        ``w1``, ``w2``, ``balance``, ``contours``: the fitness's settings (clpfpso.fitness; None: its
+        defaults)."""
         if particles < 1:
             raise InputError(f"particles must be >= 1, got {particles}", field="particles")
         if iterations < 1 or iterations >= ITER_STRIDE:
@@ -101,7 +104,7 @@ class TrackerBase:
         if fitness is None:
             fitness = make_fitness(self.dev if self.devices is None else self.devices, body, self.cameras,
                                    size=size, max_particles=self.n, w1=w1, w2=w2,
-                                   balance=balance)
+                                   balance=balance, contours=contours)
         self.fitness = fitness
         self.lower = np.asarray(body.lower, np.float32)
         self.upper = np.asarray(body.upper, np.float32)
@@ -303,12 +306,21 @@ class TrackerBase:
     def settings(self) -> dict:
         return {"algorithm": self.algorithm, "particles": self.n, "iterations": self.iterations,
                 "swarms": self.swarms, "seed": self.seed, "evaluations_per_frame": self.evaluations_per_frame,
-                "fitness_weights": self.fitness_weights(), **{k: v for k, v in self.tuning.items()}}
+                "fitness_weights": self.fitness_weights(), **self._fitness_contours(),
+                **{k: v for k, v in self.tuning.items()}}
 
     def fitness_weights(self) -> dict:
         """``{"w1", "w2", "balance"}`` of the fitness this tracker evaluates (clpfpso.fitness)."""
         ev = self.fitness.parts[0][1] if hasattr(self.fitness, "parts") else self.fitness
         return {k: float(getattr(ev, k)) for k in ("w1", "w2", "balance") if hasattr(ev, k)}
+
+    def _fitness_contours(self) -> dict:
+        """``{"contours": ...}`` when the fitness does not use the default outline (clpfpso.fitness), else {}
+        (the settings of runs with the default stay as they were)."""
+        from ..fitness import DEFAULT_CONTOURS
+        ev = self.fitness.parts[0][1] if hasattr(self.fitness, "parts") else self.fitness
+        c = getattr(ev, "contours", DEFAULT_CONTOURS)
+        return {} if c == DEFAULT_CONTOURS else {"contours": c}
 
     @property
     def evaluations_per_frame(self) -> int:
@@ -322,11 +334,13 @@ class TrackerBase:
         raise NotImplementedError
 
 
-def make_fitness(device, body, cameras, *, size=None, max_particles: int, w1=None, w2=None, balance=None):
+def make_fitness(device, body, cameras, *, size=None, max_particles: int, w1=None, w2=None, balance=None,
+                 contours=None):
     """A fitness evaluator on one device, or spread over a DeviceSet (cameras split between devices);
-    ``w1``, ``w2``, ``balance``: FitnessEvaluator's weights (None: its defaults)."""
+    ``w1``, ``w2``, ``balance``, ``contours``: FitnessEvaluator's settings (None: its defaults)."""
     from ..fitness import FitnessEvaluator
-    kw = {k: v for k, v in (("w1", w1), ("w2", w2), ("balance", balance)) if v is not None}
+    kw = {k: v for k, v in (("w1", w1), ("w2", w2), ("balance", balance), ("contours", contours))
+          if v is not None}
     if size is None:
         size = (cameras[0].width, cameras[0].height)
     if isinstance(device, DeviceSet) and len(device) > 1:
