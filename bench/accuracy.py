@@ -381,8 +381,8 @@ def markdown(out: dict) -> str:
                   "far error share search / model |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
         for m, rec in att:
-            t = rec["summary"]["truth"]
             for algo, s in rec["summary"]["runs"].items():
+                t = rec["summary"].get("truth_by_run", {}).get(algo, rec["summary"]["truth"])
                 tm = "" if s["target_met"] is None else ("yes" if s["target_met"] else "no")
                 lines.append(
                     f"| {m} | {label(algo)} | {_f(t['fit_rms_mm_mean'])} (max {_f(t['fit_rms_mm_max'])}) | "
@@ -391,6 +391,19 @@ def markdown(out: dict) -> str:
                     f"{_pct(t['beats_most_neighbours'])} | {_f(t['f_truth_median'], '.3f')} / "
                     f"{_f(s['f_est_median'], '.3f')} / {_f(t['f_neighbours_median'], '.3f')} | "
                     f"{_pct(s['search_error_share'])} / {_pct(s['model_error_share'])} |")
+        cross = [(m, rec["summary"]["scored_by"]) for m, rec in att if rec["summary"].get("scored_by")]
+        if cross:
+            outlines = list(cross[0][1])
+            lines += ["", "The same estimates scored with each outline of the edge term (`contours`): truth better "
+                      "(far) per run and outline; truth beats all neighbours per outline.", "",
+                      "| motion | algorithm | " + " | ".join(f"truth better (far), {c}" for c in outlines) + " |",
+                      "|---|---|" + "---|" * len(outlines)]
+            for m, sb in cross:
+                for algo in sb[outlines[0]]["runs"]:
+                    lines.append(f"| {m} | {label(algo)} | " + " | ".join(
+                        _pct(sb[c]["runs"][algo]["truth_better_far"]) for c in outlines) + " |")
+                lines.append(f"| {m} | (truth beats all neighbours) | " + " | ".join(
+                    _pct(sb[c]["truth"]["beats_all_neighbours"]) for c in outlines) + " |")
     sw = out.get("sweep")
     if sw and sw.get("rows"):
         lines += ["", f"Budget sweep: error = mean over {', '.join(sw['motions'])} and {st['seeds']} seeds; device "
@@ -619,10 +632,35 @@ def main(argv=None) -> int:
                                  f"(--set shape/w1/w2/balance differ); attribute them in separate runs")
             body, _, body_shape, t = mo.setup(dev, sets[next(iter(states))])
             entry["body"] = {"dims": body.dims, "shape": body_shape}
-            rec = attribute(mo.seq, body, mo.observer, {a: [x for x, _ in v] for a, v in states.items()},
-                            att_frames, device=dev, seed=args.synth_seed, n_neighbours=args.neighbours,
-                            distance_mm=args.distance_mm, far_mm=args.far_mm, observations=mo.obs,
-                            w1=t.get("w1"), w2=t.get("w2"), balance=t.get("balance"))
+            # the same body, but the fitness's outline may differ (--set ALGO.contours=internal): each algorithm
+            # is attributed with its own fitness (the truth's summary then per algorithm), and with several
+            # outlines every run's estimates are also scored with every outline ("scored_by": does the truth
+            # rank better under one outline than under another, for the same estimates?)
+            groups: dict = {}
+            for a in states:
+                groups.setdefault(sets[a].get("contours"), []).append(a)
+            rec, scored_by = None, {}
+            for contours, algos in groups.items():
+                scored = algos if len(groups) == 1 else list(states)
+                r = attribute(mo.seq, body, mo.observer, {a: [x for x, _ in states[a]] for a in scored},
+                              att_frames, device=dev, seed=args.synth_seed, n_neighbours=args.neighbours,
+                              distance_mm=args.distance_mm, far_mm=args.far_mm, observations=mo.obs,
+                              w1=t.get("w1"), w2=t.get("w2"), balance=t.get("balance"), contours=contours)
+                if len(groups) == 1:
+                    rec = r
+                    break
+                scored_by[contours or "outer"] = r["summary"]
+                own = {"runs": {a: r["runs"][a] for a in algos}, "truth_by_run": {a: r["truth"] for a in algos}}
+                own_s = {"runs": {a: r["summary"]["runs"][a] for a in algos},
+                         "truth_by_run": {a: r["summary"]["truth"] for a in algos}}
+                if rec is None:
+                    rec = {**r, **own, "summary": {**r["summary"], **own_s}}
+                else:
+                    for key in own:
+                        rec[key].update(own[key])
+                        rec["summary"][key].update(own_s[key])
+            if scored_by:
+                rec["summary"]["scored_by"] = scored_by
             # sanity: PSO and PF-PSO report the fitness of their estimate (g_best); our evaluator must agree
             check = {}
             for a, v in states.items():
@@ -633,8 +671,8 @@ def main(argv=None) -> int:
             rec["evaluator_check_max_abs_diff"] = check
             entry["attribution"] = rec
             print(f"  attribution ({time.perf_counter() - t0:.1f} s):")
-            t = rec["summary"]["truth"]
             for a, s in rec["summary"]["runs"].items():
+                t = rec["summary"].get("truth_by_run", {}).get(a, rec["summary"]["truth"])
                 print(f"    {label(a)}: fit residual {_f(t['fit_rms_mm_mean'])} mm; far {s['far']}/{s['samples']}; "
                       f"truth better (far) {_pct(s['truth_better_far'])}; truth beats all neighbours "
                       f"{_pct(t['beats_all_neighbours'])}, most {_pct(t['beats_most_neighbours'])}; "
