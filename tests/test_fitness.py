@@ -672,3 +672,22 @@ def test_contours_setting_is_checked(dev):
     assert ev.contours == "outer"
     with pytest.raises(RuntimeError, match="internal"):
         ev.ranks(np.zeros((1, 26)))
+
+
+@pytest.mark.parametrize("vec", [True, False])
+def test_outer_outline_is_the_one_before_internal_contours(dev, vec):
+    """The default outline (contours="outer") keeps the terms of the raster kernel as it was before the
+    internal contours were added (these integers come from that kernel, commit 4f67020, 2-core PoCL; its
+    fcam were bit-identical to today's on 4 size/group cases), on both span code paths."""
+    W, H = 64, 48
+    rng = np.random.default_rng(SEED + 50)
+    cams = cameras(W, H, n=2)
+    obs = observation(cams, W, H, rng)
+    st = poses(rng, 6)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=16, vector_spans=vec, contours="outer")
+    ev.set_observation(obs)
+    t = ev.terms(st)
+    np.testing.assert_array_equal(t["area"], [[102, 91], [60, 84], [70, 102], [76, 72], [67, 91], [74, 75]])
+    np.testing.assert_array_equal(t["outline"], [[85, 72], [46, 57], [50, 71], [58, 54], [48, 68], [50, 45]])
+    np.testing.assert_array_equal(t["overlap"], [[28, 26], [21, 28], [5, 6], [13, 6], [23, 25], [8, 16]])
+    np.testing.assert_array_equal(ev.render(st, outline=True), ref.fitness_outline(ev.render(st)))

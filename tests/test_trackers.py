@@ -215,3 +215,24 @@ def test_a_lost_track_is_moved_back_onto_the_visual_hull(dev, tiny_sequence):
             assert est.info["recovered_mm"] > 600 and miss < 200.0
         else:
             assert "recovered_mm" not in est.info and miss > 400.0
+
+
+def test_internal_contours_reach_the_trackers_fitness(dev, tiny_sequence):
+    """Tracker(contours=...) builds its fitness with that outline: the estimate's reported fitness is what an
+    evaluator with the same outline gives, the settings name it, and a wrong name is an error naming it."""
+    from clpfpso.errors import InputError
+    from clpfpso.fitness import FitnessEvaluator
+    t, obs = _tracker(dev, tiny_sequence, "pfpso", contours="internal", seed=2, **SMALL["pfpso"])
+    assert t.fitness.contours == "internal" and t.settings()["contours"] == "internal"
+    o = observe_frame(tiny_sequence, obs, 1)
+    est = t.step(o)
+    ev = FitnessEvaluator(dev, t.body, obs.cameras, size=obs.working_size, contours="internal")
+    ev.set_observation(o)
+    f = ev.evaluate(est.state[None])[0]
+    assert abs(f - est.fitness) < 1e-6
+    outer = FitnessEvaluator(dev, t.body, obs.cameras, size=obs.working_size)
+    outer.set_observation(o)
+    assert outer.evaluate(est.state[None])[0] != f, "the outline changes the fitness"
+    assert "contours" not in _tracker(dev, tiny_sequence, "pf", particles=8)[0].settings()
+    with pytest.raises(InputError, match="contours"):
+        _tracker(dev, tiny_sequence, "pf", particles=8, contours="inner")
