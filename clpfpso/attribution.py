@@ -15,7 +15,8 @@ compared with random poses about ``distance_mm`` (mean joint displacement) away 
 init_joints, body_shape)``: the body and initial joints clpfpso.track uses.
 ``neighbours(body, state, n=16, distance_mm=50.0, rng=None, fps=25.0) -> (states (n, 26), distances_mm (n,))``.
 ``attribute(seq, body, observer, runs, frames, device=None, seed=0, n_neighbours=16, distance_mm=50.0,
-far_mm=50.0, w1=None, w2=None, observations=None, balance=None, contours=None) -> dict`` (per-frame records and a summary per run label).
+far_mm=50.0, w1=None, w2=None, observations=None, balance=None, contours=None) -> dict`` (per-frame records and a
+summary per run label).
 ``summarize(records, far_mm=50.0) -> dict``.
 """
 from __future__ import annotations

@@ -82,15 +82,24 @@ from clpfpso.errors import InputError
 from clpfpso.launch import Launch, cover
 
 __all__ = [
-    "FitnessEvaluator", "DEFAULT_W1", "DEFAULT_W2", "DEFAULT_BALANCE", "DEFAULT_CONTOURS", "CONTOURS", "NSEG", "HDR_FLOATS", "TRAP_FLOATS", "REC_FLOATS",
+    "FitnessEvaluator", "DEFAULT_W1", "DEFAULT_W2", "DEFAULT_BALANCE", "DEFAULT_CONTOURS", "CONTOURS", "NSEG",
+    "HDR_FLOATS", "TRAP_FLOATS", "REC_FLOATS",
     "words_per_column", "pack_columns", "unpack_columns", "edge_prefix", "default_work_group_size",
 ]
 
 DEFAULT_W1 = 1.0
 DEFAULT_W2 = 1.0
 DEFAULT_BALANCE = 0.5
-#: outline of the edge term: "outer" (the model's outer outline only) or "internal" (also the contours between
-#: visible parts; module docstring, "Outline")
+#: outline of the edge term: "outer" (the model's outer outline only), "internal" (also the contours between
+#: visible parts) or "internal_nonadjacent" (not those at joints); module docstring, "Outline".  Measured
+#: (bench/accuracy.py, mismatched test set, PF-PSO 300x10, 2 seeds, 2-core PoCL 3.1 shared with other jobs,
+#: bench/results/accuracy-contours3-*): mean error walk / turn / run / jump, mean of the four:
+#: outer 78.9 / 72.0 / 111.2 / 83.8, 86.5 mm; internal 86.3 / 69.3 / 117.9 / 69.1, 85.7 mm; internal_nonadjacent
+#: 79.3 / 73.3 / 124.9 / 67.4, 86.2 mm (seed std 2-14 mm per motion): no gain in tracking, so the default stays
+#: "outer".  The fitness itself ranks better with internal contours: the outer runs' own estimates, where > 50 mm
+#: off, lose to the truth at 31 / 60 / 74 / 50 % of the frames scored with "internal" against 28 / 20 / 74 / 38 %
+#: scored with "outer" (the truth beats all 16 neighbours 50 mm away at 95-100 % of frames under all three).
+#: Cost: about 1.5-2x the host time per frame of the outer outline in those (contended) runs.
 DEFAULT_CONTOURS = "outer"
 CONTOURS = {"outer": 0, "internal": 1, "internal_nonadjacent": 2}  # raster.cl FIT_CONTOURS
 RANK_BITS = 4  # raster.cl FIT_RANK_BITS: bit planes of the front-most trapezoid's rank
