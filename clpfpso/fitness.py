@@ -99,7 +99,9 @@ DEFAULT_BALANCE = 0.5
 #: "outer".  The fitness itself ranks better with internal contours: the outer runs' own estimates, where > 50 mm
 #: off, lose to the truth at 31 / 60 / 74 / 50 % of the frames scored with "internal" against 28 / 20 / 74 / 38 %
 #: scored with "outer" (the truth beats all 16 neighbours 50 mm away at 95-100 % of frames under all three).
-#: Cost: about 1.5-2x the host time per frame of the outer outline in those (contended) runs.
+#: Cost (one evaluate of 300 poses x 4 cameras at 480x270, 2-core PoCL, load ~3): outer / internal /
+#: internal_nonadjacent 22 / 104 / 173 ms on the CPU's float16 span path, 100 / 126 / 219 ms on the GPUs' scalar
+#: path (the per-lane front-to-back loop is not vectorised); tracking host time per frame 1.5-2x the outer's.
 DEFAULT_CONTOURS = "outer"
 CONTOURS = {"outer": 0, "internal": 1, "internal_nonadjacent": 2}  # raster.cl FIT_CONTOURS
 RANK_BITS = 4  # raster.cl FIT_RANK_BITS: bit planes of the front-most trapezoid's rank
