@@ -65,6 +65,7 @@ CASES = {
     "pfpso": dict(particles=40, iterations=5, swarms=4),
     "pfpso-odd": dict(particles=33, iterations=4, swarms=5, swap_legs=0.25, resample="stratified"),
     "apf": dict(particles=65, layers=3),
+    "pfpso-contours": dict(particles=24, iterations=3, swarms=2, contours="internal"),  # the rank planes too
 }
 
 
