@@ -1,27 +1,43 @@
 """Automatic initial pose: find the subject in one frame's silhouettes, with no hand-made pose (issue 12).
 
 ``auto_initial_pose(cameras, observations, *, device=None, size=None, height_mm=None, body=None, seed=0,
-fps=25.0, headings=24, keep=4, rounds=8, particles=200) -> AutoInit``  (``observations``: the start frame's
-observation, or a list of it and the frames that follow)
+fps=25.0, headings=36, keep=4, rounds=8, particles=200, radius_scales=(1.0, 1.3, 1.6, 1.9), finalists=3)
+-> AutoInit``  (``observations``: the start frame's observation, or a list of it and the frames that follow)
 
 1. **Where and how tall**: the visual hull of the silhouettes (:mod:`clpfpso.hull`) gives the pelvis position
-   (the hull's centroid on the floor plane) and the stature (the hull's top; ``height_mm`` overrides it, a
-   hint for a subject who starts crouched).  With no ``body``, the default body is scaled to that stature.
-2. **Global search** over what the silhouettes cannot tell at a glance: the heading (``headings`` steps over
-   the full turn), a few start poses (standing, A-pose, a stride either way, arms forward, a crouch), the
-   pelvis height and a small horizontal offset, all scored with the tracker's fitness on the device.
-3. **Refinement**: the ``keep`` best headings at least 45 degrees apart, and the opposite heading of the best
+   (the hull's centroid on the floor plane), the stature (the hull's top; ``height_mm`` overrides it) and the
+   floor or the feet (the hull's bottom).  With no ``body``, the default body is scaled to that stature.
+2. **Build**: clothes and build make people thicker than the default cones, and a body too thin prefers wrong
+   poses (limbs pulled into the silhouette): the radii scale of ``radius_scales`` whose best simple pose
+   (every start pose at every other heading) fits best is kept for the search.
+3. **Global search** over what the silhouettes cannot tell at a glance: the heading (``headings`` steps over
+   the full turn), 17 start poses (:func:`start_poses`: standing, A-pose, strides, arms forward, raised or
+   out, a crouch, a knee lifted, a kick, a lunge, bent over, a punch), the pelvis height and a small
+   horizontal offset, all scored with the tracker's fitness on the device.
+4. **Refinement**: the ``keep`` best headings at least 45 degrees apart, and the opposite heading of the best
    (front and back give nearly the same silhouettes), are each refined by the PSO tracker run ``rounds`` times
-   on this one frame with a wide search spread (``noise_scale`` 3); the best fitness wins.
-4. **Front or back**: a person seen from the front and from the back casts nearly the same silhouettes, so the
-   best start and the best one facing the other way (more than 90 degrees off) compete over the following
+   on this one frame with a wide search spread (``noise_scale`` 3).
+5. **Finalists**: the ``finalists`` best of those (headings 45 degrees apart, one facing the other way among
+   them), each in two rounds: the body ``clpfpso.track`` will build from the pose's joints
+   (``BodyModel.from_joints``) with its radii fitted to the silhouettes (:func:`clpfpso.shape.estimate_shape`),
+   then the pose refined for that body (trunk, arms and legs in turn: the hierarchical partition, with 10 %
+   of the particles' legs or arms swapped left for right).  Between the rounds the body is put on the floor:
+   the model has no feet and the fitness lets it sink until its shanks cover them, so the body's lengths are
+   scaled to span the hull (lower sole at the hull's bottom, highest point at its top; not when the stature
+   is given), the root is placed so, and the second round refines trunk and limbs with the root held.
+6. **Front or back**: a person seen from the front and from the back casts nearly the same silhouettes, so the
+   best finalist and the best one facing the other way (more than 90 degrees off) compete over the following
    observations, when given.  When the subject moves (the visual hull's centroid, 0.3 m/s or more), the one
    facing the way it moves wins (people walk and run forwards); otherwise both are tracked through those
    frames and the one whose track fits better (mean fitness) wins (knees and elbows bend one way only).
 
+Cost (bench/autoinit.py): about 35-60 s per start on 2 shared CPU cores (PoCL), ~3x the search of the
+24-heading, 6-pose version before it; a start runs once per sequence.
+
 The answer is an estimate, not a measurement: a standing person seen by few cameras can still be turned by
-180 degrees; ``info["runner_up"]`` says how close the best other heading came (fitness difference at the start
-frame, and over the followed frames).
+180 degrees, and arms held against the body are often placed wrong; ``info["runner_up"]`` says how close the
+best other heading came (fitness difference at the start frame, and over the followed frames), and
+``info["finalists"]`` the finalists' fitness after each round and stature.
 """
 from __future__ import annotations
 
@@ -30,7 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .body import DEFAULT_DIMS, DOF_NAMES, BodyModel
+from .body import ANKLE_FRACTION, DEFAULT_DIMS, DOF_NAMES, BodyModel
 from .errors import InputError
 
 _I = {n: i for i, n in enumerate(DOF_NAMES)}
@@ -56,26 +72,69 @@ def scaled_body(stature_mm: float) -> BodyModel:
     return BodyModel({k: v * s for k, v in DEFAULT_DIMS.items()})
 
 
+def _is_radius(k: str) -> bool:
+    return k.endswith("_r1") or k.endswith("_r2")
+
+
+def with_radii(body: BodyModel, scale: float) -> BodyModel:
+    """``body`` with every cone radius times ``scale`` (lengths kept): a clothed or heavier build."""
+    return BodyModel({k: v * scale if _is_radius(k) else v for k, v in body.dims.items()})
+
+
+def with_lengths(body: BodyModel, scale: float) -> BodyModel:
+    """``body`` with every length and width times ``scale`` (radii kept): a taller or shorter person."""
+    return BodyModel({k: v if _is_radius(k) else v * scale for k, v in body.dims.items()})
+
+
+def model_top(body: BodyModel, state) -> float:
+    """The highest point of the body's segment axes at ``state`` (mm above the floor): the head's top in an
+    upright pose, the hands when raised.  In the zero pose it is the stature (BodyModel.stature's definition)."""
+    return float(body.forward(np.asarray(state, np.float64)[None])[0][..., 2].max())
+
+
+def lowest_foot(body: BodyModel, state) -> float:
+    """The height of the lower foot's sole at ``state`` (mm): the lower ankle less the ankle height, which the
+    model does not model (``ANKLE_FRACTION`` of the stature); 0 for a body standing on the floor."""
+    J = body.joints(np.asarray(state, np.float64)[None])[0]
+    return float(min(J[11, 2], J[14, 2]) - ANKLE_FRACTION * body.stature)
+
+
 def start_poses() -> np.ndarray:
     """``(P, 26)`` pose offsets (root at 0, heading 0) tried at every heading: standing, A-pose, a stride either
-    way, arms forward, a crouch."""
+    way, arms forward, a crouch, arms raised, arms out, either knee lifted, either leg kicking forward, a lunge
+    either way, bent over, a guard with one arm straight (punch) either way."""
     def pose(**kw):
         x = np.zeros(len(DOF_NAMES))
         for k, v in kw.items():
             x[_I[k]] = v
         return x
+
+    def mirror(d):  # every key is l.. or r.. (or a trunk DOF, kept)
+        return {({"l": "r", "r": "l"}[k[0]] + k[1:]) if k[0] in "lr" else k: v for k, v in d.items()}
     stride = dict(lhip_flexion=0.35, rhip_flexion=-0.3, rknee_flexion=0.3, lshoulder_flexion=-0.3,
                   rshoulder_flexion=0.3)
-    mirror = {{"l": "r", "r": "l"}[k[0]] + k[1:]: v for k, v in stride.items()}  # every key is l.. or r..
-    return np.stack([
+    knee_up = dict(lhip_flexion=1.3, lknee_flexion=1.4, lshoulder_abduction=0.4, rshoulder_abduction=0.4)
+    kick = dict(lhip_flexion=1.3, lknee_flexion=0.2, torso_flexion=-0.2, lshoulder_abduction=0.6,
+                rshoulder_abduction=0.6)
+    lunge = dict(lhip_flexion=0.9, lknee_flexion=1.0, rhip_flexion=-0.35, rknee_flexion=0.3, pelvis_z=-150.0)
+    punch = dict(lshoulder_flexion=1.5, rshoulder_flexion=1.0, relbow_flexion=2.0, lhip_flexion=0.2,
+                 rhip_flexion=-0.2)
+    flat = [
         pose(),
         pose(lshoulder_abduction=0.6, rshoulder_abduction=0.6),
-        pose(**stride),
-        pose(**mirror),
+        pose(**stride), pose(**mirror(stride)),
         pose(lshoulder_flexion=1.2, rshoulder_flexion=1.2, lelbow_flexion=0.5, relbow_flexion=0.5),
         pose(lhip_flexion=1.0, rhip_flexion=1.0, lknee_flexion=1.6, rknee_flexion=1.6, torso_flexion=0.5,
              pelvis_z=-350.0),
-    ])
+        pose(lshoulder_flexion=2.7, rshoulder_flexion=2.7),
+        pose(lshoulder_abduction=1.5, rshoulder_abduction=1.5),
+        pose(**knee_up), pose(**mirror(knee_up)),
+        pose(**kick), pose(**mirror(kick)),
+        pose(**lunge), pose(**mirror(lunge)),
+        pose(torso_flexion=1.1, lhip_flexion=0.3, rhip_flexion=0.3, lshoulder_flexion=1.0, rshoulder_flexion=1.0),
+        pose(**punch), pose(**mirror(punch)),
+    ]
+    return np.stack(flat)
 
 
 def _angle_gap(a: float, b: float) -> float:
@@ -83,15 +142,32 @@ def _angle_gap(a: float, b: float) -> float:
     return min(d, 2 * math.pi - d)
 
 
+def _refine(body, cams, observation, start, *, seed, rounds, particles, device, fps, size, partition="none",
+            noise_scale=3.0, swap=0.0):
+    """The PSO tracker run ``rounds`` times on this one frame from ``start``: ``(fitness, state)``."""
+    from .trackers import Tracker
+    tr = Tracker(body, cams, algorithm="pso", particles=int(particles), iterations=10, seed=int(seed),
+                 device=device, fps=fps, size=size, noise_scale=float(noise_scale), partition=partition,
+                 swap_legs=float(swap), swap_arms=float(swap))
+    tr.initialize(state=start, frame=0)
+    best = None
+    for _ in range(max(1, int(rounds))):
+        est = tr.step(observation)
+        if best is None or est.fitness < best[0]:
+            best = (float(est.fitness), np.asarray(est.state, np.float64))
+    return best
+
+
 def auto_initial_pose(cameras, observations, *, device=None, size=None, height_mm: float | None = None,
-                      body: BodyModel | None = None, seed: int = 0, fps: float = 25.0, headings: int = 24,
-                      keep: int = 4, rounds: int = 8, particles: int = 200, frame: int | None = None,
-                      path=None) -> AutoInit:
+                      body: BodyModel | None = None, seed: int = 0, fps: float = 25.0, headings: int = 36,
+                      keep: int = 4, rounds: int = 8, particles: int = 200, radius_scales=(1.0, 1.3, 1.6, 1.9),
+                      finalists: int = 3, frame: int | None = None, path=None) -> AutoInit:
     """See the module docstring.  ``cameras`` at the observation's working size; ``observations`` a
     :class:`clpfpso.observe.Observation` of the start frame or a list of it and the following frames;
     ``frame``/``path`` only name the frame and sequence in errors."""
     from .fitness import FitnessEvaluator
     from .hull import visual_hull
+    from .shape import estimate_shape
     from .trackers import Tracker
 
     cams = list(cameras)
@@ -118,30 +194,47 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
         stature = float(height_mm)
     else:
         stature = float(np.clip(hull.top, *_STATURE_CLIP))
+    given_body = body is not None
     if body is None:
         body = scaled_body(stature)
     cx, cy = (float(v) for v in hull.centroid[:2])
-    z0 = body.standing_height
     info = {"hull_centroid_mm": [round(cx, 1), round(cy, 1)], "hull_top_mm": round(float(hull.top), 1),
-            "stature_mm": round(body.stature, 1), "stature_source": "height_mm" if height_mm is not None else "hull"}
-
-    # ---- global search: heading x start pose x height x small offset ------------------------------------
-    yaws = np.arange(int(headings)) * (2 * math.pi / int(headings))
-    poses = start_poses()
-    dz = np.array([-80.0, 0.0, 60.0]) * (body.stature / _STATURE_DEFAULT)
-    offs = np.array([[0.0, 0.0], [80.0, 0.0], [-80.0, 0.0], [0.0, 80.0], [0.0, -80.0]])
-    cand = []
-    for yaw in yaws:
-        for p in poses:
-            for z in dz:
-                for o in offs:
-                    x = p.copy()
-                    x[0], x[1], x[2], x[3] = cx + o[0], cy + o[1], z0 + z + p[2], yaw
-                    cand.append(x)
-    cand = body.clip(np.array(cand))
-    ev = FitnessEvaluator(device, body, cams, size=size, max_particles=min(len(cand), 1024))
+            "stature_source": "body" if given_body else ("height_mm" if height_mm is not None else "hull")}
+    common = dict(device=device, fps=fps, size=size)
+    bottom = float(hull.points[:, 2].min() - 0.5 * hull.voxel_mm)  # the lowest point: the floor unless airborne
+    ev = FitnessEvaluator(device, body, cams, size=size, max_particles=1024)
     ev.set_observation(observation)
-    f = ev.evaluate(cand).astype(np.float64)
+
+    def candidates(b, yaws, poses, dz, offs):
+        out = []
+        for yaw in yaws:
+            for p in poses:
+                for z in dz:
+                    for o in offs:
+                        x = p.copy()
+                        x[0], x[1], x[2], x[3] = cx + o[0], cy + o[1], b.standing_height + z + p[2], yaw
+                        out.append(x)
+        return b.clip(np.array(out))
+
+    def score(b, cand):
+        ev.set_body(b)
+        return ev.evaluate(cand).astype(np.float64)
+
+    # ---- build: clothes and build make the person thicker or thinner than the default cones, and a body
+    # too thin prefers wrong poses (limbs pulled into the silhouette); a few radius scales on simple poses
+    poses = start_poses()
+    offs = np.array([[0.0, 0.0], [80.0, 0.0], [-80.0, 0.0], [0.0, 80.0], [0.0, -80.0]])
+    yaws = np.arange(int(headings)) * (2 * math.pi / int(headings))
+    if not given_body and radius_scales:
+        probe = candidates(body, yaws[::2], poses, [0.0], offs[:1])
+        fs = [float(score(with_radii(body, r), probe).min()) for r in radius_scales]
+        rscale = float(radius_scales[int(np.argmin(fs))])
+        body = with_radii(body, rscale)
+        info["radius_scale"] = rscale
+    # ---- global search: heading x start pose x height x small offset ------------------------------------
+    dz = np.array([-80.0, 0.0, 60.0]) * (body.stature / _STATURE_DEFAULT)
+    cand = candidates(body, yaws, poses, dz, offs)
+    f = score(body, cand)
     per = f.reshape(len(yaws), -1)
     best_per_yaw = per.argmin(axis=1)
     order = np.argsort(per.min(axis=1))
@@ -159,16 +252,50 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
     results = []
     for h in chosen:
         start = cand[h * per.shape[1] + best_per_yaw[h]]
-        tr = Tracker(body, cams, algorithm="pso", particles=int(particles), iterations=10, seed=int(seed) + h,
-                     device=device, fps=fps, size=size, noise_scale=3.0)
-        tr.initialize(state=start, frame=0)
-        est = None
-        for _ in range(max(1, int(rounds))):
-            est = tr.step(observation)
-        results.append((float(est.fitness), float(yaws[h]), np.asarray(est.state, np.float64)))
+        fit, st = _refine(body, cams, observation, start, seed=int(seed) + h, rounds=rounds, particles=particles,
+                          **common)
+        results.append((fit, float(yaws[h]), st, body))
     results.sort(key=lambda r: r[0])
-    fit, yaw0, state = results[0]
-    runner = next((r for r in results[1:] if _angle_gap(r[1], yaw0) > math.radians(90)), None)
+    # ---- finalists (distinct headings, one facing the other way among them): body and pose (docstring, 5.)
+    final = []
+    for r in results:  # the best ones at least 45 degrees apart
+        if len(final) < max(1, int(finalists)) and all(_angle_gap(r[1], q[1]) >= math.radians(45) for q in final):
+            final.append(r)
+    back = next((r for r in results if _angle_gap(r[1], final[0][1]) > math.radians(90)), None)
+    if back is not None and not any(_angle_gap(q[1], final[0][1]) > math.radians(90) for q in final):
+        final[-1 if len(final) > 1 else len(final):] = [back]  # front or back: one of the other way competes
+    refined = []
+    for i, (fit, yaw, st, b) in enumerate(final):
+        steps = []
+        for it in range(2):
+            if not given_body:
+                # the body clpfpso.track builds from the joints found (lengths from the joints, default radii),
+                # refitted to the silhouettes (clpfpso.shape): the pose is refined for the body it is tracked with
+                J = b.joints(st)[0]
+                b = BodyModel.from_joints(J)
+                if height_mm is not None:  # the hint is the stature
+                    b = with_lengths(b, float(height_mm) / b.stature)
+                st = b.fit_state(J)
+                b, sinfo = estimate_shape(b, cams, [observation], st, device=device, size=size, seed=int(seed) + i)
+                st = np.asarray(sinfo["states"][0], np.float64)
+            part = "hierarchical"
+            if it > 0:
+                # the model has no feet and the fitness lets it sink (its shanks then cover the feet): the
+                # body spans the hull, its lowest foot at the hull's bottom and its top at the hull's top
+                # (the stature, unless given), then the limbs and trunk are refined with the root held
+                if not given_body and height_mm is None:
+                    sc = float(np.clip((hull.top - bottom) / (model_top(b, st) - lowest_foot(b, st)), 0.85, 1.2))
+                    b = with_lengths(b, sc)
+                st = st.copy()
+                st[2] += bottom - lowest_foot(b, st)
+                part = "torso+arms:4,legs:3,torso+arms+legs:3"
+            fit, st = _refine(b, cams, observation, st, seed=int(seed) + 100 + 10 * i + it, rounds=rounds,
+                              particles=particles, partition=part, noise_scale=2.0, swap=0.1, **common)
+            steps.append(round(fit, 5))
+        refined.append((fit, yaw, st, b, steps))
+    refined.sort(key=lambda r: r[0])
+    fit, yaw0, state, body = refined[0][:4]
+    runner = next((r for r in refined[1:] if _angle_gap(r[1], yaw0) > math.radians(90)), None)
     followed = None
     if runner is not None and follow:  # front or back
         # people walk and run forwards: when the subject moves (the hull's centroid, 0.3 m/s or more over the
@@ -178,26 +305,30 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
         speed = 0.0 if d is None else float(np.hypot(*d)) * float(fps) / len(follow)
         face = [float(np.dot([math.cos(x[3]), math.sin(x[3])], d)) if d is not None else 0.0
                 for x in (state, runner[2])]
+        win = refined[0]
         if speed >= 300.0 and face[0] * face[1] < 0:
             followed = {"frames": len(follow), "decided_by": "walking direction", "speed_mm_s": round(speed, 1)}
             if face[1] > 0:
-                (fit, yaw0, state), runner = runner[:3], (fit, yaw0, state)
+                win, runner = runner, win
                 followed["swapped"] = True
         else:  # in place (or ambiguous): which start explains the following frames better
-            def track_mean(x0, h):
-                tr = Tracker(body, cams, algorithm="pso", particles=int(particles), iterations=10,
-                             seed=int(seed) + 1000 + h, device=device, fps=fps, size=size)
-                tr.initialize(state=x0, frame=0)
+            def track_mean(r, k):
+                tr = Tracker(r[3], cams, algorithm="pso", particles=int(particles), iterations=10,
+                             seed=int(seed) + 1000 + k, device=device, fps=fps, size=size)
+                tr.initialize(state=r[2], frame=0)
                 return float(np.mean([tr.step(o).fitness for o in follow]))
-            m_best, m_run = track_mean(state, 0), track_mean(runner[2], 1)
+            m_best, m_run = track_mean(win, 0), track_mean(runner, 1)
             followed = {"frames": len(follow), "decided_by": "fitness", "speed_mm_s": round(speed, 1),
                         "mean_fitness": round(m_best, 5), "runner_up_mean_fitness": round(m_run, 5)}
             if m_run < m_best:
-                (fit, yaw0, state), runner = runner[:3], (fit, yaw0, state)
+                win, runner = runner, win
                 followed.update(mean_fitness=round(m_run, 5), runner_up_mean_fitness=round(m_best, 5), swapped=True)
-    info.update({"coarse_candidates": int(len(cand)), "refined_headings_deg": [round(math.degrees(r[1]), 1)
-                                                                               for r in results],
+        fit, yaw0, state, body = win[:4]
+    info.update({"stature_mm": round(body.stature, 1), "coarse_candidates": int(len(cand)),
+                 "refined_headings_deg": [round(math.degrees(r[1]), 1) for r in results],
                  "refined_fitness": [round(r[0], 5) for r in results],
+                 "finalists": [{"heading_deg": round(math.degrees(r[1]), 1), "fitness": r[4],
+                                "stature_mm": round(r[3].stature, 1)} for r in refined],
                  "runner_up": None if runner is None else {"heading_deg": round(math.degrees(runner[1]), 1),
                                                            "fitness_gap": round(runner[0] - fit, 5)},
                  "followed": followed})

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import clpfpso
-from clpfpso.autoinit import auto_initial_pose, scaled_body, start_poses
+from clpfpso.autoinit import auto_initial_pose, model_top, scaled_body, start_poses, with_lengths, with_radii
 from clpfpso.body import BodyModel
 from clpfpso.errors import InputError
 from clpfpso.output import joint_error
@@ -16,7 +16,7 @@ from clpfpso.trackers.run import make_observer, observe_frame, track
 
 WORK = 240
 # a small search, so the test stays fast on 2 cores; the bench-sized defaults search ~7x more
-SMALL = dict(headings=12, keep=2, rounds=3, particles=64)
+SMALL = dict(headings=12, keep=2, rounds=3, particles=64, finalists=1, radius_scales=(1.0, 1.5))
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +47,19 @@ def test_start_poses_and_scaled_body():
     b = scaled_body(1600.0)
     assert abs(b.stature - 1600.0) < 1e-6
     assert b.radii[0, 0] == pytest.approx(BodyModel().radii[0, 0] * 1600.0 / BodyModel().stature)
+    # the start poses are within the body's limits (clipping would silently change them)
+    assert np.array_equal(b.clip(P), P)
+    # build and stature are searched apart: radii alone, lengths alone
+    fat, tall = with_radii(b, 1.5), with_lengths(b, 1.1)
+    assert np.allclose(fat.radii, 1.5 * b.radii) and np.allclose(fat.segment_lengths, b.segment_lengths)
+    assert np.allclose(tall.radii, b.radii) and np.allclose(tall.segment_lengths, 1.1 * b.segment_lengths)
+    assert tall.stature == pytest.approx(1.1 * b.stature)
+    # the model's top in the zero pose is its stature (what the hull's top is compared with); raised arms top it
+    x = b.neutral_state()
+    assert model_top(b, x) == pytest.approx(b.stature)
+    up = x.copy()
+    up[[10, 11, 14, 15]] = [0.0, 2.7, 0.0, 2.7]   # both shoulders flexed overhead
+    assert model_top(b, up) > b.stature + 100.0
 
 
 def test_finds_the_subject_without_a_pose(dev, walk):
