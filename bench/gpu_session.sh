@@ -45,10 +45,10 @@ full)
 checks)
     # issue 11: the kernel tests on the GPU and on the machine's 16-core PoCL 5.0 (LLVM 16), each in its own
     # process (an abort there must not take the rest with it), then Table 1 with both devices in one run
-    T="tests/test_layout.py tests/test_primitives.py tests/test_fitness.py tests/test_tracker_kernels.py tests/test_fused.py tests/test_launch_counts.py"
+    T="tests/test_fused.py tests/test_launch_counts.py tests/test_tracker_kernels.py tests/test_primitives.py tests/test_layout.py tests/test_fitness.py"
     for d in nvidia pocl; do
         echo "=== tests on $d" | tee -a "$log"
-        ( CLPFPSO_DEVICE=$d timeout "${TEST_TIMEOUT:-150}" python3 -m pytest -q -x -p no:cacheprovider $T 2>&1 | tail -15; \
+        ( CLPFPSO_DEVICE=$d timeout "${TEST_TIMEOUT:-150}" python3 -m pytest -q -x -p no:cacheprovider -rf $T 2>&1 | tail -25; \
           echo "rc=${PIPESTATUS[0]}" ) | tee -a "$log" "$OUT/tests-$d.log" || true
     done
     devs="--device nvidia"
