@@ -74,7 +74,7 @@ import numpy as np
 import pyopencl as cl
 
 from clpfpso.errors import InputError
-from clpfpso.launch import Launch, cover
+from clpfpso.launch import Launch, batched, cover
 
 __all__ = [
     "FitnessEvaluator", "DEFAULT_W1", "DEFAULT_W2", "DEFAULT_BALANCE", "NSEG", "HDR_FLOATS", "TRAP_FLOATS", "REC_FLOATS",
@@ -196,7 +196,7 @@ class FitnessEvaluator:
                  w2: float = DEFAULT_W2, max_particles: int = 4096, work_group_size: int | None = None,
                  mean_over: int | None = None, camera_index: Sequence[int] | None = None,
                  project_per_camera: bool | None = None, vector_spans: bool | None = None,
-                 balance: float = DEFAULT_BALANCE):
+                 balance: float = DEFAULT_BALANCE, batch: int = 1):
         from clpfpso.device import open_device
 
         self.dev = open_device(dev)
@@ -273,6 +273,9 @@ class FitnessEvaluator:
                              f"{wg} requested", field="work_group_size")
 
         mp = self.max_particles
+        # batch.cl: B sequences' observations and records, one block each; only the fused launches are batched
+        self.batch = Bt = int(batch)
+        self._batch_defines = {"CLPFPSO_BATCH": 1} if Bt > 1 else {}
         self._d_body = dev_.to_device(np.ascontiguousarray(body.packed(), dtype=np.float32), read_only=True)
         cam_block = np.stack([np.asarray(c.packed(), dtype=np.float32) for c in cams])
         if cam_block.shape[1] != CAMERA_FLOATS:
@@ -280,12 +283,12 @@ class FitnessEvaluator:
                              f"{CAMERA_FLOATS}", field="cameras")
         self._d_cams = dev_.to_device(cam_block, read_only=True)
         self._d_states = dev_.empty(mp * N_DOF * 4)
-        self._d_rec = dev_.empty(mp * self.ncam * REC_FLOATS * 4)
-        self._d_fcam = dev_.empty(mp * self.ncam * 4)
+        self._d_rec = dev_.empty(Bt * mp * self.ncam * REC_FLOATS * 4)
+        self._d_fcam = dev_.empty(Bt * mp * self.ncam * 4)
         self._d_fit = dev_.empty(mp * 4)
-        self._d_sil = dev_.empty(self.ncam * self.nwords * W * 4)
-        self._d_edt = dev_.empty(self.ncam * W * self.nwords * 32 * 4)
-        self._d_silarea = dev_.empty(self.ncam * 4)
+        self._d_sil = dev_.empty(Bt * self.ncam * self.nwords * W * 4)
+        self._d_edt = dev_.empty(Bt * self.ncam * W * self.nwords * 32 * 4)
+        self._d_silarea = dev_.empty(Bt * self.ncam * 4)
         self.camera_weights = np.ones(self.ncam, np.float32)
         self._d_camw = dev_.to_device(self.camera_weights)
         self._d_dummy = dev_.empty(4)  # the unused buffer arguments of a fused raster epilogue
@@ -367,12 +370,13 @@ class FitnessEvaluator:
         cl.enqueue_copy(self.dev.queue, self._d_camw, w, is_blocking=True)
 
     # ----- observation -------------------------------------------------------------------------------------
-    def set_observation(self, obs) -> None:
+    def set_observation(self, obs, seq: int = 0) -> None:
         """Upload one frame: ``obs.silhouettes`` ``(C, H, W)`` (non-zero = person) and ``obs.edge_dist``
         ``(C, H, W)`` float in [0, 1], at the working size (an :class:`clpfpso.observe.Observation`, or a
         ``(silhouettes, edge_dist)`` tuple); this evaluator uses cameras ``camera_index`` of them.
         Silhouettes are packed to per-column bitmasks and the edge maps to per-word prefix sums
-        (:func:`edge_prefix`) on the host, and the silhouette areas are counted once."""
+        (:func:`edge_prefix`) on the host, and the silhouette areas are counted once.  ``seq``: the sequence's
+        block of a batched evaluator (``batch`` > 1; its fused launches read sequence s's block)."""
         sil = np.asarray(getattr(obs, "silhouettes", None) if not isinstance(obs, tuple) else obs[0])
         edt = np.asarray(getattr(obs, "edge_dist", None) if not isinstance(obs, tuple) else obs[1])
         W, H = self.width, self.height
@@ -390,9 +394,14 @@ class FitnessEvaluator:
         bits = pack_columns(sil)
         self.silhouette_area = np.count_nonzero(sil.reshape(self.ncam, -1), axis=1).astype(np.int64)
         q = self.dev.queue
-        cl.enqueue_copy(q, self._d_sil, np.ascontiguousarray(bits))
-        cl.enqueue_copy(q, self._d_edt, edge_prefix(edt))
-        cl.enqueue_copy(q, self._d_silarea, self.silhouette_area.astype(np.float32))
+        if not 0 <= int(seq) < self.batch:
+            raise InputError(f"seq must be in 0..{self.batch - 1}, got {seq}", field="seq")
+        bits, edp = np.ascontiguousarray(bits), edge_prefix(edt)
+        area = self.silhouette_area.astype(np.float32)
+        s = int(seq)
+        cl.enqueue_copy(q, self._d_sil, bits, dst_offset=s * bits.nbytes)
+        cl.enqueue_copy(q, self._d_edt, edp, dst_offset=s * edp.nbytes)
+        cl.enqueue_copy(q, self._d_silarea, area, dst_offset=s * area.nbytes)
         self._has_obs = True
 
     # ----- device API --------------------------------------------------------------------------------------
@@ -458,10 +467,11 @@ class FitnessEvaluator:
         :meth:`fused_raster_launch` reads the same records)."""
         n = self._check_n(n)
         k = self.dev.kernel(FUSED_PROJECT_FILES, name,
-                            dict(self._size_defines, FUSED_PER_CAMERA=int(self.project_per_camera)))
+                            dict(self._size_defines, FUSED_PER_CAMERA=int(self.project_per_camera),
+                                 **self._batch_defines))
         big = self.dev.max_work_group_size >= 64
-        return Launch(self.dev, k, name, cover(n * self.ncam if self.project_per_camera else n, 64),
-                      64 if big else None, *args, self._d_body, self._d_cams, np.uint32(self.ncam), self._d_rec,
+        return Launch(self.dev, k, name, *self._grid(cover(n * self.ncam if self.project_per_camera else n, 64),
+                                                     64 if big else None), *args, self._d_body, self._d_cams, np.uint32(self.ncam), self._d_rec,
                       names=tuple(names) + ("body", "cams", "ncam", "rec"))
 
     def fused_raster_launch(self, epilogue: str, n: int, *, counts, f_out, xs=None, pbest=None, pbest_f=None,
@@ -484,10 +494,12 @@ class FitnessEvaluator:
         # 300x10, contended) ran the raster with the group-wide version ~1.6x slower than the plain raster
         k = self.dev.kernel(FUSED_RASTER_FILES, "fitness_raster",
                             dict(self._raster_defines, FIT_EPILOGUE=mode,
-                                 FIT_GROUP_ARGMIN=int(self.dev.is_gpu if group_argmin is None else group_argmin)))
+                                 FIT_GROUP_ARGMIN=int(self.dev.is_gpu if group_argmin is None else group_argmin),
+                                 **self._batch_defines))
         def buf(b):
             return self._d_dummy if b is None else b
-        return Launch(self.dev, k, "fitness_raster", n * self.ncam * self.work_group_size, self.work_group_size,
+        return Launch(self.dev, k, "fitness_raster", *self._grid(n * self.ncam * self.work_group_size,
+                                                                 self.work_group_size),
                       self._d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(self.ncam),
                       np.float32(self.w1), np.float32(self.w2), np.float32(self.balance), self._d_fcam,
                       self._d_camw, np.float32(1.0 / self.mean_over), counts, f_out, buf(xs), buf(pbest),
@@ -495,6 +507,9 @@ class FitnessEvaluator:
                       np.float32(beta), np.int32(lw_mode), np.int32(bool(accumulate)),
                       np.uint32(select[0] if select else 0), buf(select[1] if select else None),
                       label=label or f"fitness_raster+{epilogue}")
+
+    def _grid(self, gsize: int, lsize):
+        return batched(gsize, lsize, self.batch)
 
     @property
     def project_defines(self) -> dict:

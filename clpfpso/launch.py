@@ -26,7 +26,7 @@ from typing import Sequence
 import numpy as np
 import pyopencl as cl
 
-__all__ = ["Launch", "LaunchRecord", "record", "copy", "cover", "elementwise_local"]
+__all__ = ["Launch", "LaunchRecord", "record", "copy", "cover", "batched", "elementwise_local"]
 
 _RECORDS: list = []  # active LaunchRecord objects (record())
 
@@ -78,6 +78,14 @@ def cover(n: int, local: int) -> int:
     """Smallest multiple of ``local`` that is >= ``n`` (at least ``local``)."""
     local = int(local)
     return max(1, -(-int(n) // local)) * local
+
+
+def batched(gsize: int, lsize, batch: int):
+    """(global, local) sizes of a launch over ``gsize`` items for ``batch`` sequences (clpfpso/cl/batch.cl):
+    ``(gsize, batch)``, ``(lsize, 1)``; unchanged for one sequence."""
+    if batch == 1:
+        return gsize, lsize
+    return (gsize, int(batch)), (None if lsize is None else (lsize, 1))
 
 
 def elementwise_local(dev, kernel: cl.Kernel | None = None, cap: int = 64) -> int:

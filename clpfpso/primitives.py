@@ -32,7 +32,7 @@ import pyopencl as cl
 from . import layout
 from .device import Device
 from .errors import InputError
-from .launch import Launch, cover, elementwise_local
+from .launch import Launch, batched, cover, elementwise_local
 
 __all__ = [
     "STREAM_FLAT", "STREAM_RESAMPLE", "STREAM_PF_NOISE", "STREAM_PSO_INIT", "STREAM_PSO_VELOCITY",
@@ -137,11 +137,11 @@ def _cr_divide_supported(dev: Device) -> bool:
     return bool(cfg & int(cl.device_fp_config.CORRECTLY_ROUNDED_DIVIDE_SQRT))
 
 
-def _resample_program(dev: Device) -> tuple[cl.Program, bool]:
+def _resample_program(dev: Device, defines=None) -> tuple[cl.Program, bool]:
     """philox + reduce + search, with IEEE division when the device offers it (needed for bit-exact indices)."""
     if _cr_divide_supported(dev):
-        return dev.program(_RESAMPLE_FILES, extra_options=(_CR_DIVIDE,)), True
-    return dev.program(_RESAMPLE_FILES), False
+        return dev.program(_RESAMPLE_FILES, defines, extra_options=(_CR_DIVIDE,)), True
+    return dev.program(_RESAMPLE_FILES, defines), False
 
 
 def _ceil_div(a: int, b: int) -> int:
@@ -560,8 +560,12 @@ class Resampler:
 
     def __init__(self, dev: Device, n: int, scheme: str = "systematic", n_out: int | None = None,
                  work_group_size: int | None = None, stream: int = STREAM_RESAMPLE, counter_buf=None,
-                 counter_stride: int = 1, fused: bool = False):
+                 counter_stride: int = 1, fused: bool = False, batch: int = 1):
         self.dev = dev
+        # batch (clpfpso/cl/batch.cl): B independent resamplings in the same 2 fused launches, one work-group
+        # per sequence; sequence s's log-weights, outputs and counter word (stride BATCH_FRAME_WORDS, the
+        # tracker's frame block, which holds its key) are its blocks
+        self.batch = int(batch)
         self.n = _check_n("n", n)
         self.n_out = self.n if n_out is None else _check_n("n_out", n_out)
         self.scheme = _check_scheme(scheme)
@@ -578,6 +582,12 @@ class Resampler:
         self._nz, self._prev = dev.empty(4 * self.n), dev.empty(4 * self.n)
         self._max_scanner = Scanner(dev, self.n, np.uint32, work_group_size, op="max")
         self._prg = prg
+        if self.batch > 1:
+            self._prg = prg = _resample_program(dev, {"CLPFPSO_BATCH": 1})[0]
+            Bt = self.batch
+            self.weights_buf, self.cdf_buf = dev.empty(Bt * 4 * self.n), dev.empty(Bt * 4 * self.n)
+            self._prev = dev.empty(Bt * 4 * self.n)
+            self._bmax, self.flags_buf = dev.empty(Bt * 4), dev.empty(Bt * 4)
         self._kw = _elementwise(dev, cl.Kernel(prg, "resample_weights"), self.n, None, np.uint32(self.n),
                                 self._mx.max_buf, self._mx.flags_buf, self.weights_buf, self._nz)
         self._kn = _elementwise(dev, cl.Kernel(prg, "resample_normalise"), self.n, self._cdf_raw,
@@ -602,13 +612,19 @@ class Resampler:
         k = cl.Kernel(prg, "resample_prepare")
         pwg = min(_pow2_floor(min(dev.max_work_group_size, _kernel_wg_limit(dev, k))), wg)
         self.fused = bool(fused) and 8 * self._tree + 8 * pwg + 64 <= dev.local_mem_size
+        if self.batch > 1 and not self.fused:
+            raise InputError(f"a batched resampling runs the fused launches only (fused=True, and the tree of "
+                             f"{self.n} particles in one work-group's local memory on '{dev.name}')",
+                             field="fused")
         if self.fused:
             self._prep_wg = pwg
-            self._pos = dev.empty(4 * self.n_out)
+            self._pos = dev.empty(self.batch * 4 * self.n_out)
             self._preps: dict = {}
-            self._pick = _elementwise(dev, cl.Kernel(prg, "resample_pick"), self.n_out, self.cdf_buf,
-                                      self.weights_buf, self._prev, np.uint32(self.n), np.uint32(self.n_out),
-                                      self._pos, None)
+            k = cl.Kernel(prg, "resample_pick")
+            wg_pick = elementwise_local(dev, k)
+            self._pick = Launch(dev, k, "resample_pick", *batched(cover(self.n_out, wg_pick), wg_pick, self.batch),
+                                self.cdf_buf, self.weights_buf, self._prev, np.uint32(self.n),
+                                np.uint32(self.n_out), self._pos, None)
 
     def _prepare(self, counter: int) -> Launch:
         """The resample_prepare launch for this counter offset (as _search)."""
@@ -617,8 +633,9 @@ class Resampler:
         if launch is None:
             lo, hi = seed_key(self._seed)
             wg, P = self._prep_wg, self._tree
-            launch = Launch(self.dev, cl.Kernel(self._prg, "resample_prepare"), "resample_prepare", wg, wg,
-                            self._bound[0], np.uint32(self.n), np.uint32(P), self._mx.max_buf, self._mx.flags_buf,
+            mx, fl = (self._mx.max_buf, self._mx.flags_buf) if self.batch == 1 else (self._bmax, self.flags_buf)
+            launch = Launch(self.dev, cl.Kernel(self._prg, "resample_prepare"), "resample_prepare",
+                            *batched(wg, wg, self.batch), self._bound[0], np.uint32(self.n), np.uint32(P), mx, fl,
                             self.weights_buf, self.cdf_buf, self._prev, np.uint32(self.n_out),
                             np.uint32(RESAMPLE_SCHEMES[self.scheme]), lo, hi, np.uint32(counter), self._counter_buf,
                             np.uint32(self._counter_stride), np.uint32(self.stream), self._pos,

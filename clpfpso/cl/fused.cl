@@ -65,9 +65,12 @@ __kernel void pso_move_project(__global const float *x, __global const float *v,
 {
     uint p, c;
     if (!fused_item(n, ncam, &p, &c)) return;
+    BATCH_SHIFT(x, n * NDOF); BATCH_SHIFT(v, n * NDOF); BATCH_SHIFT(xo, n * NDOF); BATCH_SHIFT(vo, n * NDOF);
+    BATCH_SHIFT(pbest, n * NDOF); BATCH_SHIFT(gbest_idx, n); BATCH_SHIFT(sigma, NDOF);
+    BATCH_SHIFT(framep, BATCH_FRAME_WORDS); BATCH_SHIFT(rec, n * ncam * FIT_REC_FLOATS);
     float xn[NDOF], vn[NDOF];
     pso_move(xn, vn, x, v, pbest, gbest_idx, p, swarm_size, w, c1, c2, sigma, vmax_scale,
-             mask + (size_t)iter * NDOF, lower, upper, (uint2)(key_lo, key_hi), framep[0], iter, stream);
+             mask + (size_t)iter * NDOF, lower, upper, BATCH_KEY(key_lo, key_hi, framep), framep[0], iter, stream);
     if (c == 0) {
         for (int d = 0; d < NDOF; ++d) {
             xo[(size_t)p * NDOF + d] = xn[d];
@@ -88,7 +91,10 @@ __kernel void propagate_project(__global float *x, __global const float *src, __
 {
     uint p, c;
     if (!fused_item(n, ncam, &p, &c)) return;
-    const uint2 key = (uint2)(key_lo, key_hi);
+    BATCH_SHIFT(x, n * NDOF); BATCH_SHIFT(src, (uint)src_rows * NDOF); BATCH_SHIFT(idx, use_idx ? n : 0u);
+    BATCH_SHIFT(drift, NDOF); BATCH_SHIFT(sigma, NDOF); BATCH_SHIFT(framep, BATCH_FRAME_WORDS);
+    BATCH_SHIFT(rec, n * ncam * FIT_REC_FLOATS);
+    const uint2 key = BATCH_KEY(key_lo, key_hi, framep);
     const uint frame = framep[0];
     const int s = propagate_source(p, idx, use_idx, src_rows);
     float xn[NDOF];

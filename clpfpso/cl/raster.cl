@@ -1,4 +1,4 @@
-// clpfpso-requires: reduce.cl
+// clpfpso-requires: reduce.cl batch.cl
 /* raster.cl -- column rasteriser + fitness terms, one work-group per (particle, camera).
  *
  * Input: the per-(particle, camera) records written by fitness_project.cl (layout below), the silhouettes as
@@ -324,6 +324,15 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     const int lid = (int)get_local_id(0);
     const uint g = get_group_id(0);
     const uint c = g % ncam;
+#if FIT_EPILOGUE  /* batch.cl: the sequence's blocks (its observation, records, particles, swarms, estimate) */
+    BATCH_SHIFT(rec, n * ncam * FIT_REC_FLOATS); BATCH_SHIFT(silbits, ncam * FIT_NWORDS * FIT_IMG_W);
+    BATCH_SHIFT(edp, ncam * FIT_IMG_W * FIT_NWORDS * 32); BATCH_SHIFT(silarea, ncam); BATCH_SHIFT(fcam, n * ncam);
+    BATCH_SHIFT(counts, 2 * n + 1); BATCH_SHIFT(f_out, n); BATCH_SHIFT(xs, n * NDOF); BATCH_SHIFT(pbest, n * NDOF);
+    BATCH_SHIFT(pbest_f, n); BATCH_SHIFT(gbest_idx, n); BATCH_SHIFT(gbest_f, n); BATCH_SHIFT(lw, n);
+    BATCH_SHIFT(est, NDOF + 3);
+#elif CLPFPSO_BATCH
+#error "a batched fitness_raster needs FIT_EPILOGUE (its n)"
+#endif
     __global const float *r = rec + (size_t)g * FIT_REC_FLOATS;
 
     /* Header values are whole numbers stored as float; clamp before converting so a corrupt record cannot

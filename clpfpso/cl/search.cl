@@ -1,4 +1,4 @@
-// clpfpso-requires: philox.cl reduce.cl
+// clpfpso-requires: philox.cl reduce.cl batch.cl
 /* search.cl -- parallel binary search and particle resampling.  List philox.cl and reduce.cl before it.
  *
  * Binary search: clpfpso_upper_bound(a, n, v) = number of leading entries of a with a[j] <= v found by the
@@ -139,6 +139,8 @@ __kernel void resample_prepare(__global const float *lw, const uint n, const uin
                                __local float *lrf, __local uint *lru)
 {
     const uint l = get_local_id(0), W = get_local_size(0);
+    BATCH_SHIFT(lw, n); BATCH_SHIFT(lw_max, 1); BATCH_SHIFT(flags, 1); BATCH_SHIFT(w, n); BATCH_SHIFT(c, n);
+    BATCH_SHIFT(prev, n); BATCH_SHIFT(counterp, BATCH_FRAME_WORDS); BATCH_SHIFT(pos, m);
     __local float l_last;
     /* ---- max of the non-NaN log-weights and the flags (segmented_max's rules) ---- */
     float mx = -INFINITY;
@@ -194,7 +196,7 @@ __kernel void resample_prepare(__global const float *lw, const uint n, const uin
     }
     /* ---- the outputs' search positions ---- */
     const uint ctr = counter + counter_stride * counterp[0];
-    const uint2 key = philox_key(seed_lo, seed_hi);
+    const uint2 key = BATCH_KEY(seed_lo, seed_hi, counterp);
     for (uint i = l; i < m; i += W) pos[i] = clpfpso_resample_position(i, m, scheme, key, ctr, stream);
 }
 
@@ -204,6 +206,7 @@ __kernel void resample_pick(__global const float *c, __global const float *w, __
 {
     uint i = get_global_id(0);
     if (i >= m) return;
+    BATCH_SHIFT(c, n); BATCH_SHIFT(w, n); BATCH_SHIFT(prev, n); BATCH_SHIFT(pos, m); BATCH_SHIFT(out, m);
     out[i] = (int)clpfpso_resample_choose(c, w, prev, n, pos[i]);
 }
 

@@ -1,4 +1,4 @@
-// clpfpso-requires: philox.cl reduce.cl
+// clpfpso-requires: philox.cl reduce.cl batch.cl
 /* trackers.cl -- particle moves of PF, PSO, PF-PSO and APF (paper, sections 4-6).
  *
  * Listed after philox.cl and reduce.cl (CLPFPSO_WG_REDUCE, clpfpso_exp_weight) in one program. Every kernel is one work-item per particle (or per (particle, DOF))
@@ -74,9 +74,11 @@ __kernel void propagate(__global float *x, __global const float *src, __global c
 {
     const uint i = get_global_id(0);
     if (i >= n) return;
+    BATCH_SHIFT(x, n * NDOF); BATCH_SHIFT(src, (uint)src_rows * NDOF); BATCH_SHIFT(idx, use_idx ? n : 0u);
+    BATCH_SHIFT(drift, NDOF); BATCH_SHIFT(sigma, NDOF); BATCH_SHIFT(framep, BATCH_FRAME_WORDS);
     const int s = propagate_source(i, idx, use_idx, src_rows);
     float out[NDOF];
-    propagate_row(out, src + (size_t)s * NDOF, i, drift, sigma, scale, lower, upper, (uint2)(key_lo, key_hi),
+    propagate_row(out, src + (size_t)s * NDOF, i, drift, sigma, scale, lower, upper, BATCH_KEY(key_lo, key_hi, framep),
                   framep[0], iter, stream);
     __global float *xd = x + (size_t)i * NDOF;
     for (int d = 0; d < NDOF; ++d) xd[d] = out[d];
@@ -100,6 +102,8 @@ __kernel void motion_update(__global const float *est, __global float *last, __g
 {
     const int d = get_global_id(0);
     if (d >= NDOF) return;
+    BATCH_SHIFT(est, NDOF + 3); BATCH_SHIFT(last, NDOF); BATCH_SHIFT(vel, NDOF); BATCH_SHIFT(drift, NDOF);
+    BATCH_SHIFT(center, NDOF); BATCH_SHIFT(spread, NDOF); BATCH_SHIFT(framep, BATCH_FRAME_WORDS);
     const float boost = as_float(framep[1]);
     const float corr = d < 2 ? as_float(framep[2 + d]) : 0.0f;
     const float e = est[d];
@@ -246,7 +250,11 @@ __kernel void pso_gather_start(__global float *dst, __global const float *src, _
 {
     const uint l = get_local_id(0), W = get_local_size(0), sw = get_group_id(0);
     const uint lo = sw * swarm_size, hi = min(n, lo + swarm_size);
-    const uint2 key = (uint2)(key_lo, key_hi);
+    BATCH_SHIFT(dst, n * NDOF); BATCH_SHIFT(src, n * NDOF); BATCH_SHIFT(dstf, n); BATCH_SHIFT(srcf, n);
+    BATCH_SHIFT(idx, use_idx ? n : 0u); BATCH_SHIFT(v, n * NDOF); BATCH_SHIFT(pbest, n * NDOF);
+    BATCH_SHIFT(pbest_f, n); BATCH_SHIFT(sigma, NDOF); BATCH_SHIFT(framep, BATCH_FRAME_WORDS);
+    BATCH_SHIFT(gbest_idx, n); BATCH_SHIFT(gbest_f, n);
+    const uint2 key = BATCH_KEY(key_lo, key_hi, framep);
     const uint frame = framep[0];
     float bv = INFINITY;
     uint bi = 0xffffffffu;

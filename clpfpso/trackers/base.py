@@ -80,7 +80,8 @@ class TrackerBase:
 
     def __init__(self, body, cameras, *, particles: int, iterations: int = 1, swarms: int = 1, seed: int = 0,
                  device=None, fps: float = 25.0, size=None, noise_scale: float = 1.0, fitness=None,
-                 w1: float | None = None, w2: float | None = None, balance: float | None = None, **tuning):
+                 w1: float | None = None, w2: float | None = None, balance: float | None = None,
+                 batch: int = 1, **tuning):
         """Common settings (all algorithms): ``noise_scale`` (at-rest spread of the motion model),
         ``motion_gain`` (velocity term, default 0), ``motion_smooth`` (velocity smoothing, 0.5),
         ``motion_adapt`` (spread from the velocity, default 0), ``motion_cap`` (spread at most this many sigma, 4);
@@ -92,7 +93,11 @@ class TrackerBase:
         ``camera_weighting`` (each frame, cameras whose view the predicted pose explains much worse than the
         others' count less: clpfpso.trackers.model.camera_weights; needs 3+ cameras; default off: it silenced
         the very view that showed an error, mismatched walk 94 vs 79 mm, jump 69 vs 68, 2 seeds, PoCL,
-        bench/results/accuracy-camw-*)."""
+        bench/results/accuracy-camw-*).
+
+        ``batch`` (B, default 1; clpfpso.trackers.batch.BatchTracker sets it): every per-sequence buffer holds B
+        blocks and every launch runs over (items, B) with batch.cl's define, B independent sequences in the
+        same launches; only the fused path is batched."""
         if particles < 1:
             raise InputError(f"particles must be >= 1, got {particles}", field="particles")
         if iterations < 1 or iterations >= ITER_STRIDE:
@@ -101,6 +106,12 @@ class TrackerBase:
             raise InputError(f"swarms must be in 1..particles, got {swarms}", field="swarms")
         if not (0 <= int(seed) < 2**64):
             raise InputError(f"seed must be in 0..2^64-1, got {seed}", field="seed")
+        self.B = int(batch)
+        if self.B < 1:
+            raise InputError(f"batch must be >= 1, got {batch}", field="batch")
+        # batch.cl: B > 1 compiles the per-sequence shifts in; B = 1 builds exactly the single-sequence kernels
+        self.batch_defines = {"CLPFPSO_BATCH": 1} if self.B > 1 else {}
+        self.frame_words = 8 if self.B > 1 else 4  # batch.cl BATCH_FRAME_WORDS
         self.body, self.cameras = body, list(cameras)
         self.n, self.iterations, self.swarms, self.seed = int(particles), int(iterations), int(swarms), int(seed)
         self.key = (np.uint32(self.seed & 0xFFFFFFFF), np.uint32(self.seed >> 32))
@@ -114,7 +125,7 @@ class TrackerBase:
         if fitness is None:
             fitness = make_fitness(self.dev if self.devices is None else self.devices, body, self.cameras,
                                    size=size, max_particles=self.n, w1=w1, w2=w2,
-                                   balance=balance)
+                                   balance=balance, batch=self.B)
         self.fitness = fitness
         self.lower = np.asarray(body.lower, np.float32)
         self.upper = np.asarray(body.upper, np.float32)
@@ -143,28 +154,34 @@ class TrackerBase:
                              f"{', '.join(sorted(self.tuning.used)) or 'none'}", field=unknown[0])
 
     # ----- construction ------------------------------------------------------------------------------------
+    def _grid(self, gsize: int, lsize):
+        return L.batched(gsize, lsize, self.B)
+
     def _build(self) -> None:
-        dev, n = self.dev, self.n
-        self._prg = dev.program(_PROGRAM)  # NDOF, ITER_STRIDE: clpfpso.layout's defines
+        dev, n, B = self.dev, self.n, self.B
+        self._prg = dev.program(_PROGRAM, self.batch_defines)  # NDOF, ITER_STRIDE: clpfpso.layout's defines
         f4 = 4
-        self.d_x = dev.empty(n * NDOF * f4)
-        self.d_x2 = dev.empty(n * NDOF * f4)      # scratch states (prediction / resampling gathers)
-        self.d_f = dev.empty(n * f4)
-        self.d_f2 = dev.empty(n * f4)
-        self.d_lw = dev.empty(n * f4)
-        self.d_idx = dev.empty(n * 4)
-        self.d_est = dev.empty((NDOF + 3) * f4)
-        self.d_frame = dev.empty(16)               # [frame number (uint), search boost, root x/y correction (floats)]
+        self.d_x = dev.empty(B * n * NDOF * f4)
+        self.d_x2 = dev.empty(B * n * NDOF * f4)      # scratch states (prediction / resampling gathers)
+        self.d_f = dev.empty(B * n * f4)
+        self.d_f2 = dev.empty(B * n * f4)
+        self.d_lw = dev.empty(B * n * f4)
+        self.d_idx = dev.empty(B * n * 4)
+        self.d_est = dev.empty(B * (NDOF + 3) * f4)
+        # [frame number (uint), search boost, root x/y correction (floats)] (+ [key lo, key hi, 0, 0] batched)
+        self.d_frame = dev.empty(B * self.frame_words * 4)
         ro = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
         self.d_sigma = cl.Buffer(dev.ctx, ro, hostbuf=self.sigma)   # at-rest spread
         self.d_lower = cl.Buffer(dev.ctx, ro, hostbuf=self.lower)
         self.d_upper = cl.Buffer(dev.ctx, ro, hostbuf=self.upper)
         self.d_zero_idx = dev.to_device(np.zeros(1, np.int32))
-        self.d_zero_drift = dev.to_device(np.zeros(NDOF, np.float32))
-        # counters of the fused raster's "last block done" epilogue: per particle, then per swarm; 0 between launches
-        self.d_counts = dev.to_device(np.zeros(n + self.swarms + 1, np.uint32))
+        self.d_zero_drift = dev.to_device(np.zeros(B * NDOF, np.float32))
+        # counters of the fused raster's "last block done" epilogue: per particle, then per swarm; 0 between
+        # launches (batched: a block of 2 n + 1 per sequence, batch.cl)
+        self.d_counts = dev.to_device(np.zeros(n + self.swarms + 1 if B == 1 else B * (2 * n + 1), np.uint32))
         # motion model state (model.py): last estimate, velocity, drift, predicted pose, this frame's spread
-        self.d_last, self.d_vel, self.d_drift, self.d_center, self.d_spread = (dev.empty(NDOF * f4) for _ in range(5))
+        self.d_last, self.d_vel, self.d_drift, self.d_center, self.d_spread = (dev.empty(B * NDOF * f4)
+                                                                               for _ in range(5))
         m = self.motion
         self._c_motion = self._call("motion_update", NDOF, self.d_est, self.d_last, self.d_vel, self.d_drift,
                                     self.d_center, self.d_spread, self.d_sigma, np.float32(m.smooth),
@@ -179,7 +196,7 @@ class TrackerBase:
     def _call(self, name: str, n: int, *args, local=None) -> L.Launch:
         """A launch of trackers.cl kernel ``name`` over ``n`` items (groups of ``local``, default 64)."""
         ls = local or max(1, min(64, self.dev.max_work_group_size))
-        return L.Launch(self.dev, self._prg, name, L.cover(n, ls), ls, *args)
+        return L.Launch(self.dev, self._prg, name, *self._grid(L.cover(n, ls), ls), *args)
 
     def _propagate_call(self, dst, src, idx, src_rows: int, scale: float, iteration: int, stream: int,
                         drift: bool = False) -> L.Launch:
@@ -239,18 +256,7 @@ class TrackerBase:
     # ----- public API --------------------------------------------------------------------------------------
     def initialize(self, state=None, joints=None, frame: int = 0) -> np.ndarray:
         """Start tracking from a known pose: a 26-D ``state`` or 15 3D ``joints`` (mm), at ``frame``."""
-        if state is None and joints is None:
-            raise InputError("initialize() needs a state or joints")
-        if state is None:
-            joints = np.asarray(joints, np.float64)
-            if joints.shape != (15, 3) or not np.all(np.isfinite(joints)):
-                raise InputError(f"initial joints must be a finite (15, 3) array, got shape {joints.shape}",
-                                 field="joints")
-            state = self.body.fit_state(joints)
-        state = np.asarray(state, np.float64).reshape(-1)
-        if state.shape != (NDOF,) or not np.all(np.isfinite(state)):
-            raise InputError(f"initial state must be 26 finite numbers, got shape {state.shape}", field="state")
-        state = np.clip(state, self.body.lower, self.body.upper)
+        state = self._initial_state(state, joints)
         self.frame = int(frame)
         self.state = state
         s32 = state.astype(np.float32)
@@ -265,6 +271,21 @@ class TrackerBase:
         self._reset(state)
         self.initialized = True
         return state
+
+    def _initial_state(self, state=None, joints=None) -> np.ndarray:
+        """The checked 26-D start state (clipped into the limits) of ``state`` or of 15 3D ``joints``."""
+        if state is None and joints is None:
+            raise InputError("initialize() needs a state or joints")
+        if state is None:
+            joints = np.asarray(joints, np.float64)
+            if joints.shape != (15, 3) or not np.all(np.isfinite(joints)):
+                raise InputError(f"initial joints must be a finite (15, 3) array, got shape {joints.shape}",
+                                 field="joints")
+            state = self.body.fit_state(joints)
+        state = np.asarray(state, np.float64).reshape(-1)
+        if state.shape != (NDOF,) or not np.all(np.isfinite(state)):
+            raise InputError(f"initial state must be 26 finite numbers, got shape {state.shape}", field="state")
+        return np.clip(state, self.body.lower, self.body.upper)
 
     def step(self, observation) -> Estimate:
         """Track one frame: upload ``observation``, run the algorithm, return the estimate."""
@@ -311,6 +332,11 @@ class TrackerBase:
         done = cl.enqueue_copy(q, rec, self.d_est, is_blocking=False)
         done.wait()
         self.last_frame_events = (start, done)
+        return self._finish_frame(rec)
+
+    def _finish_frame(self, rec) -> Estimate:
+        """The host's part of a frame after the read-back of its estimate record ``rec``: the estimate, the
+        lost-track detector, the search boost and correction for the next frame; advances ``self.frame``."""
         state = rec[:NDOF].astype(np.float64)
         if not np.all(np.isfinite(state)):
             raise FloatingPointError(f"{self.algorithm}: non-finite estimate at frame {self.frame}")
@@ -330,9 +356,13 @@ class TrackerBase:
 
     def _write_frame(self):
         """Write [frame number, search boost] for the kernels (non-blocking; the host array is kept alive)."""
-        self._frame_word = np.concatenate([[self.frame], np.array([self._boost, *self._corr], np.float32)
-                                           .view(np.uint32)]).astype(np.uint32)
+        self._frame_word = self._frame_words()
         return cl.enqueue_copy(self.dev.queue, self.d_frame, self._frame_word, is_blocking=False)
+
+    def _frame_words(self) -> np.ndarray:
+        """The frame word block [frame number, boost, corr x, corr y] (uint32; the floats' bits)."""
+        return np.concatenate([[self.frame], np.array([self._boost, *self._corr], np.float32)
+                               .view(np.uint32)]).astype(np.uint32)
 
     def device_seconds_of_last_frame(self) -> float:
         """Device time of the last frame from OpenCL profiling events (first command's start to read-back end)."""
@@ -364,7 +394,8 @@ class TrackerBase:
         raise NotImplementedError
 
 
-def make_fitness(device, body, cameras, *, size=None, max_particles: int, w1=None, w2=None, balance=None):
+def make_fitness(device, body, cameras, *, size=None, max_particles: int, w1=None, w2=None, balance=None,
+                 batch: int = 1):
     """A fitness evaluator on one device, or spread over a DeviceSet (cameras split between devices);
     ``w1``, ``w2``, ``balance``: FitnessEvaluator's weights (None: its defaults)."""
     from ..fitness import FitnessEvaluator
@@ -373,6 +404,8 @@ def make_fitness(device, body, cameras, *, size=None, max_particles: int, w1=Non
         size = (cameras[0].width, cameras[0].height)
     if isinstance(device, DeviceSet) and len(device) > 1:
         from .multi import MultiDeviceFitness
+        if batch > 1:
+            raise InputError("a batched tracker runs on one device", field="batch")
         return MultiDeviceFitness(device, body, cameras, size=size, max_particles=max_particles, **kw)
     dev = device[0] if isinstance(device, DeviceSet) else device
-    return FitnessEvaluator(dev, body, cameras, size=size, max_particles=max_particles, **kw)
+    return FitnessEvaluator(dev, body, cameras, size=size, max_particles=max_particles, batch=batch, **kw)

@@ -37,7 +37,7 @@ class PFPSOTracker(SwarmTracker):
         # synthetic walk, 4 seeds: 49 mm mean error at 2 sigma, 42 at 3, 36 at 4, 40 at 5; PSO alone is best at 2).
         self._build_swarm(vmax_default=4.0)
         self.resampler = P.Resampler(self.dev, self.n, self.scheme, counter_buf=self.d_frame,  # counter = frame
-                                     fused=self.fused)
+                                     fused=self.fused, batch=self.B)
         if self.fused:  # prediction + swap + projection, raster + combine + log-weights, resampling,
             # gather + diversification + p_best + g_best
             self._f_init = self._propagate_project_call(self.d_x2, self.d_pbest, None, self.n, self.init_scale, 0,

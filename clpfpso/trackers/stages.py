@@ -53,13 +53,14 @@ class SwarmStage:
         self.prior_free = float(t.setdefault("prior_free", 4.0))
         self.stages = parse_partition(self.partition, trk.iterations)
         masks, self.stage_start = iteration_masks(self.stages)
-        dev, n, swarms = trk.dev, trk.n, trk.swarms
+        dev, n, swarms, B = trk.dev, trk.n, trk.swarms, trk.B
         self.swarm_size = -(-n // swarms)
-        self.d_v = dev.empty(n * NDOF * 4)
-        self.d_pbest = dev.empty(n * NDOF * 4)
-        self.d_pbest_f = dev.empty(n * 4)
-        self.d_gidx = dev.empty(swarms * 4)
-        self.d_gf = dev.empty(swarms * 4)
+        self.d_v = dev.empty(B * n * NDOF * 4)
+        self.d_pbest = dev.empty(B * n * NDOF * 4)
+        self.d_pbest_f = dev.empty(B * n * 4)
+        gblock = swarms if B == 1 else n  # batched: a sequence's swarm block has stride n (batch.cl)
+        self.d_gidx = dev.empty(B * gblock * 4)
+        self.d_gf = dev.empty(B * gblock * 4)
         self.d_masks = dev.to_device(masks)
         self.argmin = P.SegmentedArgmin(dev, n, self.swarm_size)
         x, call, u32 = trk.d_x, trk._call, np.uint32
@@ -90,7 +91,7 @@ class SwarmStage:
         trk.d_x and d_v, X[0] and V[0]."""
         trk = self.trk
         n, u32, f32 = trk.n, np.uint32, np.float32
-        self.d_v2 = trk.dev.empty(n * NDOF * 4)
+        self.d_v2 = trk.dev.empty(trk.B * n * NDOF * 4)
         X, V = (trk.d_x, trk.d_x2), (self.d_v, self.d_v2)
         names = ("x", "v", "xo", "vo", "pbest", "gbest_idx", "swarm_size", "w", "c1", "c2", "sigma", "vmax_scale",
                  "mask", "lower", "upper", "key_lo", "key_hi", "framep", "iter", "stream", "n")
@@ -116,7 +117,7 @@ class SwarmStage:
         use_idx = idx is not None
         wg = min(64, trk.dev.max_work_group_size, 1 << max(0, (self.swarm_size - 1).bit_length()))
         u32 = np.uint32
-        return L.Launch(trk.dev, trk._prg, "pso_gather_start", trk.swarms * wg, wg, dst,
+        return L.Launch(trk.dev, trk._prg, "pso_gather_start", *trk._grid(trk.swarms * wg, wg), dst,
                         src if use_idx else dst, dst_f, src_f if use_idx else dst_f,
                         idx if use_idx else trk.d_zero_idx, np.int32(use_idx), self.d_v, self.d_pbest,
                         self.d_pbest_f, trk.d_spread, np.float32(vscale), trk.key[0], trk.key[1], trk.d_frame,

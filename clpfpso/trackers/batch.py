@@ -1,0 +1,152 @@
+"""Many sequences per device (issue 15 item 4): B independent sequences -- trials or subjects -- advanced in the
+same launches, so one GPU's work per launch grows B-fold while the launches per frame stay those of one
+sequence.
+
+``BatchTracker(body, cameras, B, seeds=[...], algorithm="pfpso", particles=300, iterations=10, swarms=None,
+device=None, **tuning)``; ``initialize([state_1..state_B])`` (or ``joints=[...]``), then ``step([obs_1..obs_B])
+-> [Estimate_1..Estimate_B]`` per frame.  Sequence ``s`` gives the bits of a separate
+``Tracker(body, cameras, algorithm, ..., seed=seeds[s])`` on the same device (tests/test_batch_tracker.py).
+
+How: one tracker of the algorithm built with ``batch=B`` (clpfpso.trackers.base): every per-sequence buffer
+holds B blocks (particles, swarms, motion model, estimate record, frame word with the sequence's Philox key,
+and the fitness evaluator's observation and records), and every fused launch runs over (items, B) with
+clpfpso/cl/batch.cl's define, each sequence's work-items shifted to its blocks.  The host part of a frame
+(initial state, lost-track detector, search boost, hull correction, the Estimate) is the tracker's own code,
+run once per sequence with that sequence's host state swapped in (``_SeqState``).
+
+Limits (InputError): PSO and PF-PSO, on their fused path (one device, iterations >= 2, no partitioned stages,
+no motion prior); one body and camera rig shared by all B sequences; no ``camera_weighting``; every sequence
+advances one frame per ``step``.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import pyopencl as cl
+
+from ..errors import InputError
+from ..layout import NDOF
+from .base import Estimate
+
+BATCH_ALGORITHMS = ("pso", "pfpso")
+
+
+@dataclass
+class _SeqState:
+    """One sequence's host state: what TrackerBase keeps on ``self`` for its one sequence."""
+
+    state: np.ndarray
+    lost: object
+    frame: int = 0
+    boost: float = 1.0
+    corr: tuple = (0.0, 0.0)
+    camw: object = None
+
+
+class BatchTracker:
+    """B sequences of one algorithm (PSO or PF-PSO) in the same launches; see the module docstring."""
+
+    def __init__(self, body, cameras, B: int, seeds, algorithm: str = "pfpso", particles: int = 300,
+                 iterations: int = 10, swarms: int | None = None, device=None, **tuning):
+        from . import Tracker
+        algo = str(algorithm).lower().replace("-", "")
+        if algo not in BATCH_ALGORITHMS:
+            raise InputError(f"a batch tracker runs {', '.join(BATCH_ALGORITHMS)}, not {algorithm!r}",
+                             field="algorithm")
+        if isinstance(B, bool) or int(B) != B or int(B) < 1:
+            raise InputError(f"B must be a positive integer, got {B!r}", field="B")
+        self.B = int(B)
+        seeds = [int(s) for s in seeds]
+        if len(seeds) != self.B:
+            raise InputError(f"{len(seeds)} seeds for {self.B} sequences", field="seeds")
+        if tuning.get("camera_weighting"):
+            raise InputError("camera_weighting is not batched", field="camera_weighting")
+        self.seeds = seeds
+        self.trk = trk = Tracker(body, cameras, algorithm=algo, particles=particles, iterations=iterations,
+                                 swarms=swarms, seed=seeds[0], device=device, batch=self.B, **tuning)
+        if not trk.fused or trk.iterations < 2:
+            raise InputError("a batch tracker needs the fused path: one device, iterations >= 2, no partitioned "
+                             "stages, no motion prior, fused on", field="fused")
+        self.algorithm, self.dev, self.body, self.cameras = algo, trk.dev, body, trk.cameras
+        self._seqs: list[_SeqState] = []
+        self.initialized = False
+
+    # ----- the frame word block: [frame, boost, corr x, corr y, key lo, key hi, 0, 0] per sequence (batch.cl)
+    def _swap_in(self, s: int) -> None:
+        q, t = self._seqs[s], self.trk
+        t.state, t.lost, t.frame, t._boost, t._corr, t._camw = q.state, q.lost, q.frame, q.boost, q.corr, q.camw
+
+    def _swap_out(self, s: int) -> None:
+        q, t = self._seqs[s], self.trk
+        q.state, q.lost, q.frame, q.boost, q.corr, q.camw = t.state, t.lost, t.frame, t._boost, t._corr, t._camw
+
+    def _write_frames(self):
+        block = np.zeros((self.B, self.trk.frame_words), np.uint32)
+        for s in range(self.B):
+            self._swap_in(s)
+            block[s, :4] = self.trk._frame_words()
+            if self.B > 1:  # B = 1 runs the single-sequence kernels: the key is their scalar argument (seeds[0])
+                block[s, 4:6] = (self.seeds[s] & 0xFFFFFFFF, self.seeds[s] >> 32)
+        self._frame_block = block  # kept alive for the non-blocking write
+        return cl.enqueue_copy(self.dev.queue, self.trk.d_frame, block, is_blocking=False)
+
+    # ----- public API --------------------------------------------------------------------------------------
+    def initialize(self, states=None, joints=None, frame: int = 0) -> list[np.ndarray]:
+        """Start every sequence from its known pose: ``states`` (B 26-D states) or ``joints`` (B (15, 3))."""
+        given = states if states is not None else joints
+        if given is None or len(given) != self.B:
+            raise InputError(f"initialize() needs {self.B} states or joints", field="states")
+        t = self.trk
+        out = [t._initial_state(given[s], None) if states is not None else t._initial_state(None, given[s])
+               for s in range(self.B)]
+        s32 = np.stack(out).astype(np.float32)
+        for buf in (t.d_center, t.d_last):
+            self.dev.write(buf, s32)
+        self.dev.write(t.d_est, np.concatenate([s32, np.zeros((self.B, 3), np.float32)], axis=1))
+        self.dev.write(t.d_vel, np.zeros((self.B, NDOF), np.float32))
+        self._seqs = []
+        for st in out:
+            lost = copy.deepcopy(t.lost)
+            lost.reset()
+            self._seqs.append(_SeqState(state=st, lost=lost, frame=int(frame)))
+        self._write_frames()
+        t._c_motion()
+        t._reset(None)
+        t.initialized = self.initialized = True
+        return out
+
+    def step(self, observations) -> list[Estimate]:
+        """Track one frame of every sequence: ``observations[s]`` is sequence s's; returns B estimates."""
+        if not self.initialized:
+            raise InputError("call initialize() before step()")
+        if len(observations) != self.B:
+            raise InputError(f"{len(observations)} observations for {self.B} sequences", field="observations")
+        t = self.trk
+        for s, obs in enumerate(observations):
+            t.fitness.set_observation(obs, seq=s)
+            q = self._seqs[s]
+            if q.boost > 1.0 and t.recover_mm > 0:
+                self._swap_in(s)
+                q.corr = t._hull_correction(obs)
+        start = self._write_frames()
+        t._c_motion()
+        t._enqueue_frame(self._seqs[0].frame)
+        rec = np.empty((self.B, NDOF + 3), np.float32)
+        done = cl.enqueue_copy(self.dev.queue, rec, t.d_est, is_blocking=False)
+        done.wait()
+        self.last_frame_events = (start, done)
+        ests = []
+        for s in range(self.B):
+            self._swap_in(s)
+            ests.append(t._finish_frame(rec[s]))
+            self._swap_out(s)
+        return ests
+
+    def device_seconds_of_last_frame(self) -> float:
+        start, done = self.last_frame_events
+        return (done.profile.end - start.profile.start) * 1e-9
+
+    def settings(self) -> dict:
+        return {**self.trk.settings(), "batch": self.B, "seeds": list(self.seeds)}

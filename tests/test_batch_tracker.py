@@ -1,0 +1,114 @@
+"""Many sequences per device (issue 15 item 4, clpfpso.trackers.batch.BatchTracker): B = 1, 2, 3 sequences with
+different observations, start poses and seeds in the same launches give, sequence by sequence, the estimate
+bits of separate single-sequence trackers with those seeds; the launches per frame do not depend on B."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clpfpso import launch
+from clpfpso.body import BodyModel
+from clpfpso.errors import InputError
+from clpfpso.trackers import Tracker
+from clpfpso.trackers.batch import BatchTracker
+from test_fused import W, H, _cameras, _observations
+
+FRAMES = 3
+CASES = {  # odd sizes: the last swarm is short (33 / 5), a swarm count that does not divide n, stratified
+    "pfpso": dict(algorithm="pfpso", particles=33, iterations=4, swarms=5, swap_legs=0.25, resample="stratified"),
+    "pfpso-default": dict(algorithm="pfpso", particles=32, iterations=3, swarms=4),
+    "pso": dict(algorithm="pso", particles=17, iterations=4, swarms=2, w_end=0.4),
+}
+SEEDS = [5, 2**40 + 7, 123456789]  # the high key word differs too
+
+
+def _sequences(dev, body, cams, B):
+    """B different sequences: their own observations (other noise seeds) and start poses."""
+    out = []
+    for s in range(B):
+        init, obs = _observations(dev, body, cams, FRAMES, seed=s + 1)
+        init = init.copy()
+        init[0] += 20.0 * s
+        out.append((init, obs))
+    return out
+
+
+def _record(est):
+    return np.concatenate([est.state, [est.fitness, est.info.get("best_particle", -1), est.info["lost"]]])
+
+
+def _single(dev, body, cams, case, seed, init, obs):
+    t = Tracker(body, cams, device=dev, size=(W, H), seed=seed, **case)
+    t.initialize(state=init)
+    return np.array([_record(t.step(o)) for o in obs])
+
+
+@pytest.mark.parametrize("B", [1, 2, 3])
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_batch_equals_separate_runs(dev, case, B):
+    body, cams = BodyModel(), _cameras()
+    seqs = _sequences(dev, body, cams, B)
+    bt = BatchTracker(body, cams, B, seeds=SEEDS[:B], device=dev, size=(W, H), **CASES[case])
+    bt.initialize(states=[init for init, _ in seqs])
+    got = np.array([[_record(e) for e in bt.step([obs[k] for _, obs in seqs])] for k in range(FRAMES)])
+    for s, (init, obs) in enumerate(seqs):
+        want = _single(dev, body, cams, CASES[case], SEEDS[s], init, obs)
+        assert np.all(np.isfinite(want))
+        assert got[:, s].tobytes() == want.tobytes(), (s, np.abs(got[:, s] - want).max())
+    # a test that cannot fail is a defect: the sequences' estimates differ from each other, and they moved
+    if B > 1:
+        assert got[:, 0, :26].tobytes() != got[:, 1, :26].tobytes()
+    assert np.ptp(got[:, 0, 0]) > 0
+
+
+def test_same_seed_same_sequence_twice(dev):
+    """Two copies of one sequence with one seed in a batch give identical estimates (no cross-talk)."""
+    body, cams = BodyModel(), _cameras()
+    (init, obs), = _sequences(dev, body, cams, 1)
+    bt = BatchTracker(body, cams, 2, seeds=[9, 9], device=dev, size=(W, H), **CASES["pfpso"])
+    bt.initialize(states=[init, init])
+    for o in obs:
+        a, b = bt.step([o, o])
+        assert _record(a).tobytes() == _record(b).tobytes()
+
+
+@pytest.mark.parametrize("algorithm", ["pfpso", "pso"])
+def test_launches_per_frame_do_not_depend_on_B(dev, algorithm):
+    body, cams = BodyModel(), _cameras()
+    kw = dict(CASES[algorithm])
+    counts = {}
+    for B in (1, 2, 5):
+        seqs = _sequences(dev, body, cams, 1) * B
+        bt = BatchTracker(body, cams, B, seeds=list(range(B)), device=dev, size=(W, H), **kw)
+        bt.initialize(states=[init for init, _ in seqs])
+        bt.step([obs[0] for _, obs in seqs])
+        with launch.record() as rec:
+            bt.step([obs[1] for _, obs in seqs])
+        counts[B] = rec.kernels
+    # one single-sequence tracker's frame, the same settings
+    init, obs = _sequences(dev, body, cams, 1)[0]
+    t = Tracker(body, cams, device=dev, size=(W, H), seed=0, **kw)
+    t.initialize(state=init)
+    t.step(obs[0])
+    with launch.record() as rec:
+        t.step(obs[1])
+    assert counts[1] == counts[2] == counts[5] == rec.kernels > 0, (counts, rec.kernels)
+
+
+def test_batch_input_errors(dev):
+    body, cams = BodyModel(), _cameras()
+    with pytest.raises(InputError, match="seeds"):
+        BatchTracker(body, cams, 2, seeds=[1], device=dev, size=(W, H), particles=8, iterations=2)
+    with pytest.raises(InputError, match="algorithm"):
+        BatchTracker(body, cams, 2, seeds=[1, 2], algorithm="pf", device=dev, size=(W, H), particles=8)
+    with pytest.raises(InputError, match="fused"):
+        BatchTracker(body, cams, 2, seeds=[1, 2], device=dev, size=(W, H), particles=8, iterations=1)
+    with pytest.raises(InputError, match="fused"):
+        BatchTracker(body, cams, 2, seeds=[1, 2], device=dev, size=(W, H), particles=8, iterations=4,
+                     partition="all:2,arms:2")
+    bt = BatchTracker(body, cams, 2, seeds=[1, 2], device=dev, size=(W, H), particles=8, iterations=2)
+    with pytest.raises(InputError):
+        bt.step([None, None])
+    bt.initialize(states=[np.zeros(26), np.zeros(26)])
+    with pytest.raises(InputError, match="observations"):
+        bt.step([None])
