@@ -3,7 +3,8 @@
 ``Tracker(body, cameras, algorithm="pfpso", particles=300, iterations=10, swarms=4, seed=0, device=None,
 **tuning)`` returns the tracker object of that algorithm; ``tracker.initialize(state | joints)`` then
 ``tracker.step(observation) -> Estimate`` per frame. ``track(sequence, ...)`` runs a whole sequence
-(clpfpso.trackers.run). Same seed and device -> bit-identical output.
+(clpfpso.trackers.run). Same seed and device -> bit-identical output.  ``BatchTracker(body, cameras, B,
+seeds=[...], ...)`` advances B sequences in the same launches (clpfpso.trackers.batch).
 
 Equal budgets as in the paper's tables: PF with 10 N particles vs PSO and PF-PSO with N particles and 10
 iterations; APF with L layers of 10 N / L particles.
@@ -15,6 +16,7 @@ from .apf import APFTracker
 from .pf import PFTracker
 from .pfpso import PFPSOTracker
 from .pso import PSOTracker
+from .batch import BatchTracker
 
 ALGORITHMS = {"pf": PFTracker, "pso": PSOTracker, "pfpso": PFPSOTracker, "apf": APFTracker}
 
@@ -43,4 +45,4 @@ def track(sequence, **kw):
     return _track(sequence, **kw)
 
 
-__all__ = ["Tracker", "track", "Estimate", "ALGORITHMS", "PFTracker", "PSOTracker", "PFPSOTracker", "APFTracker"]
+__all__ = ["Tracker", "BatchTracker", "track", "Estimate", "ALGORITHMS", "PFTracker", "PSOTracker", "PFPSOTracker", "APFTracker"]
