@@ -170,7 +170,7 @@ class FitnessEvaluator:
 
     ``FitnessEvaluator(dev, body, cameras, size=None, w1=DEFAULT_W1, w2=DEFAULT_W2, max_particles=4096,
     work_group_size=None, mean_over=None, camera_index=None, project_per_camera=None, vector_spans=None,
-    balance=DEFAULT_BALANCE)``
+    balance=DEFAULT_BALANCE, batch=1, group_argmin=None)``
 
     * ``cameras``: :class:`clpfpso.camera.Camera` objects at their working resolutions, which may differ; ``size
       = (W, H)`` is the canvas holding them all (default: the largest width x the largest height), the size of
@@ -185,6 +185,9 @@ class FitnessEvaluator:
     * ``mean_over``: the fitness is ``sum over these cameras of f_cam / mean_over`` (default: the number of
       cameras, i.e. the mean); ``camera_index``: which cameras of the observation these are (default: all of
       them, in order).  See the module docstring for splitting cameras over devices.
+    * ``batch``: B sequences' observations (``set_observation(obs, seq)``) and records for a batched tracker's
+      fused launches (clpfpso/cl/batch.cl, clpfpso.trackers.batch); ``group_argmin``: the default of
+      :meth:`fused_raster_launch`'s (None: on GPUs).
 
     Host API: :meth:`set_observation` once per frame, then :meth:`evaluate` / :meth:`evaluate_per_camera` /
     :meth:`render` / :meth:`terms` / :meth:`records`.  Device API (no host round trip): :meth:`enqueue`,
@@ -196,7 +199,7 @@ class FitnessEvaluator:
                  w2: float = DEFAULT_W2, max_particles: int = 4096, work_group_size: int | None = None,
                  mean_over: int | None = None, camera_index: Sequence[int] | None = None,
                  project_per_camera: bool | None = None, vector_spans: bool | None = None,
-                 balance: float = DEFAULT_BALANCE, batch: int = 1):
+                 balance: float = DEFAULT_BALANCE, batch: int = 1, group_argmin: bool | None = None):
         from clpfpso.device import open_device
 
         self.dev = open_device(dev)
@@ -274,7 +277,10 @@ class FitnessEvaluator:
 
         mp = self.max_particles
         # batch.cl: B sequences' observations and records, one block each; only the fused launches are batched
+        if isinstance(batch, bool) or int(batch) != batch or int(batch) < 1:
+            raise InputError(f"must be a positive integer, got {batch!r}", field="batch")
         self.batch = Bt = int(batch)
+        self.group_argmin = group_argmin  # fused_raster_launch's default (None: on GPUs)
         self._batch_defines = {"CLPFPSO_BATCH": 1} if Bt > 1 else {}
         self._d_body = dev_.to_device(np.ascontiguousarray(body.packed(), dtype=np.float32), read_only=True)
         cam_block = np.stack([np.asarray(c.packed(), dtype=np.float32) for c in cams])
@@ -494,7 +500,7 @@ class FitnessEvaluator:
         # 300x10, contended) ran the raster with the group-wide version ~1.6x slower than the plain raster
         k = self.dev.kernel(FUSED_RASTER_FILES, "fitness_raster",
                             dict(self._raster_defines, FIT_EPILOGUE=mode,
-                                 FIT_GROUP_ARGMIN=int(self.dev.is_gpu if group_argmin is None else group_argmin),
+                                 FIT_GROUP_ARGMIN=int(self._group_argmin(group_argmin)),
                                  **self._batch_defines))
         def buf(b):
             return self._d_dummy if b is None else b
@@ -507,6 +513,11 @@ class FitnessEvaluator:
                       np.float32(beta), np.int32(lw_mode), np.int32(bool(accumulate)),
                       np.uint32(select[0] if select else 0), buf(select[1] if select else None),
                       label=label or f"fitness_raster+{epilogue}")
+
+    def _group_argmin(self, group_argmin) -> bool:
+        if group_argmin is not None:
+            return bool(group_argmin)
+        return self.dev.is_gpu if self.group_argmin is None else bool(self.group_argmin)
 
     def _grid(self, gsize: int, lsize):
         return batched(gsize, lsize, self.batch)

@@ -112,3 +112,28 @@ def test_batch_input_errors(dev):
     bt.initialize(states=[np.zeros(26), np.zeros(26)])
     with pytest.raises(InputError, match="observations"):
         bt.step([None])
+
+
+@pytest.mark.parametrize("n,wg", [(31, 3), (16, 5), (17, None)])
+def test_batch_gpu_kernel_variants(dev, n, wg):
+    """The GPU defaults' kernels (per-camera projection, group-wide swarm arg-min, scalar spans) and small
+    forced raster work-groups, batched against separate runs: FitnessEvaluator built by hand for both."""
+    from clpfpso.fitness import FitnessEvaluator
+    body, cams = BodyModel(), _cameras()
+    B = 3
+    seqs = _sequences(dev, body, cams, B)
+    case = dict(algorithm="pfpso", particles=n, iterations=3, swarms=3)
+
+    def fitness(batch):
+        return FitnessEvaluator(dev, body, cams, size=(W, H), max_particles=n, work_group_size=wg,
+                                project_per_camera=True, vector_spans=False, group_argmin=True, batch=batch)
+    bt = BatchTracker(body, cams, B, seeds=SEEDS, device=dev, fitness=fitness(B), **case)
+    bt.initialize(states=[init for init, _ in seqs])
+    got = np.array([[_record(e) for e in bt.step([obs[k] for _, obs in seqs])] for k in range(FRAMES)])
+    for s, (init, obs) in enumerate(seqs):
+        t = Tracker(body, cams, device=dev, seed=SEEDS[s], fitness=fitness(1), **case)
+        t.initialize(state=init)
+        want = np.array([_record(t.step(o)) for o in obs])
+        assert got[:, s].tobytes() == want.tobytes(), (s, np.abs(got[:, s] - want).max())
+    with pytest.raises(InputError, match="sequences"):
+        Tracker(body, cams, device=dev, seed=1, fitness=fitness(2), **case)

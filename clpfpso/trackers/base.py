@@ -126,6 +126,9 @@ class TrackerBase:
             fitness = make_fitness(self.dev if self.devices is None else self.devices, body, self.cameras,
                                    size=size, max_particles=self.n, w1=w1, w2=w2,
                                    balance=balance, batch=self.B)
+        if getattr(fitness, "batch", 1) != self.B:
+            raise InputError(f"the fitness evaluator holds {getattr(fitness, 'batch', 1)} sequences, the tracker "
+                             f"{self.B}", field="fitness")
         self.fitness = fitness
         self.lower = np.asarray(body.lower, np.float32)
         self.upper = np.asarray(body.upper, np.float32)
@@ -256,6 +259,7 @@ class TrackerBase:
     # ----- public API --------------------------------------------------------------------------------------
     def initialize(self, state=None, joints=None, frame: int = 0) -> np.ndarray:
         """Start tracking from a known pose: a 26-D ``state`` or 15 3D ``joints`` (mm), at ``frame``."""
+        self._one_sequence()
         state = self._initial_state(state, joints)
         self.frame = int(frame)
         self.state = state
@@ -271,6 +275,11 @@ class TrackerBase:
         self._reset(state)
         self.initialized = True
         return state
+
+    def _one_sequence(self) -> None:
+        if self.B > 1:
+            raise InputError(f"this tracker holds {self.B} sequences: drive it through "
+                             "clpfpso.trackers.batch.BatchTracker", field="batch")
 
     def _initial_state(self, state=None, joints=None) -> np.ndarray:
         """The checked 26-D start state (clipped into the limits) of ``state`` or of 15 3D ``joints``."""
@@ -324,6 +333,7 @@ class TrackerBase:
         """
         if not self.initialized:
             raise InputError("call initialize() before step()")
+        self._one_sequence()
         q = self.dev.queue
         start = self._write_frame()
         self._c_motion()
