@@ -1,6 +1,6 @@
 """Many sequences per device (issue 15 item 4): sequence-frames per second of one BatchTracker against B.
 
-  python bench/batch_gpu.py --device 0:0 [--B 1,4,16,64] [--algorithm pfpso] [--particles 300] [--iterations 10]
+  python bench/batch_gpu.py --device 0:0 [--B 1,4,16,32,64] [--algorithm pfpso] [--particles 300] [--iterations 10]
                             [--frames 6] [--warmup 2] [--working-width 480] [--tag NAME]
 
 B sequences = the synthetic walk's observations for each (the work per sequence does not depend on which
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     from clpfpso.device import open_device
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default=None)
-    ap.add_argument("--B", default="1,4,16,64", help="comma list of batch sizes")
+    ap.add_argument("--B", default="1,4,16,32,64", help="comma list of batch sizes")
     ap.add_argument("--algorithm", default="pfpso", choices=["pfpso", "pso"])
     ap.add_argument("--particles", type=int, default=300)
     ap.add_argument("--iterations", type=int, default=10)
