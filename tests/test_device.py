@@ -117,9 +117,10 @@ def test_cli_devices(capsys):
 
 
 def test_requirements_are_prepended_once_in_order():
-    assert D.with_requirements(["trackers.cl"]) == ["philox.cl", "reduce.cl", "trackers.cl"]
+    assert D.with_requirements(["trackers.cl"]) == ["philox.cl", "reduce.cl", "batch.cl", "trackers.cl"]
     got = D.with_requirements(["philox.cl", "fitness_project.cl", "trackers.cl"])
-    assert got == ["philox.cl", "kinematics.cl", "project.cl", "fitness_project.cl", "reduce.cl", "trackers.cl"]
+    assert got == ["philox.cl", "kinematics.cl", "project.cl", "fitness_project.cl", "reduce.cl", "batch.cl",
+                   "trackers.cl"]
 
 
 _OPENCL_BUILTIN_MACROS = {"INFINITY", "NAN", "FLT_MIN", "FLT_MAX", "FLT_EPSILON", "CLK_LOCAL_MEM_FENCE",
