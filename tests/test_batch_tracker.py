@@ -18,6 +18,7 @@ CASES = {  # odd sizes: the last swarm is short (33 / 5), a swarm count that doe
     "pfpso": dict(algorithm="pfpso", particles=33, iterations=4, swarms=5, swap_legs=0.25, resample="stratified"),
     "pfpso-default": dict(algorithm="pfpso", particles=32, iterations=3, swarms=4),
     "pso": dict(algorithm="pso", particles=17, iterations=4, swarms=2, w_end=0.4),
+    "pfpso-contours": dict(algorithm="pfpso", particles=16, iterations=3, swarms=2, contours="internal"),
 }
 SEEDS = [5, 2**40 + 7, 123456789]  # the high key word differs too
 
