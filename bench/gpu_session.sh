@@ -56,7 +56,7 @@ checks)
     if grep -qE "rc=(0|124)$" "$OUT/tests-pocl.log"; then devs="$devs --device pocl"; fi
     # fused vs un-fused launches on the GPU (issue 11 item 4: the GPU frame is bound by launches), then Table 1
     for a in "pfpso --particles 300 --iterations 10" "pf --particles 4000 --iterations 1"; do
-        timeout 40 python3 bench/fused.py --device nvidia --algorithm $a --frames 20 --rounds 5 2>&1 | tail -4 | tee -a "$log" || true
+        timeout "${FUSED_TIMEOUT:-40}" python3 bench/fused.py --device nvidia --algorithm $a --frames 20 --rounds 5 2>&1 | tail -4 | tee -a "$log" || true
     done
     timeout "${BENCH_TIMEOUT:-200}" python3 bench/table1.py $devs --frames 12 --tag gpu-vs-pocl 2>&1 | tail -30 | tee -a "$log" || true
     tar czf "$OUT/results-$stage.tgz" bench/results/table1-* 2>/dev/null || true
