@@ -161,6 +161,26 @@ def median_background(frames: Iterable[np.ndarray], max_frames: int | None = Non
     return np.clip(np.rint(np.median(np.stack(stack), axis=0)), 0, 255).astype(np.uint8)
 
 
+# the gain's ratio (f + 1) / (b + 1) of every pair of 8-bit levels, as the reference computes it in float32, and
+# the pairs in increasing order of it: the median ratio of an image pair from a histogram of its level pairs
+_RATIO = ((np.arange(256, dtype=np.float32)[:, None] + np.float32(1.0))
+          / (np.arange(256, dtype=np.float32)[None, :] + np.float32(1.0))).ravel()
+_RATIO_ORDER = np.argsort(_RATIO, kind="stable")
+_RATIO_SORTED = _RATIO[_RATIO_ORDER]
+
+
+def _median_gain(f8: np.ndarray, b8: np.ndarray) -> float:
+    """``Observer._gain`` of the uint8 planes ``f8``, ``b8`` as float32, exactly: ``np.median`` of the ratio
+    (the mean of the two middle values for an even count) read off the cumulative histogram of level pairs."""
+    idx = f8.astype(np.uint16).ravel() << 8
+    idx |= b8.ravel()
+    c = np.cumsum(np.bincount(idx, minlength=65536)[_RATIO_ORDER])
+    n = int(c[-1])
+    lo, hi = np.searchsorted(c, [(n - 1) // 2, n // 2], side="right")
+    g = float(np.mean(np.array([_RATIO_SORTED[lo], _RATIO_SORTED[hi]], dtype=np.float32)))
+    return g if np.isfinite(g) and g > 0 else 1.0
+
+
 def _ellipse(px: int) -> np.ndarray:
     # odd sizes only: an even kernel has an off-centre anchor, and OpenCV's erode/dilate do not reflect it,
     # so an opening with it would shift the mask by a pixel
@@ -186,7 +206,8 @@ class Observer:
     are rounded to odd numbers);
     ``min_area_frac`` (0.001), ``keep_frac`` (0.1) component filter; ``max_hole_frac`` (0.002) hole fill;
     ``canny_low``, ``canny_high`` (30, 90); ``edge_margin_px`` (3); ``d_max`` (16); ``mog2_history`` (300),
-    ``mog2_var_threshold`` (16).
+    ``mog2_var_threshold`` (16); ``fast`` (True) the fast path of steps 2, 3 and 5 (see "Fast path" in the
+    module docstring), False the reference implementation the fast path is tested against.
     """
 
     def __init__(self, cameras: Sequence[Camera], working_width: int | None = 480, background=None,
@@ -194,8 +215,10 @@ class Observer:
                  blur_px: int | None = None, open_px: int | None = None, close_px: int | None = None,
                  min_area_frac: float = 0.001, keep_frac: float = 0.1, max_hole_frac: float = 0.002,
                  canny_low: float = 30.0, canny_high: float = 90.0, edge_margin_px: int | None = None,
-                 d_max: float | None = None, mog2_history: int = 300, mog2_var_threshold: float = 16.0):
+                 d_max: float | None = None, mog2_history: int = 300, mog2_var_threshold: float = 16.0,
+                 fast: bool = True):
         cams = list(cameras)
+        self.fast = bool(fast)
         if not cams:
             raise InputError("an Observer needs at least one camera", field="cameras")
         names = [c.name for c in cams]
@@ -232,6 +255,7 @@ class Observer:
             raise InputError(f"must be > 0, got {self.d_max}", field="d_max")
         self._mog2_args = (int(mog2_history), float(mog2_var_threshold))
         self._backgrounds: list[np.ndarray] | None = None
+        self._bg_cache: dict = {}  # fast path: id(background) -> (background, its blurred Lab / grey, float32)
         self._mog2: list | None = None
         self.mode: str | None
         if background is None:
@@ -362,6 +386,8 @@ class Observer:
             if self.mode == "mog2":
                 m = self._mog2[i].apply(small)
                 fg = (m == 255).astype(np.uint8)  # 127 = shadow: background
+            elif self.fast:
+                fg = self._difference_mask_fast(small, self._backgrounds[i], i)
             else:
                 fg = self._difference_mask(small, self._backgrounds[i])
             sils.append(self.clean(fg))
@@ -438,6 +464,8 @@ class Observer:
 
     def clean(self, fg: np.ndarray) -> np.ndarray:
         """Morphological clean-up of a {0, 1} uint8 foreground mask (module docstring step 3)."""
+        if self.fast:
+            return self._clean_fast(fg)
         m = (fg > 0).astype(np.uint8)
         if self.open_px > 1:
             m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _ellipse(self.open_px))
@@ -483,10 +511,130 @@ class Observer:
 
     def edge_distance(self, edges: np.ndarray) -> np.ndarray:
         """``min(d, d_max) / d_max`` with ``d`` the Euclidean distance to the nearest edge; all 1 if none."""
+        if self.fast:
+            return self._edge_distance_fast(edges)
         if not edges.any():
             return np.ones(edges.shape, dtype=np.float32)
         d = cv2.distanceTransform((edges == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         return (np.minimum(d, self.d_max) / self.d_max).astype(np.float32)
+
+    # ----- fast path (module docstring "Fast path"); the methods above with fast=False are the reference -----
+    def _background_planes(self, bg: np.ndarray, i: int, grey: bool) -> tuple:
+        """Camera ``i``'s blurred background as float32 planes (grey: one, colour: L, a, b), computed once per
+        background image (the reference blurs and converts it every frame) and its L (or grey) plane as uint8
+        for the gain histogram."""
+        hit = self._bg_cache.get((i, grey))
+        if hit is not None and hit[0] is bg:
+            return hit[1]
+        k = (self.blur_px, self.blur_px)
+        if grey:
+            b8 = cv2.GaussianBlur(bg if bg.ndim == 2 else cv2.cvtColor(bg, cv2.COLOR_BGR2GRAY), k, 0)
+            planes = (b8, b8.astype(np.float32))
+        else:
+            lab = cv2.split(cv2.cvtColor(cv2.GaussianBlur(bg, k, 0), cv2.COLOR_BGR2LAB))
+            planes = (lab[0],) + tuple(p.astype(np.float32) for p in lab)
+        self._bg_cache[(i, grey)] = (bg, planes)
+        return planes
+
+    def _difference_mask_fast(self, small: np.ndarray, bg: np.ndarray, i: int) -> np.ndarray:
+        """:meth:`_difference_mask`, bit-identical: the background's blur and Lab conversion cached, the gain's
+        median from a histogram of (frame, background) level pairs, and the noise median taken only when it
+        can matter (see :meth:`_threshold_fast`)."""
+        k = (self.blur_px, self.blur_px)
+        grey = small.ndim == 2 or bg.ndim == 2
+        planes = self._background_planes(bg, i, grey)
+        if grey:
+            f8 = cv2.GaussianBlur(small if small.ndim == 2 else cv2.cvtColor(small, cv2.COLOR_BGR2GRAY), k, 0)
+            g = np.float32(_median_gain(f8, planes[0]))
+            d = np.abs(f8.astype(np.float32) - planes[1] * g)
+        else:
+            fl, fa, fb = cv2.split(cv2.cvtColor(cv2.GaussianBlur(small, k, 0), cv2.COLOR_BGR2LAB))
+            g = np.float32(_median_gain(fl, planes[0]))
+            dl = (fl.astype(np.float32) - planes[1] * g) * np.float32(self.luma_weight)
+            da = fa.astype(np.float32) - planes[2]
+            db = fb.astype(np.float32) - planes[3]
+            # (dl^2 + da^2) + db^2: the order numpy's sum over the channel axis adds them in the reference
+            d = dl * dl
+            d += da * da
+            d += db * db
+            d = np.sqrt(d, out=d)
+        return (d > self._threshold_fast(d, 1 if grey else 3)).astype(np.uint8)
+
+    def _threshold_fast(self, d: np.ndarray, channels: int) -> float:
+        """:meth:`threshold_for`, exactly, without the median where it cannot matter: the noise term
+        ``noise_k * median(d) / m`` only wins when the median exceeds ``threshold * m / noise_k``; when more than
+        half the pixels lie below that (one count), ``threshold`` is the answer, else the median is taken."""
+        med = {1: 0.6745, 3: 1.5382}[channels]
+        # a hair below the exact bound, so float rounding of the comparison never decides for the threshold
+        t0 = self.threshold * med / self.noise_k * (1.0 - 1e-6)
+        if np.count_nonzero(d <= t0) > d.size // 2:
+            return self.threshold
+        return self.threshold_for(d, channels)
+
+    def _clean_fast(self, fg: np.ndarray) -> np.ndarray:
+        """:meth:`clean`, bit-identical, on the bounding box of the foreground grown by what the morphology can
+        reach (opening: nothing beyond the mask; closing: its dilation, so twice the closing radius) instead of
+        the whole image, and the hole fill on the bounding box of the kept components (a hole is enclosed, so
+        it lies strictly inside it)."""
+        m = (fg > 0).astype(np.uint8)
+        h, w = m.shape
+        x, y, bw, bh = cv2.boundingRect(m)
+        out = np.zeros((h, w), np.uint8)
+        if bw == 0:
+            return out
+        r = self.open_px // 2 + 2 * (self.close_px // 2) + 2
+        x0, y0, x1, y1 = max(0, x - r), max(0, y - r), min(w, x + bw + r), min(h, y + bh + r)
+        sub = m[y0:y1, x0:x1]
+        if self.open_px > 1:
+            sub = cv2.morphologyEx(sub, cv2.MORPH_OPEN, _ellipse(self.open_px))
+        if self.close_px > 1:
+            sub = cv2.morphologyEx(sub, cv2.MORPH_CLOSE, _ellipse(self.close_px))
+        out[y0:y1, x0:x1] = self._filter_components_fast(np.ascontiguousarray(sub), h * w)
+        return out
+
+    def _filter_components_fast(self, m: np.ndarray, image_area: int) -> np.ndarray:
+        """:meth:`filter_components` on a crop ``m`` of an image of ``image_area`` pixels holding all its
+        foreground (the fractions are of the whole image)."""
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        if n <= 1:
+            return m
+        areas = stats[1:, cv2.CC_STAT_AREA]
+        keep = areas >= max(self.min_area_frac * image_area, self.keep_frac * float(areas.max()))
+        if not keep.all():
+            lut = np.zeros(n, dtype=np.uint8)
+            lut[1:] = keep
+            m = lut[labels]
+        st = stats[1:][keep]
+        x0, y0 = int(st[:, 0].min()), int(st[:, 1].min())
+        x1 = int((st[:, 0] + st[:, 2]).max())
+        y1 = int((st[:, 1] + st[:, 3]).max())
+        box = m[y0:y1, x0:x1]
+        inv = (1 - box).astype(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(inv, connectivity=4)
+        if n > 1:
+            border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+            fill = np.zeros(n, dtype=bool)
+            fill[1:] = stats[1:, cv2.CC_STAT_AREA] <= self.max_hole_frac * image_area
+            fill[border] = False
+            fill[0] = False
+            if fill.any():
+                m[y0:y1, x0:x1] |= fill[labels].astype(np.uint8)
+        return m
+
+    def _edge_distance_fast(self, edges: np.ndarray) -> np.ndarray:
+        """:meth:`edge_distance`, bit-identical, with the distance transform on the bounding box of the edges
+        grown by ``d_max`` + 2 pixels (every pixel outside is farther than ``d_max`` from any edge: 1)."""
+        h, w = edges.shape
+        x, y, bw, bh = cv2.boundingRect((edges != 0).astype(np.uint8))
+        out = np.ones((h, w), np.float32)
+        if bw == 0:
+            return out
+        r = int(np.ceil(self.d_max)) + 2
+        x0, y0, x1, y1 = max(0, x - r), max(0, y - r), min(w, x + bw + r), min(h, y + bh + r)
+        sub = (edges[y0:y1, x0:x1] == 0).astype(np.uint8)
+        d = cv2.distanceTransform(sub, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        out[y0:y1, x0:x1] = np.minimum(d, self.d_max) / self.d_max
+        return out
 
     def _finish(self, sils: list[np.ndarray], greys: list[np.ndarray] | None) -> Observation:
         edges = [self.edges_for(s, None if greys is None else greys[i]) for i, s in enumerate(sils)]
