@@ -604,6 +604,8 @@ class Observer:
             lut = np.zeros(n, dtype=np.uint8)
             lut[1:] = keep
             m = lut[labels]
+            if not keep.any():  # every component under min_area_frac: nothing left, no holes
+                return m
         st = stats[1:][keep]
         x0, y0 = int(st[:, 0].min()), int(st[:, 1].min())
         x1 = int((st[:, 0] + st[:, 2]).max())

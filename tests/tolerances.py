@@ -94,6 +94,13 @@ OBS_LAB_UNITS = 2
 # cv2.distanceTransform(DIST_L2, DIST_MASK_PRECISE) is exact Euclidean in float32; the twin is float64.
 OBS_EDT_PX = 1e-3
 
+# Observer fast path (fast=True) vs its reference (fast=False), tests/test_observe_fast.py.  Silhouettes, edges
+# and images are compared bit for bit (the fast path reorders no arithmetic); the edge distance map is not: on a
+# crop cv2.distanceTransform(DIST_MASK_PRECISE) rounds a few distances differently, measured 1 float32 ulp of
+# d (<= 2^-20 px for d <= 16 px, 2^-24 after normalising), so the bound is 1e-4 px, far inside the 1 px
+# (1/d_max normalised) the tracker could notice.
+OBS_FAST_EDT_PX = 1e-4
+
 # ---- decoding (clpfpso.sequence.FrameSource) --------------------------------------------------------------
 # PyAV and OpenCV's VideoCapture each bundle their own FFmpeg; the synthetic mp4v (MPEG-4 part 2) streams
 # decode to the same pixels with both here (measured max difference 0), but MPEG-4 part 2 allows an IDCT
