@@ -39,6 +39,29 @@ An **empty silhouette** gives empty edges and an edge distance map of all ones (
 map can say), so a model projected anywhere scores as badly as possible rather than crashing.
 
 Every pixel-size parameter left ``None`` is its 480-wide default scaled by ``working_width / 480``.
+
+**Fast path** (``Observer(..., fast=True)``, the default; ``fast=False`` runs the reference implementation of
+the steps above, which the fast path is tested against in ``tests/test_observe_fast.py``).  It computes the same
+thing with less work, and its silhouettes, edges and images are bit-identical to the reference's:
+
+* step 2 (static background): the background's blur and Lab conversion are done once per background image and
+  cached (the reference redoes them every frame); the gain's median ratio is read off a 256 x 256 histogram of
+  (frame, background) lightness pairs, every ratio being one of 65536 float32 values (exactly ``np.median``:
+  the mean of the two middle values for an even count); the noise median is taken only when it can change the
+  threshold: the noise term beats ``threshold`` only if ``median(d)`` exceeds ``threshold * m / noise_k`` (m
+  the median factor of :meth:`Observer.threshold_for`), so one count of the pixels below that bound decides,
+  every frame, and the median is computed (every frame) only for a camera that noisy;
+* step 3: opening, closing and the component filter run on the foreground's bounding box grown by what the
+  morphology can reach, and the hole fill on the kept components' bounding box (a hole is enclosed, so it lies
+  inside it);
+* step 5: the distance transform runs on the edges' bounding box grown by ``d_max`` + 2 pixels (every pixel
+  beyond is 1).  On a crop OpenCV rounds a few distances one float32 ulp differently (measured at most 2^-20 px,
+  2^-24 normalised): the one place the fast path is not bit-identical.
+
+Steps 1 and 4 (resize, Canny) are the same calls in both paths; at 4 x 1920x1080 -> 480x270 the resize of the
+full-resolution frames is the largest part of the fast path's time.  (Factor-4 area resizing as two halvings,
+for which OpenCV has SIMD code, is 4x faster but rounds twice: measured silhouette IoU 0.984 against the
+reference on the synthetic walk, under the 0.99 asked, so it is not used.)
 """
 from __future__ import annotations
 
