@@ -137,12 +137,17 @@ def edge_prefix(edge_dist: np.ndarray) -> np.ndarray:
     """Per-word inclusive prefix sums of edge distance maps ``(C, H, W)`` -> ``(C, W, ceil(H/32), 32)`` float32:
     ``P[c, x, w, b] = sum(edge_dist[c, 32 w : 32 w + b + 1, x])`` (rows past ``H`` count 0), summed in float64.
     raster.cl sums the map over a run of outline rows ``b0..b1`` of one word as ``P[b1] - P[b0 - 1]``."""
-    e = np.asarray(edge_dist, dtype=np.float64)
+    e = np.asarray(edge_dist)
     C, H, W = e.shape
     nw = words_per_column(H)
-    pad = np.zeros((C, W, nw * 32))
-    pad[:, :, :H] = e.transpose(0, 2, 1)
-    return np.ascontiguousarray(np.cumsum(pad.reshape(C, W, nw, 32), axis=-1), dtype=np.float32)
+    # summed in the maps' own row-major layout, one whole image row per add (the adds np.cumsum does, in its
+    # order: the same bits), then transposed once; 4-7x faster at 4 x 480x270 than a cumsum over 32-long rows
+    pad = np.zeros((C, nw * 32, W))
+    pad[:, :H, :] = e
+    p = pad.reshape(C, nw, 32, W)
+    for b in range(1, 32):
+        p[:, :, b] += p[:, :, b - 1]
+    return np.ascontiguousarray(p.transpose(0, 3, 1, 2), dtype=np.float32)
 
 
 def _local_bytes(wg: int, height: int) -> int:
