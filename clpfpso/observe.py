@@ -545,7 +545,8 @@ class Observer:
     def _background_planes(self, bg: np.ndarray, i: int, grey: bool) -> tuple:
         """Camera ``i``'s blurred background as float32 planes (grey: one, colour: L, a, b), computed once per
         background image (the reference blurs and converts it every frame) and its L (or grey) plane as uint8
-        for the gain histogram."""
+        for the gain histogram.  Keyed by the background array's identity: a background changed in place is
+        not seen; give it again with :meth:`set_backgrounds`."""
         hit = self._bg_cache.get((i, grey))
         if hit is not None and hit[0] is bg:
             return hit[1]
