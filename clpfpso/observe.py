@@ -499,6 +499,14 @@ class Observer:
     def filter_components(self, m: np.ndarray) -> np.ndarray:
         """The component filter and hole fill of :meth:`clean` on a {0, 1} uint8 mask (after the morphology)."""
         h, w = m.shape
+        if self.fast:  # on the bounding box of the mask (module docstring, "Fast path")
+            m = np.ascontiguousarray(m, dtype=np.uint8)
+            x, y, bw, bh = cv2.boundingRect(m)
+            out = np.zeros((h, w), np.uint8)
+            if bw:
+                out[y:y + bh, x:x + bw] = self._filter_components_fast(np.ascontiguousarray(m[y:y + bh, x:x + bw]),
+                                                                       h * w)
+            return out
         n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
         if n > 1:
             areas = stats[1:, cv2.CC_STAT_AREA]
@@ -624,6 +632,7 @@ class Observer:
             return m
         areas = stats[1:, cv2.CC_STAT_AREA]
         keep = areas >= max(self.min_area_frac * image_area, self.keep_frac * float(areas.max()))
+        src = m                                   # never written: it may be a view of the caller's mask
         if not keep.all():
             lut = np.zeros(n, dtype=np.uint8)
             lut[1:] = keep
@@ -644,6 +653,8 @@ class Observer:
             fill[border] = False
             fill[0] = False
             if fill.any():
+                if m is src:
+                    m = m.copy()
                 m[y0:y1, x0:x1] |= fill[labels].astype(np.uint8)
         return m
 

@@ -120,3 +120,22 @@ def test_fast_parsec_matches_reference(shared_data):
         colour = [cv2.imread(str(seq / f"CAM{i}" / f"image{k:04d}.bmp")) for i in range(1, 5)]
         ref.set_backgrounds(bg), fast.set_backgrounds(bg)
         _same(ref.observe(colour), fast.observe(colour), ref.d_max)
+
+
+def test_fast_filter_components_matches_reference_and_leaves_its_input():
+    """The public filter_components (DeviceObserver's host step) on the fast path: the same mask, input kept."""
+    rng = np.random.default_rng(SEED + 43)
+    ref, fast = _pair(_cams(1))
+    H, W = 180, WORK_W
+    # a full-width mask without specks: its bounding-box crop is a view of the input, and nothing is dropped
+    for full_width in (False, True):
+        m = np.zeros((H, W), np.uint8)
+        m[40:120, 0 if full_width else 100:W if full_width else 160] = 1
+        m[70:73, 120:123] = 0                          # a hole
+        if not full_width:
+            m[rng.integers(0, H, 20), rng.integers(0, W, 20)] = 1
+        before = m.copy()
+        np.testing.assert_array_equal(fast.filter_components(m), ref.filter_components(m))
+        np.testing.assert_array_equal(m, before)
+    z = np.zeros((H, W), np.uint8)
+    np.testing.assert_array_equal(fast.filter_components(z), ref.filter_components(z))
