@@ -563,6 +563,18 @@ def put_unless_halted(q: queue.Queue, item, halt: threading.Event) -> bool:
     return False
 
 
+def get_unless_dead(q: queue.Queue, producer: threading.Thread, dead_error):
+    """The next item of ``q``, waiting while it is empty; when the ``producer`` thread has ended and left the
+    queue empty, ``dead_error()`` (an exception) is raised: a consumer never blocks for ever on a producer that
+    died without a word."""
+    while True:
+        try:
+            return q.get(timeout=0.2)
+        except queue.Empty:
+            if not producer.is_alive() and q.empty():
+                raise dead_error() from None
+
+
 def lower_priority(nice: int) -> None:
     """Raise the calling thread's nice value by ``nice`` (Linux: a thread's own priority; threads it starts
     inherit it), so that helper threads give way to the OpenCL device's worker threads on a small CPU."""
@@ -613,15 +625,9 @@ class FrameSource:
                 item = (i, _foreground(img) if d.mask else img, time.perf_counter() - t0)
             except BaseException as e:  # noqa: BLE001  (named below as the threads' failures are)
                 item = (i, e, 0.0)
-        else:
-            while True:
-                try:
-                    item = d.q.get(timeout=0.2)
-                    break
-                except queue.Empty:
-                    if not d.is_alive() and d.q.empty():  # ended without a word (cannot happen; never hang)
-                        raise SequenceError(f"the decoder of camera {d.view.camera!r} stopped before frame {i}",
-                                            d.view._seq, d.view.where) from None
+        else:  # a decoder that ended without a word cannot happen; never hang on one
+            item = get_unless_dead(d.q, d, lambda: SequenceError(
+                f"the decoder of camera {d.view.camera!r} stopped before frame {i}", d.view._seq, d.view.where))
         if item is None:
             raise IndexError(f"frame {i} is past the decoded range (stop {self.stop})")
         k, img, dt = item

@@ -43,12 +43,17 @@ def test_restored_tracker_continues_bit_for_bit(dev, tiny_sequence, algorithm):
         restore(_tracker(seq, obs, dev, other), snap)
 
 
-def test_snapshot_key_names_are_never_evaluated(dev, tiny_sequence, tmp_path):
-    seq = tiny_sequence
+def _pso_snapshot(seq, dev):
+    """``(observer, snapshot)`` of a PSO tracker just initialised on ``seq``'s first pose."""
     obs = make_observer(seq, WORK)
     t = _tracker(seq, obs, dev, "pso")
     t.initialize(joints=seq.ground_truth[0])
-    snap = snapshot(t)
+    return obs, snapshot(t)
+
+
+def test_snapshot_key_names_are_never_evaluated(dev, tiny_sequence, tmp_path):
+    seq = tiny_sequence
+    obs, snap = _pso_snapshot(seq, dev)
     target = tmp_path / "written_by_a_key"
     snap[f"host:lost[open({str(target)!r},'w')].run"] = np.asarray(1)  # code in a key: refused, not run
     assert "." not in str(target)  # the key must reach the index expression whole
@@ -63,10 +68,7 @@ def test_snapshot_cannot_add_or_reach_other_attributes(dev, tiny_sequence, key):
     # a crafted resume.npz may only set the host fields a snapshot of this tracker holds: not a new attribute,
     # not the fitness evaluator's or the device's, not a method or a dunder
     seq = tiny_sequence
-    obs = make_observer(seq, WORK)
-    t = _tracker(seq, obs, dev, "pso")
-    t.initialize(joints=seq.ground_truth[0])
-    snap = snapshot(t)
+    obs, snap = _pso_snapshot(seq, dev)
     snap[key] = np.asarray(1.0)
     c = _tracker(seq, obs, dev, "pso")
     with pytest.raises(InputError, match="does not fit this tracker"):

@@ -32,6 +32,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..output import AsyncWriter, ResultWriter, error_summary, joint_error
+from ..sequence import get_unless_dead, lower_priority, put_unless_halted
 
 
 @dataclass
@@ -151,7 +152,6 @@ class FrameFeed:
         return i, o, t_dec, time.perf_counter() - t0
 
     def _run(self) -> None:
-        from ..sequence import lower_priority, put_unless_halted
         lower_priority(self.nice)
         try:
             for _ in range(self.source.next, self.stop):
@@ -167,13 +167,8 @@ class FrameFeed:
             k, o, t_dec, t_obs = self._observe()
             t_wait = time.perf_counter() - t0 - t_obs
         else:
-            while True:
-                try:
-                    item = self.q.get(timeout=0.2)
-                    break
-                except queue.Empty:
-                    if not self.thread.is_alive() and self.q.empty():
-                        raise RuntimeError(f"the observation thread stopped before frame {i}") from None
+            item = get_unless_dead(self.q, self.thread,
+                                   lambda: RuntimeError(f"the observation thread stopped before frame {i}"))
             if isinstance(item, BaseException):
                 raise item
             k, o, t_dec, t_obs = item
