@@ -602,24 +602,36 @@ def trk_motion_update(est, last, vel, sigma, smooth, gain, adapt, cap, lower, up
     return {"last": est + c, "vel": v, "drift": drift, "center": center, "spread": spread.astype(_F32)}
 
 
-def trk_motion_prior(x, f, center, spread, weight, free) -> np.ndarray:
-    """Twin of ``motion_prior``: f + weight * sum_d max(0, |x - center| / (free * spread) - 1)^2."""
+def trk_motion_prior(x, f, center, spread, weight, free, dof_w=None) -> np.ndarray:
+    """Twin of ``motion_prior``: f + weight * sum_d dof_w_d * max(0, |x - center| / (free * spread) - 1)^2
+    (``dof_w`` None: all ones)."""
     x, c, s = (np.asarray(a, _F32) for a in (x, center, spread))
+    w = np.ones(x.shape[1], _F32) if dof_w is None else np.asarray(dof_w, _F32)
     scale = _F32(free) * s
     with np.errstate(divide="ignore", invalid="ignore"):
         z = np.where(scale > 0, np.abs(x - c[None]) / scale[None] - _F32(1), _F32(0))
-    return (np.asarray(f, _F32) + _F32(weight) * np.sum(np.maximum(z, 0) ** 2, axis=1)).astype(_F32)
+    return (np.asarray(f, _F32) + _F32(weight) * np.sum(w[None] * np.maximum(z, 0) ** 2, axis=1)).astype(_F32)
 
 
-def trk_swap_sides(x, frac_legs, frac_arms, seed, frame, iteration, stream, limb0=(10, 14, 18, 22), width=4):
+def trk_swap_sides(x, frac_legs, frac_arms, seed, frame, iteration, stream, limb0=(10, 14, 18, 22), width=4,
+                   frac_jump=0.0, jump_scale=0.0, sigma=None, lower=None, upper=None):
     """Twin of ``swap_sides``: particle i swaps its legs when u.x < frac_legs, its arms when u.y < frac_arms,
-    u = uniforms of counter (0, i, frame * 64 + iteration, stream)."""
+    u = uniforms of counter (0, i, frame * 64 + iteration, stream); then, when u.z < frac_jump, limb floor(4 u.w)
+    of ``limb0`` moves by jump_scale * sigma * N(0, 1) (normals of counter block 1), clamped into the limits."""
     x = np.array(x, _F32)
     u = trk_randoms(len(x), 4, seed, frame, iteration, stream)
     la, ra, ll, rl = limb0
     for sel, (p, q) in ((u[:, 0] < _F32(frac_legs), (ll, rl)), (u[:, 1] < _F32(frac_arms), (la, ra))):
         a, b = x[sel, p:p + width].copy(), x[sel, q:q + width].copy()
         x[sel, p:p + width], x[sel, q:q + width] = b, a
+    jump = u[:, 2] < _F32(frac_jump)
+    if jump.any():
+        limb = np.minimum(3, np.floor(u[:, 3] * _F32(4)).astype(np.int64))
+        g = trk_randoms(len(x), width, seed, frame, iteration, stream, block0=1, normal=True)
+        s, lo, hi = (np.asarray(a, _F32) for a in (sigma, lower, upper))
+        for i in np.nonzero(jump)[0]:
+            d = slice(limb0[limb[i]], limb0[limb[i]] + width)
+            x[i, d] = np.clip(x[i, d] + _F32(jump_scale) * s[d] * g[i], lo[d], hi[d])
     return x
 
 

@@ -61,9 +61,9 @@ CASES = {
     "pf-ess": dict(particles=64, resample_every_frame=False, ess_threshold=0.7),
     "pso": dict(particles=33, iterations=5),
     "pso-swarms": dict(particles=31, iterations=4, swarms=3, w_end=0.4),
-    "pso-swap": dict(particles=16, iterations=3, swap_legs=0.3, swap_arms=0.2),
+    "pso-swap": dict(particles=16, iterations=3, swap_legs=0.3, swap_arms=0.2, limb_jump=0.3),
     "pfpso": dict(particles=40, iterations=5, swarms=4),
-    "pfpso-odd": dict(particles=33, iterations=4, swarms=5, swap_legs=0.25, resample="stratified"),
+    "pfpso-odd": dict(particles=33, iterations=4, swarms=5, swap_legs=0.25, resample="stratified", limb_jump=0.2),
     "apf": dict(particles=65, layers=3),
     "pfpso-contours": dict(particles=24, iterations=3, swarms=2, contours="internal"),  # the rank planes too
 }
@@ -237,10 +237,11 @@ def test_fused_predict_and_log_weight_kernels(dev, n):
     d = {k: dev.to_device(a) for k, a in dict(src=src, idx=idx, sigma=sigma, lo=lo, hi=hi, drift=drift).items()}
     xo = dev.empty(src.nbytes)
     names = ("x", "src", "idx", "use_idx", "src_rows", "drift", "sigma", "scale", "lower", "upper", "key_lo",
-             "key_hi", "framep", "iter", "stream", "frac_legs", "frac_arms", "swap_iter", "swap_stream", "n")
+             "key_hi", "framep", "iter", "stream", "frac_legs", "frac_arms", "frac_jump", "jump_scale", "swap_iter",
+             "swap_stream", "n")
     pred = ev.fused_project_launch("propagate_project", n, xo, d["src"], d["idx"], i32(1), i32(n), d["drift"],
                                    d["sigma"], f32(0.8), d["lo"], d["hi"], u32(5), u32(0), frame, u32(1), u32(2),
-                                   f32(0.4), f32(0.3), u32(0), u32(9), u32(n), names=names)
+                                   f32(0.4), f32(0.3), f32(0.5), f32(6.0), u32(0), u32(9), u32(n), names=names)
     pred()
     got = dev.from_device(xo, (n, 26), np.float32)
     rec = dev.from_device(ev._d_rec, (n, len(cams), REC_FLOATS), np.float32)
@@ -249,7 +250,8 @@ def test_fused_predict_and_log_weight_kernels(dev, n):
     k1, k2 = cl.Kernel(prg, "propagate"), cl.Kernel(prg, "swap_sides")
     a1 = [ux, d["src"], d["idx"], i32(1), i32(n), d["drift"], d["sigma"], f32(0.8), d["lo"], d["hi"], u32(5), u32(0),
           frame, u32(1), u32(2), u32(n)]
-    a2 = [ux, f32(0.4), f32(0.3), u32(5), u32(0), frame, u32(0), u32(9), u32(n)]
+    a2 = [ux, f32(0.4), f32(0.3), f32(0.5), f32(6.0), d["sigma"], d["lo"], d["hi"], u32(5), u32(0), frame, u32(0),
+          u32(9), u32(n)]
     k1.set_args(*a1)
     cl.enqueue_nd_range_kernel(dev.queue, k1, (n,), None)
     k2.set_args(*a2)

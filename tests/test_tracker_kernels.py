@@ -129,24 +129,40 @@ def test_motion_update_matches_reference(dev, boost, corr):
     assert np.all(want["spread"] <= boost * 3.0 * sigma + 1e-7) and np.all(want["spread"] >= boost * sigma - 1e-7)
 
 
+@pytest.mark.parametrize("jump", [0.0, 0.6])
 @pytest.mark.parametrize("n", [1, 127, 128, 129])
-def test_swap_sides_matches_reference(dev, n):
+def test_swap_sides_matches_reference(dev, n, jump):
     rng = np.random.default_rng(n)
     x = rng.normal(size=(n, NDOF)).astype(np.float32)
+    sigma = rng.uniform(0.01, 0.2, NDOF).astype(np.float32)
+    lo, hi = np.full(NDOF, -1.5, np.float32), np.full(NDOF, 1.5, np.float32)   # some jumps hit the limits
     d_x = dev.to_device(x)
     k = cl.Kernel(_prog(dev), "swap_sides")
-    args = [d_x, np.float32(0.3), np.float32(0.5), np.uint32(5), np.uint32(0), dev.to_device(np.array([2, 0],
-            np.uint32)), np.uint32(0), np.uint32(9), np.uint32(n)]
+    args = [d_x, np.float32(0.3), np.float32(0.5), np.float32(jump), np.float32(5.0), dev.to_device(sigma),
+            dev.to_device(lo), dev.to_device(hi), np.uint32(5), np.uint32(0),
+            dev.to_device(np.array([2, 0], np.uint32)), np.uint32(0), np.uint32(9), np.uint32(n)]
     k.set_args(*args)
     cl.enqueue_nd_range_kernel(dev.queue, k, (n,), None)
     got = dev.from_device(d_x, (n, NDOF), np.float32)
-    want = R.trk_swap_sides(x, 0.3, 0.5, 5, 2, 0, 9)
-    assert np.array_equal(got, want)
+    want = R.trk_swap_sides(x, 0.3, 0.5, 5, 2, 0, 9, frac_jump=jump, jump_scale=5.0, sigma=sigma, lower=lo, upper=hi)
+    jumped = R.trk_randoms(n, 4, 5, 2, 0, 9)[:, 2] < np.float32(jump)
+    assert np.array_equal(got[~jumped], want[~jumped])    # swaps are exact; jumps add Box-Muller normals
+    np.testing.assert_allclose(got, want, atol=TRK_NORMAL_ATOL, rtol=0)
     assert np.array_equal(got[:, :10], x[:, :10])   # trunk untouched
-    if n > 100:  # the swapped fractions are near 0.3 (legs) and 0.5 (arms): 6 binomial sigma
+    if n > 100 and jump == 0:  # the swapped fractions are near 0.3 (legs) and 0.5 (arms): 6 binomial sigma
         legs = np.mean(np.any(got[:, 18:22] != x[:, 18:22], axis=1))
         arms = np.mean(np.any(got[:, 10:14] != x[:, 10:14], axis=1))
         assert abs(legs - 0.3) < 6 * np.sqrt(0.21 / n) and abs(arms - 0.5) < 6 * np.sqrt(0.25 / n)
+    if n > 100 and jump > 0:
+        # against the swaps alone: a jumped particle differs in exactly one limb's 4 DOFs, at a rate near
+        # `jump` (6 binomial sigma), spread over all four limbs
+        only_swap = R.trk_swap_sides(x, 0.3, 0.5, 5, 2, 0, 9)
+        moved = got != only_swap
+        per_limb = np.stack([moved[:, a:a + 4].any(1) for a in (10, 14, 18, 22)], 1)
+        assert per_limb.sum(1).max() <= 1
+        assert abs(per_limb.any(1).mean() - jump) < 6 * np.sqrt(jump * (1 - jump) / n)
+        assert per_limb.any(0).all()
+        assert np.all((got >= lo)[moved]) and np.all((got <= hi)[moved])
 
 
 @pytest.mark.parametrize("n", [1, 255, 256, 257, 1000])
@@ -235,8 +251,8 @@ def test_motion_prior_matches_reference(dev, n):
     f[0] = np.nan
     d_f = dev.to_device(f)
     k = cl.Kernel(_prog(dev), "motion_prior")
-    args = [dev.to_device(x), d_f, dev.to_device(center), dev.to_device(spread), np.float32(0.01), np.float32(4.0),
-            np.uint32(n)]
+    args = [dev.to_device(x), d_f, dev.to_device(center), dev.to_device(spread), dev.to_device(np.ones(NDOF, np.float32)),
+            np.float32(0.01), np.float32(4.0), np.uint32(n)]
     k.set_args(*args)
     cl.enqueue_nd_range_kernel(dev.queue, k, (n,), None)
     got = dev.from_device(d_f, n, np.float32)
@@ -245,3 +261,16 @@ def test_motion_prior_matches_reference(dev, n):
     assert np.isnan(got[0])
     near = np.all(np.abs(x - center) <= 4.0 * spread, axis=1)
     assert np.array_equal(got[near][1:] if near[0] else got[near], f[near][1:] if near[0] else f[near])
+    # a DOF mask (prior_dofs="trunk"): only DOFs 0-9 count, limbs far off add nothing
+    trunk = np.zeros(NDOF, np.float32)
+    trunk[:10] = 1
+    x2 = x.copy()
+    x2[:, 10:] += 100 * spread[10:]
+    d_f = dev.to_device(f)
+    args[0], args[1], args[4] = dev.to_device(x2), d_f, dev.to_device(trunk)
+    k.set_args(*args)
+    cl.enqueue_nd_range_kernel(dev.queue, k, (n,), None)
+    got = dev.from_device(d_f, n, np.float32)
+    np.testing.assert_allclose(got, R.trk_motion_prior(x2, f, center, spread, 0.01, 4.0, trunk), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(got, R.trk_motion_prior(x[:, :10], f, center[:10], spread[:10], 0.01, 4.0),
+                               rtol=1e-6, atol=1e-7)

@@ -75,13 +75,15 @@ def _assert_swarm_fitness(t, states, pf):
     frame (reference twin) when it came from an iteration, the bare fitness when PF-PSO's prediction (which
     has no prior term) is still the best."""
     from clpfpso import reference as R
+    from clpfpso.trackers.model import dof_mask
     f = t.fitness.evaluate(states)
     sw = t.swarm
     with_prior = f
     if sw.prior_weight > 0:
         center = t.dev.from_device(t.d_center, 26, np.float32)
         spread = t.dev.from_device(t.d_spread, 26, np.float32)
-        with_prior = R.trk_motion_prior(states, f, center, spread, sw.prior_weight, sw.prior_free)
+        with_prior = R.trk_motion_prior(states, f, center, spread, sw.prior_weight, sw.prior_free,
+                                        dof_mask(sw.prior_dofs, "prior_dofs"))
     ok = np.isclose(pf, with_prior, atol=1e-6, rtol=0)
     if t.algorithm == "pfpso":
         ok |= np.isclose(pf, f, atol=1e-6, rtol=0)
@@ -144,6 +146,10 @@ def test_bad_arguments_are_clear_errors(dev, tiny_sequence):
         Tracker(body, cams, algorithm="pfpso", particles=4, swarms=8, device=dev)
     with pytest.raises(InputError, match="unknown setting.*sigmal"):
         Tracker(body, cams, algorithm="pf", particles=8, device=dev, sigmal=0.2)
+    with pytest.raises(InputError, match="limb_jump.*fraction"):
+        Tracker(body, cams, algorithm="pfpso", particles=8, device=dev, limb_jump=1.5)
+    with pytest.raises(InputError, match="unknown DOF group 'wings' in prior_dofs"):
+        Tracker(body, cams, algorithm="pso", particles=8, device=dev, prior_dofs="trunk+wings")
     t = Tracker(body, cams, algorithm="pso", particles=8, iterations=2, device=dev)
     with pytest.raises(InputError, match="initialize"):
         t.step(None)
@@ -173,7 +179,8 @@ def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, 
     estimate is the best p_best, and every setting changes the search (none is silently ignored)."""
     kw = dict(particles=32, iterations=6, swarms=2, seed=5)
     t, obs = _tracker(dev, tiny_sequence, algorithm, partition="all:2,arms:2,legs:2", swap_legs=0.2,
-                      swap_arms=0.2, prior_weight=0.05, prior_free=0.5, **kw)   # a prior that bites
+                      swap_arms=0.2, prior_weight=0.05, prior_free=0.5, prior_dofs="trunk+larm", limb_jump=0.2,
+                      **kw)   # a prior that bites
     assert [s[2] for s in t.swarm.stages] == [2, 2, 2]
     for i in range(3):
         est = t.step(observe_frame(tiny_sequence, obs, i))
@@ -186,10 +193,17 @@ def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, 
     o = observe_frame(tiny_sequence, obs, 0)
     ref = base.step(o).state
     for extra in (dict(partition="hierarchical"), dict(swap_legs=0.5), dict(init_scale=3.0),
-                  dict(prior_weight=1.0, prior_free=0.25),
+                  dict(prior_weight=1.0, prior_free=0.25), dict(limb_jump=0.5),
                   dict(motion_adapt=0.0, motion_gain=0.0, noise_scale=2.0)):
         other, _ = _tracker(dev, tiny_sequence, algorithm, **kw, **extra)
         assert not np.array_equal(other.step(o).state, ref), extra
+    # the prior's DOF groups change the search too
+    prior = dict(prior_weight=0.05, prior_free=0.5)
+    a, _ = _tracker(dev, tiny_sequence, algorithm, **kw, **prior)
+    b, _ = _tracker(dev, tiny_sequence, algorithm, **kw, **prior, prior_dofs="root")
+    for i in range(2):
+        a.step(observe_frame(tiny_sequence, obs, i)), b.step(observe_frame(tiny_sequence, obs, i))
+    assert not np.array_equal(dev.from_device(a.d_pbest_f, a.n, np.float32), dev.from_device(b.d_pbest_f, b.n, np.float32))
 
 
 def test_a_lost_track_is_moved_back_onto_the_visual_hull(dev, tiny_sequence):

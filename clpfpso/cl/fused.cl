@@ -85,8 +85,8 @@ __kernel void propagate_project(__global float *x, __global const float *src, __
                                 __global const float *sigma, const float scale, __constant const float *lower,
                                 __constant const float *upper, const uint key_lo, const uint key_hi,
                                 __global const uint *framep, const uint iter, const uint stream,
-                                const float frac_legs, const float frac_arms, const uint swap_iter,
-                                const uint swap_stream, const uint n, __constant const float *body,
+                                const float frac_legs, const float frac_arms, const float frac_jump,
+                                const float jump_scale, const uint swap_iter, const uint swap_stream, const uint n, __constant const float *body,
                                 __constant const float *cams, const uint ncam, __global float *rec)
 {
     uint p, c;
@@ -99,8 +99,11 @@ __kernel void propagate_project(__global float *x, __global const float *src, __
     const int s = propagate_source(p, idx, use_idx, src_rows);
     float xn[NDOF];
     propagate_row(xn, src + (size_t)s * NDOF, p, drift, sigma, scale, lower, upper, key, frame, iter, stream);
-    if (frac_legs > 0.0f || frac_arms > 0.0f)
-        swap_row(xn, swap_choice(p, frac_legs, frac_arms, key, frame, swap_iter, swap_stream));
+    if (frac_legs > 0.0f || frac_arms > 0.0f || frac_jump > 0.0f) {
+        const int which = swap_choice(p, frac_legs, frac_arms, frac_jump, key, frame, swap_iter, swap_stream);
+        swap_row(xn, which);
+        jump_row(xn, which, sigma, jump_scale, lower, upper, key, p, frame, swap_iter, swap_stream);
+    }
     if (c == 0) {
         for (int d = 0; d < NDOF; ++d) x[(size_t)p * NDOF + d] = xn[d];
     }

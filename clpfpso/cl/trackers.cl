@@ -122,7 +122,14 @@ __kernel void motion_update(__global const float *est, __global float *last, __g
  * particle i swaps its legs when u.x < frac_legs and its arms when u.y < frac_arms, u = uniforms of counter
  * (0, i, frame * ITER_STRIDE + iter, stream).  Left and right DOFs are written in anatomical (mirrored) terms
  * with identical limits (clpfpso/body.py), so a swap is "the left limb does what the right one did": the
- * leg-crossing and which-knee-is-down ambiguities of silhouettes. */
+ * leg-crossing and which-knee-is-down ambiguities of silhouettes.
+ *
+ * Limb jump (the same kernel, after the swap): when u.z < frac_jump, one limb, floor(4 u.w) (0 left arm,
+ * 1 right arm, 2 left leg, 3 right leg), moves by jump_scale * sigma * N(0, 1) more, normals of counter
+ * (1, i, frame * ITER_STRIDE + iter, stream), clamped into the limits.  A punch or a kick moves a limb 5-10
+ * of the random walk's per-frame spreads in one frame; widening all 26 DOFs that far drowns the search (the
+ * curse of dimension), widening the 4 DOFs of one limb of a few particles does not, and a limb the search has
+ * lost gets proposals near where it went. */
 #ifndef LARM0
 #define LARM0 10
 #endif
@@ -138,46 +145,74 @@ __kernel void motion_update(__global const float *est, __global float *last, __g
 #ifndef LIMB_DOF
 #define LIMB_DOF 4
 #endif
-/* Swap decision of particle i: bit 0 legs, bit 1 arms (counter (0, i, frame * ITER_STRIDE + iter, stream)). */
-inline int swap_choice(uint i, const float frac_legs, const float frac_arms, const uint2 key, const uint frame,
-                       const uint iter, const uint stream)
+#define SWAP_LEGS 1
+#define SWAP_ARMS 2
+#define SWAP_JUMP 4
+/* Decision of particle i: bit 0 legs, bit 1 arms, bit 2 limb jump, bits 3-4 the jumping limb
+ * (counter (0, i, frame * ITER_STRIDE + iter, stream)). */
+inline int swap_choice(uint i, const float frac_legs, const float frac_arms, const float frac_jump,
+                       const uint2 key, const uint frame, const uint iter, const uint stream)
 {
     const float4 u = philox_uniform4(key, trk_ctr(0u, i, frame, iter, stream));
-    return (u.x < frac_legs ? 1 : 0) | (u.y < frac_arms ? 2 : 0);
+    int which = (u.x < frac_legs ? SWAP_LEGS : 0) | (u.y < frac_arms ? SWAP_ARMS : 0);
+    if (u.z < frac_jump) which |= SWAP_JUMP | (min(3, (int)(u.w * 4.0f)) << 3);
+    return which;
 }
 
 inline void swap_row(float *xi, const int which)
 {
-    if (which & 1) {
+    if (which & SWAP_LEGS) {
         for (int k = 0; k < LIMB_DOF; ++k) { float t = xi[LLEG0 + k]; xi[LLEG0 + k] = xi[RLEG0 + k]; xi[RLEG0 + k] = t; }
     }
-    if (which & 2) {
+    if (which & SWAP_ARMS) {
         for (int k = 0; k < LIMB_DOF; ++k) { float t = xi[LARM0 + k]; xi[LARM0 + k] = xi[RARM0 + k]; xi[RARM0 + k] = t; }
     }
 }
 
-__kernel void swap_sides(__global float *x, const float frac_legs, const float frac_arms, const uint key_lo,
-                         const uint key_hi, __global const uint *framep, const uint iter, const uint stream,
-                         const uint n)
+#if LIMB_DOF != 4
+#error "jump_row draws one limb's DOFs from one 4-wide counter block"
+#endif
+inline void jump_row(float *xi, const int which, __global const float *sigma, const float jump_scale,
+                     __constant const float *lower, __constant const float *upper, const uint2 key, const uint i,
+                     const uint frame, const uint iter, const uint stream)
+{
+    if (!(which & SWAP_JUMP)) return;
+    const int limb = (which >> 3) & 3;
+    const int d0 = limb == 0 ? LARM0 : (limb == 1 ? RARM0 : (limb == 2 ? LLEG0 : RLEG0));
+    const float4 g = philox_normal4(key, trk_ctr(1u, i, frame, iter, stream));
+    for (int k = 0; k < LIMB_DOF; ++k) {
+        const int d = d0 + k;
+        xi[d] = clamp(xi[d] + jump_scale * sigma[d] * pick4(g, k), lower[d], upper[d]);
+    }
+}
+
+/* swap_row then jump_row of every particle; sigma: this frame's spread (the propagation's). */
+__kernel void swap_sides(__global float *x, const float frac_legs, const float frac_arms, const float frac_jump,
+                         const float jump_scale, __global const float *sigma, __constant const float *lower,
+                         __constant const float *upper, const uint key_lo, const uint key_hi,
+                         __global const uint *framep, const uint iter, const uint stream, const uint n)
 {
     const uint i = get_global_id(0);
     if (i >= n) return;
-    const int which = swap_choice(i, frac_legs, frac_arms, (uint2)(key_lo, key_hi), framep[0], iter, stream);
+    const uint2 key = (uint2)(key_lo, key_hi);
+    const int which = swap_choice(i, frac_legs, frac_arms, frac_jump, key, framep[0], iter, stream);
     if (!which) return;
     __global float *xg = x + (size_t)i * NDOF;
     float xi[NDOF];
     for (int d = 0; d < NDOF; ++d) xi[d] = xg[d];
     swap_row(xi, which);
+    jump_row(xi, which, sigma, jump_scale, lower, upper, key, i, framep[0], iter, stream);
     for (int d = 0; d < NDOF; ++d) xg[d] = xi[d];
 }
 
 /* Motion prior of the swarm search (a MAP objective instead of the likelihood alone):
- *   f[i] += weight * sum_d max(0, |x_id - center_d| / (free * spread_d) - 1)^2
+ *   f[i] += weight * sum_d dof_w_d * max(0, |x_id - center_d| / (free * spread_d) - 1)^2
  * zero while every DOF stays within ``free`` spreads of the predicted pose, quadratic beyond.  A swarm can
  * otherwise walk in one frame into a mode the silhouettes cannot tell apart from the truth (a person facing
  * backwards, a 180-degree yaw flip) and stay there.  NaN fitness stays NaN. */
 __kernel void motion_prior(__global const float *x, __global float *f, __global const float *center,
-                           __global const float *spread, const float weight, const float free, const uint n)
+                           __global const float *spread, __global const float *dof_w, const float weight,
+                           const float free, const uint n)
 {
     const uint i = get_global_id(0);
     if (i >= n) return;
@@ -186,7 +221,7 @@ __kernel void motion_prior(__global const float *x, __global float *f, __global 
     for (int d = 0; d < NDOF; ++d) {
         const float s = free * spread[d];
         const float z = s > 0.0f ? fabs(xi[d] - center[d]) / s - 1.0f : 0.0f;
-        if (z > 0.0f) pen += z * z;
+        if (z > 0.0f) pen += dof_w[d] * (z * z);
     }
     f[i] += weight * pen;
 }

@@ -213,12 +213,16 @@ class TrackerBase:
                           np.float32(scale), self.d_lower, self.d_upper, self.key[0], self.key[1], self.d_frame,
                           np.uint32(iteration), np.uint32(stream), np.uint32(self.n))
 
-    def _swap_call(self, buf, frac_legs: float, frac_arms: float, iteration: int, stream: int) -> L.Launch | None:
-        """Left/right limb swap of a fraction of the particles in ``buf`` (trackers.cl swap_sides); None if off."""
-        if frac_legs <= 0 and frac_arms <= 0:
+    def _swap_call(self, buf, swap) -> L.Launch | None:
+        """Left/right limb swap and limb jump of a fraction of the particles in ``buf`` (trackers.cl swap_sides;
+        ``swap`` = (frac_legs, frac_arms, frac_jump, jump_scale, iteration, stream)); None if all are off."""
+        legs, arms, jump, jump_scale, iteration, stream = swap
+        if legs <= 0 and arms <= 0 and jump <= 0:
             return None
-        return self._call("swap_sides", self.n, buf, np.float32(frac_legs), np.float32(frac_arms), self.key[0],
-                          self.key[1], self.d_frame, np.uint32(iteration), np.uint32(stream), np.uint32(self.n))
+        f32 = np.float32
+        return self._call("swap_sides", self.n, buf, f32(legs), f32(arms), f32(jump), f32(jump_scale),
+                          self.d_spread, self.d_lower, self.d_upper, self.key[0], self.key[1], self.d_frame,
+                          np.uint32(iteration), np.uint32(stream), np.uint32(self.n))
 
     def _gather_call(self, dst, src, dstf, srcf, idx) -> L.Launch:
         return self._call("gather_rows", self.n, dst, src, dstf, srcf, idx, np.int32(1), np.uint32(self.n))
@@ -233,8 +237,8 @@ class TrackerBase:
 
     # ----- fused launches (self.fused; clpfpso.fitness.FitnessEvaluator.fused_*_launch) ----------------------
     def _propagate_project_call(self, dst, src, idx, src_rows: int, scale: float, iteration: int, stream: int,
-                                drift: bool = False, swap=(0.0, 0.0, 0, 0)) -> L.Launch:
-        """_propagate_call (+ _swap_call's swap of ``swap = (frac_legs, frac_arms, iteration, stream)``) fused
+                                drift: bool = False, swap=(0.0, 0.0, 0.0, 0.0, 0, 0)) -> L.Launch:
+        """_propagate_call (+ _swap_call's swap and jump of ``swap``, the same tuple) fused
         with the fitness projection of the new rows (fused.cl propagate_project): the records for
         :meth:`_raster_call`."""
         use_idx = idx is not None
@@ -242,9 +246,10 @@ class TrackerBase:
         args = (dst, src, idx if use_idx else self.d_zero_idx, np.int32(use_idx), np.int32(src_rows),
                 self.d_drift if drift else self.d_zero_drift, self.d_spread, f32(scale), self.d_lower, self.d_upper,
                 self.key[0], self.key[1], self.d_frame, u32(iteration), u32(stream), f32(swap[0]), f32(swap[1]),
-                u32(swap[2]), u32(swap[3]), u32(self.n))
+                f32(swap[2]), f32(swap[3]), u32(swap[4]), u32(swap[5]), u32(self.n))
         names = ("x", "src", "idx", "use_idx", "src_rows", "drift", "sigma", "scale", "lower", "upper", "key_lo",
-                 "key_hi", "framep", "iter", "stream", "frac_legs", "frac_arms", "swap_iter", "swap_stream", "n")
+                 "key_hi", "framep", "iter", "stream", "frac_legs", "frac_arms", "frac_jump", "jump_scale",
+                 "swap_iter", "swap_stream", "n")
         return self.fitness.fused_project_launch("propagate_project", self.n, *args, names=names)
 
     def _raster_call(self, epilogue: str, f_out, **kw) -> L.Launch:

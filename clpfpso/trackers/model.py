@@ -45,15 +45,20 @@ DOF_GROUPS: dict[str, tuple[int, ...]] = {
 }
 
 
-def _group_mask(expr: str, spec: str) -> np.ndarray:
+def _group_mask(expr: str, spec: str, field: str = "partition") -> np.ndarray:
     mask = np.zeros(NDOF, np.float32)
     for name in expr.split("+"):
         name = name.strip().lower()
         if name not in DOF_GROUPS:
-            raise InputError(f"unknown DOF group {name!r} in partition {spec!r}; groups: "
-                             f"{', '.join(DOF_GROUPS)}", field="partition")
+            raise InputError(f"unknown DOF group {name!r} in {field} {spec!r}; groups: "
+                             f"{', '.join(DOF_GROUPS)}", field=field)
         mask[list(DOF_GROUPS[name])] = 1.0
     return mask
+
+
+def dof_mask(expr: str, field: str) -> np.ndarray:
+    """``(26,)`` float32 1/0 mask of a '+'-joined list of :data:`DOF_GROUPS` names (e.g. ``"root+torso"``)."""
+    return _group_mask(str(expr), str(expr), field)
 
 
 def partition_preset(name: str, iterations: int) -> str:

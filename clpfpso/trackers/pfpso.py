@@ -6,7 +6,8 @@ Per frame, with N particles and K iterations (K fitness evaluations per particle
   1. prediction: x = clamp(p_best_prev + drift + init_scale * spread * N(0, 1)) (the motion model of
      clpfpso.trackers.model: velocity term and adaptive spread; at the first frame p_best is the initial pose);
      a fraction of the predictions with left and right legs (``swap_legs``, default 0) or arms (``swap_arms``)
-     exchanged, so a swapped mode (crossing legs, the other knee down) competes in the weights;
+     exchanged, so a swapped mode (crossing legs, the other knee down) competes in the weights, and a
+     fraction (``limb_jump``) with one limb moved ``limb_jump_scale`` spreads further (a fast or lost limb);
   2. evaluation (the PSO's first iteration) and PF weights  log w = -f^2 / (2 sigma_l^2);
   3. parallel resampling (scan + binary search, scheme selectable; systematic by default);
   4. diversification: each resampled particle gets a random initial velocity div_scale * sigma * N(0, 1),
@@ -42,7 +43,7 @@ class PFPSOTracker(SwarmTracker):
             # gather + diversification + p_best + g_best
             self._f_init = self._propagate_project_call(self.d_x2, self.d_pbest, None, self.n, self.init_scale, 0,
                                                         P.STREAM_PF_NOISE, drift=True,
-                                                        swap=(self.swap_legs, self.swap_arms, 0, P.STREAM_SWAP))
+                                                        swap=self.swap)
             self._f_raster = self._raster_call("logw", self.d_f, lw=self.d_lw, beta=1.0 / self.sigma_l ** 2)
             self._f_start = self.swarm.start_gather_call(self.d_x, self.d_f2, self.div_scale, P.STREAM_DIVERSIFY,
                                                          src=self.d_x2, src_f=self.d_f, idx=self.d_idx)
@@ -50,7 +51,7 @@ class PFPSOTracker(SwarmTracker):
         # prediction into d_x2 from last frame's p_best; resampled particles gathered into d_x (the swarms')
         self._c_init = self._propagate_call(self.d_x2, self.d_pbest, None, self.n, self.init_scale, 0,
                                             P.STREAM_PF_NOISE, drift=True)
-        self._c_swap = self._swap_call(self.d_x2, self.swap_legs, self.swap_arms, 0, P.STREAM_SWAP)
+        self._c_swap = self._swap_call(self.d_x2, self.swap)
         self._c_lw = self._log_weights_call(self.d_f, 1.0 / self.sigma_l ** 2, 0, False)
         self._c_gather = self._gather_call(self.d_x, self.d_x2, self.d_f2, self.d_f, self.d_idx)
         self._c_start = self.swarm.start_call(self.d_f2, self.div_scale, P.STREAM_DIVERSIFY)

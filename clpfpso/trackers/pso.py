@@ -3,7 +3,9 @@
 Per frame, K iterations = K fitness evaluations per particle:
   1. particles drawn around the predicted pose (clpfpso.trackers.model: the previous estimate plus the motion
      model's velocity term), x = clamp(centre + init_scale * spread * N(0, 1)), v = 0; a fraction of them with
-     their left and right legs (``swap_legs``) or arms (``swap_arms``) exchanged; evaluated; p_best = x;
+     their left and right legs (``swap_legs``) or arms (``swap_arms``) exchanged, and a fraction
+     (``limb_jump``) with one limb moved ``limb_jump_scale`` spreads further (trackers.cl swap_sides: the fast
+     limbs of a punch or a kick); evaluated; p_best = x;
   2. K-1 times: update (eq. 1-2, velocity clamp, limits), evaluate, p_best, g_best (segmented argmin);
   3. estimate = g_best. With ``swarms`` > 1 the particles form independent swarms of equal size and the
      estimate is the best of their g_best.
@@ -18,7 +20,10 @@ iterations. Defaults are Clerc's constriction values (w = 0.7298, c1 = c2 = 1.49
 """
 from __future__ import annotations
 
+import math
+
 from .. import primitives as P
+from ..errors import InputError
 from .base import NDOF, TrackerBase
 from .stages import SwarmStage
 
@@ -31,6 +36,16 @@ class SwarmTracker(TrackerBase):
         self.init_scale = float(t.setdefault("init_scale", 1.0))
         self.swap_legs = float(t.setdefault("swap_legs", 0.0))
         self.swap_arms = float(t.setdefault("swap_arms", 0.0))
+        self.limb_jump = float(t.setdefault("limb_jump", 0.0))
+        self.limb_jump_scale = float(t.setdefault("limb_jump_scale", 4.0))
+        for name in ("swap_legs", "swap_arms", "limb_jump"):
+            v = getattr(self, name)
+            if not (0.0 <= v <= 1.0):
+                raise InputError(f"{name} is a fraction of the particles, in [0, 1]; got {v}", field=name)
+        if not (math.isfinite(self.limb_jump_scale) and self.limb_jump_scale >= 0):
+            raise InputError(f"limb_jump_scale must be >= 0, got {self.limb_jump_scale}", field="limb_jump_scale")
+        # (legs, arms, jump, jump scale, iteration, stream) of trackers.cl swap_sides (base._swap_call)
+        self.swap = (self.swap_legs, self.swap_arms, self.limb_jump, self.limb_jump_scale, 0, P.STREAM_SWAP)
         self.swarm = sw = SwarmStage(self, vmax_default)
         self.swarm_size, self.d_pbest, self.d_pbest_f, self.d_gidx = sw.swarm_size, sw.d_pbest, sw.d_pbest_f, sw.d_gidx
 
@@ -46,12 +61,12 @@ class PSOTracker(SwarmTracker):
         if self.fused:  # 3 launches: initialisation + swap + projection, raster + combine, pso_start + g_best
             self._f_init = self._propagate_project_call(self.d_x, self.d_center, None, 1, self.init_scale, 0,
                                                         P.STREAM_PSO_INIT,
-                                                        swap=(self.swap_legs, self.swap_arms, 0, P.STREAM_SWAP))
+                                                        swap=self.swap)
             self._f_raster = self._raster_call("combine", self.d_f)
             self._f_start = self.swarm.start_gather_call(self.d_x, self.d_f, 0.0, P.STREAM_PSO_INIT)
             return
         self._c_init = self._propagate_call(self.d_x, self.d_center, None, 1, self.init_scale, 0, P.STREAM_PSO_INIT)
-        self._c_swap = self._swap_call(self.d_x, self.swap_legs, self.swap_arms, 0, P.STREAM_SWAP)
+        self._c_swap = self._swap_call(self.d_x, self.swap)
         self._c_start = self.swarm.start_call(self.d_f, 0.0, P.STREAM_PSO_INIT)
 
     def _reset(self, state) -> None:

@@ -12,7 +12,7 @@ import pyopencl as cl
 
 from .. import launch as L
 from .. import primitives as P
-from .model import NDOF, iteration_masks, parse_partition
+from .model import NDOF, dof_mask, iteration_masks, parse_partition
 
 
 class SwarmStage:
@@ -24,7 +24,7 @@ class SwarmStage:
     ``vmax_default``), ``partition`` (default "none"), ``stage_vscale`` (velocity at a stage start, 0.5),
     ``prior_weight`` / ``prior_free`` (the motion prior added to the fitness of every swarm evaluation,
     trackers.cl ``motion_prior``: zero within ``prior_free`` spreads of the predicted pose, then quadratic
-    with weight ``prior_weight``; 0 switches it off).
+    with weight ``prior_weight``; 0 switches it off; ``prior_dofs``: the DOF groups it holds, default ``"all"``).
 
     Use: ``start_call(f_buf, vscale, stream)`` makes the launch that sets p_best = x (with fitness ``f_buf``) and
     fresh velocities; after it ``begin()`` finds each swarm's g_best, ``iterate()`` runs iterations 2..K and
@@ -51,6 +51,11 @@ class SwarmStage:
         # (bench/results/accuracy-final-*).  A prior that keeps each swarm's own mode is the next try.
         self.prior_weight = float(t.setdefault("prior_weight", 0.0))
         self.prior_free = float(t.setdefault("prior_free", 4.0))
+        # which DOFs the prior holds (DOF groups of clpfpso.trackers.model, '+'-joined): "trunk" leaves the limbs
+        # free to follow a punch or a kick while the pelvis and torso, which a lost limb drags along to explain
+        # its silhouette, keep near the prediction
+        self.prior_dofs = str(t.setdefault("prior_dofs", "all"))
+        self.d_prior_w = trk.dev.to_device(np.tile(dof_mask(self.prior_dofs, "prior_dofs"), trk.B))
         self.stages = parse_partition(self.partition, trk.iterations)
         masks, self.stage_start = iteration_masks(self.stages)
         dev, n, swarms, B = trk.dev, trk.n, trk.swarms, trk.B
@@ -132,7 +137,7 @@ class SwarmStage:
         if self.prior_weight <= 0:
             return None
         trk = self.trk
-        return trk._call("motion_prior", trk.n, x_buf, f_buf, trk.d_center, trk.d_spread,
+        return trk._call("motion_prior", trk.n, x_buf, f_buf, trk.d_center, trk.d_spread, self.d_prior_w,
                          np.float32(self.prior_weight), np.float32(self.prior_free), np.uint32(trk.n))
 
     def evaluate(self) -> None:
