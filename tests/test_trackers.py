@@ -84,6 +84,11 @@ def _assert_swarm_fitness(t, states, pf):
         spread = t.dev.from_device(t.d_spread, 26, np.float32)
         with_prior = R.trk_motion_prior(states, f, center, spread, sw.prior_weight, sw.prior_free,
                                         dof_mask(sw.prior_dofs, "prior_dofs"))
+    if sw.limit_prior > 0:   # centred on the middle of each body DOF's range, not the root's
+        lo, hi = t.lower.astype(np.float64), t.upper.astype(np.float64)
+        body = np.r_[np.zeros(6), np.ones(20)].astype(np.float32)
+        with_prior = R.trk_motion_prior(states, with_prior, ((lo + hi) / 2).astype(np.float32),
+                                        ((hi - lo) / 2).astype(np.float32), sw.limit_prior, sw.limit_free, body)
     ok = np.isclose(pf, with_prior, atol=1e-6, rtol=0)
     if t.algorithm == "pfpso":
         ok |= np.isclose(pf, f, atol=1e-6, rtol=0)
@@ -180,7 +185,7 @@ def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, 
     kw = dict(particles=32, iterations=6, swarms=2, seed=5)
     t, obs = _tracker(dev, tiny_sequence, algorithm, partition="all:2,arms:2,legs:2", swap_legs=0.2,
                       swap_arms=0.2, prior_weight=0.05, prior_free=0.5, prior_dofs="trunk+larm", limb_jump=0.2,
-                      **kw)   # a prior that bites
+                      limit_prior=0.5, limit_free=0.3, **kw)   # a prior that bites
     assert [s[2] for s in t.swarm.stages] == [2, 2, 2]
     for i in range(3):
         est = t.step(observe_frame(tiny_sequence, obs, i))
@@ -194,6 +199,7 @@ def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, 
     ref = base.step(o).state
     for extra in (dict(partition="hierarchical"), dict(swap_legs=0.5), dict(init_scale=3.0),
                   dict(prior_weight=1.0, prior_free=0.25), dict(limb_jump=0.5),
+                  dict(limit_prior=2.0, limit_free=0.1),
                   dict(motion_adapt=0.0, motion_gain=0.0, noise_scale=2.0)):
         other, _ = _tracker(dev, tiny_sequence, algorithm, **kw, **extra)
         assert not np.array_equal(other.step(o).state, ref), extra

@@ -24,13 +24,15 @@ class SwarmStage:
     ``vmax_default``), ``partition`` (default "none"), ``stage_vscale`` (velocity at a stage start, 0.5),
     ``prior_weight`` / ``prior_free`` (the motion prior added to the fitness of every swarm evaluation,
     trackers.cl ``motion_prior``: zero within ``prior_free`` spreads of the predicted pose, then quadratic
-    with weight ``prior_weight``; 0 switches it off; ``prior_dofs``: the DOF groups it holds, default ``"all"``).
+    with weight ``prior_weight``; 0 switches it off; ``prior_dofs``: the DOF groups it holds, default ``"all"``),
+    ``limit_prior`` / ``limit_free`` (the joint-limit prior, the same kernel centred on the middle of each body
+    DOF's range with the half-range as its spread: zero within ``limit_free`` of the half-range; 0: off).
 
     Use: ``start_call(f_buf, vscale, stream)`` makes the launch that sets p_best = x (with fitness ``f_buf``) and
     fresh velocities; after it ``begin()`` finds each swarm's g_best, ``iterate()`` runs iterations 2..K and
     writes the best swarm's best into ``trk.d_est``.
 
-    Fused (``self.fused``: ``trk.fused`` and no stage starts and no motion prior): the frame starts with
+    Fused (``self.fused``: ``trk.fused`` and no stage starts and no prior): the frame starts with
     ``start_gather_call`` (gather, start and g_best in one launch) and each iteration is 2 launches
     (``_build_fused``); the last one writes the estimate too.  Else 4-6 launches per iteration."""
 
@@ -56,6 +58,19 @@ class SwarmStage:
         # its silhouette, keep near the prediction
         self.prior_dofs = str(t.setdefault("prior_dofs", "all"))
         self.d_prior_w = trk.dev.to_device(np.tile(dof_mask(self.prior_dofs, "prior_dofs"), trk.B))
+        # joint-limit prior (the same kernel, centred on the middle of each body DOF's range): zero within
+        # ``limit_free`` of the half-range, quadratic beyond, weight ``limit_prior``.  A pose at the edge of
+        # anatomy is rare, but the search parks DOFs there to make up for another one (a torso twisted to
+        # its limit against a pelvis yaw that drifted); 0 switches it off.
+        self.limit_prior = float(t.setdefault("limit_prior", 0.0))
+        self.limit_free = float(t.setdefault("limit_free", 0.8))
+        if self.limit_prior > 0:
+            lo, hi = trk.lower.astype(np.float64), trk.upper.astype(np.float64)
+            body_dofs = np.zeros(NDOF, np.float32)
+            body_dofs[6:] = 1.0   # not the root: the position is unbounded, the roll free, yaw a turn counter
+            self.d_limit_mid = trk.dev.to_device(np.tile(((lo + hi) / 2).astype(np.float32), trk.B))
+            self.d_limit_half = trk.dev.to_device(np.tile(((hi - lo) / 2).astype(np.float32), trk.B))
+            self.d_limit_w = trk.dev.to_device(np.tile(body_dofs, trk.B))
         self.stages = parse_partition(self.partition, trk.iterations)
         masks, self.stage_start = iteration_masks(self.stages)
         dev, n, swarms, B = trk.dev, trk.n, trk.swarms, trk.B
@@ -130,15 +145,24 @@ class SwarmStage:
                         cl.LocalMemory(4 * wg), cl.LocalMemory(4 * wg))
 
     def prior_call(self, x_buf, f_buf):
-        """The motion-prior launch adding to ``f_buf`` for the states in ``x_buf`` (None when it is off).
-        Only the swarm iterations use it: PF-PSO's prediction is drawn from the motion model already, and its
+        """The prior launches adding to ``f_buf`` for the states in ``x_buf``: the motion prior, then the
+        joint-limit prior (None when both are off).
+        Only the swarm iterations use them: PF-PSO's prediction is drawn from the motion model already, and its
         particles come from every swarm's mode, so a prior centred on the best swarm's estimate there would
         weigh the other modes out (measured: turn seed 3 192 mm with it, 66 without)."""
-        if self.prior_weight <= 0:
-            return None
         trk = self.trk
-        return trk._call("motion_prior", trk.n, x_buf, f_buf, trk.d_center, trk.d_spread, self.d_prior_w,
-                         np.float32(self.prior_weight), np.float32(self.prior_free), np.uint32(trk.n))
+        f32, launches = np.float32, []
+        if self.prior_weight > 0:
+            launches.append(trk._call("motion_prior", trk.n, x_buf, f_buf, trk.d_center, trk.d_spread,
+                                      self.d_prior_w, f32(self.prior_weight), f32(self.prior_free),
+                                      np.uint32(trk.n)))
+        if self.limit_prior > 0:
+            launches.append(trk._call("motion_prior", trk.n, x_buf, f_buf, self.d_limit_mid, self.d_limit_half,
+                                      self.d_limit_w, f32(self.limit_prior), f32(self.limit_free),
+                                      np.uint32(trk.n)))
+        if not launches:
+            return None
+        return launches[0] if len(launches) == 1 else (lambda: [c() for c in launches])
 
     def evaluate(self) -> None:
         """Fitness of the swarm particles ``trk.d_x`` into ``trk.d_f``, with the motion prior when it is on."""
