@@ -7,7 +7,9 @@
 1. One synthetic 4-camera sequence per motion (clpfpso.synth.make_sequence; cached in bench/.cache keyed by
    every synth argument and a hash of the synth code), 960x540 at the clip's natural speed (25 fps), by
    default with ``mismatch=True`` (the rendered person differs from our body model: shape, loose clothes, a
-   prop, a varied rig; the sequence then has no body.json, only the frame-0 joints).
+   prop, a varied rig; the sequence then has no body.json, only the frame-0 joints).  One synth seed draws one
+   subject (body, outfit, prop, rig) for every motion; ``--vary-subject`` gives motion i seed + i, so the
+   test set holds as many people and outfits as motions (each motion's outfit is in the results).
 2. PF, PSO, PF-PSO, APF at an equal budget of ``--budget`` evaluations per frame (3000: PF 3000, PSO and PF-PSO
    300 x 10, APF 600 x 5 layers), ``--seeds`` seeds, working width 480. Each run is what
    ``clpfpso.track(seq, ..., working_width=480, overlays=False)`` does (same body, initial pose, tracker
@@ -175,6 +177,15 @@ def build_sequence(clip: str, frames: int, width: int, height: int, seed: int, k
     return d
 
 
+def subject_of(d: Path) -> dict:
+    """What the synth drew for the person in sequence folder ``d``: outfit pieces, prop, shape jitter."""
+    mm = json.loads((d / "sequence.json").read_text()).get("meta", {}).get("model_mismatch") or {}
+    o = mm.get("outfit") or {}
+    return {"outfit": "+".join(str(o[k]) for k in ("bottom", "top", "sleeves", "hair") if k in o) or "none",
+            "prop": (mm.get("prop") or {}).get("kind") if isinstance(mm.get("prop"), dict) else mm.get("prop"),
+            "shape_jitter": mm.get("shape_jitter")}
+
+
 # ----- statistics --------------------------------------------------------------------------------------------
 def run_stats(res, gt) -> dict:
     """Per-run statistics of a tracking result (``errors``, ``joints``, ``frames``, ``seconds`` and, from a
@@ -332,9 +343,13 @@ def markdown(out: dict) -> str:
              f"seeds of the per-seed mean; {st['frames']} frames at {st['fps']:g} fps, 4 cameras, "
              f"{st['width']}x{st['height']} rendered {'with' if st['mismatch'] else 'without'} model mismatch"
              f"{' (' + ', '.join(f'{k}={v}' for k, v in st['synth_extra'].items()) + ')' if st['synth_extra'] else ''}"
+             f"{'; each motion its own subject (synth seed + motion index)' if st.get('vary_subject') else ''}"
              f", tracked at {st['working_width'] or st['width']} px wide; {st['budget']} evaluations per frame; tracker settings "
              f"{st['tracker_settings'] or 'default'}; device {out['device'].get('name', out['device'])}; {out['environment']['date']}"
              f"{'' if out.get('complete') else ' (PARTIAL)'}.", ""]
+    subj = {m: motions[m].get("subject") for m in names if motions[m].get("subject")}
+    if subj:
+        lines += ["Subjects (outfit, prop): " + "; ".join(f"{m} {v['outfit']}, {v['prop']}" for m, v in subj.items()), ""]
     ev = out.get("everyday_mean", {})
     lines += ["| algorithm | particles x it. | " + " | ".join(names) + " | everyday mean |",
               "|" + "---|" * (3 + len(names))]
@@ -484,6 +499,9 @@ def main(argv=None) -> int:
     ap.add_argument("--width", type=int, default=None, help="render width (960; quick 160); height = 9/16")
     ap.add_argument("--fps", type=float, default=25.0)
     ap.add_argument("--synth-seed", type=int, default=0)
+    ap.add_argument("--vary-subject", action="store_true",
+                    help="render motion i with synth seed + i: its own body, outfit, prop and rig (by default "
+                         "every motion shows the same subject, the one synth seed draws)")
     ap.add_argument("--mismatch", dest="mismatch", action="store_true", default=True,
                     help="render a person unlike the body model (default)")
     ap.add_argument("--no-mismatch", dest="mismatch", action="store_false")
@@ -550,6 +568,7 @@ def main(argv=None) -> int:
                     + ([args.tag] if args.tag else []) + [device_slug(dev0)])
     settings = {"motions": motions, "algorithms": algorithms, "frames": frames, "seeds": seeds,
                 "width": width, "height": height, "fps": args.fps, "synth_seed": args.synth_seed,
+                "vary_subject": bool(args.vary_subject),
                 "mismatch": args.mismatch, "synth_extra": synth_extra, "synth_code": synth_code_hash(),
                 "budget": args.budget, "working_width": ww, "observer": observer_kw,
                 "tracker_settings": {a: s for a, s in sets.items() if s and a in algorithms},
@@ -575,12 +594,13 @@ def main(argv=None) -> int:
     # 1. sequences (rendering is host work and single-threaded: several at once with --jobs)
     t0 = time.perf_counter()
     jobs = max(1, min(args.jobs or max(1, (os.cpu_count() or 2) // 2), len(motions)))
+    synth_seeds = [args.synth_seed + (i if args.vary_subject else 0) for i in range(len(motions))]
     if jobs > 1:
         with ProcessPoolExecutor(jobs) as pool:
-            dirs = list(pool.map(build_sequence, motions, *zip(*[(frames, width, height, args.synth_seed,
-                                                                    synth_kw)] * len(motions))))
+            dirs = list(pool.map(build_sequence, motions, [frames] * len(motions), [width] * len(motions),
+                                 [height] * len(motions), synth_seeds, [synth_kw] * len(motions)))
     else:
-        dirs = [build_sequence(m, frames, width, height, args.synth_seed, synth_kw) for m in motions]
+        dirs = [build_sequence(m, frames, width, height, s, synth_kw) for m, s in zip(motions, synth_seeds)]
     print(f"{len(motions)} sequences ready in {time.perf_counter() - t0:.1f} s ({jobs} job(s))")
 
     cache: dict = {}   # (motion, algo, n, k, seed) -> run stats, reused by the sweep
@@ -598,7 +618,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         mo = loaded[m] = Motion(m, d, ww, observer_kw)
         print(f"{m}: {mo.seq.n_frames} frames observed in {time.perf_counter() - t0:.1f} s ({d.name})")
-        entry = {"sequence": d.name, "runs": {}}
+        entry = {"sequence": d.name, "subject": subject_of(d), "runs": {}}
         out["motions"][m] = entry
         states = {}
         for a in algorithms:
