@@ -153,6 +153,8 @@ def test_bad_arguments_are_clear_errors(dev, tiny_sequence):
         Tracker(body, cams, algorithm="pf", particles=8, device=dev, sigmal=0.2)
     with pytest.raises(InputError, match="limb_jump.*fraction"):
         Tracker(body, cams, algorithm="pfpso", particles=8, device=dev, limb_jump=1.5)
+    with pytest.raises(InputError, match="limit_free is a fraction"):
+        Tracker(body, cams, algorithm="pso", particles=8, device=dev, limit_prior=0.5, limit_free=0)
     with pytest.raises(InputError, match="unknown DOF group 'wings' in prior_dofs"):
         Tracker(body, cams, algorithm="pso", particles=8, device=dev, prior_dofs="trunk+wings")
     t = Tracker(body, cams, algorithm="pso", particles=8, iterations=2, device=dev)

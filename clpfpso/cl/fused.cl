@@ -15,8 +15,8 @@
  *
  * Kernels (arguments after the move's own: body, cams, ncam, rec -- FitnessEvaluator.fused_project_launch)
  *   pso_move_project   pso_update (x, v -> xo, vo) + projection of xo
- *   propagate_project  propagate (src[idx or i % src_rows] -> x) + swap_sides (when a fraction > 0) +
- *                      projection of x
+ *   propagate_project  propagate (src[idx or i % src_rows] -> x) + swap_sides (swaps and limb jumps, when a
+ *                      fraction > 0) + projection of x
  */
 #ifndef CLPFPSO_FUSED_CL
 #define CLPFPSO_FUSED_CL
@@ -86,8 +86,9 @@ __kernel void propagate_project(__global float *x, __global const float *src, __
                                 __constant const float *upper, const uint key_lo, const uint key_hi,
                                 __global const uint *framep, const uint iter, const uint stream,
                                 const float frac_legs, const float frac_arms, const float frac_jump,
-                                const float jump_scale, const uint swap_iter, const uint swap_stream, const uint n, __constant const float *body,
-                                __constant const float *cams, const uint ncam, __global float *rec)
+                                const float jump_scale, const uint swap_iter, const uint swap_stream,
+                                const uint n, __constant const float *body, __constant const float *cams,
+                                const uint ncam, __global float *rec)
 {
     uint p, c;
     if (!fused_item(n, ncam, &p, &c)) return;

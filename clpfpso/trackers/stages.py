@@ -7,11 +7,14 @@ other's launches.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pyopencl as cl
 
 from .. import launch as L
 from .. import primitives as P
+from ..errors import InputError
 from .model import NDOF, dof_mask, iteration_masks, parse_partition
 
 
@@ -64,6 +67,11 @@ class SwarmStage:
         # its limit against a pelvis yaw that drifted); 0 switches it off.
         self.limit_prior = float(t.setdefault("limit_prior", 0.0))
         self.limit_free = float(t.setdefault("limit_free", 0.8))
+        if not (math.isfinite(self.limit_prior) and self.limit_prior >= 0):
+            raise InputError(f"limit_prior must be >= 0, got {self.limit_prior}", field="limit_prior")
+        if not (math.isfinite(self.limit_free) and 0 < self.limit_free <= 1):
+            raise InputError(f"limit_free is a fraction of each DOF's half-range, in (0, 1]; got {self.limit_free}",
+                             field="limit_free")
         if self.limit_prior > 0:
             lo, hi = trk.lower.astype(np.float64), trk.upper.astype(np.float64)
             body_dofs = np.zeros(NDOF, np.float32)
