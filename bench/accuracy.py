@@ -180,10 +180,9 @@ def build_sequence(clip: str, frames: int, width: int, height: int, seed: int, k
 def subject_of(d: Path) -> dict:
     """What the synth drew for the person in sequence folder ``d``: outfit pieces, prop, shape jitter."""
     mm = json.loads((d / "sequence.json").read_text()).get("meta", {}).get("model_mismatch") or {}
-    o = mm.get("outfit") or {}
+    o, prop = mm.get("outfit") or {}, mm.get("prop")
     return {"outfit": "+".join(str(o[k]) for k in ("bottom", "top", "sleeves", "hair") if k in o) or "none",
-            "prop": (mm.get("prop") or {}).get("kind") if isinstance(mm.get("prop"), dict) else mm.get("prop"),
-            "shape_jitter": mm.get("shape_jitter")}
+            "prop": prop.get("kind") if isinstance(prop, dict) else prop, "shape_jitter": mm.get("shape_jitter")}
 
 
 # ----- statistics --------------------------------------------------------------------------------------------

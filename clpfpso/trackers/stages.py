@@ -60,7 +60,9 @@ class SwarmStage:
         # free to follow a punch or a kick while the pelvis and torso, which a lost limb drags along to explain
         # its silhouette, keep near the prediction
         self.prior_dofs = str(t.setdefault("prior_dofs", "all"))
-        self.d_prior_w = trk.dev.to_device(np.tile(dof_mask(self.prior_dofs, "prior_dofs"), trk.B))
+        prior_w = dof_mask(self.prior_dofs, "prior_dofs")   # checked even while the prior is off
+        if self.prior_weight > 0:
+            self.d_prior_w = trk.dev.to_device(np.tile(prior_w, trk.B))
         # joint-limit prior (the same kernel, centred on the middle of each body DOF's range): zero within
         # ``limit_free`` of the half-range, quadratic beyond, weight ``limit_prior``.  A pose at the edge of
         # anatomy is rare, but the search parks DOFs there to make up for another one (a torso twisted to
@@ -74,8 +76,8 @@ class SwarmStage:
                              field="limit_free")
         if self.limit_prior > 0:
             lo, hi = trk.lower.astype(np.float64), trk.upper.astype(np.float64)
-            body_dofs = np.zeros(NDOF, np.float32)
-            body_dofs[6:] = 1.0   # not the root: the position is unbounded, the roll free, yaw a turn counter
+            # not the root: its position is unbounded, its roll free, its yaw a turn counter
+            body_dofs = dof_mask("torso+limbs", "limit_prior")
             self.d_limit_mid = trk.dev.to_device(np.tile(((lo + hi) / 2).astype(np.float32), trk.B))
             self.d_limit_half = trk.dev.to_device(np.tile(((hi - lo) / 2).astype(np.float32), trk.B))
             self.d_limit_w = trk.dev.to_device(np.tile(body_dofs, trk.B))
@@ -173,7 +175,7 @@ class SwarmStage:
         return launches[0] if len(launches) == 1 else (lambda: [c() for c in launches])
 
     def evaluate(self) -> None:
-        """Fitness of the swarm particles ``trk.d_x`` into ``trk.d_f``, with the motion prior when it is on."""
+        """Fitness of the swarm particles ``trk.d_x`` into ``trk.d_f``, with the priors that are on."""
         self.trk._evaluate(self.trk.d_x, self.trk.d_f)
         if self._c_prior is not None:
             self._c_prior()
