@@ -3,7 +3,8 @@
 #   bash bench/gpu_session.sh variants        tracker settings compared (PF-PSO 300x10, every everyday motion)
 #   bash bench/gpu_session.sh gpu             4 algorithms, defaults, attribution, PF-PSO budget sweep (one command)
 #   bash bench/gpu_session.sh full [SETS...]  4 algorithms at equal budget + attribution + budget sweep
-#   bash bench/gpu_session.sh checks          kernel tests on the GPU and on PoCL 5.0, Table 1 with both (issue 11)
+#   bash bench/gpu_session.sh checks          kernel tests on the GPU and on PoCL 5.0, fused launches, batch B sweep,
+#                                             Table 1 with both (issues 11, 15)
 # Needs the pyopencl wheels in .gpuwheels/ (copied from ../shared/gpu/wheels; carried with the call) and writes
 # what comes back under $OUT (a tarball of bench/results/accuracy-*, the log, nvidia-smi's card and driver).
 set -euo pipefail
@@ -58,8 +59,11 @@ checks)
     for a in "pfpso --particles 300 --iterations 10" "pf --particles 4000 --iterations 1"; do
         timeout "${FUSED_TIMEOUT:-40}" python3 bench/fused.py --device nvidia --algorithm $a --frames 20 --rounds 5 2>&1 | tail -4 | tee -a "$log" || true
     done
+    # issue 15 item 4: sequence-frames/s of one BatchTracker against B (target: B = 32 >= 20x B = 1)
+    timeout "${BATCH_TIMEOUT:-120}" python3 bench/batch_gpu.py --device nvidia --B 1,4,16,32,64 --frames 4 2>&1 \
+        | tail -12 | tee -a "$log" || true
     timeout "${BENCH_TIMEOUT:-200}" python3 bench/table1.py $devs --frames 12 --tag gpu-vs-pocl 2>&1 | tail -30 | tee -a "$log" || true
-    tar czf "$OUT/results-$stage.tgz" bench/results/table1-* 2>/dev/null || true
+    tar czf "$OUT/results-$stage.tgz" bench/results/table1-* bench/results/batchgpu-* 2>/dev/null || true
     exit 0
     ;;
 *) echo "unknown stage $stage" >&2; exit 2 ;;

@@ -221,8 +221,9 @@ class FitnessEvaluator:
       them, in order).  See the module docstring for splitting cameras over devices.
     * ``contours``: the outline of the edge term, ``"outer"``, ``"internal"`` or ``"internal_nonadjacent"``
       (module docstring, "Outline").
-    * ``batch``: B sequences' observations (``set_observation(obs, seq)``) and records for a batched tracker's
-      fused launches (clpfpso/cl/batch.cl, clpfpso.trackers.batch); ``group_argmin``: the default of
+    * ``batch``: B sequences' observations (``set_observation(obs, seq)``), bodies (``set_body(body, seq)``),
+      rigs (``set_cameras(cameras, seq)``) and records for a batched tracker's fused launches
+      (clpfpso/cl/batch.cl, clpfpso.trackers.batch); ``group_argmin``: the default of
       :meth:`fused_raster_launch`'s (None: on GPUs).
 
     Host API: :meth:`set_observation` once per frame, then :meth:`evaluate` / :meth:`evaluate_per_camera` /
@@ -325,12 +326,13 @@ class FitnessEvaluator:
         self.batch = Bt = int(batch)
         self.group_argmin = group_argmin  # fused_raster_launch's default (None: on GPUs)
         self._batch_defines = {"CLPFPSO_BATCH": 1} if Bt > 1 else {}
-        self._d_body = dev_.to_device(np.ascontiguousarray(body.packed(), dtype=np.float32), read_only=True)
-        cam_block = np.stack([np.asarray(c.packed(), dtype=np.float32) for c in cams])
-        if cam_block.shape[1] != CAMERA_FLOATS:
-            raise InputError(f"camera blocks have {cam_block.shape[1]} floats, fitness_project.cl reads "
-                             f"{CAMERA_FLOATS}", field="cameras")
-        self._d_cams = dev_.to_device(cam_block, read_only=True)
+        # one body and one rig block per sequence (a batched tracker's subjects and rigs: set_body / set_cameras
+        # with seq); the un-batched launches read block 0
+        self.bodies, self.rigs = [body] * Bt, [cams] * Bt
+        self._d_body = dev_.to_device(np.ascontiguousarray(np.tile(body.packed(), Bt), dtype=np.float32),
+                                      read_only=True)
+        cam_block = self._camera_block(cams)
+        self._d_cams = dev_.to_device(np.ascontiguousarray(np.tile(cam_block, (Bt, 1))), read_only=True)
         self._d_states = dev_.empty(mp * N_DOF * 4)
         self._d_rec = dev_.empty(Bt * mp * self.ncam * REC_FLOATS * 4)
         self._d_fcam = dev_.empty(Bt * mp * self.ncam * 4)
@@ -395,17 +397,58 @@ class FitnessEvaluator:
         return self._combine(wait_for, gsize=cover(n, self._combine_ls))
 
     # ----- body --------------------------------------------------------------------------------------------
-    def set_body(self, body) -> None:
+    def set_body(self, body, seq: int | None = None) -> None:
         """Use ``body`` (a :class:`clpfpso.body.BodyModel`) from the next enqueue on: its packed block is
         copied into the existing device buffer, so the kernels' arguments stay bound.  In-order queue: work
-        enqueued before this call still sees the old body.  Used to search body shapes (clpfpso.shape)."""
+        enqueued before this call still sees the old body.  Used to search body shapes (clpfpso.shape).
+        ``seq``: only sequence s's block of a batched evaluator (its own subject); None: every block."""
         block = np.ascontiguousarray(body.packed(), dtype=np.float32)
-        if block.shape != (self._d_body.size // 4,):
-            raise InputError(f"body block has {block.size} floats, the evaluator holds {self._d_body.size // 4}",
-                             field="body")
+        per = self._d_body.size // 4 // self.batch
+        if block.shape != (per,):
+            raise InputError(f"body block has {block.size} floats, the evaluator holds {per}", field="body")
+        seqs = self._seqs(seq)
+        data = np.ascontiguousarray(np.tile(block, len(seqs))) if seq is None else block
         # blocking: the host array is a temporary
-        cl.enqueue_copy(self.dev.queue, self._d_body, block, is_blocking=True)
-        self.body = body
+        cl.enqueue_copy(self.dev.queue, self._d_body, data, is_blocking=True, dst_offset=seqs[0] * block.nbytes)
+        for s in seqs:
+            self.bodies[s] = body
+        if seqs[0] == 0:
+            self.body = body
+
+    def set_cameras(self, cameras, seq: int | None = None) -> None:
+        """Use the rig ``cameras`` (as many as the evaluator's, each within the working canvas) from the next
+        enqueue on, for sequence ``seq``'s block of a batched evaluator (another trial's calibration) or, with
+        None, for all; the kernels' arguments stay bound.  Only the fused launches read blocks other than 0."""
+        cams = list(cameras)
+        if len(cams) != self.ncam:
+            raise InputError(f"{len(cams)} cameras for an evaluator of {self.ncam}", field="cameras")
+        for i, c in enumerate(cams):
+            if c.size[0] > self.width or c.size[1] > self.height:
+                raise InputError(f"camera {c.name!r} is {c.size[0]}x{c.size[1]}, larger than the working canvas "
+                                 f"{self.width}x{self.height}", field=f"cameras[{i}]")
+        block = self._camera_block(cams)
+        seqs = self._seqs(seq)
+        data = np.ascontiguousarray(np.tile(block, (len(seqs), 1))) if seq is None else block
+        cl.enqueue_copy(self.dev.queue, self._d_cams, data, is_blocking=True, dst_offset=seqs[0] * block.nbytes)
+        for s in seqs:
+            self.rigs[s] = cams
+        if seqs[0] == 0:
+            self.cameras = cams
+
+    def _seqs(self, seq) -> list[int]:
+        if seq is None:
+            return list(range(self.batch))
+        if isinstance(seq, bool) or int(seq) != seq or not 0 <= int(seq) < self.batch:
+            raise InputError(f"seq must be in 0..{self.batch - 1}, got {seq!r}", field="seq")
+        return [int(seq)]
+
+    @staticmethod
+    def _camera_block(cams) -> np.ndarray:
+        block = np.stack([np.asarray(c.packed(), dtype=np.float32) for c in cams])
+        if block.shape[1] != CAMERA_FLOATS:
+            raise InputError(f"camera blocks have {block.shape[1]} floats, fitness_project.cl reads "
+                             f"{CAMERA_FLOATS}", field="cameras")
+        return np.ascontiguousarray(block)
 
     def set_camera_weights(self, weights) -> None:
         """Per-camera weights ``(ncam,)`` (finite, >= 0) of the combined fitness from the next enqueue on:

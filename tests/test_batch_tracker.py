@@ -62,6 +62,43 @@ def test_batch_equals_separate_runs(dev, case, B):
     assert np.ptp(got[:, 0, 0]) > 0
 
 
+@pytest.mark.parametrize("case", ["pfpso", "pso"])
+def test_batch_of_subjects_and_rigs_equals_separate_runs(dev, case):
+    """Each trial its own subject (body) and rig (calibration), of two camera sizes in one canvas (the smaller
+    rig's observations are rendered on that canvas too): sequence s has the bits of a separate tracker with body s and rig s on that canvas."""
+    from rig import ring_cameras
+    B = 3
+    d = BodyModel().dims
+    bodies = [BodyModel(), BodyModel({k: v * 1.08 for k, v in d.items() if k.endswith(("_r1", "_r2"))}),
+              BodyModel({**d, "luleg_length": 380.0, "ruleg_length": 380.0, "torso_length": 470.0})]
+    rigs = [_cameras(), ring_cameras(3, W, H, 46.0, phase=1.1), ring_cameras(3, W - 8, H - 6, 40.0, phase=0.3)]
+    seqs = []
+    for s in range(B):
+        init, obs = _observations(dev, bodies[s], rigs[s], FRAMES, seed=s + 1)
+        seqs.append((init, obs))
+    bt = BatchTracker(bodies, rigs, B, seeds=SEEDS, device=dev, size=(W, H), **CASES[case])
+    bt.initialize(states=[init for init, _ in seqs])
+    got = np.array([[_record(e) for e in bt.step([obs[k] for _, obs in seqs])] for k in range(FRAMES)])
+    for s, (init, obs) in enumerate(seqs):
+        t = Tracker(bodies[s], rigs[s], device=dev, size=(W, H), seed=SEEDS[s], **CASES[case])
+        t.initialize(state=init)
+        want = np.array([_record(t.step(o)) for o in obs])
+        assert got[:, s].tobytes() == want.tobytes(), (s, np.abs(got[:, s] - want).max())
+        # the joints come from the sequence's own body
+        est_joints = bodies[s].joints(got[-1, s, :26].astype(np.float64))[0]
+        assert np.allclose(est_joints, t.body.joints(t.state)[0])
+    # a test that cannot fail: the same observations scored with the shared first body and rig differ
+    shared = BatchTracker(bodies[0], rigs[0], B, seeds=SEEDS, device=dev, size=(W, H), **CASES[case])
+    shared.initialize(states=[init for init, _ in seqs])
+    other = np.array([_record(e) for e in shared.step([obs[0] for _, obs in seqs])])
+    assert other[1:].tobytes() != got[0, 1:].tobytes()
+    with pytest.raises(InputError, match="rig"):
+        BatchTracker(bodies, [rigs[0], rigs[1][:2], rigs[2]], B, seeds=SEEDS, device=dev, size=(W, H),
+                     **CASES[case])
+    with pytest.raises(InputError, match="body"):
+        BatchTracker(bodies[:2], rigs, B, seeds=SEEDS, device=dev, size=(W, H), **CASES[case])
+
+
 def test_same_seed_same_sequence_twice(dev):
     """Two copies of one sequence with one seed in a batch give identical estimates (no cross-talk)."""
     body, cams = BodyModel(), _cameras()
@@ -138,3 +175,38 @@ def test_batch_gpu_kernel_variants(dev, n, wg):
         assert got[:, s].tobytes() == want.tobytes(), (s, np.abs(got[:, s] - want).max())
     with pytest.raises(InputError, match="sequences"):
         Tracker(body, cams, device=dev, seed=1, fitness=fitness(2), **case)
+
+
+def test_evaluator_per_sequence_blocks(dev):
+    """FitnessEvaluator.set_body / set_cameras with ``seq`` write only that sequence's block (read back), and
+    reject a wrong camera count, a camera larger than the canvas and a sequence outside the batch."""
+    import pyopencl as cl
+    from clpfpso.fitness import FitnessEvaluator
+    from rig import ring_cameras
+    body, cams = BodyModel(), _cameras()
+    other = BodyModel({"luarm_length": 320.0})
+    ev = FitnessEvaluator(dev, body, cams, size=(W, H), max_particles=4, batch=3)
+
+    def blocks(buf, per):
+        out = np.empty(buf.size // 4, np.float32)
+        cl.enqueue_copy(dev.queue, out, buf)
+        return out.reshape(3, per)
+    ev.set_body(other, seq=1)
+    got = blocks(ev._d_body, body.packed().size)
+    assert got[1].tobytes() == other.packed().tobytes()
+    assert got[0].tobytes() == got[2].tobytes() == body.packed().tobytes()
+    assert ev.body is body and ev.bodies == [body, other, body]
+    rig = ring_cameras(3, W, H, 44.0, phase=2.0)
+    ev.set_cameras(rig, seq=2)
+    per = ev.camera_blocks.size
+    got = blocks(ev._d_cams, per)
+    want = np.stack([c.packed() for c in rig]).astype(np.float32).reshape(-1)
+    assert got[2].tobytes() == want.tobytes() and got[0].tobytes() == got[1].tobytes() != want.tobytes()
+    ev.set_body(other)  # None: every block
+    assert all(b.tobytes() == other.packed().tobytes() for b in blocks(ev._d_body, body.packed().size))
+    with pytest.raises(InputError, match="2 cameras"):
+        ev.set_cameras(rig[:2], seq=0)
+    with pytest.raises(InputError, match="larger than the working canvas"):
+        ev.set_cameras(ring_cameras(3, W + 1, H, 40.0), seq=0)
+    with pytest.raises(InputError, match="seq"):
+        ev.set_body(body, seq=3)

@@ -68,6 +68,7 @@ __kernel void pso_move_project(__global const float *x, __global const float *v,
     BATCH_SHIFT(x, n * NDOF); BATCH_SHIFT(v, n * NDOF); BATCH_SHIFT(xo, n * NDOF); BATCH_SHIFT(vo, n * NDOF);
     BATCH_SHIFT(pbest, n * NDOF); BATCH_SHIFT(gbest_idx, n); BATCH_SHIFT(sigma, NDOF);
     BATCH_SHIFT(framep, BATCH_FRAME_WORDS); BATCH_SHIFT(rec, n * ncam * FIT_REC_FLOATS);
+    BATCH_SHIFT(body, BODY_PACKED_SIZE); BATCH_SHIFT(cams, ncam * FIT_CAMERA_FLOATS);
     float xn[NDOF], vn[NDOF];
     pso_move(xn, vn, x, v, pbest, gbest_idx, p, swarm_size, w, c1, c2, sigma, vmax_scale,
              mask + (size_t)iter * NDOF, lower, upper, BATCH_KEY(key_lo, key_hi, framep), framep[0], iter, stream);
@@ -95,6 +96,7 @@ __kernel void propagate_project(__global float *x, __global const float *src, __
     BATCH_SHIFT(x, n * NDOF); BATCH_SHIFT(src, (uint)src_rows * NDOF); BATCH_SHIFT(idx, use_idx ? n : 0u);
     BATCH_SHIFT(drift, NDOF); BATCH_SHIFT(sigma, NDOF); BATCH_SHIFT(framep, BATCH_FRAME_WORDS);
     BATCH_SHIFT(rec, n * ncam * FIT_REC_FLOATS);
+    BATCH_SHIFT(body, BODY_PACKED_SIZE); BATCH_SHIFT(cams, ncam * FIT_CAMERA_FLOATS);
     const uint2 key = BATCH_KEY(key_lo, key_hi, framep);
     const uint frame = framep[0];
     const int s = propagate_source(p, idx, use_idx, src_rows);

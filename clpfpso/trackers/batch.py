@@ -4,8 +4,11 @@ sequence.
 
 ``BatchTracker(body, cameras, B, seeds=[...], algorithm="pfpso", particles=300, iterations=10, swarms=None,
 device=None, **tuning)``; ``initialize([state_1..state_B])`` (or ``joints=[...]``), then ``step([obs_1..obs_B])
--> [Estimate_1..Estimate_B]`` per frame.  Sequence ``s`` gives the bits of a separate
-``Tracker(body, cameras, algorithm, ..., seed=seeds[s])`` on the same device (tests/test_batch_tracker.py).
+-> [Estimate_1..Estimate_B]`` per frame.  ``body`` is one BodyModel or B of them (each trial its own subject);
+``cameras`` one rig (a list of cameras) or B rigs with the same number of cameras (each trial its own
+calibration), all at the working size and within one canvas (``size``, default the largest camera).  Sequence
+``s`` gives the bits of a separate ``Tracker(body_s, cameras_s, algorithm, ..., seed=seeds[s])`` on the same
+device with that canvas (tests/test_batch_tracker.py).
 
 How: one tracker of the algorithm built with ``batch=B`` (clpfpso.trackers.base): every per-sequence buffer
 holds B blocks (particles, swarms, motion model, estimate record, frame word with the sequence's Philox key,
@@ -15,8 +18,8 @@ clpfpso/cl/batch.cl's define, each sequence's work-items shifted to its blocks. 
 run once per sequence with that sequence's host state swapped in (``_SeqState``).
 
 Limits (InputError): PSO and PF-PSO, on their fused path (one device, iterations >= 2, no partitioned stages,
-no motion prior); one body and camera rig shared by all B sequences; no ``camera_weighting``; every sequence
-advances one frame per ``step``.
+no motion prior); the same number of cameras, working canvas, fps and settings for all B sequences; no
+``camera_weighting``; every sequence advances one frame per ``step``.
 """
 from __future__ import annotations
 
@@ -43,6 +46,27 @@ class _SeqState:
     boost: float = 1.0
     corr: tuple = (0.0, 0.0)
     camw: object = None
+    body: object = None
+    cameras: object = None
+
+
+def _per_sequence(body, cameras, B: int):
+    """(B bodies, B rigs) from one body or B, one rig or B (the same objects where shared)."""
+    from ..body import BodyModel
+    bodies = [body] * B if isinstance(body, BodyModel) else list(body)
+    if len(bodies) != B or not all(isinstance(b, BodyModel) for b in bodies):
+        raise InputError(f"body must be a BodyModel or {B} of them", field="body")
+    cams = list(cameras)
+    rigs = [list(r) for r in cams] if cams and isinstance(cams[0], (list, tuple)) else [cams] * B
+    if len(rigs) != B:
+        raise InputError(f"{len(rigs)} camera rigs for {B} sequences: give one rig or {B}", field="cameras")
+    for s, r in enumerate(rigs):
+        if len(r) != len(rigs[0]) or not r:
+            raise InputError(f"rig {s} has {len(r)} cameras, rig 0 {len(rigs[0])}: batched sequences need the same "
+                             "number of cameras", field=f"cameras[{s}]")
+    if all(r == rigs[0] for r in rigs):
+        rigs = [rigs[0]] * B
+    return bodies, rigs
 
 
 class BatchTracker:
@@ -64,12 +88,21 @@ class BatchTracker:
         if tuning.get("camera_weighting"):
             raise InputError("camera_weighting is not batched", field="camera_weighting")
         self.seeds = seeds
-        self.trk = trk = Tracker(body, cameras, algorithm=algo, particles=particles, iterations=iterations,
+        bodies, rigs = _per_sequence(body, cameras, self.B)
+        if tuning.get("size") is None:  # one canvas that holds every rig's cameras (FitnessEvaluator's rule)
+            tuning["size"] = (max(c.width for r in rigs for c in r), max(c.height for r in rigs for c in r))
+        self.trk = trk = Tracker(bodies[0], rigs[0], algorithm=algo, particles=particles, iterations=iterations,
                                  swarms=swarms, seed=seeds[0], device=device, batch=self.B, **tuning)
         if not trk.fused or trk.iterations < 2:
             raise InputError("a batch tracker needs the fused path: one device, iterations >= 2, no partitioned "
                              "stages, no motion prior, fused on", field="fused")
-        self.algorithm, self.dev, self.body, self.cameras = algo, trk.dev, body, trk.cameras
+        for s in range(1, self.B):  # the other sequences' subjects and rigs into their blocks
+            if bodies[s] is not bodies[0]:
+                trk.fitness.set_body(bodies[s], seq=s)
+            if rigs[s] is not rigs[0]:
+                trk.fitness.set_cameras(rigs[s], seq=s)
+        self.bodies, self.rigs = bodies, rigs
+        self.algorithm, self.dev, self.body, self.cameras = algo, trk.dev, bodies[0], trk.cameras
         self._seqs: list[_SeqState] = []
         self.initialized = False
 
@@ -77,6 +110,7 @@ class BatchTracker:
     def _swap_in(self, s: int) -> None:
         q, t = self._seqs[s], self.trk
         t.state, t.lost, t.frame, t._boost, t._corr, t._camw = q.state, q.lost, q.frame, q.boost, q.corr, q.camw
+        t.body, t.cameras = q.body, q.cameras
 
     def _swap_out(self, s: int) -> None:
         q, t = self._seqs[s], self.trk
@@ -99,18 +133,21 @@ class BatchTracker:
         if given is None or len(given) != self.B:
             raise InputError(f"initialize() needs {self.B} states or joints", field="states")
         t = self.trk
-        out = [t._initial_state(given[s], None) if states is not None else t._initial_state(None, given[s])
-               for s in range(self.B)]
+        out = []
+        for s in range(self.B):
+            t.body = self.bodies[s]  # joints are fitted with the sequence's own body
+            out.append(t._initial_state(given[s], None) if states is not None else t._initial_state(None, given[s]))
         s32 = np.stack(out).astype(np.float32)
         for buf in (t.d_center, t.d_last):
             self.dev.write(buf, s32)
         self.dev.write(t.d_est, np.concatenate([s32, np.zeros((self.B, 3), np.float32)], axis=1))
         self.dev.write(t.d_vel, np.zeros((self.B, NDOF), np.float32))
         self._seqs = []
-        for st in out:
+        for s, st in enumerate(out):
             lost = copy.deepcopy(t.lost)
             lost.reset()
-            self._seqs.append(_SeqState(state=st, lost=lost, frame=int(frame)))
+            self._seqs.append(_SeqState(state=st, lost=lost, frame=int(frame), body=self.bodies[s],
+                                        cameras=self.rigs[s]))
         self._write_frames()
         t._c_motion()
         t._reset(None)
