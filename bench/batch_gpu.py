@@ -1,10 +1,11 @@
 """Many sequences per device (issue 15 item 4): sequence-frames per second of one BatchTracker against B.
 
   python bench/batch_gpu.py --device 0:0 [--B 1,4,16,32,64] [--algorithm pfpso] [--particles 300] [--iterations 10]
-                            [--frames 6] [--warmup 2] [--working-width 480] [--tag NAME]
+                            [--frames 6] [--warmup 2] [--working-width 480] [--one-subject] [--tag NAME]
 
 B sequences = the synthetic walk's observations for each (the work per sequence does not depend on which
-images they are) with seeds 0..B-1, in one clpfpso.trackers.batch.BatchTracker.  Per B: the device time of a
+images they are) with seeds 0..B-1 and, unless ``--one-subject``, each its own body (radii x0.9 .. x1.1: the
+per-sequence body blocks of a batch of trials), in one clpfpso.trackers.batch.BatchTracker.  Per B: the device time of a
 frame (OpenCL profiling, frame-word write to estimate read-back: tracking only), the wall time of a
 ``step`` (also the B observations' host packing and uploads), and the kernel launches per frame (the same for
 every B).  Sequence-frames/s = B / time, and the speed-up over B = 1.  Writes
@@ -19,12 +20,21 @@ import common  # noqa: F401  (sys.path for a checkout)
 from common import RESULTS, device_slug, environment, median, observations, save_json, sequence
 
 
+def subjects(body, B):
+    """B subjects: the body with its radii scaled by 0.9 .. 1.1 (each sequence its own body block)."""
+    from clpfpso import BodyModel
+    d = body.dims
+    return [BodyModel({**d, **{k: v * (0.9 + 0.2 * s / max(B - 1, 1)) for k, v in d.items()
+                               if k.endswith(("_r1", "_r2"))}}) for s in range(B)]
+
+
 def run_B(dev, body, cams, obs, init, B, args):
     from clpfpso import launch
     from clpfpso.trackers.batch import BatchTracker
     W, H = cams[0].width, cams[0].height
     kw = dict(swarms=args.swarms) if args.swarms else {}
-    bt = BatchTracker(body, cams, B, seeds=list(range(B)), algorithm=args.algorithm, particles=args.particles,
+    bodies = body if args.one_subject else subjects(body, B)
+    bt = BatchTracker(bodies, cams, B, seeds=list(range(B)), algorithm=args.algorithm, particles=args.particles,
                       iterations=args.iterations, device=dev, size=(W, H), **kw)
     bt.initialize(joints=[init] * B)
     dev_s, wall_s, launches = [], [], None
@@ -60,6 +70,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=6, help="timed frames per B (median)")
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--working-width", type=int, default=480)
+    ap.add_argument("--one-subject", action="store_true",
+                    help="every sequence tracks the same body (default: B subjects of different build)")
     ap.add_argument("--tag", default="")
     args = ap.parse_args(argv)
     dev = open_device(args.device)
