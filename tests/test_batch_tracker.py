@@ -65,7 +65,8 @@ def test_batch_equals_separate_runs(dev, case, B):
 @pytest.mark.parametrize("case", ["pfpso", "pso"])
 def test_batch_of_subjects_and_rigs_equals_separate_runs(dev, case):
     """Each trial its own subject (body) and rig (calibration), of two camera sizes in one canvas (the smaller
-    rig's observations are rendered on that canvas too): sequence s has the bits of a separate tracker with body s and rig s on that canvas."""
+    rig's observations are rendered on that canvas too): sequence s has the bits of a separate tracker with
+    body s and rig s on that canvas."""
     from rig import ring_cameras
     B = 3
     d = BodyModel().dims

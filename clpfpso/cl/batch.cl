@@ -5,11 +5,11 @@
  * (stride = the block's element count, written with the kernel's own n) and then runs exactly the code of one
  * sequence, so each sequence's numbers have the bits of a separate run.  Per-sequence blocks: everything of
  * n particles, the motion model's NDOF rows, the estimate record, the observation (per camera), the body
- * (BODY_PACKED_SIZE floats) and the camera rig (ncam camera blocks: each sequence its own subject and rig), and the frame
- * word block of BATCH_FRAME_WORDS uints = [frame, boost, corr x, corr y, key lo, key hi, 0, 0]: the sequence's
- * Philox key (its seed) comes from there (BATCH_KEY), so no kernel signature changes.  A swarm block (g_best)
- * has stride n (>= the swarm count), the fused raster's counters 2 n + 1.  Without CLPFPSO_BATCH both macros
- * are no-ops and the key is the kernel's scalar arguments. */
+ * (BODY_PACKED_SIZE floats) and the camera rig (ncam camera blocks: each sequence its own subject and rig),
+ * and the frame word block of BATCH_FRAME_WORDS uints = [frame, boost, corr x, corr y, key lo, key hi, 0, 0]:
+ * the sequence's Philox key (its seed) comes from there (BATCH_KEY), so no kernel signature changes.  A swarm
+ * block (g_best) has stride n (>= the swarm count), the fused raster's counters 2 n + 1.  Without CLPFPSO_BATCH
+ * both macros are no-ops and the key is the kernel's scalar arguments. */
 #ifndef CLPFPSO_BATCH_CL
 #define CLPFPSO_BATCH_CL
 
