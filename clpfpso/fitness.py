@@ -406,14 +406,9 @@ class FitnessEvaluator:
         per = self._d_body.size // 4 // self.batch
         if block.shape != (per,):
             raise InputError(f"body block has {block.size} floats, the evaluator holds {per}", field="body")
-        seqs = self._seqs(seq)
-        data = np.ascontiguousarray(np.tile(block, len(seqs))) if seq is None else block
-        # blocking: the host array is a temporary
-        cl.enqueue_copy(self.dev.queue, self._d_body, data, is_blocking=True, dst_offset=seqs[0] * block.nbytes)
-        for s in seqs:
+        for s in self._write_blocks(self._d_body, block, seq):
             self.bodies[s] = body
-        if seqs[0] == 0:
-            self.body = body
+        self.body = self.bodies[0]
 
     def set_cameras(self, cameras, seq: int | None = None) -> None:
         """Use the rig ``cameras`` (as many as the evaluator's, each within the working canvas) from the next
@@ -426,21 +421,22 @@ class FitnessEvaluator:
             if c.size[0] > self.width or c.size[1] > self.height:
                 raise InputError(f"camera {c.name!r} is {c.size[0]}x{c.size[1]}, larger than the working canvas "
                                  f"{self.width}x{self.height}", field=f"cameras[{i}]")
-        block = self._camera_block(cams)
-        seqs = self._seqs(seq)
-        data = np.ascontiguousarray(np.tile(block, (len(seqs), 1))) if seq is None else block
-        cl.enqueue_copy(self.dev.queue, self._d_cams, data, is_blocking=True, dst_offset=seqs[0] * block.nbytes)
-        for s in seqs:
+        for s in self._write_blocks(self._d_cams, self._camera_block(cams), seq):
             self.rigs[s] = cams
-        if seqs[0] == 0:
-            self.cameras = cams
+        self.cameras = self.rigs[0]
 
-    def _seqs(self, seq) -> list[int]:
+    def _write_blocks(self, buf, block: np.ndarray, seq) -> list[int]:
+        """Copy ``block`` (one sequence's) into sequence ``seq``'s block of ``buf``, or every block with None;
+        returns the sequences written.  Blocking: the host array is a temporary."""
         if seq is None:
-            return list(range(self.batch))
-        if isinstance(seq, bool) or int(seq) != seq or not 0 <= int(seq) < self.batch:
+            seqs = list(range(self.batch))
+        elif isinstance(seq, bool) or int(seq) != seq or not 0 <= int(seq) < self.batch:
             raise InputError(f"seq must be in 0..{self.batch - 1}, got {seq!r}", field="seq")
-        return [int(seq)]
+        else:
+            seqs = [int(seq)]
+        data = np.ascontiguousarray(np.concatenate([block] * len(seqs)))
+        cl.enqueue_copy(self.dev.queue, buf, data, is_blocking=True, dst_offset=seqs[0] * block.nbytes)
+        return seqs
 
     @staticmethod
     def _camera_block(cams) -> np.ndarray:

@@ -51,7 +51,7 @@ class _SeqState:
 
 
 def _per_sequence(body, cameras, B: int):
-    """(B bodies, B rigs) from one body or B, one rig or B (the same objects where shared)."""
+    """(B bodies, B rigs) from one body or B, one rig or B."""
     from ..body import BodyModel
     bodies = [body] * B if isinstance(body, BodyModel) else list(body)
     if len(bodies) != B or not all(isinstance(b, BodyModel) for b in bodies):
@@ -64,8 +64,6 @@ def _per_sequence(body, cameras, B: int):
         if len(r) != len(rigs[0]) or not r:
             raise InputError(f"rig {s} has {len(r)} cameras, rig 0 {len(rigs[0])}: batched sequences need the same "
                              "number of cameras", field=f"cameras[{s}]")
-    if all(r == rigs[0] for r in rigs):
-        rigs = [rigs[0]] * B
     return bodies, rigs
 
 
@@ -97,9 +95,9 @@ class BatchTracker:
             raise InputError("a batch tracker needs the fused path: one device, iterations >= 2, no partitioned "
                              "stages, no motion prior, fused on", field="fused")
         for s in range(1, self.B):  # the other sequences' subjects and rigs into their blocks
-            if bodies[s] is not bodies[0]:
+            if bodies[s] != bodies[0]:
                 trk.fitness.set_body(bodies[s], seq=s)
-            if rigs[s] is not rigs[0]:
+            if rigs[s] != rigs[0]:
                 trk.fitness.set_cameras(rigs[s], seq=s)
         self.bodies, self.rigs = bodies, rigs
         self.algorithm, self.dev, self.body, self.cameras = algo, trk.dev, bodies[0], trk.cameras
