@@ -36,7 +36,10 @@ def test_names_orders_and_limits(body):
     assert body.lower.dtype == np.float64 and body.lower.shape == body.upper.shape == (26,)
     assert np.all(body.lower < body.upper)
     assert np.all(body.upper[:3] >= 20000) and np.all(body.lower[:3] <= -20000)
-    assert body.lower[3] <= -4 * math.pi and body.upper[3] >= 4 * math.pi
+    # the unwrapped yaw of a pirouette or a dance turning one way (dance_a: 2.4 turns in 4 s) is not clamped,
+    # and float32 still resolves 1e-3 deg at the limit
+    assert body.lower[3] <= -20 * 2 * math.pi and body.upper[3] >= 20 * 2 * math.pi
+    assert np.spacing(np.float32(body.upper[3])) < math.radians(1e-3)
     for name in ("lelbow_flexion", "relbow_flexion", "lknee_flexion", "rknee_flexion"):  # one-sided hinges
         i = body.dof_names.index(name)
         assert body.lower[i] == 0.0 and 2.0 < body.upper[i] < math.pi

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from clpfpso.errors import InputError
-from clpfpso.trackers.model import (DOF_GROUPS, LostTrackDetector, MotionModel, iteration_masks, parse_partition,
-                                    partition_preset)
+from clpfpso.body import DOF_NAMES, BodyModel
+from clpfpso.trackers.model import (DOF_GROUPS, LostTrackDetector, MotionModel, iteration_masks, motion_rates,
+                                    parse_partition, partition_preset)
 
 
 def test_partition_spec_masks_and_stage_starts():
@@ -45,6 +46,29 @@ def test_motion_model_validates_its_settings():
         MotionModel(np.ones(26), cap=0.5)
     with pytest.raises(InputError, match="sigma"):
         MotionModel(np.ones(25))
+
+
+def test_motion_rates_replace_the_named_dofs_spread_only():
+    body = BodyModel()
+    base = MotionModel.for_body(body, 25.0, 2.0).sigma
+    m = MotionModel.for_body(body, 25.0, 2.0, rates={"arms": 3.0, "pelvis_yaw": 6.0, "lelbow_flexion": 5.0})
+    yaw, elbow = DOF_NAMES.index("pelvis_yaw"), DOF_NAMES.index("lelbow_flexion")
+    assert m.sigma[yaw] == pytest.approx(2.0 * 6.0 / 25.0)
+    assert m.sigma[elbow] == pytest.approx(2.0 * 5.0 / 25.0)     # a DOF named after its group overrides it
+    others_in_arms = [i for i in DOF_GROUPS["arms"] if i != elbow]
+    assert np.allclose(m.sigma[others_in_arms], 2.0 * 3.0 / 25.0)
+    rest = [i for i in range(26) if i not in DOF_GROUPS["arms"] and i != yaw]
+    assert np.array_equal(m.sigma[rest], base[rest])
+    assert np.isnan(motion_rates(None)).all() and np.isnan(motion_rates({})).all()
+
+
+@pytest.mark.parametrize("rates,match", [({"wings": 1.0}, "unknown DOF or group 'wings'"),
+                                         ({"pelvis_yaw": -1}, "pelvis_yaw must be a finite rate"),
+                                         ({"pelvis_yaw": "fast"}, "pelvis_yaw must be a finite rate"),
+                                         ([6.0], "must be a mapping")])
+def test_bad_motion_rates_are_clear_errors(rates, match):
+    with pytest.raises(InputError, match=match):
+        MotionModel.for_body(BodyModel(), 25.0, rates=rates)
 
 
 def test_lost_track_detector_flags_jumps_boosts_and_adapts_to_a_new_level():

@@ -85,6 +85,8 @@ class TrackerBase:
         """Common settings (all algorithms): ``noise_scale`` (at-rest spread of the motion model),
         ``motion_gain`` (velocity term, default 0), ``motion_smooth`` (velocity smoothing, 0.5),
         ``motion_adapt`` (spread from the velocity, default 0), ``motion_cap`` (spread at most this many sigma, 4);
+        ``motion_rates`` (``{DOF or DOF group name: rate per second}``: those DOFs' at-rest spread instead of the
+        body's walking rates, clpfpso.trackers.model.motion_rates; e.g. ``{"pelvis_yaw": 6.0}`` for spins);
         gain and adapt default to 0, the paper's random walk: with gain 0.5 and adapt 1 PF-PSO 300x10 was worse
         on the mismatched walk (91 vs 81 mm) and jump (139 vs 72 mm), 2 seeds each, bench/results/accuracy-ww960-*;
         ``lost_delta`` (fitness jump that flags a lost frame, 0.05; <= 0 off), ``lost_boost`` (spread factor
@@ -135,7 +137,8 @@ class TrackerBase:
         self.lower = np.asarray(body.lower, np.float32)
         self.upper = np.asarray(body.upper, np.float32)
         t = self.tuning
-        self.motion = MotionModel.for_body(body, fps, noise_scale, gain=t.setdefault("motion_gain", 0.0),
+        self.motion = MotionModel.for_body(body, fps, noise_scale, rates=t.setdefault("motion_rates", None),
+                                           gain=t.setdefault("motion_gain", 0.0),
                                            smooth=t.setdefault("motion_smooth", 0.5),
                                            adapt=t.setdefault("motion_adapt", 0.0), cap=t.setdefault("motion_cap", 4.0))
         self.sigma = self.motion.sigma

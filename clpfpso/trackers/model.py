@@ -142,10 +142,47 @@ class MotionModel:
             setattr(self, name, v)
 
     @classmethod
-    def for_body(cls, body, fps: float, noise_scale: float = 1.0, **kw) -> "MotionModel":
+    def for_body(cls, body, fps: float, noise_scale: float = 1.0, rates=None, **kw) -> "MotionModel":
+        """The model of ``body`` at ``fps``: ``sigma = body.motion_sigma(fps) * noise_scale``, with the DOFs named
+        in ``rates`` (:func:`motion_rates`) at their own rate of change per second instead."""
         if not (math.isfinite(float(noise_scale)) and float(noise_scale) > 0):
             raise InputError(f"noise_scale must be > 0, got {noise_scale}", field="noise_scale")
-        return cls(sigma=np.asarray(body.motion_sigma(fps), np.float64) * float(noise_scale), **kw)
+        sigma = np.asarray(body.motion_sigma(fps), np.float64).copy()
+        per_second = motion_rates(rates)
+        given = np.isfinite(per_second)
+        sigma[given] = per_second[given] / float(fps)
+        return cls(sigma=sigma * float(noise_scale), **kw)
+
+
+def motion_rates(rates) -> np.ndarray:
+    """``(26,)`` rates of change per second (mm/s, rad/s) from ``{DOF name or DOF_GROUPS name: rate}``, NaN where
+    none is given (the body's default rate stays).  Group names set every DOF of the group; a DOF name given
+    after its group overrides it.  ``None`` or ``{}``: all NaN."""
+    out = np.full(NDOF, np.nan)
+    if rates is None:
+        return out
+    if not isinstance(rates, dict):
+        raise InputError(f"motion_rates must be a mapping of DOF or group names to rates per second, got "
+                         f"{type(rates).__name__}", field="motion_rates")
+    # groups first, then single DOFs, so {"root": 2, "pelvis_yaw": 5} means what it says
+    for name, value in sorted(rates.items(), key=lambda kv: str(kv[0]) in DOF_NAMES):
+        key = str(name).strip()
+        if key in DOF_NAMES:
+            idx = [DOF_NAMES.index(key)]
+        elif key.lower() in DOF_GROUPS:
+            idx = list(DOF_GROUPS[key.lower()])
+        else:
+            raise InputError(f"motion_rates: unknown DOF or group {key!r}; DOFs: {', '.join(DOF_NAMES)}; groups: "
+                             f"{', '.join(DOF_GROUPS)}", field=f"motion_rates.{key}")
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            v = float("nan")
+        if not (math.isfinite(v) and v >= 0):
+            raise InputError(f"motion_rates.{key} must be a finite rate >= 0 per second, got {value!r}",
+                             field=f"motion_rates.{key}")
+        out[idx] = v
+    return out
 
 
 class LostTrackDetector:
