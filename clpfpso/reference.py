@@ -595,7 +595,7 @@ def trk_motion_update(est, last, vel, sigma, smooth, gain, adapt, cap, lower, up
     c = np.zeros_like(est)
     c[:2] = f(corr)
     v = _F32(smooth) * vel + (_F32(1) - _F32(smooth)) * (est - last)
-    drift = _F32(gain) * v + c
+    drift = np.asarray(gain, _F32) * v + c   # gain: one number or one per DOF
     center = np.clip(est + drift, f(lower), f(upper))
     av = _F32(adapt) * v
     spread = _F32(boost) * np.minimum(np.sqrt(sigma * sigma + av * av), _F32(cap) * sigma)

@@ -111,6 +111,8 @@ def test_motion_update_matches_reference(dev, boost, corr):
     est, last = rng.normal(size=(2, NDOF)).astype(np.float32)
     vel = rng.normal(0, 0.5, NDOF).astype(np.float32)
     sigma = rng.uniform(0.01, 0.3, NDOF).astype(np.float32)
+    gain = rng.uniform(0.0, 1.5, NDOF).astype(np.float32)   # one gain per DOF
+    gain[::3] = 0.0                                           # DOFs without a velocity term
     lo, hi = _limits()
     lo[:2], hi[:2] = -1e4, 1e4     # the root position has room for the correction
     bufs = {k: dev.to_device(v) for k, v in dict(last=last, vel=vel).items()}
@@ -118,11 +120,11 @@ def test_motion_update_matches_reference(dev, boost, corr):
     k = cl.Kernel(_prog(dev), "motion_update")
     frame = np.concatenate([[7], np.array([boost, *corr], np.float32).view(np.uint32)]).astype(np.uint32)
     args = [dev.to_device(est), bufs["last"], bufs["vel"], out["drift"], out["center"], out["spread"],
-            dev.to_device(sigma), np.float32(0.3), np.float32(0.8), np.float32(1.5), np.float32(3.0),
+            dev.to_device(sigma), np.float32(0.3), dev.to_device(gain), np.float32(1.5), np.float32(3.0),
             dev.to_device(lo), dev.to_device(hi), dev.to_device(frame)]
     k.set_args(*args)
     cl.enqueue_nd_range_kernel(dev.queue, k, (32,), (32,))  # more work-items than DOFs
-    want = R.trk_motion_update(est, last, vel, sigma, 0.3, 0.8, 1.5, 3.0, lo, hi, boost, corr)
+    want = R.trk_motion_update(est, last, vel, sigma, 0.3, gain, 1.5, 3.0, lo, hi, boost, corr)
     for name, buf in {**bufs, **out}.items():
         np.testing.assert_allclose(dev.from_device(buf, NDOF, np.float32), want[name], rtol=1e-6, atol=1e-7,
                                    err_msg=name)

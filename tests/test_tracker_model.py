@@ -62,6 +62,19 @@ def test_motion_rates_replace_the_named_dofs_spread_only():
     assert np.isnan(motion_rates(None)).all() and np.isnan(motion_rates({})).all()
 
 
+def test_motion_gain_per_dof():
+    yaw = DOF_NAMES.index("pelvis_yaw")
+    g = MotionModel(np.ones(26), gain={"pelvis_yaw": 0.9}).gain
+    assert g.dtype == np.float32 and g[yaw] == np.float32(0.9) and not np.delete(g, yaw).any()
+    g = MotionModel(np.ones(26), gain={"root": 0.5, "pelvis_yaw": 1.0}).gain
+    assert np.allclose(g[:6], [0.5, 0.5, 0.5, 1.0, 0.5, 0.5]) and not g[6:].any()
+    assert np.all(MotionModel(np.ones(26), gain=0.5).gain == np.float32(0.5))
+    for bad, match in (({"pelvis_yaw": 2.0}, r"in \[0, 1.5\]"), ({"wings": 0.5}, "unknown DOF or group"),
+                       ("fast", "must be a number"), (np.ones(25), "must be a number")):
+        with pytest.raises(InputError, match=match):
+            MotionModel(np.ones(26), gain=bad)
+
+
 @pytest.mark.parametrize("rates,match", [({"wings": 1.0}, "unknown DOF or group 'wings'"),
                                          ({"pelvis_yaw": -1}, "pelvis_yaw must be a finite rate"),
                                          ({"pelvis_yaw": "fast"}, "pelvis_yaw must be a finite rate"),

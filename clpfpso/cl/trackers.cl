@@ -89,14 +89,15 @@ __kernel void propagate(__global float *x, __global const float *src, __global c
  * the root's x, y (a lost track pulled back onto the subject's visual hull; 0 otherwise):
  *   vel   <- smooth * vel + (1 - smooth) * (est - last)          (per-frame velocity, exponentially smoothed)
  *   last  <- est + corr                                           (the jump never enters the next velocity)
- *   drift <- gain * vel + corr                                    (added to every predicted particle)
+ *   drift <- gain * vel + corr                                    (added to every predicted particle; gain per DOF)
  *   center <- clamp(est + drift)                                  (the predicted pose: PSO's swarm centre)
  *   spread <- boost * min(sqrt(sigma^2 + (adapt * vel)^2), cap * sigma)
  * framep = [frame number, boost (float bits, >= 1: widened search after a lost frame), corr x, corr y (float
  * bits)], written by the host once per frame. */
 __kernel void motion_update(__global const float *est, __global float *last, __global float *vel,
                             __global float *drift, __global float *center, __global float *spread,
-                            __constant const float *sigma, const float smooth, const float gain, const float adapt,
+                            __constant const float *sigma, const float smooth, __constant const float *gain,
+                            const float adapt,
                             const float cap, __constant const float *lower, __constant const float *upper,
                             __global const uint *framep)
 {
@@ -110,7 +111,7 @@ __kernel void motion_update(__global const float *est, __global float *last, __g
     const float v = smooth * vel[d] + (1.0f - smooth) * (e - last[d]);
     vel[d] = v;
     last[d] = e + corr;
-    const float dr = gain * v + corr;
+    const float dr = gain[d] * v + corr;
     drift[d] = dr;
     center[d] = clamp(e + dr, lower[d], upper[d]);
     const float s = sigma[d];

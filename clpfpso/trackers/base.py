@@ -83,7 +83,8 @@ class TrackerBase:
                  w1: float | None = None, w2: float | None = None, balance: float | None = None,
                  contours: str | None = None, batch: int = 1, **tuning):
         """Common settings (all algorithms): ``noise_scale`` (at-rest spread of the motion model),
-        ``motion_gain`` (velocity term, default 0), ``motion_smooth`` (velocity smoothing, 0.5),
+        ``motion_gain`` (velocity term, default 0; one number, or ``{DOF or group name: gain}`` with the others
+        at 0), ``motion_smooth`` (velocity smoothing, 0.5),
         ``motion_adapt`` (spread from the velocity, default 0), ``motion_cap`` (spread at most this many sigma, 4);
         ``motion_rates`` (``{DOF or DOF group name: rate per second}``: those DOFs' at-rest spread instead of the
         body's walking rates, clpfpso.trackers.model.motion_rates; e.g. ``{"pelvis_yaw": 6.0}`` for spins);
@@ -180,6 +181,7 @@ class TrackerBase:
         self.d_frame = dev.empty(B * self.frame_words * 4)
         ro = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
         self.d_sigma = cl.Buffer(dev.ctx, ro, hostbuf=self.sigma)   # at-rest spread
+        self.d_gain = cl.Buffer(dev.ctx, ro, hostbuf=self.motion.gain)  # velocity gain per DOF
         self.d_lower = cl.Buffer(dev.ctx, ro, hostbuf=self.lower)
         self.d_upper = cl.Buffer(dev.ctx, ro, hostbuf=self.upper)
         self.d_zero_idx = dev.to_device(np.zeros(1, np.int32))
@@ -193,7 +195,7 @@ class TrackerBase:
         m = self.motion
         self._c_motion = self._call("motion_update", NDOF, self.d_est, self.d_last, self.d_vel, self.d_drift,
                                     self.d_center, self.d_spread, self.d_sigma, np.float32(m.smooth),
-                                    np.float32(m.gain), np.float32(m.adapt), np.float32(m.cap), self.d_lower,
+                                    self.d_gain, np.float32(m.adapt), np.float32(m.cap), self.d_lower,
                                     self.d_upper, self.d_frame)
         self._build_algorithm()
 

@@ -9,7 +9,7 @@ Motion model (device twin ``motion_update`` in clpfpso/cl/trackers.cl, numpy twi
 k-1 and k-2::
 
     vel_k    = smooth * vel_{k-1} + (1 - smooth) * (est_{k-1} - est_{k-2})     per DOF, per frame
-    drift_k  = gain * vel_k                                                  added to every predicted particle
+    drift_k  = gain * vel_k       (gain per DOF)                             added to every predicted particle
     centre_k = clamp(est_{k-1} + drift_k)                                     PSO's swarm centre
     spread_k = boost_k * min(sqrt(sigma^2 + (adapt * vel_k)^2), cap * sigma)  per-DOF noise of the prediction
 
@@ -126,7 +126,7 @@ class MotionModel:
     """Parameters of the motion model (module docstring).  ``sigma``: at-rest spread per DOF per frame."""
 
     sigma: np.ndarray
-    gain: float = 0.0
+    gain: object = 0.0     # one number for every DOF, a (26,) array, or {DOF or group name: gain} (others 0)
     smooth: float = 0.0
     adapt: float = 0.0
     cap: float = 4.0
@@ -135,7 +135,8 @@ class MotionModel:
         self.sigma = np.asarray(self.sigma, np.float32).reshape(-1)
         if self.sigma.shape != (NDOF,) or not np.all(np.isfinite(self.sigma)) or np.any(self.sigma < 0):
             raise InputError(f"motion sigma must be {NDOF} finite values >= 0", field="sigma")
-        for name, lo, hi in (("gain", 0.0, 1.5), ("smooth", 0.0, 0.99), ("adapt", 0.0, 10.0), ("cap", 1.0, 100.0)):
+        self.gain = _per_dof_gain(self.gain)
+        for name, lo, hi in (("smooth", 0.0, 0.99), ("adapt", 0.0, 10.0), ("cap", 1.0, 100.0)):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and lo <= v <= hi):
                 raise InputError(f"motion {name} must be in [{lo}, {hi}], got {v}", field=f"motion_{name}")
@@ -154,33 +155,56 @@ class MotionModel:
         return cls(sigma=sigma * float(noise_scale), **kw)
 
 
+_GAIN_MAX = 1.5  # a drift above 1.5x the smoothed last velocity predicts more than the motion seen
+
+
+def _per_dof_gain(gain) -> np.ndarray:
+    """``(26,)`` float32 velocity gains of ``MotionModel.gain`` (a number, 26 numbers, or a mapping), each in
+    [0, 1.5]."""
+    if isinstance(gain, dict):
+        g = np.nan_to_num(_per_dof(gain, "motion_gain", "gain"), nan=0.0)
+    else:
+        try:
+            g = np.broadcast_to(np.asarray(gain, np.float64), (NDOF,)).copy()
+        except (TypeError, ValueError):
+            raise InputError(f"motion gain must be a number, {NDOF} numbers or a mapping of DOF or group names to "
+                             f"gains, got {gain!r}", field="motion_gain") from None
+    if not np.all(np.isfinite(g)) or np.any(g < 0) or np.any(g > _GAIN_MAX):
+        raise InputError(f"motion gain must be in [0, {_GAIN_MAX}], got {gain!r}", field="motion_gain")
+    return g.astype(np.float32)
+
+
 def motion_rates(rates) -> np.ndarray:
     """``(26,)`` rates of change per second (mm/s, rad/s) from ``{DOF name or DOF_GROUPS name: rate}``, NaN where
     none is given (the body's default rate stays).  Group names set every DOF of the group; a DOF name given
     after its group overrides it.  ``None`` or ``{}``: all NaN."""
-    out = np.full(NDOF, np.nan)
     if rates is None:
-        return out
-    if not isinstance(rates, dict):
-        raise InputError(f"motion_rates must be a mapping of DOF or group names to rates per second, got "
-                         f"{type(rates).__name__}", field="motion_rates")
-    # groups first, then single DOFs, so {"root": 2, "pelvis_yaw": 5} means what it says
-    for name, value in sorted(rates.items(), key=lambda kv: str(kv[0]) in DOF_NAMES):
+        return np.full(NDOF, np.nan)
+    return _per_dof(rates, "motion_rates", "rate >= 0 per second")
+
+
+def _per_dof(values, field: str, what: str) -> np.ndarray:
+    """``(26,)`` from ``{DOF or DOF_GROUPS name: number >= 0}``, NaN where none is given; groups first, then single
+    DOFs, so ``{"root": 2, "pelvis_yaw": 5}`` means what it says."""
+    out = np.full(NDOF, np.nan)
+    if not isinstance(values, dict):
+        raise InputError(f"{field} must be a mapping of DOF or group names to numbers, got "
+                         f"{type(values).__name__}", field=field)
+    for name, value in sorted(values.items(), key=lambda kv: str(kv[0]) in DOF_NAMES):
         key = str(name).strip()
         if key in DOF_NAMES:
             idx = [DOF_NAMES.index(key)]
         elif key.lower() in DOF_GROUPS:
             idx = list(DOF_GROUPS[key.lower()])
         else:
-            raise InputError(f"motion_rates: unknown DOF or group {key!r}; DOFs: {', '.join(DOF_NAMES)}; groups: "
-                             f"{', '.join(DOF_GROUPS)}", field=f"motion_rates.{key}")
+            raise InputError(f"{field}: unknown DOF or group {key!r}; DOFs: {', '.join(DOF_NAMES)}; groups: "
+                             f"{', '.join(DOF_GROUPS)}", field=f"{field}.{key}")
         try:
             v = float(value)
         except (TypeError, ValueError):
             v = float("nan")
         if not (math.isfinite(v) and v >= 0):
-            raise InputError(f"motion_rates.{key} must be a finite rate >= 0 per second, got {value!r}",
-                             field=f"motion_rates.{key}")
+            raise InputError(f"{field}.{key} must be a finite {what}, got {value!r}", field=f"{field}.{key}")
         out[idx] = v
     return out
 
