@@ -114,7 +114,8 @@ _YAW_TURNS = 32
 # beyond anatomy, and only the pitch (the middle angle) has a singularity, kept outside the limits.
 _DOF_TABLE = (
     ("pelvis_x", -20000.0, 20000.0), ("pelvis_y", -20000.0, 20000.0), ("pelvis_z", -20000.0, 20000.0),
-    ("pelvis_yaw", -_YAW_TURNS * 2 * _PI, _YAW_TURNS * 2 * _PI), ("pelvis_pitch", -1.0, 1.4), ("pelvis_roll", -_PI, _PI),
+    ("pelvis_yaw", -_YAW_TURNS * 2 * _PI, _YAW_TURNS * 2 * _PI),
+    ("pelvis_pitch", -1.0, 1.4), ("pelvis_roll", -_PI, _PI),
     ("torso_flexion", -0.5, 1.6), ("torso_lateral", -0.6, 0.6), ("torso_twist", -0.8, 0.8),
     ("head_flexion", -1.0, 0.9),
     ("lshoulder_abduction", -0.6, 3.0), ("lshoulder_flexion", -1.0, 3.0), ("lshoulder_rotation", -1.5, 1.5),
