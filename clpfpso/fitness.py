@@ -133,6 +133,21 @@ FUSED_RASTER_FILES = ("trackers.cl", "raster.cl")
 EPILOGUES = {"combine": 1, "pbest": 2, "logw": 3}
 
 
+def canvas_size(cameras) -> tuple[int, int]:
+    """The working canvas that holds every camera's image at its top left: the largest width x the largest height
+    (clpfpso.observe.Observer.working_size)."""
+    cams = list(cameras)
+    return max(c.width for c in cams), max(c.height for c in cams)
+
+
+def _check_on_canvas(cams, W: int, H: int) -> None:
+    """InputError naming the first camera larger than the ``W`` x ``H`` canvas."""
+    for i, c in enumerate(cams):  # each camera at the canvas' top left, at its own size
+        if c.size[0] > W or c.size[1] > H:
+            raise InputError(f"camera {c.name!r} is {c.size[0]}x{c.size[1]}, larger than the working canvas "
+                             f"{W}x{H}; pass camera.resized(...) to its working size", field=f"cameras[{i}]")
+
+
 def words_per_column(height: int) -> int:
     """32-bit words per image column of a bitmask: ``ceil(height / 32)``."""
     return (int(height) + 31) // 32
@@ -245,18 +260,15 @@ class FitnessEvaluator:
         cams = list(cameras) if cameras is not None else []
         if not cams:
             raise InputError("at least one camera is needed", field="cameras")
-        if size is None:  # the canvas that holds every camera's image (clpfpso.observe.Observer.working_size)
-            size = (max(c.width for c in cams), max(c.height for c in cams))
+        if size is None:
+            size = canvas_size(cams)
         try:
             W, H = (int(v) for v in size)
         except (TypeError, ValueError):
             raise InputError(f"size must be (width, height), got {size!r}", field="size") from None
         if W < 1 or H < 1:
             raise InputError(f"size must be positive, got {size!r}", field="size")
-        for i, c in enumerate(cams):  # each camera at the canvas' top left, at its own size
-            if c.size[0] > W or c.size[1] > H:
-                raise InputError(f"camera {c.name!r} is {c.size[0]}x{c.size[1]}, larger than the working canvas "
-                                 f"{W}x{H}; pass camera.resized(...) to its working size", field=f"cameras[{i}]")
+        _check_on_canvas(cams, W, H)
         self.cameras = cams
         self.width, self.height = W, H
         self.ncam = len(cams)
@@ -417,10 +429,7 @@ class FitnessEvaluator:
         cams = list(cameras)
         if len(cams) != self.ncam:
             raise InputError(f"{len(cams)} cameras for an evaluator of {self.ncam}", field="cameras")
-        for i, c in enumerate(cams):
-            if c.size[0] > self.width or c.size[1] > self.height:
-                raise InputError(f"camera {c.name!r} is {c.size[0]}x{c.size[1]}, larger than the working canvas "
-                                 f"{self.width}x{self.height}", field=f"cameras[{i}]")
+        _check_on_canvas(cams, self.width, self.height)
         for s in self._write_blocks(self._d_cams, self._camera_block(cams), seq):
             self.rigs[s] = cams
         self.cameras = self.rigs[0]

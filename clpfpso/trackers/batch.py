@@ -30,6 +30,7 @@ import numpy as np
 import pyopencl as cl
 
 from ..errors import InputError
+from ..fitness import canvas_size
 from ..layout import NDOF
 from .base import Estimate
 
@@ -87,8 +88,8 @@ class BatchTracker:
             raise InputError("camera_weighting is not batched", field="camera_weighting")
         self.seeds = seeds
         bodies, rigs = _per_sequence(body, cameras, self.B)
-        if tuning.get("size") is None:  # one canvas that holds every rig's cameras (FitnessEvaluator's rule)
-            tuning["size"] = (max(c.width for r in rigs for c in r), max(c.height for r in rigs for c in r))
+        if tuning.get("size") is None:  # one canvas that holds every rig's cameras
+            tuning["size"] = canvas_size(c for r in rigs for c in r)
         self.trk = trk = Tracker(bodies[0], rigs[0], algorithm=algo, particles=particles, iterations=iterations,
                                  swarms=swarms, seed=seeds[0], device=device, batch=self.B, **tuning)
         if not trk.fused or trk.iterations < 2:
