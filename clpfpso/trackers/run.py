@@ -215,178 +215,438 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     on the tracking device (clpfpso.observe_device.DeviceObserver; the same Observation as the OpenCV path
     within IoU 0.99), with
     frames then observed in the tracking thread between its frames (one queue), still decoded ahead."""
-    from ..body import BodyModel
-    from ..sequence import Sequence, load_sequence
-    from . import Tracker
+    run = _TrialRun(sequence, algorithm=algorithm, particles=particles, iterations=iterations, swarms=swarms,
+                    seed=seed, device=device, frames=frames, out=out, working_width=working_width,
+                    overlays=overlays, observer_kw=observer_kw, prefetch=prefetch, shape=shape, smooth=smooth,
+                    init=init, height_mm=height_mm, resume=resume, snapshot_every=snapshot_every,
+                    observe_on_device=observe_on_device, allow_outside=allow_outside, queue_depth=queue_depth,
+                    decoder=decoder, helper_nice=helper_nice, tuning=tuning)
+    return _run_one(run, progress)
 
-    # a sequence without init or ground truth is tracked too: the start pose is then found (clpfpso.autoinit)
-    seq = sequence if isinstance(sequence, Sequence) else load_sequence(sequence, require_init=False,
-                                                                         allow_outside=allow_outside)
-    start, stop = (0, seq.n_frames) if frames is None else frames
-    start = int(start)
-    stop = seq.n_frames if stop is None else min(int(stop), seq.n_frames)
-    if not (0 <= start < stop):
-        raise InputError(f"frame range {start}:{stop} is empty or outside 0:{seq.n_frames}", field="frames")
-    if init not in ("given", "auto"):
-        raise InputError(f"must be 'given' or 'auto', got {init!r}", field="init")
-    if isinstance(snapshot_every, bool) or int(snapshot_every) != snapshot_every or snapshot_every < 1:
-        raise InputError(f"must be a positive integer, got {snapshot_every!r}", field="snapshot_every")
-    plan = pipeline_plan(prefetch, queue_depth, decoder, helper_nice, observe_on_device)
-    saved = _resume_state(out) if resume else None
-    init_joints, init_source = (None, None) if init == "auto" else _initial_joints(seq, start, missing_ok=True)
-    observer = make_observer(seq, working_width, **(observer_kw or {}))
-    if observe_on_device:
-        from ..device import DeviceSet, open_device
-        from ..observe_device import DeviceObserver
-        device = device if isinstance(device, DeviceSet) else open_device(device)
-        observer = DeviceObserver(observer, device[0] if isinstance(device, DeviceSet) else device)
-    size = observer.working_size
-    auto_info = None
-    if saved is not None:  # the resumed run's start pose and body are the interrupted run's
-        init_joints, init_source = saved["body"].joints(saved["state"])[0], saved["settings"].get("init")
-        auto_info = saved["settings"].get("auto_init")
-    if init_joints is None:  # no pose given: find the subject (clpfpso.autoinit)
-        from ..autoinit import auto_initial_pose
-        from ..device import DeviceSet, open_device
-        device = device if isinstance(device, DeviceSet) else open_device(device)
-        # the start frame and up to 8 after it (front or back is told by which start follows them better)
-        first = [observe_frame(seq, observer, i) for i in range(start, min(start + 9, seq.n_frames))]
-        found = auto_initial_pose(observer.cameras, first, device=device, size=size,
-                                  height_mm=height_mm, body=seq.body, seed=seed, fps=seq.fps, frame=start,
-                                  path=seq.path)
-        init_joints, init_source, auto_info = found.joints, "auto", found.info
-    body = seq.body if seq.body is not None else BodyModel.from_joints(init_joints)
-    if shape not in ("auto", "joints"):
-        raise InputError(f"must be 'auto' or 'joints', got {shape!r}", field="shape")
-    body_shape = {"method": "body.json" if seq.body is not None else "joints"}
-    if saved is not None:
-        body, body_shape = saved["body"], saved["settings"].get("body_shape", body_shape)
-    elif seq.body is None and shape == "auto":  # radii from the start frame's silhouettes (clpfpso.shape)
-        from ..shape import estimate_at_start
-        device, body, body_shape = estimate_at_start(
-            body, observer.cameras, observe_frame(seq, observer, start), init_joints, device=device, size=size,
-            w1=tuning.get("w1"), w2=tuning.get("w2"), balance=tuning.get("balance"))
+
+def _run_one(run: "_TrialRun", progress=None, extra: dict | None = None) -> TrackResult:
+    """Track a prepared run with its own Tracker, frame after frame (track()'s loop)."""
+    from . import Tracker
     from ..device import device_fault, device_faults
-    with device_faults(device, particles, size[0]):  # a failed build or allocation: one line (clpfpso.device)
-        tracker = Tracker(body, observer.cameras, algorithm=algorithm, particles=particles, iterations=iterations,
-                          swarms=swarms, seed=seed, device=device, fps=seq.fps, size=size, **tuning)
-        tracker.initialize(joints=init_joints, frame=start)
-    settings = {**tracker.settings(), "sequence": str(seq.path), "frames": [start, stop], "fps": seq.fps,
-                "working_size": list(size), "cameras": [c.name for c in seq.cameras], "init": init_source,
-                **({"auto_init": auto_info} if auto_info is not None else {}),
-                "device": tracker.dev.describe(), "body_shape": body_shape,
-                "observation": "masks" if seq.has_masks else ("background images" if seq.backgrounds is not None
-                                                              else "median background")}
-    first = start
-    if saved is not None:
-        _check_same_run(saved["settings"], settings, out)
-        from .snapshot import restore
-        restore(tracker, saved["snapshot"])
-        first = saved["next_frame"]
-        settings = saved["settings"]
-    writer = None
-    if out is not None:
-        writer = ResultWriter(out, body.joint_names, body.dof_names, [c.name for c in observer.cameras], size,
-                              seq.fps, settings, overlays=overlays, body=body,
-                              resume_from=first if saved is not None else None)
-    res = TrackResult()
-    states, joints, fits, secs, errs = [], [], [], [], []
-    t_all, cpu_all = time.perf_counter(), time.process_time()
-    stages = {"decode": 0.0, "observe": 0.0, "track": 0.0, "write": 0.0}
-    completed = False
-    last_done = first - 1
-    fault = None
-    feed, sink, pending = None, writer, None
+    from .snapshot import restore
+    particles = run.tracker_kwargs()["particles"]
+    with device_faults(run.device, particles, run.size[0]):  # a failed build or allocation: one line
+        tracker = Tracker(run.body, run.cameras, **run.tracker_kwargs())
+        tracker.initialize(joints=run.init_joints, frame=run.start)
+    run.open(tracker.settings(), tracker.dev.describe(), restore=lambda snap: restore(tracker, snap),
+             render=lambda state, obs: tracker.fitness.render(state[None].astype(np.float32))[0],
+             snapshot=lambda: _snapshot(tracker), extra=extra)
+    completed, fault = False, None
     try:
-        # threads: decoders (one per view), the observation and the writing beside the tracking (issue 14 item 3)
-        feed = FrameFeed(seq, observer, first, stop, plan)
-        if plan["threads"] and writer is not None:
-            sink = AsyncWriter(writer, depth=plan["write_depth"], nice=plan["nice"])
-        for i in range(first, stop):
-            obs, t_dec, t_obs = feed.get(i)
+        run.begin()
+        for i in range(run.first, run.stop):
+            obs = run.observation(i)
             t0 = time.perf_counter()
             est = tracker.step(obs)
             dt = time.perf_counter() - t0
-            stages["decode"] += t_dec
-            stages["observe"] += t_obs
-            stages["track"] += dt
-            err = None
-            if seq.ground_truth is not None:
-                err = joint_error(est.joints, seq.ground_truth[i])
-            states.append(est.state)
-            joints.append(est.joints)
-            fits.append(est.fitness)
-            secs.append(dt)
-            errs.append(np.nan if err is None else err)
-            res.frames.append(i)
-            if sink is not None:
-                masks = tracker.fitness.render(est.state[None].astype(np.float32))[0] if overlays else None
-                images = obs.images if obs.images is not None else None
-                if images is None and overlays:
-                    images = [(s * 255).astype(np.uint8) for s in obs.silhouettes]
-                pending = ((i, est.state, est.joints, est.fitness, dt, err),
-                           {"images": images, "masks": masks, "info": est.info, "observation": obs})
-                sink.add(*pending[0], **pending[1])
-                pending, last_done = None, i
-                if (i + 1 - start) % int(snapshot_every) == 0 and i + 1 < stop:
-                    sink.save_snapshot(i + 1, _snapshot(tracker))
-            stages["write"] += time.perf_counter() - t0 - dt
+            err = run.record(i, est, dt, obs)
             if progress is not None:
-                progress(i - start + 1, stop - start, dt, err)
-        if sink is not writer:
-            sink.drain()  # a failure of the last frames' writing is the run's failure
+                progress(i - run.start + 1, run.stop - run.start, dt, err)
+        run.drain()
         completed = True
     except Exception as e:  # out of device memory or resources mid-run: one line; the frames done are on disk
-        fault = device_fault(e, tracker.dev, particles, size[0])
+        fault = device_fault(e, tracker.dev, particles, run.size[0])
         if fault is None:
             raise
         raise fault from e
     finally:
-        if feed is not None:
-            feed.close()
+        run.close(completed, fault, tracker_frame=tracker.frame)
+    return run.result
+
+
+def track_batch(sequences, outs=None, progress=None, **options) -> list:
+    """Track several sequences in the same launches (issue 15 item 4: one BatchTracker,
+    clpfpso.trackers.batch, so that one GPU's throughput grows with the number of sequences).
+
+    Each sequence's result is what ``track(sequence, out=outs[s], **options)`` gives on the same device: the
+    same estimates, bit for bit (the same bytes of poses.csv and states.csv), the same report apart from its
+    times and its ``batch`` entry.
+
+    * ``sequences``: folders or loaded Sequences; ``outs``: one output folder each (or None: no files).
+    * ``options``: :func:`track`'s, the same for every sequence (``seed`` too).  Not ``resume``: a batch's
+      tracker state is shared by its sequences, so it keeps no snapshots (``snapshot_every`` is ignored) and a
+      lost batch is tracked again from its first frame.
+    * Sequences are batched together where they share the number of cameras, the working canvas, the frame
+      rate (the motion model's) and the first frame; each such group runs in one BatchTracker.  A group of one,
+      or an algorithm or settings the batch tracker does not take (PF, APF, partitioned stages, camera
+      weighting, several devices), runs as :func:`track` does, one sequence after the other.  Each report's
+      ``batch`` says which: ``{"sequences": B, "index": s}``, or ``{"sequences": 1, "why": ...}``.
+    * Unequal lengths: a sequence that has ended is fed its last observation until its group's longest ends
+      (those estimates are discarded: the sequences are independent); its files are closed when it ends.
+    * ``progress(done, total, seconds)``: after every lock-step frame of a group (``done`` of ``total``).
+    * Returns one entry per sequence, in order: its TrackResult, or the exception that stopped it (a bad
+      sequence does not stop the others; a fault of a group's shared tracker stops that group)."""
+    import inspect
+    from ..device import DeviceSet, open_device
+    sequences = list(sequences)
+    outs = [None] * len(sequences) if outs is None else list(outs)
+    if len(outs) != len(sequences):
+        raise InputError(f"{len(outs)} output folders for {len(sequences)} sequences", field="outs")
+    if options.get("resume"):
+        raise InputError("a batched run keeps no snapshots and cannot resume: resume each with track()",
+                         field="resume")
+    params = inspect.signature(track).parameters
+    unknown_here = {"sequence", "progress"}
+    named = {k: options.pop(k, p.default) for k, p in params.items()
+             if p.kind is p.KEYWORD_ONLY or (p.default is not p.empty and k not in unknown_here)}
+    named.pop("tuning", None)
+    named["resume"] = False
+    device = named["device"]
+    if not (isinstance(device, DeviceSet) and len(device) > 1):
+        device = open_device(device[0] if isinstance(device, DeviceSet) else device)
+    named["device"] = device
+    results: list = [None] * len(sequences)
+    runs: dict = {}
+    for s, (seq, out) in enumerate(zip(sequences, outs)):
+        try:
+            runs[s] = _TrialRun(seq, **{**named, "out": out}, tuning=dict(options))
+        except Exception as e:  # noqa: BLE001  (this sequence's failure is its entry; the others go on)
+            results[s] = e
+    groups: dict = {}
+    for s, r in runs.items():
+        groups.setdefault((len(r.cameras), tuple(r.size), float(r.seq.fps), r.start), []).append(s)
+    for members in groups.values():
+        why = None if len(members) > 1 else "alone in its group (cameras, working canvas, fps, first frame)"
+        bt = None
+        if why is None:
+            bt, why = _batch_tracker([runs[s] for s in members])
+        if bt is None:
+            for s in members:
+                try:
+                    results[s] = _run_one(runs[s], extra={"batch": {"sequences": 1, "why": why}})
+                except Exception as e:  # noqa: BLE001
+                    results[s] = e
+            continue
+        for s, res in zip(members, _run_lockstep([runs[s] for s in members], bt, progress)):
+            results[s] = res
+    return results
+
+
+def _batch_tracker(runs):
+    """``(BatchTracker, None)`` for the prepared runs, or ``(None, why)`` where the batch tracker does not take
+    their settings (an InputError of its own); a device fault is raised (one line)."""
+    from ..device import DeviceSet, device_faults
+    from .batch import BatchTracker
+    kw = runs[0].tracker_kwargs()
+    if isinstance(kw["device"], DeviceSet):
+        return None, "several devices"
+    seed = kw.pop("seed")
+    try:
+        with device_faults(kw["device"], kw["particles"], runs[0].size[0]):
+            bt = BatchTracker([r.body for r in runs], [r.cameras for r in runs], len(runs),
+                              seeds=[seed] * len(runs), **kw)
+    except InputError as e:
+        return None, str(e)
+    bt.initialize(joints=[r.init_joints for r in runs], frame=runs[0].start)
+    return bt, None
+
+
+class _OverlayRenderer:
+    """The overlay masks of batched sequences: one single-sequence evaluator on the batch's canvas whose body,
+    cameras and observation are switched to the sequence's (the masks depend on nothing else), so each
+    sequence's overlays are those of its own track() run."""
+
+    def __init__(self, bt):
+        from .base import make_fitness
+        ev = bt.trk.fitness
+        self.ev = make_fitness(bt.dev, bt.bodies[0], bt.rigs[0], size=(ev.width, ev.height), max_particles=1,
+                               contours=ev.contours)
+        self.bodies, self.rigs, self.current = bt.bodies, bt.rigs, 0
+
+    def masks(self, s: int, state, obs):
+        if s != self.current:
+            self.ev.set_body(self.bodies[s])
+            self.ev.set_cameras(self.rigs[s])
+            self.current = s
+        self.ev.set_observation(obs)
+        return self.ev.render(state[None].astype(np.float32))[0]
+
+
+def _run_lockstep(runs, bt, progress=None) -> list:
+    """Track the prepared runs in lock-step with BatchTracker ``bt`` (track_batch); one result or exception
+    per run.  A run whose observation or writing fails stops alone (its sequence is then fed another's
+    observation, its estimates discarded); a failure of the shared step stops every run still going."""
+    from ..device import device_fault
+    B = len(runs)
+    renderer = [None]
+    def render(s):
+        def paint(state, obs):
+            if renderer[0] is None:
+                renderer[0] = _OverlayRenderer(bt)
+            return renderer[0].masks(s, state, obs)
+        return paint
+    for s, r in enumerate(runs):
+        r.open(bt.trk.settings(), bt.dev.describe(), render=render(s), snapshot=None,
+               extra={"batch": {"sequences": B, "index": s}})
+    out: list = [None] * B
+    going = [True] * B
+    last: list = [None] * B
+    start, stop = runs[0].start, max(r.stop for r in runs)
+
+    def stop_run(s, exc=None):
+        going[s] = False
+        try:
+            runs[s].close(exc is None, None)
+            out[s] = runs[s].result if exc is None else exc
+        except Exception as e:  # noqa: BLE001
+            out[s] = exc if exc is not None else e
+    try:
+        for s, r in enumerate(runs):
+            try:
+                r.begin()
+            except Exception as e:  # noqa: BLE001
+                stop_run(s, e)
+        for i in range(start, stop):
+            for s, r in enumerate(runs):
+                if going[s] and i < r.stop:
+                    try:
+                        last[s] = r.observation(i)
+                    except Exception as e:  # noqa: BLE001
+                        stop_run(s, e)
+            if not any(going):
+                break
+            fill = next(o for o in last if o is not None)  # for a run stopped before its first observation
+            t0 = time.perf_counter()
+            ests = bt.step([o if o is not None else fill for o in last])
+            dt = time.perf_counter() - t0
+            for s, r in enumerate(runs):
+                if going[s] and i < r.stop:
+                    try:
+                        r.record(i, ests[s], dt, last[s])
+                        if i + 1 == r.stop:
+                            r.drain()
+                            stop_run(s)
+                    except Exception as e:  # noqa: BLE001
+                        stop_run(s, e)
+            if progress is not None:
+                progress(i - start + 1, stop - start, dt)
+    except Exception as e:  # the shared step failed: every run still going stops with it (a fault: one line)
+        fault = device_fault(e, bt.dev, bt.trk.n, runs[0].size[0]) or e
+        for s in range(B):
+            if going[s]:
+                stop_run(s, fault)
+    finally:
+        for s in range(B):  # an interrupt (KeyboardInterrupt): what was tracked is written
+            if going[s]:
+                going[s] = False
+                runs[s].close(False, None)
+    return out
+
+
+class _TrialRun:
+    """One sequence's run around a tracker: everything :func:`track` does before, around and after the
+    tracker's ``step`` -- the sequence, the frame range, the observer, the start pose and the body (before a
+    tracker exists), then the result writer, the frame feed and the TrackResult.  :func:`track` drives one with
+    its own Tracker; :func:`track_batch` drives several in lock-step with one BatchTracker.
+
+    Order: construct, build the tracker from ``body``, ``cameras`` and :meth:`tracker_kwargs`, initialize it
+    at ``start`` from ``init_joints``, :meth:`open`, then (inside a ``try``) :meth:`begin` and per frame ``i`` in
+    ``first..stop-1``:
+    :meth:`observation`, the tracker's step, :meth:`record`; then :meth:`drain` and, always (a ``finally``),
+    :meth:`close`, which leaves the TrackResult in ``result``."""
+
+    def __init__(self, sequence, *, algorithm, particles, iterations, swarms, seed, device, frames, out,
+                 working_width, overlays, observer_kw, prefetch, shape, smooth, init, height_mm, resume,
+                 snapshot_every, observe_on_device, allow_outside, queue_depth, decoder, helper_nice, tuning):
+        from ..body import BodyModel
+        from ..sequence import Sequence, load_sequence
+
+        # a sequence without init or ground truth is tracked too: the start pose is then found (clpfpso.autoinit)
+        seq = sequence if isinstance(sequence, Sequence) else load_sequence(sequence, require_init=False,
+                                                                             allow_outside=allow_outside)
+        start, stop = (0, seq.n_frames) if frames is None else frames
+        start = int(start)
+        stop = seq.n_frames if stop is None else min(int(stop), seq.n_frames)
+        if not (0 <= start < stop):
+            raise InputError(f"frame range {start}:{stop} is empty or outside 0:{seq.n_frames}", field="frames",
+                             path=seq.path)
+        if init not in ("given", "auto"):
+            raise InputError(f"must be 'given' or 'auto', got {init!r}", field="init")
+        if isinstance(snapshot_every, bool) or int(snapshot_every) != snapshot_every or snapshot_every < 1:
+            raise InputError(f"must be a positive integer, got {snapshot_every!r}", field="snapshot_every")
+        plan = pipeline_plan(prefetch, queue_depth, decoder, helper_nice, observe_on_device)
+        saved = _resume_state(out) if resume else None
+        init_joints, init_source = (None, None) if init == "auto" else _initial_joints(seq, start, missing_ok=True)
+        observer = make_observer(seq, working_width, **(observer_kw or {}))
+        if observe_on_device:
+            from ..device import DeviceSet, open_device
+            from ..observe_device import DeviceObserver
+            device = device if isinstance(device, DeviceSet) else open_device(device)
+            observer = DeviceObserver(observer, device[0] if isinstance(device, DeviceSet) else device)
+        size = observer.working_size
+        auto_info = None
+        if saved is not None:  # the resumed run's start pose and body are the interrupted run's
+            init_joints, init_source = saved["body"].joints(saved["state"])[0], saved["settings"].get("init")
+            auto_info = saved["settings"].get("auto_init")
+        if init_joints is None:  # no pose given: find the subject (clpfpso.autoinit)
+            from ..autoinit import auto_initial_pose
+            from ..device import DeviceSet, open_device
+            device = device if isinstance(device, DeviceSet) else open_device(device)
+            # the start frame and up to 8 after it (front or back is told by which start follows them better)
+            first = [observe_frame(seq, observer, i) for i in range(start, min(start + 9, seq.n_frames))]
+            found = auto_initial_pose(observer.cameras, first, device=device, size=size,
+                                      height_mm=height_mm, body=seq.body, seed=seed, fps=seq.fps, frame=start,
+                                      path=seq.path)
+            init_joints, init_source, auto_info = found.joints, "auto", found.info
+        body = seq.body if seq.body is not None else BodyModel.from_joints(init_joints)
+        if shape not in ("auto", "joints"):
+            raise InputError(f"must be 'auto' or 'joints', got {shape!r}", field="shape")
+        body_shape = {"method": "body.json" if seq.body is not None else "joints"}
+        if saved is not None:
+            body, body_shape = saved["body"], saved["settings"].get("body_shape", body_shape)
+        elif seq.body is None and shape == "auto":  # radii from the start frame's silhouettes (clpfpso.shape)
+            from ..shape import estimate_at_start
+            device, body, body_shape = estimate_at_start(
+                body, observer.cameras, observe_frame(seq, observer, start), init_joints, device=device,
+                size=size, w1=tuning.get("w1"), w2=tuning.get("w2"), balance=tuning.get("balance"))
+        self.seq, self.start, self.stop, self.plan, self.saved = seq, start, stop, plan, saved
+        self.observer, self.size, self.cameras, self.device = observer, size, observer.cameras, device
+        self.init_joints, self.init_source, self.auto_info = init_joints, init_source, auto_info
+        self.body, self.body_shape = body, body_shape
+        self.out, self.overlays, self.smooth, self.snapshot_every = out, overlays, smooth, int(snapshot_every)
+        self._tracker_kw = dict(algorithm=algorithm, particles=particles, iterations=iterations, swarms=swarms,
+                                seed=seed, fps=seq.fps, size=size, **tuning)
+        self.result = None
+
+    def tracker_kwargs(self) -> dict:
+        """The keyword arguments of the Tracker for this run (besides body, cameras and device)."""
+        return {**self._tracker_kw, "device": self.device}
+
+    def open(self, tracker_settings: dict, device_description, restore=None, render=None, snapshot=None,
+             extra: dict | None = None) -> None:
+        """Start the result writer (:meth:`begin` then starts the frame feed).  ``restore(snapshot)`` puts a resumed run's tracker state
+        back; ``render(state, obs) -> masks`` paints the overlays; ``snapshot() -> dict`` saves the tracker's state
+        every ``snapshot_every`` frames (None: no snapshots, the run restarts from its first frame if lost);
+        ``extra``: more entries of the report."""
+        seq, start, size = self.seq, self.start, self.size
+        settings = {**tracker_settings, "sequence": str(seq.path), "frames": [start, self.stop], "fps": seq.fps,
+                    "working_size": list(size), "cameras": [c.name for c in seq.cameras], "init": self.init_source,
+                    **({"auto_init": self.auto_info} if self.auto_info is not None else {}),
+                    "device": device_description, "body_shape": self.body_shape,
+                    "observation": "masks" if seq.has_masks else ("background images" if seq.backgrounds is not None
+                                                                  else "median background")}
+        self.first = start
+        if self.saved is not None:
+            if restore is None:
+                raise InputError("this run cannot be resumed from a snapshot", path=self.out, field="resume")
+            _check_same_run(self.saved["settings"], settings, self.out)
+            restore(self.saved["snapshot"])
+            self.first = self.saved["next_frame"]
+            settings = self.saved["settings"]
+        self.settings, self._render, self._snapshot, self._extra = settings, render, snapshot, dict(extra or {})
+        self.writer = None
+        if self.out is not None:
+            self.writer = ResultWriter(self.out, self.body.joint_names, self.body.dof_names,
+                                       [c.name for c in self.cameras], size, seq.fps, settings,
+                                       overlays=self.overlays, body=self.body,
+                                       resume_from=self.first if self.saved is not None else None)
+        self.res = TrackResult()
+        self._rows = ([], [], [], [], [])  # states, joints, fitness, seconds, errors
+        self._t_all, self._cpu_all = time.perf_counter(), time.process_time()
+        self.stages = {"decode": 0.0, "observe": 0.0, "track": 0.0, "write": 0.0}
+        self.last_done = self.first - 1
+        self.feed, self.sink, self.pending = None, self.writer, None
+
+    def begin(self) -> None:
+        """Start the frame feed and the writer thread (inside the caller's ``try``: :meth:`close` stops them)."""
+        # threads: decoders (one per view), the observation and the writing beside the tracking (issue 14 item 3)
+        self.feed = FrameFeed(self.seq, self.observer, self.first, self.stop, self.plan)
+        if self.plan["threads"] and self.writer is not None:
+            self.sink = AsyncWriter(self.writer, depth=self.plan["write_depth"], nice=self.plan["nice"])
+
+    def observation(self, i: int):
+        """The observation of frame ``i`` (the next one)."""
+        obs, t_dec, t_obs = self.feed.get(i)
+        self.stages["decode"] += t_dec
+        self.stages["observe"] += t_obs
+        return obs
+
+    def record(self, i: int, est, dt: float, obs):
+        """Keep and write frame ``i``'s estimate (``dt``: the seconds its tracking took; ``obs``: the frame's
+        observation, for the overlays); returns its joint error (mm, None without ground truth)."""
+        t0 = time.perf_counter()
+        self.stages["track"] += dt
+        seq = self.seq
+        err = joint_error(est.joints, seq.ground_truth[i]) if seq.ground_truth is not None else None
+        for rows, v in zip(self._rows, (est.state, est.joints, est.fitness, dt, np.nan if err is None else err)):
+            rows.append(v)
+        self.res.frames.append(i)
+        if self.sink is not None:
+            masks = self._render(est.state, obs) if self.overlays else None
+            images = obs.images if obs.images is not None else None
+            if images is None and self.overlays:
+                images = [(s * 255).astype(np.uint8) for s in obs.silhouettes]
+            self.pending = ((i, est.state, est.joints, est.fitness, dt, err),
+                            {"images": images, "masks": masks, "info": est.info, "observation": obs})
+            self.sink.add(*self.pending[0], **self.pending[1])
+            self.pending, self.last_done = None, i
+            if self._snapshot is not None and (i + 1 - self.start) % self.snapshot_every == 0 and i + 1 < self.stop:
+                self.sink.save_snapshot(i + 1, self._snapshot())
+        self.stages["write"] += time.perf_counter() - t0
+        return err
+
+    def drain(self) -> None:
+        """Wait for the writer thread: a failure of the last frames' writing is the run's failure."""
+        if self.sink is not self.writer:
+            self.sink.drain()
+
+    def close(self, completed: bool, fault=None, tracker_frame: int | None = None) -> None:
+        """Stop the feed, write every tracked frame, the report (and, stopped between frames, a snapshot),
+        and leave the TrackResult in ``result``; ``tracker_frame``: the tracker's frame counter (the snapshot
+        is taken only when it is the frame after the last one written)."""
+        res, sink, writer, stages = self.res, self.sink, self.writer, self.stages
+        if self.feed is not None:
+            self.feed.close()
         written_ok = True
         if sink is not None and sink is not writer:
             sink.drain(check=False)  # every frame tracked is written before the files close
             written_ok = sink.error is None
-            last_done = max(last_done, sink.written)  # (an interrupt may come between the add and last_done)
+            self.last_done = max(self.last_done, sink.written)  # (an interrupt may come between the add and last_done)
+            pending = self.pending
             if pending is not None and written_ok and sink.written < pending[0][0]:
                 # interrupted while handing a tracked frame to the writer: written here
                 try:
                     writer.add(*pending[0], **pending[1])
-                    last_done = pending[0][0]
+                    self.last_done = pending[0][0]
                 except Exception:  # noqa: BLE001  (the run's own exception is the one to show)
                     written_ok = False
             stages["write"] += sink.seconds  # the writer thread's work (the loop's share is the overlay render)
-        if feed is not None and plan["threads"]:
-            stages["wait"] = feed.wait_seconds
+        if self.feed is not None and self.plan["threads"]:
+            stages["wait"] = self.feed.wait_seconds
+        states, joints, fits, secs, errs = self._rows
         res.states = np.asarray(states).reshape(-1, 26)
         res.joints = np.asarray(joints).reshape(-1, 15, 3)
         res.fitness = np.asarray(fits, float)
         res.seconds = np.asarray(secs, float)
         res.errors = np.asarray(errs, float)
-        wall = time.perf_counter() - t_all
+        wall = time.perf_counter() - self._t_all
         done = max(len(res.frames), 1)
         extra = {"wall_seconds": wall, "end_to_end_frames_per_second": len(res.frames) / wall if wall > 0 else None,
                  # the process's CPU time (all threads, the OpenCL CPU device's too) per frame: what the frame loop
                  # costs the machine, whatever else runs on it
-                 "cpu_seconds_per_frame": (time.process_time() - cpu_all) / done, "frame_loop": plan,
-                 "seconds_per_frame_by_stage": {k: v / done for k, v in stages.items()}}
-        res.body = body
-        if smooth is not None and len(res.frames):
-            extra.update(_smoothed(res, seq, body, float(smooth), out))
-        res.report = {"settings": settings, "error": res.error, **extra}
+                 "cpu_seconds_per_frame": (time.process_time() - self._cpu_all) / done, "frame_loop": self.plan,
+                 "seconds_per_frame_by_stage": {k: v / done for k, v in stages.items()}, **self._extra}
+        res.body = self.body
+        if self.smooth is not None and len(res.frames):
+            extra.update(_smoothed(res, self.seq, self.body, float(self.smooth), self.out))
+        res.report = {"settings": self.settings, "error": res.error, **extra}
         if writer is not None:
-            if not completed and fault is None and written_ok and tracker.frame == last_done + 1 \
-                    and last_done >= first:
+            if not completed and fault is None and written_ok and self._snapshot is not None \
+                    and tracker_frame == self.last_done + 1 and self.last_done >= self.first:
                 # stopped between frames (the tracker's frame counter moves last): its state is whole
                 try:
-                    writer.save_snapshot(last_done + 1, _snapshot(tracker))
+                    writer.save_snapshot(self.last_done + 1, self._snapshot())
                 except Exception:  # noqa: BLE001  (the periodic snapshot stays; the files must still close)
                     pass
             res.report = sink.close(extra, complete=completed)
             if res.report.get("frames"):
-                _write_viewer(out)
-    return res
+                _write_viewer(self.out)
+        self.result = res
 
 
 def _write_viewer(out) -> None:

@@ -1,0 +1,116 @@
+"""Whole sequences in the same launches (issue 15 item 4, clpfpso.trackers.run.track_batch): three trials of
+unequal length, one on its own rig, tracked in lock-step by one BatchTracker give the same poses.csv and
+states.csv bytes as three separate track() runs; a bad trial is its own entry; settings the batch tracker does
+not take fall back to one trial after the other, saying why."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import clpfpso
+from clpfpso.errors import InputError
+from clpfpso.trackers.run import track_batch
+
+WIDTH = 160
+TRACK = dict(algorithm="pfpso", particles=16, iterations=3, swarms=2, seed=11, working_width=WIDTH)
+LENGTHS = {"a": 5, "b": 3, "c": 4}  # b ends first: a and c go on with its slot fed its last observation
+
+
+@pytest.fixture(scope="module")
+def trials(tmp_path_factory):
+    from clpfpso.synth import make_sequence
+    root = tmp_path_factory.mktemp("tb")
+    make_sequence(root / "a", clip="walk", frames=LENGTHS["a"], width=WIDTH, height=90, seed=1, video=False)
+    make_sequence(root / "b", clip="walk", frames=LENGTHS["b"], width=WIDTH, height=90, seed=2, video=False)
+    # its own subject and calibration (camera heights, distances and aims varied), the same canvas
+    make_sequence(root / "c", clip="run", frames=LENGTHS["c"], width=WIDTH, height=90, seed=3, video=False,
+                  rig_jitter=True, shape_jitter=0.1)
+    (root / "bad").mkdir()
+    (root / "bad" / "sequence.json").write_text("{not json")
+    return root
+
+
+def _files(folder):
+    return {f: (folder / f).read_bytes() for f in ("poses.csv", "states.csv")}
+
+
+def test_lockstep_equals_separate_runs(dev, trials, tmp_path):
+    names = ["a", "bad", "b", "c"]
+    outs = [tmp_path / "batch" / n for n in names]
+    got = track_batch([trials / n for n in names], outs, device=dev, overlays=False, **TRACK)
+    assert isinstance(got[1], InputError) and "sequence.json" in str(got[1])
+    assert not outs[1].exists()
+    for n, res, out in zip(names, got, outs):
+        if n == "bad":
+            continue
+        assert isinstance(res, clpfpso.trackers.run.TrackResult), (n, res)
+        assert res.frames == list(range(LENGTHS[n]))
+        rep = json.loads((out / "report.json").read_text())
+        assert rep["complete"] and rep["batch"] == {"sequences": 3, "index": ["a", "b", "c"].index(n)}
+        ref = clpfpso.track(trials / n, out=tmp_path / "ref" / n, device=dev, overlays=False, **TRACK)
+        assert _files(out) == _files(tmp_path / "ref" / n), n
+        assert np.array_equal(res.states, ref.states) and np.array_equal(res.errors, ref.errors)
+        ref_rep = json.loads((tmp_path / "ref" / n / "report.json").read_text())
+        assert rep["settings"] == ref_rep["settings"]
+    # a test that cannot fail is a defect: the trials' estimates differ, and c's rig is not a's
+    assert _files(outs[0]) != _files(outs[3])
+    assert got[0].report["settings"]["cameras"] == got[3].report["settings"]["cameras"]
+    assert json.loads((trials / "c" / "calibration.json").read_text()) != \
+        json.loads((trials / "a" / "calibration.json").read_text())
+
+
+def _frames(path):
+    import cv2
+    cap, out = cv2.VideoCapture(str(path)), []
+    while True:
+        ok, im = cap.read()
+        if not ok:
+            break
+        out.append(im)
+    cap.release()
+    return np.array(out)
+
+
+def test_overlays_are_each_trials_own(dev, trials, tmp_path):
+    """The overlay masks of a batched trial are painted with its own body, rig and observation (a separate
+    evaluator switched per trial): the same overlay frames as its own track() run."""
+    got = track_batch([trials / "a", trials / "c"], [tmp_path / "a", tmp_path / "c"], device=dev,
+                      overlays=True, prefetch=False, **TRACK)
+    for n in ("a", "c"):
+        assert not isinstance(got[["a", "c"].index(n)], Exception)
+        clpfpso.track(trials / n, out=tmp_path / "ref" / n, device=dev, overlays=True, prefetch=False, **TRACK)
+        ov = sorted(p.relative_to(tmp_path / n) for p in (tmp_path / n).rglob("*") if "overlay" in p.name)
+        assert ov, n
+        for p in ov:
+            a, b = _frames(tmp_path / n / p), _frames(tmp_path / "ref" / n / p)
+            assert len(a) == LENGTHS[n] and np.array_equal(a, b), (n, p)  # (the files' headers hold a random id)
+
+
+def test_unbatchable_settings_run_one_after_the_other(dev, trials, tmp_path):
+    kw = dict(TRACK, algorithm="pf", particles=48)
+    got = track_batch([trials / "a", trials / "b"], [tmp_path / "a", tmp_path / "b"], device=dev,
+                      overlays=False, **kw)
+    for n, res in zip("ab", got):
+        assert res.report["batch"]["sequences"] == 1 and "pf" in res.report["batch"]["why"]
+        clpfpso.track(trials / n, out=tmp_path / "ref" / n, device=dev, overlays=False, **kw)
+        assert _files(tmp_path / n) == _files(tmp_path / "ref" / n)
+    with pytest.raises(InputError, match="cannot resume"):
+        track_batch([trials / "a"], device=dev, resume=True, **TRACK)
+    with pytest.raises(InputError, match="2 output folders for 1"):
+        track_batch([trials / "a"], [tmp_path / "x", tmp_path / "y"], device=dev, **TRACK)
+
+
+def test_a_group_needs_the_same_canvas(dev, trials, tmp_path):
+    """A trial at another working size is not batched with the others (its serial canvas differs): it runs by
+    itself, and its result is still its own track() run's."""
+    from clpfpso.synth import make_sequence
+    make_sequence(tmp_path / "big", clip="walk", frames=3, width=2 * WIDTH, height=180, seed=2, video=False)
+    kw = {**TRACK, "working_width": None}
+    got = track_batch([trials / "a", tmp_path / "big", trials / "c"], device=dev, overlays=False, frames=(0, 3),
+                      **kw)
+    assert [r.report["batch"]["sequences"] for r in got] == [2, 1, 2]
+    assert "alone" in got[1].report["batch"]["why"]
+    ref = clpfpso.track(tmp_path / "big", device=dev, overlays=False, frames=(0, 3), **kw)
+    assert np.array_equal(got[1].states, ref.states)
