@@ -1,7 +1,7 @@
 """Trials per hour of ``clpfpso batch`` (clpfpso.batch on a dask LocalCluster) against the number of worker
 processes on this machine's device(s), as issue 15 item 5 asks.
 
-  python bench/batch.py [--workers 1,2] [--trials 8] [--frames 20] [--device SPEC] [--pocl-threads N]
+  python bench/batch.py [--workers 1,2] [--trials 8] [--frames 20] [--device SPEC] [--pocl-threads N] [--batches 1,4]
 
 Each trial is a small synthetic walk (320x180, 4 cameras, working width 160) tracked with PF-PSO 100 x 5; every
 trial is a different seed of the renderer.  For each worker count a LocalCluster is started (its start-up time
@@ -9,6 +9,8 @@ is reported apart), warmed by one batch of one trial per worker (kernel builds, 
 whole batch: trials/h = trials / wall time from submission to the last summary row.  All workers share the
 device(s) given (default: every working device, round robin), e.g. 2 processes on a 2-core PoCL CPU;
 ``--pocl-threads N`` caps each worker's PoCL threads (POCL_MAX_PTHREAD_COUNT), a row "Nw, P threads" apiece.
+``--batches 1,4``: each row again with that many trials per task tracked in the same launches
+(clpfpso.batch.run_group; ``gpu_batch`` and ``cpu_batch`` both set to it; default 1, one trial per task).
 """
 from __future__ import annotations
 
@@ -36,7 +38,9 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default=None, help="one device spec for every worker (default: all working)")
     ap.add_argument("--pocl-threads", default="", help="also with POCL_MAX_PTHREAD_COUNT=N per worker: worker "
                     "counts 'W:N,...' (e.g. 2:1 = 2 workers of 1 PoCL thread each)")
+    ap.add_argument("--batches", default="1", help="trials per task, comma-separated (default 1)")
     args = ap.parse_args(argv)
+    batches = [int(x) for x in args.batches.split(",") if x]
     specs = [args.device] if args.device else [i.spec for i in working_devices()]
     dev = open_device(specs[0])
     work = Path(tempfile.mkdtemp(prefix="clpfpso-bench-batch-"))
@@ -52,7 +56,8 @@ def main(argv=None) -> int:
            "cpu_count": os.cpu_count(), "rows": []}
     runs = [(int(x), None) for x in args.workers.split(",") if x]
     runs += [(int(w), int(t)) for w, t in (x.split(":") for x in args.pocl_threads.split(",") if x)]
-    for r_i, (n, threads) in enumerate(runs):
+    runs = [(n, t, b) for n, t in runs for b in batches]
+    for r_i, (n, threads, per_task) in enumerate(runs):
         load = os.getloadavg()[0]
         t0 = time.perf_counter()
         env = {"POCL_MAX_PTHREAD_COUNT": str(threads)} if threads else None
@@ -60,12 +65,14 @@ def main(argv=None) -> int:
         startup = time.perf_counter() - t0
         try:
             warm = work / f"warm-{r_i}"
-            for k in range(n):
+            for k in range(min(n * per_task, args.trials)):  # every worker's first task, at this size
                 shutil.copytree(trials / f"t{k:02d}", warm / "in" / f"w{k}")
-            batch.run_batch(warm / "in", warm / "out", client=client, track_kw=TRACK, width=WIDTH)
+            batch.run_batch(warm / "in", warm / "out", client=client, track_kw=TRACK, width=WIDTH,
+                            gpu_batch=per_task, cpu_batch=per_task)
             out = work / f"out-{r_i}"
             t0 = time.perf_counter()
-            rows = batch.run_batch(trials, out, client=client, track_kw=TRACK, width=WIDTH)
+            rows = batch.run_batch(trials, out, client=client, track_kw=TRACK, width=WIDTH, gpu_batch=per_task,
+                                   cpu_batch=per_task)
             wall = time.perf_counter() - t0
         finally:
             client.close()
@@ -74,11 +81,12 @@ def main(argv=None) -> int:
         if bad:
             raise SystemExit(f"trial failed: {bad[0]}")
         fps = [float(r["frames_per_second"]) for r in rows]
-        row = {"workers": n, "pocl_threads_per_worker": threads or "default", "trials": len(rows), "wall_s": wall, "trials_per_hour": 3600 * len(rows) / wall,
+        row = {"workers": n, "pocl_threads_per_worker": threads or "default", "trials_per_task": per_task,
+               "trials": len(rows), "wall_s": wall, "trials_per_hour": 3600 * len(rows) / wall,
                "cluster_startup_s": startup, "mean_tracking_frames_per_second_per_trial": sum(fps) / len(fps),
                "load_average_1min_before": load}
         res["rows"].append(row)
-        print(f"{n} worker(s), PoCL threads {threads or 'default'}: {len(rows)} trials in {wall:6.1f} s = {row['trials_per_hour']:7.1f} trials/h "
+        print(f"{n} worker(s), PoCL threads {threads or 'default'}, {per_task} per task: {len(rows)} trials in {wall:6.1f} s = {row['trials_per_hour']:7.1f} trials/h "
               f"(cluster start {startup:4.1f} s, tracking {row['mean_tracking_frames_per_second_per_trial']:.1f} "
               f"frames/s per trial, load {load:.2f})")
     shutil.rmtree(work, ignore_errors=True)
@@ -89,11 +97,11 @@ def main(argv=None) -> int:
              f"{args.trials} trials, each a {args.frames}-frame synthetic walk, 4 cameras 320x180, working width "
              f"{WIDTH}, PF-PSO {TRACK['particles']} x {TRACK['iterations']}; kernels built before timing; cluster "
              "start-up apart.", "",
-             "| workers | PoCL threads each | wall (s) | trials/h | vs first row | cluster start (s) | tracking frames/s "
+             "| workers | PoCL threads each | trials per task | wall (s) | trials/h | vs first row | cluster start (s) | tracking frames/s "
              "per trial | load avg before |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in res["rows"]:
-        lines.append(f"| {r['workers']} | {r['pocl_threads_per_worker']} | {r['wall_s']:.1f} | {r['trials_per_hour']:.0f} | "
+        lines.append(f"| {r['workers']} | {r['pocl_threads_per_worker']} | {r['trials_per_task']} | {r['wall_s']:.1f} | {r['trials_per_hour']:.0f} | "
                      f"{r['trials_per_hour'] / base:.2f}x | {r['cluster_startup_s']:.1f} | "
                      f"{r['mean_tracking_frames_per_second_per_trial']:.1f} | {r['load_average_1min_before']:.2f} |")
     busy = max(r["load_average_1min_before"] for r in res["rows"])

@@ -36,6 +36,10 @@ from .errors import InputError
 
 SUMMARY_FIELDS = ["trial", "frames", "mean_error_mm", "frames_per_second", "device", "worker", "status"]
 SUMMARY_NAME = "summary.csv"
+# trials per task on a GPU worker, tracked in the same launches (clpfpso.trackers.run.track_batch): one trial is
+# 300 x 4 work-groups per launch, a few percent of a 132-SM GPU; on a CPU device a batch gains nothing (the
+# work-groups already fill its cores), so a CPU worker takes one trial per task
+GPU_BATCH = 16
 TMP_PREFIX = ".tmp-"
 INFO_NAME = "batch.json"  # in each result folder: where and how it was made (the summary of a skipped trial)
 
@@ -175,23 +179,98 @@ def run_trial(name: str, sequence: str, out: str, tmp: str, track_kw: dict, fram
             # what an older batch left cannot be resumed with these settings: start again
             shutil.rmtree(tmpdir, ignore_errors=True)
             res = track(seq, frames=rng, out=tmpdir, working_width=w, progress=progress, **kw)
-        if not res.report.get("complete", True):
-            raise InputError("the run did not complete", path=tmpdir)
-        info = {"trial": name, "sequence": str(sequence), "worker": worker, "resumed": bool(resume),
-                "wall_seconds": time.perf_counter() - t0}
-        (tmpdir / INFO_NAME).write_text(json.dumps(info, indent=1) + "\n")
-        final.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            os.rename(tmpdir, final)
-        except OSError:
-            if not _complete(final):
-                raise
-            shutil.rmtree(tmpdir, ignore_errors=True)  # a duplicate attempt won the rename
-        return _row_from_result(name, final, "done", worker)
+        return _finish(name, sequence, res, tmpdir, final, worker, resumed=bool(resume), t0=t0)
     except Exception as e:  # noqa: BLE001  (one bad trial must not stop the batch; its row says why)
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        return {"trial": name, "frames": "", "mean_error_mm": "", "frames_per_second": "", "device": "",
-                "worker": worker, "status": f"error: {msg}"}
+        return _error_row(name, e, worker)
+
+
+def _error_row(name: str, e: BaseException, worker: str = "") -> dict:
+    msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return {"trial": name, "frames": "", "mean_error_mm": "", "frames_per_second": "", "device": "",
+            "worker": worker, "status": f"error: {msg}"}
+
+
+def _finish(name: str, sequence, res, tmpdir: Path, final: Path, worker: str, resumed: bool, t0: float,
+            batched: int = 1) -> dict:
+    """A tracked trial's temporary folder renamed into place (when complete); its summary row."""
+    if not res.report.get("complete", True):
+        raise InputError("the run did not complete", path=tmpdir)
+    info = {"trial": name, "sequence": str(sequence), "worker": worker, "resumed": resumed,
+            "batched_with": batched, "wall_seconds": time.perf_counter() - t0}
+    (tmpdir / INFO_NAME).write_text(json.dumps(info, indent=1) + "\n")
+    final.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.rename(tmpdir, final)
+    except OSError:
+        if not _complete(final):
+            raise
+        shutil.rmtree(tmpdir, ignore_errors=True)  # a duplicate attempt won the rename
+    return _row_from_result(name, final, "done", worker)
+
+
+def run_group(trials: list, out: str, track_kw: dict, frames=None, width=None, frame_delay: float = 0.0) -> list:
+    """One task of several trials ``[(name, sequence, tmp), ...]`` tracked together in the same launches
+    (clpfpso.trackers.run.track_batch: B sequences per launch, for a GPU worker); returns their summary rows.
+
+    A trial already complete is skipped; one whose temporary folder holds a snapshot (a serial attempt that
+    was lost) is resumed by itself (:func:`run_trial`); the others are tracked in lock-step, grouped by frame
+    range and working width, each into its temporary folder, renamed into place when complete.  A batch keeps
+    no snapshots: when its worker is lost, the scheduler's retry tracks its trials again from their first
+    frame, and their files are still those of a serial ``clpfpso track`` with the same seed on the same kind
+    of device (track_batch's contract)."""
+    from .commands import checks as C
+    from .sequence import load_sequence
+    from .trackers.run import track_batch
+    out, worker = Path(out), _worker_name()
+    rows, todo = {}, {}
+    kw = dict(track_kw)
+    for name, sequence, tmp in trials:
+        final, tmpdir = out / name, out / tmp
+        try:
+            if _complete(final):  # another attempt finished it
+                shutil.rmtree(tmpdir, ignore_errors=True)
+                rows[name] = _row_from_result(name, final, "done")
+                continue
+            if (tmpdir / "resume.npz").exists():
+                rows[name] = run_trial(name, sequence, str(out), tmp, track_kw, frames, width, frame_delay)
+                continue
+            shutil.rmtree(tmpdir, ignore_errors=True)  # what a lost batch left: tracked again from the start
+            seq = load_sequence(sequence, require_init=False)
+            rng = C.parse_frames(frames, seq.n_frames)
+            w = C.check_width(width, seq.cameras)
+            todo.setdefault((rng, w), []).append((name, sequence, seq, tmpdir))
+        except Exception as e:  # noqa: BLE001
+            rows[name] = _error_row(name, e, worker)
+    if todo:
+        kw["device"] = _worker_device(kw.get("device"))
+        kw.pop("snapshot_every", None)
+        progress = None if not frame_delay else (lambda done, total, dt: time.sleep(frame_delay))
+    for (rng, w), group in todo.items():
+        t0 = time.perf_counter()
+        try:
+            results = track_batch([g[2] for g in group], [g[3] for g in group], progress=progress, frames=rng,
+                                  working_width=w, **kw)
+        except Exception as e:  # noqa: BLE001  (a device fault of the whole group: every trial's row says it)
+            results = [e] * len(group)
+        for (name, sequence, _, tmpdir), res in zip(group, results):
+            try:
+                if isinstance(res, BaseException):
+                    raise res
+                n = (res.report.get("batch") or {}).get("sequences", 1)
+                rows[name] = _finish(name, sequence, res, tmpdir, out / name, worker, resumed=False, t0=t0,
+                                     batched=n)
+            except Exception as e:  # noqa: BLE001
+                rows[name] = _error_row(name, e, worker)
+    return [rows[name] for name, _, _ in trials]
+
+
+def worker_kind(spec=None) -> str:
+    """``"gpu"`` or ``"cpu"``: the kind of this worker's device (a batch sizes its tasks by it); ``"none"``
+    when it has none that works (its tasks then fail with the device's message)."""
+    try:
+        return "gpu" if _worker_device(spec).is_gpu else "cpu"
+    except Exception:  # noqa: BLE001
+        return "none"
 
 
 def _complete(folder: Path) -> bool:
@@ -269,15 +348,82 @@ def local_cluster(workers: int | None = None, devices: list[str] | None = None, 
     return cluster, client
 
 
+class _Feeder:
+    """Submits the trials to the cluster as its workers free up, each task sized to its worker's device
+    (``gpu_batch`` trials on a GPU worker, ``cpu_batch`` on a CPU one: :func:`run_group`, or :func:`run_trial`
+    for one) and pinned to it loosely (a lost worker's task is retried on another); iterating yields each
+    trial's summary row as its task ends."""
+
+    def __init__(self, client, todo, out, kw, frames, width, frame_delay, gpu_batch, cpu_batch):
+        from collections import deque
+        from distributed import as_completed
+        for name, v in (("gpu_batch", gpu_batch), ("cpu_batch", cpu_batch)):
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                raise InputError(f"must be a positive integer, got {v!r}", field=name)
+        self.client, self.out, self.kw = client, str(Path(out).resolve()), kw
+        self.args = (frames, width, frame_delay)
+        self.size = {"gpu": int(gpu_batch), "cpu": int(cpu_batch)}
+        self.pending = deque((name, str(folder.resolve()), tmp) for name, folder, tmp in todo)
+        self.kinds: dict = {}
+        self.inflight: dict = {}  # future -> (worker address, trial names)
+        self.done = as_completed()
+        self._fill()
+
+    def _workers(self) -> list[str]:
+        live = sorted(self.client.scheduler_info().get("workers", {}))
+        new = [a for a in live if a not in self.kinds]
+        if new:  # a worker that joined (or a lost one's restart): ask its device's kind once
+            try:
+                self.kinds.update(self.client.run(worker_kind, self.kw.get("device"), workers=new))
+            except Exception:  # noqa: BLE001  (gone again: asked next time)
+                pass
+        return [a for a in live if a in self.kinds]
+
+    def _fill(self) -> None:
+        busy = {a for a, _ in self.inflight.values()}
+        for addr in self._workers():
+            if self.pending and addr not in busy:
+                self._submit(addr)
+        if self.pending and not self.inflight:  # no worker yet (or all lost): one task for whoever comes
+            self._submit(None)
+
+    def _submit(self, addr) -> None:
+        n = min(self.size.get(self.kinds.get(addr), 1), len(self.pending))
+        group = [self.pending.popleft() for _ in range(n)]
+        where = dict(workers=[addr], allow_other_workers=True) if addr is not None else {}
+        if n == 1:
+            name, seq, tmp = group[0]
+            f = self.client.submit(run_trial, name, seq, self.out, tmp, self.kw, *self.args, pure=False,
+                                   key=f"clpfpso-trial-{tmp[len(TMP_PREFIX):]}-{uuid.uuid4().hex[:6]}", **where)
+        else:
+            f = self.client.submit(run_group, group, self.out, self.kw, *self.args, pure=False,
+                                   key=f"clpfpso-trials-{n}-{uuid.uuid4().hex[:12]}", **where)
+        self.inflight[f] = (addr, [g[0] for g in group])
+        self.done.add(f)
+
+    def __iter__(self):
+        while self.inflight:
+            f = next(self.done)
+            _, names = self.inflight.pop(f)
+            try:
+                got = f.result()
+                rows = got if isinstance(got, list) else [got]
+            except Exception as e:  # noqa: BLE001  (the scheduler gave up: its workers kept dying)
+                rows = [_error_row(n, e) for n in names]
+            self._fill()  # the next task goes out before the rows are written
+            yield from rows
+
+
 def run_batch(trials_dir, out, client=None, scheduler: str | None = None, workers: int | None = None,
               devices: list[str] | None = None, track_kw: dict | None = None, frames=None, width=None,
-              progress=None, dashboard=":8787", log=None, frame_delay: float = 0.0) -> list[dict]:
+              progress=None, dashboard=":8787", log=None, frame_delay: float = 0.0, gpu_batch: int = GPU_BATCH,
+              cpu_batch: int = 1) -> list[dict]:
     """Track every trial under ``trials_dir`` into ``out`` on a dask cluster (module docstring); returns the
     summary rows (also in ``out/summary.csv``).  ``progress(row)`` is called as each trial ends; ``log(text)``
     gets the dashboard address; ``frame_delay``: seconds each worker sleeps after every frame (a slow trial for
-    the tests that kill a worker mid-trial)."""
+    the tests that kill a worker mid-trial); ``gpu_batch`` / ``cpu_batch``: trials per task on a worker whose
+    device is a GPU / a CPU, tracked together in the same launches (:func:`run_group`)."""
     require_dask()
-    from distributed import as_completed
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     trials = find_trials(trials_dir)
@@ -320,18 +466,8 @@ def run_batch(trials_dir, out, client=None, scheduler: str | None = None, worker
             except ImportError:
                 note = " (its pages need bokeh: pip install bokeh)"
             log(f"dask dashboard: {client.dashboard_link}{note}")
-        futs = {}
-        for name, folder, tmp in todo:
-            f = client.submit(run_trial, name, str(folder.resolve()), str(out.resolve()), tmp, kw, frames, width,
-                              frame_delay, key=f"clpfpso-trial-{tmp[len(TMP_PREFIX):]}-{uuid.uuid4().hex[:6]}",
-                              pure=False)
-            futs[f] = name
-        for f in as_completed(futs):
-            try:
-                row = f.result()
-            except Exception as e:  # noqa: BLE001  (the scheduler gave up: its workers kept dying)
-                msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-                row = {"trial": futs[f], "status": f"error: {msg}"}
+        feeder = _Feeder(client, todo, out, kw, frames, width, frame_delay, gpu_batch, cpu_batch)
+        for row in feeder:
             rows[row["trial"]] = row
             write_summary(summary, list(rows.values()))
             if progress is not None:

@@ -16,6 +16,7 @@ from clpfpso.errors import InputError
 FRAMES = 8
 TRACK = dict(algorithm="pf", particles=64, seed=3, snapshot_every=2, overlays=False)
 WIDTH = 160
+TRACK_BATCHED = dict(algorithm="pfpso", particles=16, iterations=3, swarms=2, seed=3, overlays=False)
 
 
 def _dask():
@@ -67,6 +68,8 @@ def test_config_then_flags_win(tmp_path):
     assert a.set == ["motion_gain=0", "lost_delta=0"] and a.iterations == 10 and a.layers == 5 and a.workers is None
     a = _args(["T"])
     resolve_settings(a)
+    from clpfpso.batch import GPU_BATCH
+    assert (a.gpu_batch, a.cpu_batch) == (GPU_BATCH, 1)
     assert (a.particles, a.seed, a.algorithm, a.no_overlays, a.set) == (None, 0, "pfpso", False, [])
 
 
@@ -167,6 +170,46 @@ def test_lost_worker_retried_and_equal_to_serial(trials, cluster, tmp_path):
     assert (out / "a" / "poses.csv").stat().st_mtime_ns == before
 
 
+def test_batched_group_lost_worker_retried_and_equal_to_serial(trials, cluster, tmp_path):
+    """Trials tracked together in one task (run_group, cpu_batch=3 forces it on the CPU worker): its worker
+    SIGKILLed mid-group, the scheduler's retry tracks the group again from its first frame, and each trial's
+    poses are byte-identical to its own serial track run."""
+    import clpfpso
+    from clpfpso import batch
+    client, spec = cluster
+    kw = dict(TRACK_BATCHED)
+    out = tmp_path / "R"
+    got = {}
+    th = threading.Thread(target=lambda: got.update(rows=batch.run_batch(
+        trials, out, client=client, track_kw=kw, width=WIDTH, frame_delay=0.4, cpu_batch=3)))
+    th.start()
+    killed, t0 = None, time.time()
+    while killed is None and time.time() - t0 < 60:  # SIGKILL the group's worker after its frame 3
+        logs = list(out.glob(".tmp-a-*/frames.jsonl"))
+        if logs and logs[0].read_text().count("\n") >= 3:
+            busy = [w for w, keys in client.processing().items() if any("trials-3-" in str(k) for k in keys)]
+            assert len(busy) == 1
+            pid = client.run(os.getpid, workers=busy)[busy[0]]
+            os.kill(pid, signal.SIGKILL)
+            killed = pid
+            assert not (out / "a").exists() and not (out / "sub" / "b").exists()
+        time.sleep(0.05)
+    th.join(120)
+    assert killed is not None and not th.is_alive() and "rows" in got
+    rows = {r["trial"]: r for r in got["rows"]}
+    assert rows["a"]["status"] == rows["sub/b"]["status"] == "done"
+    assert rows["bad"]["status"].startswith("error: ") and "sequence.json" in rows["bad"]["status"]
+    for name in ("a", "sub/b"):
+        info = json.loads((out / name / "batch.json").read_text())
+        assert info["batched_with"] == 2 and info["resumed"] is False
+        assert json.loads((out / name / "report.json").read_text())["batch"]["sequences"] == 2
+        ref = tmp_path / "ref" / name
+        clpfpso.track(trials / name, out=ref, working_width=WIDTH, device=spec, **kw)
+        for f in ("poses.csv", "states.csv"):
+            assert (out / name / f).read_bytes() == (ref / f).read_bytes(), (name, f)
+    assert not list(out.glob(".tmp-*"))
+
+
 def test_cli_all_done_needs_no_cluster(tmp_path, capsys):
     """Every trial done: the command reads the results, starts no cluster, and says so; bad input is one line."""
     _dask()
@@ -196,8 +239,10 @@ def test_cli_all_done_needs_no_cluster(tmp_path, capsys):
     assert "trial c: error: " in cap.err and "holds no complete result" in cap.err and "dashboard" not in cap.err
     assert _rows(out / batch.SUMMARY_NAME)["c"]["status"].startswith("error: ")
     assert main(["batch", str(trials), "--out", str(out), "--workers", "0"]) == 2
+    assert main(["batch", str(trials), "--out", str(out), "--gpu-batch", "0"]) == 2
     assert main(["batch", str(trials), "--out", str(out), "--scheduler", "tcp://x:1", "--workers", "2"]) == 2
     err = capsys.readouterr().err
+    assert "--gpu-batch must be >= 1" in err
     assert "--workers must be >= 1" in err and "--workers is for the local cluster" in err
     assert "Traceback" not in err
 

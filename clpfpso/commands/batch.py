@@ -27,6 +27,11 @@ def add_arguments(p) -> None:
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="local cluster: N worker processes spread over the working devices (default one per "
                         "device; e.g. 2 on a 2-core CPU device)")
+    p.add_argument("--gpu-batch", type=int, default=16, metavar="B",
+                   help="trials tracked together in the same launches on a worker whose device is a GPU (default "
+                        "16; 1: one trial per task); PSO and PF-PSO only, others run one after the other")
+    p.add_argument("--cpu-batch", type=int, default=1, metavar="B",
+                   help="the same on a CPU worker (default 1: a CPU device gains nothing from it)")
     p.add_argument("--dashboard", default=":8787", metavar="ADDRESS",
                    help="local cluster: the Dask dashboard's address (default :8787)")
     add_tracking_arguments(p)
@@ -119,6 +124,8 @@ def run(args) -> int:
     C.check_positive("--smooth", args.smooth)
     C.check_positive("--snapshot-every", args.snapshot_every)
     C.check_int("--workers", args.workers, 1)
+    C.check_int("--gpu-batch", args.gpu_batch, 1)
+    C.check_int("--cpu-batch", args.cpu_batch, 1)
     if args.workers is not None and args.scheduler:
         raise InputError("--workers is for the local cluster; with --scheduler your cluster has its own workers",
                          field="workers")
@@ -135,7 +142,8 @@ def run(args) -> int:
     progress = batch.TrialProgress(len(trials))
     rows = batch.run_batch(args.trials, args.out, scheduler=args.scheduler, workers=args.workers, track_kw=kw,
                            frames=args.frames, width=args.width, progress=progress, dashboard=args.dashboard,
-                           log=lambda text: print(text, file=sys.stderr))
+                           log=lambda text: print(text, file=sys.stderr), gpu_batch=args.gpu_batch,
+                           cpu_batch=args.cpu_batch)
     failed = [r for r in rows if r["status"].startswith("error")]
     for r in failed:
         print(f"clpfpso batch: trial {r['trial']}: {r['status']}", file=sys.stderr)
