@@ -106,8 +106,13 @@ def main(argv=None) -> int:
                      f"{r['mean_tracking_frames_per_second_per_trial']:.1f} | {r['load_average_1min_before']:.2f} |")
     busy = max(r["load_average_1min_before"] for r in res["rows"])
     if busy > (os.cpu_count() or 1):
-        lines += ["", f"The machine was shared while this ran (1-minute load average up to {busy:.1f} on "
-                      f"{os.cpu_count()} cores): the figures are those of a contended machine, not of idle cores."]
+        lines += ["", f"The 1-minute load average before a row reached {busy:.1f} on {os.cpu_count()} cores: other "
+                      "users of the machine, or this benchmark's own earlier rows (the average decays over about a "
+                      "minute)."]
+    if any(r["trials_per_task"] > 1 for r in res["rows"]):
+        lines += ["", "With several trials per task a trial's tracking frames/s counts the lock-step frames, each "
+                      "of which advances every trial of the task: B trials at f frames/s each are B f "
+                      "sequence-frames/s."]
     (RESULTS / (name + ".md")).write_text("\n".join(lines) + "\n")
     print(f"wrote {RESULTS / (name + '.json')} and .md")
     return 0
