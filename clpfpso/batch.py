@@ -16,6 +16,11 @@
   and resumes from the snapshot the lost run left in its temporary folder (``track(resume=True)``): the result
   files are byte-identical to a serial ``clpfpso track`` with the same seed on the same kind of device.  A
   temporary folder left by an interrupted batch is resumed the same way by the next one.
+* Several trials per task (``gpu_batch`` on a worker whose device is a GPU, default :data:`GPU_BATCH`;
+  ``cpu_batch`` on a CPU one, default 1): :func:`run_group` tracks them in the same launches
+  (clpfpso.trackers.run.track_batch), each into its own temporary folder, with the files of its own serial
+  run; tasks are handed out as workers free up, each sized to its worker (:class:`_Feeder`).  A batch keeps no
+  snapshots: a lost worker's batch is tracked again from its first frame.
 * ``out/summary.csv`` (:data:`SUMMARY_FIELDS`) is rewritten as each task finishes.
 
 Dask is an optional dependency (``pip install clpfpso[batch]``); nothing else in clpfpso imports this module.

@@ -278,7 +278,8 @@ def track_batch(sequences, outs=None, progress=None, **options) -> list:
       ``batch`` says which: ``{"sequences": B, "index": s}``, or ``{"sequences": 1, "why": ...}``.
     * Unequal lengths: a sequence that has ended is fed its last observation until its group's longest ends
       (those estimates are discarded: the sequences are independent); its files are closed when it ends.
-    * ``progress(done, total, seconds)``: after every lock-step frame of a group (``done`` of ``total``).
+    * ``progress(done, total, seconds)``: after every lock-step frame of a group (``done`` of ``total``), and
+      after every frame of a sequence tracked by itself.
     * Returns one entry per sequence, in order: its TrackResult, or the exception that stopped it (a bad
       sequence does not stop the others; a fault of a group's shared tracker stops that group)."""
     import inspect
@@ -290,11 +291,9 @@ def track_batch(sequences, outs=None, progress=None, **options) -> list:
     if options.get("resume"):
         raise InputError("a batched run keeps no snapshots and cannot resume: resume each with track()",
                          field="resume")
-    params = inspect.signature(track).parameters
-    unknown_here = {"sequence", "progress"}
-    named = {k: options.pop(k, p.default) for k, p in params.items()
-             if p.kind is p.KEYWORD_ONLY or (p.default is not p.empty and k not in unknown_here)}
-    named.pop("tuning", None)
+    # track()'s named options with its defaults (the rest is tuning, as in track())
+    named = {k: options.pop(k, p.default) for k, p in inspect.signature(track).parameters.items()
+             if p.default is not p.empty and k != "progress"}
     named["resume"] = False
     device = named["device"]
     if not (isinstance(device, DeviceSet) and len(device) > 1):
@@ -318,7 +317,9 @@ def track_batch(sequences, outs=None, progress=None, **options) -> list:
         if bt is None:
             for s in members:
                 try:
-                    results[s] = _run_one(runs[s], extra={"batch": {"sequences": 1, "why": why}})
+                    results[s] = _run_one(runs[s], extra={"batch": {"sequences": 1, "why": why}},
+                                          progress=None if progress is None else
+                                          (lambda done, total, dt, err: progress(done, total, dt)))
                 except Exception as e:  # noqa: BLE001
                     results[s] = e
             continue
