@@ -239,6 +239,27 @@ def test_a_lost_track_is_moved_back_onto_the_visual_hull(dev, tiny_sequence):
             assert "recovered_mm" not in est.info and miss > 400.0
 
 
+def test_a_hull_that_is_not_the_subject_does_not_move_a_good_track(dev, tiny_sequence, monkeypatch):
+    """A hull whose centroid is far from a track that is on the subject (carving artefacts where views overlap
+    only partly; the spin's jump put it 474 mm from the pelvis) does not move the track: the moved pose
+    explains the frame worse.  A track that has left the subject is still moved back onto the true hull."""
+    import clpfpso.hull as H
+    t, obs = _tracker(dev, tiny_sequence, "pfpso", particles=32, iterations=4, swarms=2, seed=3)
+    o = observe_frame(tiny_sequence, obs, 3)
+    on = t.body.fit_state(tiny_sequence.ground_truth[3])
+    true_hull = H.visual_hull(t.cameras, o.silhouettes)
+    assert np.hypot(*(true_hull.centroid[:2] - on[:2])) < 150.0
+    t.state = on.copy()
+    t.state[0] += 900.0  # the track has left the subject: moved back
+    dx, dy = t._hull_correction(o)
+    assert np.hypot(dx, dy) > 600.0 and np.hypot(*(t.state[:2] + (dx, dy) - true_hull.centroid[:2])) < 1.0
+    wrong = H.Hull(points=true_hull.points + np.array([600.0, -500.0, 0.0]), voxel_mm=true_hull.voxel_mm,
+                   tried=true_hull.tried)
+    monkeypatch.setattr(H, "visual_hull", lambda cameras, silhouettes: wrong)
+    t.state = on.copy()  # on the subject, the hull elsewhere: not moved
+    assert t._hull_correction(o) == (0.0, 0.0)
+
+
 def test_internal_contours_reach_the_trackers_fitness(dev, tiny_sequence):
     """Tracker(contours=...) builds its fitness with that outline: the estimate's reported fitness is what an
     evaluator with the same outline gives, the settings name it, and a wrong name is an error naming it."""

@@ -325,7 +325,13 @@ class TrackerBase:
         """After a lost frame: the horizontal move that puts the estimated pelvis on the centroid of the
         silhouettes' visual hull (clpfpso.hull), when they are more than ``recover_mm`` apart; else none.
         The hull's centroid is within about a hand's width of the pelvis for upright and bent poses alike, so
-        only a track that left the subject is moved."""
+        only a track that left the subject is moved.
+
+        The move is made only when the moved pose explains the new frame better than the unmoved one (the
+        fitness, computed on the host by the numpy oracle: the same decision on every device and in a batch).
+        The hull is not always the subject: a limb or a prop seen by some cameras only, or a subject leaving
+        a view, can put its centroid half a metre from the pelvis (the spin's jump at frame 36: 474 mm), and
+        moving the whole search there loses a track that was only slipping."""
         from ..hull import visual_hull
         sil = getattr(observation, "silhouettes", None)
         if sil is None or len(sil) != len(self.cameras) or not np.any(sil):
@@ -334,7 +340,21 @@ class TrackerBase:
         if hull.empty:
             return (0.0, 0.0)
         d = hull.centroid[:2] - self.state[:2]
-        return (float(d[0]), float(d[1])) if float(np.hypot(*d)) > self.recover_mm else (0.0, 0.0)
+        if float(np.hypot(*d)) <= self.recover_mm:
+            return (0.0, 0.0)
+        edt = getattr(observation, "edge_dist", None)
+        if edt is not None:
+            from ..reference import fitness_reference
+            moved = self.state.copy()
+            moved[:2] += d
+            moved = np.clip(moved, self.body.lower, self.body.upper)
+            ev = self.fitness.parts[0][1] if hasattr(self.fitness, "parts") else self.fitness
+            f = fitness_reference(self.body, self.cameras, np.stack([self.state, moved]).astype(np.float32),
+                                  np.asarray(sil) != 0, np.asarray(edt, np.float32), **self.fitness_weights(),
+                                  contours=getattr(ev, "contours", "outer"))["fitness"]
+            if not float(f[1]) < float(f[0]):
+                return (0.0, 0.0)
+        return (float(d[0]), float(d[1]))
 
     def track_frame(self) -> Estimate:
         """Run the algorithm on the observation already uploaded (``fitness.set_observation``).
