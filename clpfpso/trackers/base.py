@@ -92,7 +92,8 @@ class TrackerBase:
         on the mismatched walk (91 vs 81 mm) and jump (139 vs 72 mm), 2 seeds each, bench/results/accuracy-ww960-*;
         ``lost_delta`` (fitness jump that flags a lost frame, 0.05; <= 0 off), ``lost_boost`` (spread factor
         after a lost frame, 2), ``recover_mm`` (after a lost frame, when the silhouettes' visual hull is this
-        far, horizontally, from the estimated pelvis, the search is moved onto the hull: 250; <= 0 off),
+        far, horizontally, from the estimated pelvis and the moved pose fits the frame better, the search is
+        moved onto the hull: 250; <= 0 off),
         ``camera_weighting`` (each frame, cameras whose view the predicted pose explains much worse than the
         others' count less: clpfpso.trackers.model.camera_weights; needs 3+ cameras; default off: it silenced
         the very view that showed an error, mismatched walk 94 vs 79 mm, jump 69 vs 68, 2 seeds, PoCL,
