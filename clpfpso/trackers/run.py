@@ -313,7 +313,12 @@ def track_batch(sequences, outs=None, progress=None, **options) -> list:
         why = None if len(members) > 1 else "alone in its group (cameras, working canvas, fps, first frame)"
         bt = None
         if why is None:
-            bt, why = _batch_tracker([runs[s] for s in members])
+            try:
+                bt, why = _batch_tracker([runs[s] for s in members])
+            except Exception as e:  # noqa: BLE001  (a device fault building the group's tracker: its entries)
+                for s in members:
+                    results[s] = e
+                continue
         if bt is None:
             for s in members:
                 try:
