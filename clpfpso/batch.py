@@ -380,8 +380,8 @@ class _Feeder:
         if new:  # a worker that joined (or a lost one's restart): ask its device's kind once
             try:
                 self.kinds.update(self.client.run(worker_kind, self.kw.get("device"), workers=new))
-            except Exception:  # noqa: BLE001  (gone again: asked next time)
-                pass
+            except Exception:  # noqa: BLE001  (it could not answer: one trial a task, as on a CPU)
+                self.kinds.update({a: "unknown" for a in new})
         return [a for a in live if a in self.kinds]
 
     def _fill(self) -> None:
