@@ -35,13 +35,14 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", default="1,2", help="worker counts, comma-separated (default 1,2)")
     ap.add_argument("--trials", type=int, default=8)
     ap.add_argument("--frames", type=int, default=20)
-    ap.add_argument("--device", default=None, help="one device spec for every worker (default: all working)")
+    ap.add_argument("--device", default=None, help="device specs, comma-separated, given to the workers round "
+                    "robin (default: all working devices)")
     ap.add_argument("--pocl-threads", default="", help="also with POCL_MAX_PTHREAD_COUNT=N per worker: worker "
                     "counts 'W:N,...' (e.g. 2:1 = 2 workers of 1 PoCL thread each)")
     ap.add_argument("--batches", default="1", help="trials per task, comma-separated (default 1)")
     args = ap.parse_args(argv)
     batches = [int(x) for x in args.batches.split(",") if x]
-    specs = [args.device] if args.device else [i.spec for i in working_devices()]
+    specs = [d for d in args.device.split(",") if d] if args.device else [i.spec for i in working_devices()]
     dev = open_device(specs[0])
     work = Path(tempfile.mkdtemp(prefix="clpfpso-bench-batch-"))
     trials = work / "trials"

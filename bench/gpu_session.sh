@@ -64,7 +64,7 @@ checks)
         | tail -12 | tee -a "$log" || true
     # issue 15: clpfpso batch with one worker (the GPU) and two (the GPU and the 16-core PoCL, round robin over
     # the working devices), one trial per task against 16 in the same launches
-    timeout "${TRIALS_TIMEOUT:-120}" python3 bench/batch.py --workers 1,2 --batches 1,16 --trials 16 \
+    timeout "${TRIALS_TIMEOUT:-120}" python3 bench/batch.py --device nvidia,pocl --workers 1,2 --batches 1,16 --trials 16 \
         --frames 20 2>&1 | tail -6 | tee -a "$log" || true
     timeout "${BENCH_TIMEOUT:-200}" python3 bench/table1.py $devs --frames 12 --tag gpu-vs-pocl 2>&1 | tail -30 | tee -a "$log" || true
     tar czf "$OUT/results-$stage.tgz" bench/results/table1-* bench/results/batchgpu-* bench/results/batch-* 2>/dev/null || true
