@@ -79,8 +79,10 @@ def main(argv=None) -> int:
             client.close()
             cluster.close()
         bad = [r for r in rows if r["status"] != "done"]
-        if bad:
-            raise SystemExit(f"trial failed: {bad[0]}")
+        if bad:  # recorded, and the other rows go on (a device that aborts must not cost the rows before it)
+            res.setdefault("failed", []).append({"workers": n, "trials_per_task": per_task, "first": bad[0]})
+            print(f"{n} worker(s), {per_task} per task: {len(bad)} trial(s) failed: {bad[0]['status']}")
+            continue
         fps = [float(r["frames_per_second"]) for r in rows]
         row = {"workers": n, "pocl_threads_per_worker": threads or "default", "trials_per_task": per_task,
                "trials": len(rows), "wall_s": wall, "trials_per_hour": 3600 * len(rows) / wall,
@@ -90,14 +92,23 @@ def main(argv=None) -> int:
         print(f"{n} worker(s), PoCL threads {threads or 'default'}, {per_task} per task: {len(rows)} trials in {wall:6.1f} s = {row['trials_per_hour']:7.1f} trials/h "
               f"(cluster start {startup:4.1f} s, tracking {row['mean_tracking_frames_per_second_per_trial']:.1f} "
               f"frames/s per trial, load {load:.2f})")
+        write(res, dev, args)  # after every row: a run stopped by a time limit keeps the rows it finished
     shutil.rmtree(work, ignore_errors=True)
+    write(res, dev, args)
+    return 0
+
+
+def write(res: dict, dev, args) -> None:
+    """bench/results/batch-<device>.json and .md of the rows so far."""
     name = f"batch-{device_slug(dev)}"
     save_json(name + ".json", res)
+    if not res["rows"]:
+        return
     base = res["rows"][0]["trials_per_hour"]
     lines = [f"# clpfpso batch: trials per hour ({dev.name}, {os.cpu_count()} cores)", "",
              f"{args.trials} trials, each a {args.frames}-frame synthetic walk, 4 cameras 320x180, working width "
              f"{WIDTH}, PF-PSO {TRACK['particles']} x {TRACK['iterations']}; kernels built before timing; cluster "
-             "start-up apart.", "",
+             f"start-up apart. Workers round robin over: {', '.join(res['devices'])} ({res['device']['name'] if isinstance(res.get('device'), dict) else dev.name} first).", "",
              "| workers | PoCL threads each | trials per task | wall (s) | trials/h | vs first row | cluster start (s) | tracking frames/s "
              "per trial | load avg before |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -114,9 +125,10 @@ def main(argv=None) -> int:
         lines += ["", "With several trials per task a trial's tracking frames/s counts the lock-step frames, each "
                       "of which advances every trial of the task: B trials at f frames/s each are B f "
                       "sequence-frames/s."]
+    for f in res.get("failed", []):
+        lines += ["", f"Failed: {f['workers']} worker(s), {f['trials_per_task']} per task: {f['first']['status']}"]
     (RESULTS / (name + ".md")).write_text("\n".join(lines) + "\n")
     print(f"wrote {RESULTS / (name + '.json')} and .md")
-    return 0
 
 
 if __name__ == "__main__":
