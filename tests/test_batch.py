@@ -210,6 +210,38 @@ def test_batched_group_lost_worker_retried_and_equal_to_serial(trials, cluster, 
     assert not list(out.glob(".tmp-*"))
 
 
+def test_tasks_are_sized_by_each_workers_device(trials, cluster, tmp_path, monkeypatch):
+    """_Feeder asks each worker for its device's kind and sizes its tasks by it: a worker that says "gpu" gets
+    gpu_batch trials a task (run_group), a "cpu" one cpu_batch (run_trial), each task pinned to its worker;
+    every trial is tracked once.  The kinds are faked here (both workers are PoCL), the tracking is real."""
+    import uuid
+    from clpfpso import batch
+    client, spec = cluster
+    workers = sorted(client.scheduler_info()["workers"])
+    kinds = {workers[0]: "gpu", workers[1]: "cpu"}
+    asked = []
+
+    def fake_run(func, *args, workers=None, **kw):
+        assert func is batch.worker_kind
+        asked.extend(workers)
+        return {w: kinds[w] for w in workers}
+    monkeypatch.setattr(client, "run", fake_run)
+    out = tmp_path / "R"
+    out.mkdir()
+    todo = [(f"t{i}", trials / "a", batch.tmp_name(f"t{i}") + uuid.uuid4().hex[:12]) for i in range(5)]
+    feeder = batch._Feeder(client, todo, out, dict(TRACK_BATCHED), None, WIDTH, 0.0, gpu_batch=3, cpu_batch=1)
+    assert sorted(asked) == workers
+    first = sorted((len(names), addr) for addr, names in feeder.inflight.values())
+    assert first == [(1, workers[1]), (3, workers[0])]
+    rows = list(feeder)
+    assert sorted(r["trial"] for r in rows) == [f"t{i}" for i in range(5)]
+    assert all(r["status"] == "done" for r in rows), rows
+    ref = (out / "t0" / "poses.csv").read_bytes()
+    assert all((out / f"t{i}" / "poses.csv").read_bytes() == ref for i in range(5))  # one trial, five times
+    with pytest.raises(InputError, match="positive integer"):
+        batch._Feeder(client, [], out, {}, None, None, 0.0, gpu_batch=0, cpu_batch=1)
+
+
 def test_cli_all_done_needs_no_cluster(tmp_path, capsys):
     """Every trial done: the command reads the results, starts no cluster, and says so; bad input is one line."""
     _dask()
