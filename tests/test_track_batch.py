@@ -114,3 +114,15 @@ def test_a_group_needs_the_same_canvas(dev, trials, tmp_path):
     assert "alone" in got[1].report["batch"]["why"]
     ref = clpfpso.track(tmp_path / "big", device=dev, overlays=False, frames=(0, 3), **kw)
     assert np.array_equal(got[1].states, ref.states)
+
+
+def test_a_trial_whose_folder_cannot_be_written_stops_alone(dev, trials, tmp_path):
+    """One trial's output folder cannot be made (a file is in the way): that trial's entry is the error, and the
+    other trial of the batch is tracked to the end with its own run's estimates."""
+    (tmp_path / "file").write_text("not a folder")
+    got = track_batch([trials / "a", trials / "b"], [tmp_path / "a", tmp_path / "file" / "b"], device=dev,
+                      overlays=False, **TRACK)
+    assert isinstance(got[1], Exception) and not isinstance(got[0], Exception)
+    assert got[0].report["batch"] == {"sequences": 2, "index": 0} and got[0].report["complete"]
+    ref = clpfpso.track(trials / "a", device=dev, overlays=False, **TRACK)
+    assert np.array_equal(got[0].states, ref.states)

@@ -386,9 +386,6 @@ def _run_lockstep(runs, bt, progress=None) -> list:
                 renderer[0] = _OverlayRenderer(bt)
             return renderer[0].masks(s, state, obs)
         return paint
-    for s, r in enumerate(runs):
-        r.open(bt.trk.settings(), bt.dev.describe(), render=render(s), snapshot=None,
-               extra={"batch": {"sequences": B, "index": s}})
     out: list = [None] * B
     going = [True] * B
     last: list = [None] * B
@@ -403,7 +400,9 @@ def _run_lockstep(runs, bt, progress=None) -> list:
             out[s] = exc if exc is not None else e
     try:
         for s, r in enumerate(runs):
-            try:
+            try:  # (an output folder that cannot be written stops that run alone)
+                r.open(bt.trk.settings(), bt.dev.describe(), render=render(s), snapshot=None,
+                       extra={"batch": {"sequences": B, "index": s}})
                 r.begin()
             except Exception as e:  # noqa: BLE001
                 stop_run(s, e)
@@ -437,10 +436,13 @@ def _run_lockstep(runs, bt, progress=None) -> list:
             if going[s]:
                 stop_run(s, fault)
     finally:
-        for s in range(B):  # an interrupt (KeyboardInterrupt): what was tracked is written
+        for s in range(B):  # an interrupt (KeyboardInterrupt): what was tracked is written, run by run
             if going[s]:
                 going[s] = False
-                runs[s].close(False, None)
+                try:
+                    runs[s].close(False, None)
+                except Exception:  # noqa: BLE001  (the interrupt is the exception to show)
+                    pass
     return out
 
 
