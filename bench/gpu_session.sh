@@ -5,6 +5,7 @@
 #   bash bench/gpu_session.sh full [SETS...]  4 algorithms at equal budget + attribution + budget sweep
 #   bash bench/gpu_session.sh checks          kernel tests on the GPU and on PoCL 5.0, fused launches, batch B sweep,
 #                                             Table 1 with both (issues 11, 15)
+#   bash bench/gpu_session.sh batch           the batched tracker's tests on the GPU and its B sweep (~3 min)
 # Needs the pyopencl wheels in .gpuwheels/ (copied from ../shared/gpu/wheels; carried with the call) and writes
 # what comes back under $OUT (a tarball of bench/results/accuracy-*, the log, nvidia-smi's card and driver).
 set -euo pipefail
@@ -68,6 +69,16 @@ checks)
         --frames 20 2>&1 | tail -6 | tee -a "$log" || true
     timeout "${BENCH_TIMEOUT:-200}" python3 bench/table1.py $devs --frames 12 --tag gpu-vs-pocl 2>&1 | tail -30 | tee -a "$log" || true
     tar czf "$OUT/results-$stage.tgz" bench/results/table1-* bench/results/batchgpu-* bench/results/batch-* 2>/dev/null || true
+    exit 0
+    ;;
+batch)
+    # the shortest useful call (issue 15's target): the batched tracker's kernel tests on the GPU, then
+    # sequence-frames/s of one BatchTracker against B
+    timeout "${TEST_TIMEOUT:-60}" python3 -m pytest -q -x -p no:cacheprovider tests/test_batch_tracker.py 2>&1 \
+        | tail -3 | tee -a "$log" || true
+    timeout "${BATCH_TIMEOUT:-120}" python3 bench/batch_gpu.py --device nvidia --B 1,4,16,32,64 --frames 4 2>&1 \
+        | tail -12 | tee -a "$log" || true
+    tar czf "$OUT/results-$stage.tgz" bench/results/batchgpu-* 2>/dev/null || true
     exit 0
     ;;
 *) echo "unknown stage $stage" >&2; exit 2 ;;
