@@ -121,31 +121,47 @@ def _rows(path):
         return {r["trial"]: r for r in csv.DictReader(fh)}
 
 
-def test_lost_worker_retried_and_equal_to_serial(trials, cluster, tmp_path):
+def _run_killing_a_worker(client, out, task_key: str, results: list, run) -> dict:
+    """``run()`` (a run_batch into ``out``) in a thread; once trial "a" has written 3 frames, SIGKILL the one
+    worker holding a task whose key contains ``task_key`` (no folder of ``results`` may exist yet: a result
+    folder is complete or absent); returns the rows by trial once the batch has ended."""
+    got = {}
+    th = threading.Thread(target=lambda: got.update(rows=run()))
+    th.start()
+    killed, t0 = None, time.time()
+    while killed is None and time.time() - t0 < 60:
+        logs = list(out.glob(".tmp-a-*/frames.jsonl"))
+        if logs and logs[0].read_text().count("\n") >= 3:
+            busy = [w for w, keys in client.processing().items() if any(task_key in str(k) for k in keys)]
+            assert len(busy) == 1
+            pid = client.run(os.getpid, workers=busy)[busy[0]]
+            os.kill(pid, signal.SIGKILL)
+            killed = pid
+            assert not any((out / name).exists() for name in results)
+        time.sleep(0.05)
+    th.join(120)
+    assert killed is not None and not th.is_alive() and "rows" in got
+    return {r["trial"]: r for r in got["rows"]}
+
+
+def _assert_same_as_serial(trials, out, tmp_path, name: str, spec, track_kw) -> None:
+    """Trial ``name``'s poses and states in ``out`` are the bytes of a serial track run, same seed and device."""
     import clpfpso
+    ref = tmp_path / "ref" / name
+    clpfpso.track(trials / name, out=ref, working_width=WIDTH, device=spec, **track_kw)
+    for f in ("poses.csv", "states.csv"):
+        assert (out / name / f).read_bytes() == (ref / f).read_bytes(), (name, f)
+
+
+def test_lost_worker_retried_and_equal_to_serial(trials, cluster, tmp_path):
     from clpfpso import batch
     client, spec = cluster
     # every worker pinned to the device through CLPFPSO_DEVICE (DevicePlugin)
     assert set(client.run(lambda: os.environ.get("CLPFPSO_DEVICE")).values()) == {spec}
     out = tmp_path / "R"
-    got, seen = {}, []
-    th = threading.Thread(target=lambda: got.update(rows=batch.run_batch(
-        trials, out, client=client, track_kw=TRACK, width=WIDTH, frame_delay=0.4, progress=seen.append)))
-    th.start()
-    killed, t0 = None, time.time()
-    while killed is None and time.time() - t0 < 60:  # SIGKILL the worker tracking trial "a" after frame 3
-        logs = list(out.glob(".tmp-a-*/frames.jsonl"))
-        if logs and logs[0].read_text().count("\n") >= 3:
-            busy = [w for w, keys in client.processing().items() if any("trial-a-" in str(k) for k in keys)]
-            assert len(busy) == 1
-            pid = client.run(os.getpid, workers=busy)[busy[0]]
-            os.kill(pid, signal.SIGKILL)
-            killed = pid
-            assert not (out / "a").exists()  # a result folder is complete or absent
-        time.sleep(0.05)
-    th.join(120)
-    assert killed is not None and not th.is_alive() and "rows" in got
-    rows = {r["trial"]: r for r in got["rows"]}
+    seen = []
+    rows = _run_killing_a_worker(client, out, "trial-a-", ["a"], lambda: batch.run_batch(
+        trials, out, client=client, track_kw=TRACK, width=WIDTH, frame_delay=0.4, progress=seen.append))
     assert rows["a"]["status"] == rows["sub/b"]["status"] == "done"
     assert rows["bad"]["status"].startswith("error: ") and "sequence.json" in rows["bad"]["status"]
     assert len(seen) == 3
@@ -153,12 +169,8 @@ def test_lost_worker_retried_and_equal_to_serial(trials, cluster, tmp_path):
     assert not list(out.glob(".tmp-*")) and not (out / "a" / "resume.npz").exists()
     assert _rows(out / "summary.csv") == {k: {f: str(v) for f, v in r.items()} for k, r in rows.items()}
     assert int(rows["a"]["frames"]) == FRAMES and float(rows["a"]["mean_error_mm"]) > 0
-    # a serial run, same seed, same device: byte-identical
     for name in ("a", "sub/b"):
-        ref = tmp_path / "ref" / name
-        clpfpso.track(trials / name, out=ref, working_width=WIDTH, device=spec, **TRACK)
-        for f in ("poses.csv", "states.csv"):
-            assert (out / name / f).read_bytes() == (ref / f).read_bytes(), (name, f)
+        _assert_same_as_serial(trials, out, tmp_path, name, spec, TRACK)
 
     # a re-run skips what is done (files untouched) and tries the bad trial again; here through the scheduler's
     # address, as on a user's own cluster (run_batch makes its own Client)
@@ -174,39 +186,19 @@ def test_batched_group_lost_worker_retried_and_equal_to_serial(trials, cluster, 
     """Trials tracked together in one task (run_group, cpu_batch=3 forces it on the CPU worker): its worker
     SIGKILLed mid-group, the scheduler's retry tracks the group again from its first frame, and each trial's
     poses are byte-identical to its own serial track run."""
-    import clpfpso
     from clpfpso import batch
     client, spec = cluster
     kw = dict(TRACK_BATCHED)
     out = tmp_path / "R"
-    got = {}
-    th = threading.Thread(target=lambda: got.update(rows=batch.run_batch(
-        trials, out, client=client, track_kw=kw, width=WIDTH, frame_delay=0.4, cpu_batch=3)))
-    th.start()
-    killed, t0 = None, time.time()
-    while killed is None and time.time() - t0 < 60:  # SIGKILL the group's worker after its frame 3
-        logs = list(out.glob(".tmp-a-*/frames.jsonl"))
-        if logs and logs[0].read_text().count("\n") >= 3:
-            busy = [w for w, keys in client.processing().items() if any("trials-3-" in str(k) for k in keys)]
-            assert len(busy) == 1
-            pid = client.run(os.getpid, workers=busy)[busy[0]]
-            os.kill(pid, signal.SIGKILL)
-            killed = pid
-            assert not (out / "a").exists() and not (out / "sub" / "b").exists()
-        time.sleep(0.05)
-    th.join(120)
-    assert killed is not None and not th.is_alive() and "rows" in got
-    rows = {r["trial"]: r for r in got["rows"]}
+    rows = _run_killing_a_worker(client, out, "trials-3-", ["a", "sub/b"], lambda: batch.run_batch(
+        trials, out, client=client, track_kw=kw, width=WIDTH, frame_delay=0.4, cpu_batch=3))
     assert rows["a"]["status"] == rows["sub/b"]["status"] == "done"
     assert rows["bad"]["status"].startswith("error: ") and "sequence.json" in rows["bad"]["status"]
     for name in ("a", "sub/b"):
         info = json.loads((out / name / "batch.json").read_text())
         assert info["batched_with"] == 2 and info["resumed"] is False
         assert json.loads((out / name / "report.json").read_text())["batch"]["sequences"] == 2
-        ref = tmp_path / "ref" / name
-        clpfpso.track(trials / name, out=ref, working_width=WIDTH, device=spec, **kw)
-        for f in ("poses.csv", "states.csv"):
-            assert (out / name / f).read_bytes() == (ref / f).read_bytes(), (name, f)
+        _assert_same_as_serial(trials, out, tmp_path, name, spec, kw)
     assert not list(out.glob(".tmp-*"))
 
 
