@@ -349,10 +349,9 @@ class TrackerBase:
             moved = self.state.copy()
             moved[:2] += d
             moved = np.clip(moved, self.body.lower, self.body.upper)
-            ev = self.fitness.parts[0][1] if hasattr(self.fitness, "parts") else self.fitness
             f = fitness_reference(self.body, self.cameras, np.stack([self.state, moved]).astype(np.float32),
                                   np.asarray(sil) != 0, np.asarray(edt, np.float32), **self.fitness_weights(),
-                                  contours=getattr(ev, "contours", "outer"))["fitness"]
+                                  contours=self._contours())["fitness"]
             if not float(f[1]) < float(f[0]):
                 return (0.0, 0.0)
         return (float(d[0]), float(d[1]))
@@ -421,17 +420,26 @@ class TrackerBase:
                 "fitness_weights": self.fitness_weights(), **self._fitness_contours(),
                 **{k: v for k, v in self.tuning.items()}}
 
+    def _evaluator(self):
+        """The FitnessEvaluator whose settings this tracker's fitness has (the first part of one spread over
+        devices: every part has the same)."""
+        return self.fitness.parts[0][1] if hasattr(self.fitness, "parts") else self.fitness
+
     def fitness_weights(self) -> dict:
         """``{"w1", "w2", "balance"}`` of the fitness this tracker evaluates (clpfpso.fitness)."""
-        ev = self.fitness.parts[0][1] if hasattr(self.fitness, "parts") else self.fitness
+        ev = self._evaluator()
         return {k: float(getattr(ev, k)) for k in ("w1", "w2", "balance") if hasattr(ev, k)}
+
+    def _contours(self) -> str:
+        """The outline the fitness uses (clpfpso.fitness ``contours``)."""
+        from ..fitness import DEFAULT_CONTOURS
+        return getattr(self._evaluator(), "contours", DEFAULT_CONTOURS)
 
     def _fitness_contours(self) -> dict:
         """``{"contours": ...}`` when the fitness does not use the default outline (clpfpso.fitness), else {}
         (the settings of runs with the default stay as they were)."""
         from ..fitness import DEFAULT_CONTOURS
-        ev = self.fitness.parts[0][1] if hasattr(self.fitness, "parts") else self.fitness
-        c = getattr(ev, "contours", DEFAULT_CONTOURS)
+        c = self._contours()
         return {} if c == DEFAULT_CONTOURS else {"contours": c}
 
     @property
