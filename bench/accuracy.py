@@ -8,8 +8,9 @@
    every synth argument and a hash of the synth code), 960x540 at the clip's natural speed (25 fps), by
    default with ``mismatch=True`` (the rendered person differs from our body model: shape, loose clothes, a
    prop, a varied rig; the sequence then has no body.json, only the frame-0 joints).  One synth seed draws one
-   subject (body, outfit, prop, rig) for every motion; ``--vary-subject`` gives motion i seed + i, so the
-   test set holds as many people and outfits as motions (each motion's outfit is in the results).
+   subject (body, outfit, prop, rig) for every motion; ``--vary-subject`` gives motion i seed + i (i its place in the
+   full list, whatever ``--motions`` picks: :func:`subject_index`), so the test set holds as many people and
+   outfits as motions (each motion's outfit is in the results).
 2. PF, PSO, PF-PSO, APF at an equal budget of ``--budget`` evaluations per frame (3000: PF 3000, PSO and PF-PSO
    300 x 10, APF 600 x 5 layers), ``--seeds`` seeds, working width 480. Each run is what
    ``clpfpso.track(seq, ..., working_width=480, overlays=False)`` does (same body, initial pose, tracker
@@ -59,6 +60,16 @@ from common import CACHE, ROOT, RESULTS, device_slug, environment, save_json
 
 EVERYDAY = ("walk", "turn", "run", "jump", "kick", "punch", "spin", "dance_a", "dance_b")
 ACROBATICS = ("cartwheel", "backflip")
+
+
+def subject_index(motion: str, motions) -> int:
+    """``--vary-subject``'s offset of ``motion``'s synth seed: its place in EVERYDAY + ACROBATICS, so that a run of
+    some motions (``--motions kick,dance_a``) shows each the subject of the full run; any other motion (a
+    concatenation) its place in ``motions`` after those."""
+    catalogue = EVERYDAY + ACROBATICS
+    if motion in catalogue:
+        return catalogue.index(motion)
+    return len(catalogue) + list(motions).index(motion)
 ALGORITHMS = ("pf", "pso", "pfpso", "apf")
 LABEL = {"pf": "PF", "pso": "PSO", "pfpso": "PF-PSO", "apf": "APF"}
 
@@ -593,7 +604,7 @@ def main(argv=None) -> int:
     # 1. sequences (rendering is host work and single-threaded: several at once with --jobs)
     t0 = time.perf_counter()
     jobs = max(1, min(args.jobs or max(1, (os.cpu_count() or 2) // 2), len(motions)))
-    synth_seeds = [args.synth_seed + (i if args.vary_subject else 0) for i in range(len(motions))]
+    synth_seeds = [args.synth_seed + (subject_index(m, motions) if args.vary_subject else 0) for m in motions]
     if jobs > 1:
         with ProcessPoolExecutor(jobs) as pool:
             dirs = list(pool.map(build_sequence, motions, [frames] * len(motions), [width] * len(motions),
