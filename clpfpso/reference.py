@@ -613,11 +613,62 @@ def trk_motion_prior(x, f, center, spread, weight, free, dof_w=None) -> np.ndarr
     return (np.asarray(f, _F32) + _F32(weight) * np.sum(w[None] * np.maximum(z, 0) ** 2, axis=1)).astype(_F32)
 
 
+def _trk_rot(angle: float, axis: int) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.eye(3)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R[i, i] = R[j, j] = c
+    R[i, j], R[j, i] = -s, s
+    return R
+
+
+def _trk_exp(w) -> np.ndarray:
+    t = float(np.linalg.norm(w))
+    a, b = (1.0, 0.5) if t < 1e-4 else (np.sin(t) / t, (1.0 - np.cos(t)) / (t * t))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def _trk_log(R):
+    t = float(np.arccos(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)))
+    if t > np.pi - 1e-3:
+        return None
+    f = 0.5 if t < 1e-4 else 0.5 * t / np.sin(t)
+    return f * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+
+
+def trk_tilt_row(x, d_pitch: float, d_roll: float, lower, upper, legs=(18, 22)) -> np.ndarray:
+    """Twin of ``tilt_row`` (float64; the kernel's float32 trigonometry agrees to
+    tests/tolerances.TRK_TILT_ATOL): pelvis pitch += d_pitch and roll += d_roll (clamped), the torso's Y-X-Z
+    angles and the hips' rotation vectors solved so that the torso and both thighs keep their world rotation,
+    each clamped into its limits; a hip within 1e-3 rad of a half turn keeps its angles."""
+    x = np.asarray(x, np.float64).copy()
+    lo, hi = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
+    euler = lambda a, b, c, axes: _trk_rot(a, axes[0]) @ _trk_rot(b, axes[1]) @ _trk_rot(c, axes[2])  # noqa: E731
+    Rp = euler(x[3], x[4], x[5], (2, 1, 0))
+    Rt = Rp @ euler(x[6], x[7], x[8], (1, 0, 2))
+    x[4] = np.clip(x[4] + d_pitch, lo[4], hi[4])
+    x[5] = np.clip(x[5] + d_roll, lo[5], hi[5])
+    Rq = euler(x[3], x[4], x[5], (2, 1, 0))
+    M = Rq.T @ Rt
+    ang = (np.arctan2(M[0, 2], M[2, 2]), np.arcsin(np.clip(-M[1, 2], -1.0, 1.0)), np.arctan2(M[1, 0], M[1, 1]))
+    x[6:9] = np.clip(ang, lo[6:9], hi[6:9])
+    for d, sg in zip(legs, (1.0, -1.0)):
+        U = Rp @ _trk_exp(np.array([sg * x[d], -x[d + 1], sg * x[d + 2]]))
+        w = _trk_log(Rq.T @ U)
+        if w is not None:
+            x[d:d + 3] = np.clip([sg * w[0], -w[1], sg * w[2]], lo[d:d + 3], hi[d:d + 3])
+    return x
+
+
 def trk_swap_sides(x, frac_legs, frac_arms, seed, frame, iteration, stream, limb0=(10, 14, 18, 22), width=4,
-                   frac_jump=0.0, jump_scale=0.0, sigma=None, lower=None, upper=None):
+                   frac_jump=0.0, jump_scale=0.0, sigma=None, lower=None, upper=None, frac_tilt=0.0,
+                   tilt_scale=0.0):
     """Twin of ``swap_sides``: particle i swaps its legs when u.x < frac_legs, its arms when u.y < frac_arms,
     u = uniforms of counter (0, i, frame * 64 + iteration, stream); then, when u.z < frac_jump, limb floor(4 u.w)
-    of ``limb0`` moves by jump_scale * sigma * N(0, 1) (normals of counter block 1), clamped into the limits."""
+    of ``limb0`` moves by jump_scale * sigma * N(0, 1) (normals of counter block 1), clamped into the limits;
+    then, when the first uniform of counter block 2 is < frac_tilt, :func:`trk_tilt_row` with tilt_scale times
+    the first two normals of block 3."""
     x = np.array(x, _F32)
     u = trk_randoms(len(x), 4, seed, frame, iteration, stream)
     la, ra, ll, rl = limb0
@@ -632,6 +683,12 @@ def trk_swap_sides(x, frac_legs, frac_arms, seed, frame, iteration, stream, limb
         for i in np.nonzero(jump)[0]:
             d = slice(limb0[limb[i]], limb0[limb[i]] + width)
             x[i, d] = np.clip(x[i, d] + _F32(jump_scale) * s[d] * g[i], lo[d], hi[d])
+    if frac_tilt > 0:
+        ut = trk_randoms(len(x), 4, seed, frame, iteration, stream, block0=2)
+        gt = trk_randoms(len(x), 4, seed, frame, iteration, stream, block0=3, normal=True)
+        for i in np.nonzero(ut[:, 0] < _F32(frac_tilt))[0]:
+            dp, dr = _F32(tilt_scale) * gt[i, 0], _F32(tilt_scale) * gt[i, 1]
+            x[i] = trk_tilt_row(x[i], dp, dr, lower, upper, legs=limb0[2:]).astype(_F32)
     return x
 
 

@@ -145,6 +145,9 @@ def test_batch_input_errors(dev):
     with pytest.raises(InputError, match="fused"):
         BatchTracker(body, cams, 2, seeds=[1, 2], device=dev, size=(W, H), particles=8, iterations=4,
                      partition="all:2,arms:2")
+    with pytest.raises(InputError, match="tilt_refine is not batched"):
+        BatchTracker(body, cams, 2, seeds=[1, 2], device=dev, size=(W, H), particles=8, iterations=2,
+                     tilt_refine=True)
     bt = BatchTracker(body, cams, 2, seeds=[1, 2], device=dev, size=(W, H), particles=8, iterations=2)
     with pytest.raises(InputError):
         bt.step([None, None])

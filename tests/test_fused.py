@@ -237,11 +237,12 @@ def test_fused_predict_and_log_weight_kernels(dev, n):
     d = {k: dev.to_device(a) for k, a in dict(src=src, idx=idx, sigma=sigma, lo=lo, hi=hi, drift=drift).items()}
     xo = dev.empty(src.nbytes)
     names = ("x", "src", "idx", "use_idx", "src_rows", "drift", "sigma", "scale", "lower", "upper", "key_lo",
-             "key_hi", "framep", "iter", "stream", "frac_legs", "frac_arms", "frac_jump", "jump_scale", "swap_iter",
-             "swap_stream", "n")
+             "key_hi", "framep", "iter", "stream", "frac_legs", "frac_arms", "frac_jump", "jump_scale", "frac_tilt",
+             "tilt_scale", "swap_iter", "swap_stream", "n")
     pred = ev.fused_project_launch("propagate_project", n, xo, d["src"], d["idx"], i32(1), i32(n), d["drift"],
                                    d["sigma"], f32(0.8), d["lo"], d["hi"], u32(5), u32(0), frame, u32(1), u32(2),
-                                   f32(0.4), f32(0.3), f32(0.5), f32(6.0), u32(0), u32(9), u32(n), names=names)
+                                   f32(0.4), f32(0.3), f32(0.5), f32(6.0), f32(0.4), f32(0.3), u32(0), u32(9), u32(n),
+                                   names=names)
     pred()
     got = dev.from_device(xo, (n, 26), np.float32)
     rec = dev.from_device(ev._d_rec, (n, len(cams), REC_FLOATS), np.float32)
@@ -250,7 +251,7 @@ def test_fused_predict_and_log_weight_kernels(dev, n):
     k1, k2 = cl.Kernel(prg, "propagate"), cl.Kernel(prg, "swap_sides")
     a1 = [ux, d["src"], d["idx"], i32(1), i32(n), d["drift"], d["sigma"], f32(0.8), d["lo"], d["hi"], u32(5), u32(0),
           frame, u32(1), u32(2), u32(n)]
-    a2 = [ux, f32(0.4), f32(0.3), f32(0.5), f32(6.0), d["sigma"], d["lo"], d["hi"], u32(5), u32(0), frame, u32(0),
+    a2 = [ux, f32(0.4), f32(0.3), f32(0.5), f32(6.0), f32(0.4), f32(0.3), d["sigma"], d["lo"], d["hi"], u32(5), u32(0), frame, u32(0),
           u32(9), u32(n)]
     k1.set_args(*a1)
     cl.enqueue_nd_range_kernel(dev.queue, k1, (n,), None)

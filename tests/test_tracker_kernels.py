@@ -6,7 +6,7 @@ import pyopencl as cl
 import pytest
 
 from clpfpso import reference as R
-from tolerances import TRK_NORMAL_ATOL, TRK_MEAN_RTOL, TRK_APF_BETA_RTOL
+from tolerances import TRK_NORMAL_ATOL, TRK_MEAN_RTOL, TRK_APF_BETA_RTOL, TRK_TILT_ATOL
 
 NDOF = 26
 FILES = ("philox.cl", "trackers.cl")
@@ -140,8 +140,8 @@ def test_swap_sides_matches_reference(dev, n, jump):
     lo, hi = np.full(NDOF, -1.5, np.float32), np.full(NDOF, 1.5, np.float32)   # some jumps hit the limits
     d_x = dev.to_device(x)
     k = cl.Kernel(_prog(dev), "swap_sides")
-    args = [d_x, np.float32(0.3), np.float32(0.5), np.float32(jump), np.float32(5.0), dev.to_device(sigma),
-            dev.to_device(lo), dev.to_device(hi), np.uint32(5), np.uint32(0),
+    args = [d_x, np.float32(0.3), np.float32(0.5), np.float32(jump), np.float32(5.0), np.float32(0.0),
+            np.float32(0.5), dev.to_device(sigma), dev.to_device(lo), dev.to_device(hi), np.uint32(5), np.uint32(0),
             dev.to_device(np.array([2, 0], np.uint32)), np.uint32(0), np.uint32(9), np.uint32(n)]
     k.set_args(*args)
     cl.enqueue_nd_range_kernel(dev.queue, k, (n,), None)
@@ -165,6 +165,59 @@ def test_swap_sides_matches_reference(dev, n, jump):
         assert abs(per_limb.any(1).mean() - jump) < 6 * np.sqrt(jump * (1 - jump) / n)
         assert per_limb.any(0).all()
         assert np.all((got >= lo)[moved]) and np.all((got <= hi)[moved])
+
+
+def _tilt_limits():
+    from clpfpso.body import LOWER, UPPER
+    return LOWER.astype(np.float32), UPPER.astype(np.float32)
+
+
+def _poses(rng, n, lo, hi):
+    """Everyday poses well inside the limits (|angles| <= 0.6 of each half-range around the middle)."""
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+    x = (mid + 0.6 * half * rng.uniform(-1, 1, (n, NDOF))).astype(np.float32)
+    x[:, :3] = rng.normal(0, 500, (n, 3))
+    x[:, 3] = rng.uniform(-3, 3, n)          # any heading
+    return x
+
+
+@pytest.mark.parametrize("n", [1, 63, 64, 65])
+def test_pelvis_tilt_matches_reference_and_keeps_torso_and_thighs(dev, n):
+    from clpfpso.body import BodyModel
+    rng = np.random.default_rng(40 + n)
+    lo, hi = _tilt_limits()
+    x = _poses(rng, n, lo, hi)
+    sigma = np.full(NDOF, 0.05, np.float32)
+    d_x = dev.to_device(x)
+    k = cl.Kernel(_prog(dev), "swap_sides")
+    args = [d_x, np.float32(0.0), np.float32(0.0), np.float32(0.0), np.float32(4.0), np.float32(0.6),
+            np.float32(0.3), dev.to_device(sigma), dev.to_device(lo), dev.to_device(hi), np.uint32(7), np.uint32(1),
+            dev.to_device(np.array([3, 0], np.uint32)), np.uint32(2), np.uint32(9), np.uint32(n)]
+    k.set_args(*args)
+    cl.enqueue_nd_range_kernel(dev.queue, k, (n,), (1,))   # forced work-group of 1
+    got = dev.from_device(d_x, (n, NDOF), np.float32)
+    want = R.trk_swap_sides(x, 0.0, 0.0, (1 << 32) | 7, 3, 2, 9, lower=lo, upper=hi, frac_tilt=0.6, tilt_scale=0.3)
+    tilted = R.trk_randoms(n, 4, (1 << 32) | 7, 3, 2, 9, block0=2)[:, 0] < np.float32(0.6)
+    assert np.array_equal(got[~tilted], x[~tilted])           # the others untouched, bit for bit
+    np.testing.assert_allclose(got, want, atol=TRK_TILT_ATOL, rtol=0)
+    moved = [4, 5, 6, 7, 8, 18, 19, 20, 22, 23, 24]
+    same = np.setdiff1d(np.arange(NDOF), moved)
+    assert np.array_equal(got[:, same], x[:, same])
+    assert np.all(got >= lo) and np.all(got <= hi)
+    if n < 60:
+        return
+    assert abs(tilted.mean() - 0.6) < 6 * np.sqrt(0.24 / n)   # 6 binomial sigma
+    # what the move is for: the pelvis turned, the torso and thigh segments point where they pointed before
+    # (where no clamp intervened), so the upper body and the legs still fit
+    body = BodyModel()
+    E0, E1 = body.forward(x.astype(np.float64)), body.forward(got.astype(np.float64))
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)  # noqa: E731
+    direction = lambda E, s: unit(E[:, s, 1] - E[:, s, 0])          # noqa: E731
+    free = tilted & np.all((got[:, moved] > lo[moved] + 1e-3) & (got[:, moved] < hi[moved] - 1e-3), axis=1)
+    assert free.sum() > 5
+    assert np.all(np.linalg.norm(direction(E0, 0)[free] - direction(E1, 0)[free], axis=-1) > 1e-3)  # pelvis turned
+    for seg in (1, 7, 9):   # torso, left thigh, right thigh
+        np.testing.assert_allclose(direction(E1, seg)[free], direction(E0, seg)[free], atol=2e-4, err_msg=str(seg))
 
 
 @pytest.mark.parametrize("n", [1, 255, 256, 257, 1000])

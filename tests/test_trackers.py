@@ -153,6 +153,12 @@ def test_bad_arguments_are_clear_errors(dev, tiny_sequence):
         Tracker(body, cams, algorithm="pf", particles=8, device=dev, sigmal=0.2)
     with pytest.raises(InputError, match="limb_jump.*fraction"):
         Tracker(body, cams, algorithm="pfpso", particles=8, device=dev, limb_jump=1.5)
+    with pytest.raises(InputError, match="pelvis_tilt is a fraction"):
+        Tracker(body, cams, algorithm="pfpso", particles=8, device=dev, pelvis_tilt=2.0)
+    with pytest.raises(InputError, match="pelvis_tilt_scale must be >= 0"):
+        Tracker(body, cams, algorithm="pso", particles=8, device=dev, pelvis_tilt=0.1, pelvis_tilt_scale=-1)
+    with pytest.raises(InputError, match="tilt_refine needs a swarm tracker"):
+        Tracker(body, cams, algorithm="pf", particles=8, device=dev, tilt_refine=True)
     with pytest.raises(InputError, match="limit_free is a fraction"):
         Tracker(body, cams, algorithm="pso", particles=8, device=dev, limit_prior=0.5, limit_free=0)
     with pytest.raises(InputError, match="unknown DOF group 'wings' in prior_dofs"):
@@ -200,7 +206,7 @@ def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, 
     o = observe_frame(tiny_sequence, obs, 0)
     ref = base.step(o).state
     for extra in (dict(partition="hierarchical"), dict(swap_legs=0.5), dict(init_scale=3.0),
-                  dict(prior_weight=1.0, prior_free=0.25), dict(limb_jump=0.5),
+                  dict(prior_weight=1.0, prior_free=0.25), dict(limb_jump=0.5), dict(pelvis_tilt=0.5),
                   dict(limit_prior=2.0, limit_free=0.1),
                   dict(motion_adapt=0.0, motion_gain=0.0, noise_scale=2.0)):
         other, _ = _tracker(dev, tiny_sequence, algorithm, **kw, **extra)
@@ -212,6 +218,47 @@ def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, 
     for i in range(2):
         a.step(observe_frame(tiny_sequence, obs, i)), b.step(observe_frame(tiny_sequence, obs, i))
     assert not np.array_equal(dev.from_device(a.d_pbest_f, a.n, np.float32), dev.from_device(b.d_pbest_f, b.n, np.float32))
+
+
+@pytest.mark.parametrize("algorithm", ["pso", "pfpso"])
+def test_tilt_refine_adopts_a_better_retilted_pelvis_and_only_then(dev, tiny_sequence, algorithm):
+    """tilt_refine: the frame's estimate with its pelvis tilted the wrong way (and the torso and thighs making
+    up for it, the kick's mode) is put back; the adopted pose is one of the grid's compensated moves, it is what
+    the device holds for the next frame, and a frame with no better candidate keeps the swarm's estimate."""
+    from clpfpso import reference as R
+    from clpfpso.trackers.base import RETILT_GRID
+    kw = dict(seed=2, **SMALL[algorithm])
+    t, obs = _tracker(dev, tiny_sequence, algorithm, tilt_refine=True, **kw)
+    plain, _ = _tracker(dev, tiny_sequence, algorithm, **kw)
+    o = observe_frame(tiny_sequence, obs, 0)
+    t.fitness.set_observation(o)
+    truth = t.body.fit_state(tiny_sequence.ground_truth[0])
+    wrong = R.trk_tilt_row(truth, 0.3, 0.6, t.lower, t.upper)           # pelvis off, upper body and thighs kept
+    fw, ft = (float(v) for v in t.fitness.evaluate(np.stack([wrong, truth]).astype(np.float32)))
+    assert ft < fw - 0.002                                               # the moved-back pose fits better
+    rec = np.concatenate([wrong, [fw, 0.0, 0.0]]).astype(np.float32)
+    out = t._retilt(rec)
+    back = np.asarray([R.trk_tilt_row(rec[:26].astype(np.float64), p, r, t.lower, t.upper) for p, r in RETILT_GRID],
+                      np.float32)
+    k = RETILT_GRID.index(tuple(t._retilted))
+    assert out[:26].tobytes() == back[k].tobytes() and out[26] < fw - 0.002
+    assert abs(out[5] - truth[5]) < abs(wrong[5] - truth[5])             # the roll moved toward the truth
+    assert t.dev.from_device(t.d_est, 29, np.float32).tobytes() == out.tobytes()
+    pb = t.dev.from_device(t.d_pbest, (t.n, 26), np.float32)
+    assert np.all(pb[: max(1, t.n // 4)] == out[:26])
+    # a better estimate than every candidate is kept as it is
+    t._retilted = None
+    best = np.concatenate([truth, [0.0, 0.0, 0.0]]).astype(np.float32)   # fitness 0: nothing beats it
+    assert t._retilt(best) is best and t._retilted is None
+    # end to end: finite estimates, the frame info names an adopted move, and without it the run differs
+    states, moved = [], 0
+    for i in range(4):
+        est = t.step(observe_frame(tiny_sequence, obs, i))
+        states.append(est.state)
+        moved += "pelvis_retilt" in est.info
+        assert np.all(np.isfinite(est.state))
+    ref = [plain.step(observe_frame(tiny_sequence, obs, i)).state for i in range(4)]
+    assert moved == 0 or not np.array_equal(np.stack(states), np.stack(ref))
 
 
 def test_a_lost_track_is_moved_back_onto_the_visual_hull(dev, tiny_sequence):

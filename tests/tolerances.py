@@ -44,6 +44,10 @@ BODY_FORWARD_RTOL = 2e-6
 # propagate adds sigma * Box-Muller normals; the device's float32 log/sqrt/cospi differ from numpy's float64
 # reference by a few ulp (|N| <= 5.8, sigma <= 0.5): 1e-5 absolute covers that with room.
 TRK_NORMAL_ATOL = 1e-5
+# the pelvis tilt (trackers.cl tilt_row) chains float32 sin/cos of 9 angles, three 3x3 products, atan2/asin and a
+# rotation log (acos, near 0 ill-conditioned to ~sqrt(eps) = 3e-4 rad) against a float64 numpy twin: 2e-3 rad
+# covers it; a wrong axis or sign is off by tenths.
+TRK_TILT_ATOL = 2e-3
 # weighted mean: float32 tree sums of up to 10^3 terms vs float64 numpy: relative error ~ log2(n) * eps.
 TRK_MEAN_RTOL = 2e-5
 # apf_beta: float32 bisection (40 steps on log beta) vs float64: relative 1e-3 of beta.

@@ -87,7 +87,8 @@ __kernel void propagate_project(__global float *x, __global const float *src, __
                                 __constant const float *upper, const uint key_lo, const uint key_hi,
                                 __global const uint *framep, const uint iter, const uint stream,
                                 const float frac_legs, const float frac_arms, const float frac_jump,
-                                const float jump_scale, const uint swap_iter, const uint swap_stream,
+                                const float jump_scale, const float frac_tilt, const float tilt_scale,
+                                const uint swap_iter, const uint swap_stream,
                                 const uint n, __constant const float *body, __constant const float *cams,
                                 const uint ncam, __global float *rec)
 {
@@ -107,6 +108,7 @@ __kernel void propagate_project(__global float *x, __global const float *src, __
         swap_row(xn, which);
         jump_row(xn, which, sigma, jump_scale, lower, upper, key, p, frame, swap_iter, swap_stream);
     }
+    if (frac_tilt > 0.0f) tilt_row(xn, frac_tilt, tilt_scale, lower, upper, key, p, frame, swap_iter, swap_stream);
     if (c == 0) {
         for (int d = 0; d < NDOF; ++d) x[(size_t)p * NDOF + d] = xn[d];
     }

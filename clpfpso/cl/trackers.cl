@@ -187,9 +187,108 @@ inline void jump_row(float *xi, const int which, __global const float *sigma, co
     }
 }
 
-/* swap_row then jump_row of every particle; sigma: this frame's spread (the propagation's). */
+/* Pelvis tilt (tuning ``pelvis_tilt``): the pelvis pitch and roll of a fraction of the particles move by
+ * tilt_scale * N(0, 1) rad each (normals of counter block 3; the choice u.x < frac_tilt of the uniforms of block
+ * 2), and the torso and both thighs are turned back so that they keep their orientation in the world: only the
+ * pelvis cone and the hip line turn.  In a kick or a dance the estimate can tilt the pelvis the wrong way while
+ * the torso's flexion or lateral bend makes up for it (the upper body then still fits); a plain move of the
+ * pelvis swings the whole body with it and scores worse, so the search cannot leave that mode by itself.
+ * Rotations (clpfpso/body.py): pelvis Rp = Rz(yaw) Ry(pitch) Rx(roll), torso Rt = Rp Ry(flexion) Rx(lateral)
+ * Rz(twist), thigh Ru = Rp exp([w]x) with w the hip's rotation vector (left (abd, -flex, rot), right (-abd,
+ * -flex, -rot)).  The new torso angles are the Y-X-Z angles of Rp'^T Rt, the new hip vectors log(Rp'^T Ru);
+ * every moved DOF is clamped into its limits (a clamped torso or hip no longer keeps its world orientation).
+ * A hip whose new rotation is within 1e-3 rad of a half turn keeps its angles (its log is ill-conditioned). */
+#define TILT_PITCH 4
+#define TILT_ROLL 5
+#define TILT_TORSO 6
+inline void m3_axis(float *R, const int axis, const float a)
+{
+    const float c = cos(a), s = sin(a);
+    for (int k = 0; k < 9; ++k) R[k] = 0.0f;
+    const int i = axis == 0 ? 1 : (axis == 1 ? 2 : 0), j = axis == 0 ? 2 : (axis == 1 ? 0 : 1);
+    R[4 * axis] = 1.0f;
+    R[4 * i] = c; R[4 * j] = c;
+    R[3 * i + j] = -s; R[3 * j + i] = s;
+}
+
+inline void m3_mul(float *C, const float *A, const float *B, const int transpose_a)
+{
+    for (int r = 0; r < 3; ++r)
+        for (int c = 0; c < 3; ++c) {
+            float v = 0.0f;
+            for (int k = 0; k < 3; ++k) v += (transpose_a ? A[3 * k + r] : A[3 * r + k]) * B[3 * k + c];
+            C[3 * r + c] = v;
+        }
+}
+
+inline void m3_euler(float *R, const float a0, const int ax0, const float a1, const int ax1, const float a2,
+                     const int ax2)
+{
+    float A[9], B[9], T[9];
+    m3_axis(A, ax0, a0); m3_axis(B, ax1, a1); m3_mul(T, A, B, 0);
+    m3_axis(A, ax2, a2); m3_mul(R, T, A, 0);
+}
+
+/* Rodrigues, R = I + sin(t)/t [w]x + (1 - cos t)/t^2 [w]x^2 */
+inline void m3_exp(float *R, const float w0, const float w1, const float w2)
+{
+    const float t = sqrt(w0 * w0 + w1 * w1 + w2 * w2);
+    const float a = t < 1e-4f ? 1.0f : sin(t) / t;
+    const float b = t < 1e-4f ? 0.5f : (1.0f - cos(t)) / (t * t);
+    const float K[9] = {0.0f, -w2, w1, w2, 0.0f, -w0, -w1, w0, 0.0f};
+    float K2[9];
+    m3_mul(K2, K, K, 0);
+    for (int k = 0; k < 9; ++k) R[k] = (k % 4 == 0 ? 1.0f : 0.0f) + a * K[k] + b * K2[k];
+}
+
+/* rotation vector of R; 0 when R is within 1e-3 rad of a half turn (ill-conditioned there) */
+inline int m3_log(float *w, const float *R)
+{
+    const float ct = clamp(0.5f * (R[0] + R[4] + R[8] - 1.0f), -1.0f, 1.0f);
+    const float t = acos(ct);
+    if (t > 3.1405926f) return 0;
+    const float f = t < 1e-4f ? 0.5f : 0.5f * t / sin(t);
+    w[0] = f * (R[7] - R[5]); w[1] = f * (R[2] - R[6]); w[2] = f * (R[3] - R[1]);
+    return 1;
+}
+
+inline void tilt_row(float *xi, const float frac_tilt, const float tilt_scale, __constant const float *lower,
+                     __constant const float *upper, const uint2 key, const uint i, const uint frame, const uint iter,
+                     const uint stream)
+{
+    if (!(philox_uniform4(key, trk_ctr(2u, i, frame, iter, stream)).x < frac_tilt)) return;
+    const float4 g = philox_normal4(key, trk_ctr(3u, i, frame, iter, stream));
+    float Rp[9], Rq[9], Rt[9], M[9], T[9];
+    m3_euler(Rp, xi[3], 2, xi[TILT_PITCH], 1, xi[TILT_ROLL], 0);
+    m3_euler(T, xi[TILT_TORSO], 1, xi[TILT_TORSO + 1], 0, xi[TILT_TORSO + 2], 2);
+    m3_mul(Rt, Rp, T, 0);
+    xi[TILT_PITCH] = clamp(xi[TILT_PITCH] + tilt_scale * g.x, lower[TILT_PITCH], upper[TILT_PITCH]);
+    xi[TILT_ROLL] = clamp(xi[TILT_ROLL] + tilt_scale * g.y, lower[TILT_ROLL], upper[TILT_ROLL]);
+    m3_euler(Rq, xi[3], 2, xi[TILT_PITCH], 1, xi[TILT_ROLL], 0);
+    /* torso: Rq^T Rt = Ry(a) Rx(b) Rz(c): column 2 is (sin a cos b, -sin b, cos a cos b), row 1 cos b (sin c, cos c) */
+    m3_mul(M, Rq, Rt, 1);
+    const float ang[3] = {atan2(M[2], M[8]), asin(clamp(-M[5], -1.0f, 1.0f)), atan2(M[3], M[4])};
+    for (int k = 0; k < 3; ++k) {
+        const int d = TILT_TORSO + k;
+        xi[d] = clamp(ang[k], lower[d], upper[d]);
+    }
+    for (int side = 0; side < 2; ++side) {
+        const int d = side ? RLEG0 : LLEG0;
+        const float sg = side ? -1.0f : 1.0f;   /* anatomical <-> rotation vector (clpfpso/body.py _limb_rotvec) */
+        float E[9], U[9], w[3];
+        m3_exp(E, sg * xi[d], -xi[d + 1], sg * xi[d + 2]);
+        m3_mul(U, Rp, E, 0);
+        m3_mul(M, Rq, U, 1);
+        if (!m3_log(w, M)) continue;
+        const float an[3] = {sg * w[0], -w[1], sg * w[2]};
+        for (int k = 0; k < 3; ++k) xi[d + k] = clamp(an[k], lower[d + k], upper[d + k]);
+    }
+}
+
+/* swap_row, jump_row then tilt_row of every particle; sigma: this frame's spread (the propagation's). */
 __kernel void swap_sides(__global float *x, const float frac_legs, const float frac_arms, const float frac_jump,
-                         const float jump_scale, __global const float *sigma, __constant const float *lower,
+                         const float jump_scale, const float frac_tilt, const float tilt_scale,
+                         __global const float *sigma, __constant const float *lower,
                          __constant const float *upper, const uint key_lo, const uint key_hi,
                          __global const uint *framep, const uint iter, const uint stream, const uint n)
 {
@@ -197,12 +296,13 @@ __kernel void swap_sides(__global float *x, const float frac_legs, const float f
     if (i >= n) return;
     const uint2 key = (uint2)(key_lo, key_hi);
     const int which = swap_choice(i, frac_legs, frac_arms, frac_jump, key, framep[0], iter, stream);
-    if (!which) return;
+    if (!which && !(frac_tilt > 0.0f)) return;
     __global float *xg = x + (size_t)i * NDOF;
     float xi[NDOF];
     for (int d = 0; d < NDOF; ++d) xi[d] = xg[d];
     swap_row(xi, which);
     jump_row(xi, which, sigma, jump_scale, lower, upper, key, i, framep[0], iter, stream);
+    if (frac_tilt > 0.0f) tilt_row(xi, frac_tilt, tilt_scale, lower, upper, key, i, framep[0], iter, stream);
     for (int d = 0; d < NDOF; ++d) xg[d] = xi[d];
 }
 

@@ -69,6 +69,15 @@ class _Tuning(dict):
         return super().setdefault(key, default)
 
 
+# tilt_refine's candidates: (pitch, roll) offsets of the pelvis [rad] under a torso and thighs that keep their
+# world orientation (reference.trk_tilt_row), and the fitness gain a candidate must bring to be adopted.  The kick's
+# wrong mode sat 0.5-1.5 rad off in roll and 0.3-0.8 in pitch (README, Accuracy); 34 candidates cost ~1 % of a
+# 300x10 frame.
+RETILT_GRID = tuple((p, r) for p in (-0.6, -0.3, 0.0, 0.3, 0.6) for r in (-1.2, -0.6, -0.3, 0.0, 0.3, 0.6, 1.2)
+                    if (p, r) != (0.0, 0.0))
+RETILT_MARGIN = 0.002
+
+
 class TrackerBase:
     """Device buffers, kernels and the frame loop skeleton shared by every algorithm.
 
@@ -94,6 +103,11 @@ class TrackerBase:
         after a lost frame, 2), ``recover_mm`` (after a lost frame, when the silhouettes' visual hull is this
         far, horizontally, from the estimated pelvis and the moved pose fits the frame better, the search is
         moved onto the hull: 250; <= 0 off),
+        ``tilt_refine`` (PSO and PF-PSO, default off: after each frame the estimate with its pelvis re-tilted
+        by each of :data:`RETILT_GRID`'s offsets while the torso and thighs keep their world orientation is
+        scored (34 evaluations, one host round trip); when one fits better by :data:`RETILT_MARGIN`, it is the
+        frame's estimate and a quarter of the swarms' p_best start the next frame from it; the frame's
+        ``info["pelvis_retilt"]`` names the offset; not batched);
         ``camera_weighting`` (each frame, cameras whose view the predicted pose explains much worse than the
         others' count less: clpfpso.trackers.model.camera_weights; needs 3+ cameras; default off: it silenced
         the very view that showed an error, mismatched walk 94 vs 79 mm, jump 69 vs 68, 2 seeds, PoCL,
@@ -147,6 +161,8 @@ class TrackerBase:
         self.lost = LostTrackDetector(delta=t.setdefault("lost_delta", 0.05), boost=t.setdefault("lost_boost", 2.0))
         self.recover_mm = float(t.setdefault("recover_mm", 250.0))
         self.camera_weighting = bool(t.setdefault("camera_weighting", False))
+        self.tilt_refine = bool(t.setdefault("tilt_refine", False))
+        self._retilted = None      # this frame's adopted RETILT_GRID offset
         # fused launches (issue 11 item 4): moves fused with the projection, the raster with its epilogue; the
         # same bits as the un-fused launches.  Only over one FitnessEvaluator holding all particles (not with
         # cameras split over devices); algorithms switch it off where their stages cannot fuse.
@@ -158,6 +174,8 @@ class TrackerBase:
         self.frame = 0
         self.initialized = False
         self._build()
+        if self.tilt_refine and (not hasattr(self, "d_pbest") or self.B > 1):
+            raise InputError("tilt_refine needs a swarm tracker (PSO, PF-PSO) of one sequence", field="tilt_refine")
         unknown = sorted(set(tuning) - self.tuning.used)
         if unknown:
             raise InputError(f"unknown setting(s) {', '.join(unknown)} for {self.algorithm}; it takes "
@@ -220,14 +238,15 @@ class TrackerBase:
                           np.uint32(iteration), np.uint32(stream), np.uint32(self.n))
 
     def _swap_call(self, buf, swap) -> L.Launch | None:
-        """Left/right limb swap and limb jump of a fraction of the particles in ``buf`` (trackers.cl swap_sides;
-        ``swap`` = (frac_legs, frac_arms, frac_jump, jump_scale, iteration, stream)); None if all are off."""
-        legs, arms, jump, jump_scale, iteration, stream = swap
-        if legs <= 0 and arms <= 0 and jump <= 0:
+        """Left/right limb swap, limb jump and pelvis tilt of a fraction of the particles in ``buf`` (trackers.cl
+        swap_sides; ``swap`` = (frac_legs, frac_arms, frac_jump, jump_scale, frac_tilt, tilt_scale, iteration,
+        stream)); None if all are off."""
+        legs, arms, jump, jump_scale, tilt, tilt_scale, iteration, stream = swap
+        if legs <= 0 and arms <= 0 and jump <= 0 and tilt <= 0:
             return None
         f32 = np.float32
-        return self._call("swap_sides", self.n, buf, f32(legs), f32(arms), f32(jump), f32(jump_scale),
-                          self.d_spread, self.d_lower, self.d_upper, self.key[0], self.key[1], self.d_frame,
+        return self._call("swap_sides", self.n, buf, f32(legs), f32(arms), f32(jump), f32(jump_scale), f32(tilt),
+                          f32(tilt_scale), self.d_spread, self.d_lower, self.d_upper, self.key[0], self.key[1], self.d_frame,
                           np.uint32(iteration), np.uint32(stream), np.uint32(self.n))
 
     def _gather_call(self, dst, src, dstf, srcf, idx) -> L.Launch:
@@ -243,8 +262,8 @@ class TrackerBase:
 
     # ----- fused launches (self.fused; clpfpso.fitness.FitnessEvaluator.fused_*_launch) ----------------------
     def _propagate_project_call(self, dst, src, idx, src_rows: int, scale: float, iteration: int, stream: int,
-                                drift: bool = False, swap=(0.0, 0.0, 0.0, 0.0, 0, 0)) -> L.Launch:
-        """_propagate_call (+ _swap_call's swap and jump of ``swap``, the same tuple) fused
+                                drift: bool = False, swap=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0)) -> L.Launch:
+        """_propagate_call (+ _swap_call's swap, jump and tilt of ``swap``, the same tuple) fused
         with the fitness projection of the new rows (fused.cl propagate_project): the records for
         :meth:`_raster_call`."""
         use_idx = idx is not None
@@ -252,10 +271,10 @@ class TrackerBase:
         args = (dst, src, idx if use_idx else self.d_zero_idx, np.int32(use_idx), np.int32(src_rows),
                 self.d_drift if drift else self.d_zero_drift, self.d_spread, f32(scale), self.d_lower, self.d_upper,
                 self.key[0], self.key[1], self.d_frame, u32(iteration), u32(stream), f32(swap[0]), f32(swap[1]),
-                f32(swap[2]), f32(swap[3]), u32(swap[4]), u32(swap[5]), u32(self.n))
+                f32(swap[2]), f32(swap[3]), f32(swap[4]), f32(swap[5]), u32(swap[6]), u32(swap[7]), u32(self.n))
         names = ("x", "src", "idx", "use_idx", "src_rows", "drift", "sigma", "scale", "lower", "upper", "key_lo",
                  "key_hi", "framep", "iter", "stream", "frac_legs", "frac_arms", "frac_jump", "jump_scale",
-                 "swap_iter", "swap_stream", "n")
+                 "frac_tilt", "tilt_scale", "swap_iter", "swap_stream", "n")
         return self.fitness.fused_project_launch("propagate_project", self.n, *args, names=names)
 
     def _raster_call(self, epilogue: str, f_out, **kw) -> L.Launch:
@@ -374,7 +393,34 @@ class TrackerBase:
         done = cl.enqueue_copy(q, rec, self.d_est, is_blocking=False)
         done.wait()
         self.last_frame_events = (start, done)
+        if self.tilt_refine:
+            rec = self._retilt(rec)
         return self._finish_frame(rec)
+
+    def _retilt(self, rec: np.ndarray) -> np.ndarray:
+        """tilt_refine: the estimate record ``rec`` with the best re-tilted pelvis when it fits the frame better
+        (written to the estimate and to the first quarter of p_best on the device), else ``rec``.
+
+        In a kick or a dance the search can tilt the pelvis the wrong way while the torso's flexion or lateral
+        bend makes up for it; moving the pelvis alone swings the whole body and scores worse, so the swarm does
+        not leave that mode, but the compensated move does."""
+        from ..reference import trk_tilt_row
+        s = rec[:NDOF].astype(np.float64)
+        if not np.all(np.isfinite(s)):
+            return rec
+        cands = np.stack([trk_tilt_row(s, p, r, self.lower, self.upper) for p, r in RETILT_GRID]).astype(np.float32)
+        f = self.fitness.evaluate(cands)
+        k = int(np.argmin(f))
+        if not float(f[k]) < float(rec[NDOF]) - RETILT_MARGIN:
+            return rec
+        rec = rec.copy()
+        rec[:NDOF], rec[NDOF] = cands[k], f[k]
+        rows = max(1, self.n // 4)
+        self.dev.write(self.d_est, rec)
+        self.dev.write(self.d_pbest, np.repeat(cands[k][None], rows, axis=0))   # rows 0.. of the buffer
+        self.dev.write(self.d_pbest_f, np.full(rows, f[k], np.float32))
+        self._retilted = RETILT_GRID[k]
+        return rec
 
     def _finish_frame(self, rec) -> Estimate:
         """The host's part of a frame after the read-back of its estimate record ``rec``: the estimate, the
@@ -391,6 +437,9 @@ class TrackerBase:
         if self._camw is not None and float(self._camw.min()) < 0.999:
             info["min_camera_weight"] = float(self._camw.min())
         self._corr = (0.0, 0.0)
+        if self._retilted is not None:
+            info["pelvis_retilt"] = list(self._retilted)
+            self._retilted = None
         est = Estimate(frame=self.frame, state=state, joints=self.body.joints(state)[0],
                        fitness=float(rec[NDOF]), info=info)
         self.frame += 1

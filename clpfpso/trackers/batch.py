@@ -84,8 +84,9 @@ class BatchTracker:
         seeds = [int(s) for s in seeds]
         if len(seeds) != self.B:
             raise InputError(f"{len(seeds)} seeds for {self.B} sequences", field="seeds")
-        if tuning.get("camera_weighting"):
-            raise InputError("camera_weighting is not batched", field="camera_weighting")
+        for name in ("camera_weighting", "tilt_refine"):
+            if tuning.get(name):
+                raise InputError(f"{name} is not batched", field=name)
         self.seeds = seeds
         bodies, rigs = _per_sequence(body, cameras, self.B)
         if tuning.get("size") is None:  # one canvas that holds every rig's cameras

@@ -7,7 +7,9 @@ Per frame, with N particles and K iterations (K fitness evaluations per particle
      clpfpso.trackers.model: velocity term and adaptive spread; at the first frame p_best is the initial pose);
      a fraction of the predictions with left and right legs (``swap_legs``, default 0) or arms (``swap_arms``)
      exchanged, so a swapped mode (crossing legs, the other knee down) competes in the weights, and a
-     fraction (``limb_jump``) with one limb moved ``limb_jump_scale`` spreads further (a fast or lost limb);
+     fraction (``limb_jump``) with one limb moved ``limb_jump_scale`` spreads further (a fast or lost limb),
+     and a fraction (``pelvis_tilt``) with the pelvis re-tilted under a torso and thighs that keep their world
+     orientation (a pelvis tilted the wrong way under a compensating torso, as in a kick);
   2. evaluation (the PSO's first iteration) and PF weights  log w = -f^2 / (2 sigma_l^2);
   3. parallel resampling (scan + binary search, scheme selectable; systematic by default);
   4. diversification: each resampled particle gets a random initial velocity div_scale * sigma * N(0, 1),

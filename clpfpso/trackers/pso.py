@@ -5,7 +5,9 @@ Per frame, K iterations = K fitness evaluations per particle:
      model's velocity term), x = clamp(centre + init_scale * spread * N(0, 1)), v = 0; a fraction of them with
      their left and right legs (``swap_legs``) or arms (``swap_arms``) exchanged, and a fraction
      (``limb_jump``) with one limb moved ``limb_jump_scale`` spreads further (trackers.cl swap_sides: the fast
-     limbs of a punch or a kick); evaluated; p_best = x;
+     limbs of a punch or a kick), and a fraction (``pelvis_tilt``) with the pelvis pitch and roll moved by
+     ``pelvis_tilt_scale`` rad (0.5) while the torso and thighs keep their world orientation (trackers.cl
+     tilt_row); evaluated; p_best = x;
   2. K-1 times: update (eq. 1-2, velocity clamp, limits), evaluate, p_best, g_best (segmented argmin);
   3. estimate = g_best. With ``swarms`` > 1 the particles form independent swarms of equal size and the
      estimate is the best of their g_best.
@@ -38,14 +40,20 @@ class SwarmTracker(TrackerBase):
         self.swap_arms = float(t.setdefault("swap_arms", 0.0))
         self.limb_jump = float(t.setdefault("limb_jump", 0.0))
         self.limb_jump_scale = float(t.setdefault("limb_jump_scale", 4.0))
-        for name in ("swap_legs", "swap_arms", "limb_jump"):
+        self.pelvis_tilt = float(t.setdefault("pelvis_tilt", 0.0))
+        self.pelvis_tilt_scale = float(t.setdefault("pelvis_tilt_scale", 0.5))
+        for name in ("swap_legs", "swap_arms", "limb_jump", "pelvis_tilt"):
             v = getattr(self, name)
             if not (0.0 <= v <= 1.0):
                 raise InputError(f"{name} is a fraction of the particles, in [0, 1]; got {v}", field=name)
-        if not (math.isfinite(self.limb_jump_scale) and self.limb_jump_scale >= 0):
-            raise InputError(f"limb_jump_scale must be >= 0, got {self.limb_jump_scale}", field="limb_jump_scale")
-        # (legs, arms, jump, jump scale, iteration, stream) of trackers.cl swap_sides (base._swap_call)
-        self.swap = (self.swap_legs, self.swap_arms, self.limb_jump, self.limb_jump_scale, 0, P.STREAM_SWAP)
+        for name in ("limb_jump_scale", "pelvis_tilt_scale"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"{name} must be >= 0, got {v}", field=name)
+        # (legs, arms, jump, jump scale, tilt, tilt scale, iteration, stream) of trackers.cl swap_sides
+        # (base._swap_call)
+        self.swap = (self.swap_legs, self.swap_arms, self.limb_jump, self.limb_jump_scale, self.pelvis_tilt,
+                     self.pelvis_tilt_scale, 0, P.STREAM_SWAP)
         self.swarm = sw = SwarmStage(self, vmax_default)
         self.swarm_size, self.d_pbest, self.d_pbest_f, self.d_gidx = sw.swarm_size, sw.d_pbest, sw.d_pbest_f, sw.d_gidx
 
