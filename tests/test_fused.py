@@ -251,8 +251,8 @@ def test_fused_predict_and_log_weight_kernels(dev, n):
     k1, k2 = cl.Kernel(prg, "propagate"), cl.Kernel(prg, "swap_sides")
     a1 = [ux, d["src"], d["idx"], i32(1), i32(n), d["drift"], d["sigma"], f32(0.8), d["lo"], d["hi"], u32(5), u32(0),
           frame, u32(1), u32(2), u32(n)]
-    a2 = [ux, f32(0.4), f32(0.3), f32(0.5), f32(6.0), f32(0.4), f32(0.3), d["sigma"], d["lo"], d["hi"], u32(5), u32(0), frame, u32(0),
-          u32(9), u32(n)]
+    a2 = [ux, f32(0.4), f32(0.3), f32(0.5), f32(6.0), f32(0.4), f32(0.3), d["sigma"], d["lo"], d["hi"], u32(5),
+          u32(0), frame, u32(0), u32(9), u32(n)]
     k1.set_args(*a1)
     cl.enqueue_nd_range_kernel(dev.queue, k1, (n,), None)
     k2.set_args(*a2)

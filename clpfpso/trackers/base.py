@@ -246,8 +246,8 @@ class TrackerBase:
             return None
         f32 = np.float32
         return self._call("swap_sides", self.n, buf, f32(legs), f32(arms), f32(jump), f32(jump_scale), f32(tilt),
-                          f32(tilt_scale), self.d_spread, self.d_lower, self.d_upper, self.key[0], self.key[1], self.d_frame,
-                          np.uint32(iteration), np.uint32(stream), np.uint32(self.n))
+                          f32(tilt_scale), self.d_spread, self.d_lower, self.d_upper, self.key[0], self.key[1],
+                          self.d_frame, np.uint32(iteration), np.uint32(stream), np.uint32(self.n))
 
     def _gather_call(self, dst, src, dstf, srcf, idx) -> L.Launch:
         return self._call("gather_rows", self.n, dst, src, dstf, srcf, idx, np.int32(1), np.uint32(self.n))
