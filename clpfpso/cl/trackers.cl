@@ -236,9 +236,9 @@ inline void m3_exp(float *R, const float w0, const float w1, const float w2)
     const float a = t < 1e-4f ? 1.0f : sin(t) / t;
     const float b = t < 1e-4f ? 0.5f : (1.0f - cos(t)) / (t * t);
     const float K[9] = {0.0f, -w2, w1, w2, 0.0f, -w0, -w1, w0, 0.0f};
-    float K2[9];
-    m3_mul(K2, K, K, 0);
-    for (int k = 0; k < 9; ++k) R[k] = (k % 4 == 0 ? 1.0f : 0.0f) + a * K[k] + b * K2[k];
+    float Ksq[9];
+    m3_mul(Ksq, K, K, 0);
+    for (int k = 0; k < 9; ++k) R[k] = (k % 4 == 0 ? 1.0f : 0.0f) + a * K[k] + b * Ksq[k];
 }
 
 /* rotation vector of R; 0 when R is within 1e-3 rad of a half turn (ill-conditioned there) */
