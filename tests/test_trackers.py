@@ -157,6 +157,8 @@ def test_bad_arguments_are_clear_errors(dev, tiny_sequence):
         Tracker(body, cams, algorithm="pfpso", particles=8, device=dev, pelvis_tilt=2.0)
     with pytest.raises(InputError, match="pelvis_tilt_scale must be >= 0"):
         Tracker(body, cams, algorithm="pso", particles=8, device=dev, pelvis_tilt=0.1, pelvis_tilt_scale=-1)
+    with pytest.raises(InputError, match="tilt_margin must be >= 0"):
+        Tracker(body, cams, algorithm="pfpso", particles=8, device=dev, tilt_refine=True, tilt_margin=-0.1)
     with pytest.raises(InputError, match="tilt_refine needs a swarm tracker"):
         Tracker(body, cams, algorithm="pf", particles=8, device=dev, tilt_refine=True)
     with pytest.raises(InputError, match="limit_free is a fraction"):
@@ -246,8 +248,12 @@ def test_tilt_refine_adopts_a_better_retilted_pelvis_and_only_then(dev, tiny_seq
     assert t.dev.from_device(t.d_est, 29, np.float32).tobytes() == out.tobytes()
     pb = t.dev.from_device(t.d_pbest, (t.n, 26), np.float32)
     assert np.all(pb[: max(1, t.n // 4)] == out[:26])
-    # a better estimate than every candidate is kept as it is
+    # the margin: a candidate must fit better by tilt_margin
     t._retilted = None
+    t.tilt_margin = fw - float(out[26]) + 1e-4
+    assert t._retilt(rec) is rec and t._retilted is None
+    t.tilt_margin = 0.002
+    # a better estimate than every candidate is kept as it is
     best = np.concatenate([truth, [0.0, 0.0, 0.0]]).astype(np.float32)   # fitness 0: nothing beats it
     assert t._retilt(best) is best and t._retilted is None
     # end to end: finite estimates, the frame info names an adopted move, and without it the run differs

@@ -32,6 +32,7 @@ Indexing for later batched trackers: particle -> swarm is trackers.cl ``trk_swar
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -70,9 +71,9 @@ class _Tuning(dict):
 
 
 # tilt_refine's candidates: (pitch, roll) offsets of the pelvis [rad] under a torso and thighs that keep their
-# world orientation (reference.trk_tilt_row), and the fitness gain a candidate must bring to be adopted.  The kick's
-# wrong mode sat 0.5-1.5 rad off in roll and 0.3-0.8 in pitch (README, Accuracy); 34 candidates cost ~1 % of a
-# 300x10 frame.
+# world orientation (reference.trk_tilt_row), and the default fitness gain a candidate must bring to be adopted
+# (tuning tilt_margin).  The kick's wrong mode sat 0.5-1.5 rad off in roll and 0.3-0.8 in pitch (README,
+# Accuracy); 34 candidates cost ~1 % of a 300x10 frame.
 RETILT_GRID = tuple((p, r) for p in (-0.6, -0.3, 0.0, 0.3, 0.6) for r in (-1.2, -0.6, -0.3, 0.0, 0.3, 0.6, 1.2)
                     if (p, r) != (0.0, 0.0))
 RETILT_MARGIN = 0.002
@@ -105,9 +106,9 @@ class TrackerBase:
         moved onto the hull: 250; <= 0 off),
         ``tilt_refine`` (PSO and PF-PSO, default off: after each frame the estimate with its pelvis re-tilted
         by each of :data:`RETILT_GRID`'s offsets while the torso and thighs keep their world orientation is
-        scored (34 evaluations, one host round trip); when one fits better by :data:`RETILT_MARGIN`, it is the
-        frame's estimate and a quarter of the swarms' p_best start the next frame from it; the frame's
-        ``info["pelvis_retilt"]`` names the offset; not batched);
+        scored (34 evaluations, one host round trip); when one fits better by ``tilt_margin``
+        (:data:`RETILT_MARGIN`), it is the frame's estimate and a quarter of the swarms' p_best start the next
+        frame from it; the frame's ``info["pelvis_retilt"]`` names the offset; not batched);
         ``camera_weighting`` (each frame, cameras whose view the predicted pose explains much worse than the
         others' count less: clpfpso.trackers.model.camera_weights; needs 3+ cameras; default off: it silenced
         the very view that showed an error, mismatched walk 94 vs 79 mm, jump 69 vs 68, 2 seeds, PoCL,
@@ -162,6 +163,9 @@ class TrackerBase:
         self.recover_mm = float(t.setdefault("recover_mm", 250.0))
         self.camera_weighting = bool(t.setdefault("camera_weighting", False))
         self.tilt_refine = bool(t.setdefault("tilt_refine", False))
+        self.tilt_margin = float(t.setdefault("tilt_margin", RETILT_MARGIN))
+        if not (math.isfinite(self.tilt_margin) and self.tilt_margin >= 0):
+            raise InputError(f"tilt_margin must be >= 0, got {self.tilt_margin}", field="tilt_margin")
         self._retilted = None      # this frame's adopted RETILT_GRID offset
         # fused launches (issue 11 item 4): moves fused with the projection, the raster with its epilogue; the
         # same bits as the un-fused launches.  Only over one FitnessEvaluator holding all particles (not with
@@ -411,7 +415,7 @@ class TrackerBase:
         cands = np.stack([trk_tilt_row(s, p, r, self.lower, self.upper) for p, r in RETILT_GRID]).astype(np.float32)
         f = self.fitness.evaluate(cands)
         k = int(np.argmin(f))
-        if not float(f[k]) < float(rec[NDOF]) - RETILT_MARGIN:
+        if not float(f[k]) < float(rec[NDOF]) - self.tilt_margin:
             return rec
         rec = rec.copy()
         rec[:NDOF], rec[NDOF] = cands[k], f[k]
