@@ -613,12 +613,15 @@ def trk_motion_prior(x, f, center, spread, weight, free, dof_w=None) -> np.ndarr
     return (np.asarray(f, _F32) + _F32(weight) * np.sum(w[None] * np.maximum(z, 0) ** 2, axis=1)).astype(_F32)
 
 
-def _trk_rot(angle: float, axis: int) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    R = np.eye(3)
+def _trk_rot(angle, axis: int) -> np.ndarray:
+    """Rotations ``(..., 3, 3)`` about ``axis`` by ``angle`` (any shape)."""
+    a = np.asarray(angle, np.float64)
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(a.shape + (3, 3))
     i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    R[i, i] = R[j, j] = c
-    R[i, j], R[j, i] = -s, s
+    R[..., axis, axis] = 1.0
+    R[..., i, i] = R[..., j, j] = c
+    R[..., i, j], R[..., j, i] = -s, s
     return R
 
 
@@ -630,11 +633,40 @@ def _trk_exp(w) -> np.ndarray:
 
 
 def _trk_log(R):
-    t = float(np.arccos(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)))
-    if t > np.pi - 1e-3:
-        return None
-    f = 0.5 if t < 1e-4 else 0.5 * t / np.sin(t)
-    return f * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    """Rotation vectors ``(k, 3)`` of ``(k, 3, 3)`` rotations and a mask of the valid ones (not within 1e-3 rad
+    of a half turn)."""
+    t = np.arccos(np.clip(0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0))
+    ok = t <= np.pi - 1e-3
+    small = t < 1e-4
+    f = np.where(small, 0.5, 0.5 * t / np.where(small | ~ok, 1.0, np.sin(t)))
+    w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=-1)
+    return f[:, None] * w, ok
+
+
+def trk_tilt_rows(x, offsets, lower, upper, legs=(18, 22)) -> np.ndarray:
+    """:func:`trk_tilt_row` of one state ``x`` for each ``(d_pitch, d_roll)`` of ``offsets``: ``(k, 26)``
+    float64, the pelvis, torso and thigh rotations of ``x`` computed once for all of them (tilt_refine scores a
+    grid of these every frame)."""
+    x = np.asarray(x, np.float64)
+    lo, hi = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
+    d = np.asarray(offsets, np.float64).reshape(-1, 2)
+    euler = lambda a, b, c, axes: _trk_rot(a, axes[0]) @ _trk_rot(b, axes[1]) @ _trk_rot(c, axes[2])  # noqa: E731
+    Rp = euler(x[3], x[4], x[5], (2, 1, 0))
+    Rt = Rp @ euler(x[6], x[7], x[8], (1, 0, 2))
+    out = np.repeat(x[None], len(d), axis=0)
+    out[:, 4] = np.clip(x[4] + d[:, 0], lo[4], hi[4])
+    out[:, 5] = np.clip(x[5] + d[:, 1], lo[5], hi[5])
+    RqT = np.swapaxes(euler(np.full(len(d), x[3]), out[:, 4], out[:, 5], (2, 1, 0)), -1, -2)
+    M = RqT @ Rt
+    ang = np.stack([np.arctan2(M[:, 0, 2], M[:, 2, 2]), np.arcsin(np.clip(-M[:, 1, 2], -1.0, 1.0)),
+                    np.arctan2(M[:, 1, 0], M[:, 1, 1])], axis=-1)
+    out[:, 6:9] = np.clip(ang, lo[6:9], hi[6:9])
+    for j, sg in zip(legs, (1.0, -1.0)):
+        U = Rp @ _trk_exp(np.array([sg * x[j], -x[j + 1], sg * x[j + 2]]))
+        w, ok = _trk_log(RqT @ U)
+        an = np.clip(np.stack([sg * w[:, 0], -w[:, 1], sg * w[:, 2]], axis=-1), lo[j:j + 3], hi[j:j + 3])
+        out[ok, j:j + 3] = an[ok]
+    return out
 
 
 def trk_tilt_row(x, d_pitch: float, d_roll: float, lower, upper, legs=(18, 22)) -> np.ndarray:
@@ -642,23 +674,7 @@ def trk_tilt_row(x, d_pitch: float, d_roll: float, lower, upper, legs=(18, 22)) 
     tests/tolerances.TRK_TILT_ATOL): pelvis pitch += d_pitch and roll += d_roll (clamped), the torso's Y-X-Z
     angles and the hips' rotation vectors solved so that the torso and both thighs keep their world rotation,
     each clamped into its limits; a hip within 1e-3 rad of a half turn keeps its angles."""
-    x = np.asarray(x, np.float64).copy()
-    lo, hi = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
-    euler = lambda a, b, c, axes: _trk_rot(a, axes[0]) @ _trk_rot(b, axes[1]) @ _trk_rot(c, axes[2])  # noqa: E731
-    Rp = euler(x[3], x[4], x[5], (2, 1, 0))
-    Rt = Rp @ euler(x[6], x[7], x[8], (1, 0, 2))
-    x[4] = np.clip(x[4] + d_pitch, lo[4], hi[4])
-    x[5] = np.clip(x[5] + d_roll, lo[5], hi[5])
-    Rq = euler(x[3], x[4], x[5], (2, 1, 0))
-    M = Rq.T @ Rt
-    ang = (np.arctan2(M[0, 2], M[2, 2]), np.arcsin(np.clip(-M[1, 2], -1.0, 1.0)), np.arctan2(M[1, 0], M[1, 1]))
-    x[6:9] = np.clip(ang, lo[6:9], hi[6:9])
-    for d, sg in zip(legs, (1.0, -1.0)):
-        U = Rp @ _trk_exp(np.array([sg * x[d], -x[d + 1], sg * x[d + 2]]))
-        w = _trk_log(Rq.T @ U)
-        if w is not None:
-            x[d:d + 3] = np.clip([sg * w[0], -w[1], sg * w[2]], lo[d:d + 3], hi[d:d + 3])
-    return x
+    return trk_tilt_rows(x, [(d_pitch, d_roll)], lower, upper, legs)[0]
 
 
 def trk_swap_sides(x, frac_legs, frac_arms, seed, frame, iteration, stream, limb0=(10, 14, 18, 22), width=4,

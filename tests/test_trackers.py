@@ -240,8 +240,7 @@ def test_tilt_refine_adopts_a_better_retilted_pelvis_and_only_then(dev, tiny_seq
     assert ft < fw - 0.002                                               # the moved-back pose fits better
     rec = np.concatenate([wrong, [fw, 0.0, 0.0]]).astype(np.float32)
     out = t._retilt(rec)
-    back = np.asarray([R.trk_tilt_row(rec[:26].astype(np.float64), p, r, t.lower, t.upper) for p, r in RETILT_GRID],
-                      np.float32)
+    back = R.trk_tilt_rows(rec[:26].astype(np.float64), RETILT_GRID, t.lower, t.upper).astype(np.float32)
     k = RETILT_GRID.index(tuple(t._retilted))
     assert out[:26].tobytes() == back[k].tobytes() and out[26] < fw - 0.002
     assert abs(out[5] - truth[5]) < abs(wrong[5] - truth[5])             # the roll moved toward the truth

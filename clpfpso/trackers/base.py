@@ -403,16 +403,17 @@ class TrackerBase:
 
     def _retilt(self, rec: np.ndarray) -> np.ndarray:
         """tilt_refine: the estimate record ``rec`` with the best re-tilted pelvis when it fits the frame better
-        (written to the estimate and to the first quarter of p_best on the device), else ``rec``.
+        (written to the estimate and to the first quarter of p_best on the device: PF-PSO's next prediction
+        starts from p_best, PSO's from the estimate), else ``rec``.
 
         In a kick or a dance the search can tilt the pelvis the wrong way while the torso's flexion or lateral
         bend makes up for it; moving the pelvis alone swings the whole body and scores worse, so the swarm does
         not leave that mode, but the compensated move does."""
-        from ..reference import trk_tilt_row
+        from ..reference import trk_tilt_rows
         s = rec[:NDOF].astype(np.float64)
         if not np.all(np.isfinite(s)):
             return rec
-        cands = np.stack([trk_tilt_row(s, p, r, self.lower, self.upper) for p, r in RETILT_GRID]).astype(np.float32)
+        cands = trk_tilt_rows(s, RETILT_GRID, self.lower, self.upper).astype(np.float32)
         f = self.fitness.evaluate(cands)
         k = int(np.argmin(f))
         if not float(f[k]) < float(rec[NDOF]) - self.tilt_margin:
