@@ -108,7 +108,7 @@ def write(res: dict, dev, args) -> None:
     lines = [f"# clpfpso batch: trials per hour ({dev.name}, {os.cpu_count()} cores)", "",
              f"{args.trials} trials, each a {args.frames}-frame synthetic walk, 4 cameras 320x180, working width "
              f"{WIDTH}, PF-PSO {TRACK['particles']} x {TRACK['iterations']}; kernels built before timing; cluster "
-             f"start-up apart. Workers round robin over: {', '.join(res['devices'])} ({res['device']['name'] if isinstance(res.get('device'), dict) else dev.name} first).", "",
+             f"start-up apart. Workers round robin over: {', '.join(res['devices'])} ({dev.name} first).", "",
              "| workers | PoCL threads each | trials per task | wall (s) | trials/h | vs first row | cluster start (s) | tracking frames/s "
              "per trial | load avg before |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
