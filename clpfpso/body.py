@@ -69,8 +69,19 @@ Packed layout (``BodyModel.packed()``, float32, read by kinematics.cl and fused 
 ---------------------------------------------------------------------------------------
 ``[0]`` hip_width/2, ``[1]`` pelvis_length, ``[2]`` torso_length, ``[3]`` head_length, ``[4]`` shoulder_width/2,
 ``[5]`` shoulder_drop, ``[6]`` shoulder_forward, ``[7:15]`` limb lengths luarm, llarm, ruarm, rlarm, luleg, llleg,
-ruleg, rlleg, ``[15]`` 0, ``[16 + 2 s]`` / ``[17 + 2 s]`` r1 / r2 of segment s, ``[38:40]`` 0; 40 floats in all
-(:data:`PACKED_SIZE`, offsets :data:`PACKED_RADII` etc.).
+ruleg, rlleg, ``[15]`` 0, ``[16 + 2 s]`` / ``[17 + 2 s]`` r1 / r2 of segment s, ``[38]`` the skirt hem
+(:attr:`BodyModel.skirt_hem`, 0: no skirt), ``[39]`` 0; 40 floats in all (:data:`PACKED_SIZE`, offsets
+:data:`PACKED_RADII`, :data:`PACKED_HEM` etc.).
+
+Skirt panel: clothes that hang between the legs (a skirt, a dress, a long coat) make a silhouette that no pose
+of the cones explains: the fitness then prefers legs spread to the garment's outline (bench/accuracy.py, dressed
+subjects).  ``skirt_hem`` h in (0, :data:`SKIRT_HEM_MAX`] adds one flat panel to what the fitness draws: the
+quad between the two hip joints and a point on each leg's axis, h of the way down the thigh (h <= 1: hip + h
+(knee - hip)) or 1 - h past the knee down the shank (h > 1: knee + (h - 1) (ankle - knee)).  It moves with the
+legs (a skirt drapes from the hips over both thighs), adds no DOF, and is drawn only by the fitness (the joints
+and the kinematics are unchanged).  :func:`clpfpso.shape.estimate_shape` picks it from the start frame's
+silhouettes when asked to (``shape="skirt"``); 0 (the default) draws nothing: the record's panel slot stays
+empty.
 """
 from __future__ import annotations
 
@@ -85,7 +96,7 @@ from clpfpso.errors import InputError
 
 __all__ = [
     "BodyModel", "SEGMENT_NAMES", "SEGMENT_PARENT", "JOINT_NAMES", "DOF_NAMES", "JOINT_ENDPOINTS", "LOWER", "UPPER",
-    "DEFAULT_DIMS", "PACKED_SIZE", "PACKED_LIMBS", "PACKED_RADII", "forward_packed", "forward_on_device",
+    "DEFAULT_DIMS", "PACKED_SIZE", "PACKED_LIMBS", "PACKED_RADII", "PACKED_HEM", "SKIRT_HEM_MAX", "forward_packed", "forward_on_device",
 ]
 
 from .layout import NDOF as N_DOF  # noqa: E402  (one source: clpfpso/layout.py)
@@ -174,6 +185,8 @@ _STATURE_RANGE = (300.0, 3500.0)  # mm; outside it the numbers are almost surely
 PACKED_SIZE = 40
 PACKED_LIMBS = 7
 PACKED_RADII = 16
+PACKED_HEM = 38        # kinematics.cl BODY_HEM
+SKIRT_HEM_MAX = 2.0    # the hem at the ankles
 
 
 # ---- rotations (vectorised over a leading axis, float64) -----------------------------------------------------
@@ -306,6 +319,14 @@ def _validate_dims(d, path, prefix: str, partial: bool) -> dict[str, float]:
     return out
 
 
+def _validate_hem(h, path) -> float:
+    if isinstance(h, bool) or not isinstance(h, (int, float, np.integer, np.floating)) or not math.isfinite(h) \
+            or not 0.0 <= float(h) <= SKIRT_HEM_MAX:
+        raise InputError(f"must be a number in [0, {SKIRT_HEM_MAX:g}] (0: no skirt panel), got {h!r}", path=path,
+                         field="skirt_hem")
+    return float(h)
+
+
 def _stature(dims: Mapping[str, float]) -> float:
     leg = 0.5 * (dims["luleg_length"] + dims["llleg_length"] + dims["ruleg_length"] + dims["rlleg_length"])
     modelled = leg + dims["pelvis_length"] + dims["torso_length"] + dims["head_length"]
@@ -315,9 +336,11 @@ def _stature(dims: Mapping[str, float]) -> float:
 class BodyModel:
     """The 11-cone, 26-DOF body (see the module docstring for every convention).
 
-    ``BodyModel(dims=None)``: ``dims`` overrides any subset of :data:`DEFAULT_DIMS` (mm); unknown names,
-    non-numbers, non-finite values or non-positive sizes raise :class:`~clpfpso.errors.InputError`, and so does
-    a stature outside 0.3-3.5 m (numbers that are not millimetres).  Instances are immutable.
+    ``BodyModel(dims=None, *, skirt_hem=0.0)``: ``dims`` overrides any subset of :data:`DEFAULT_DIMS` (mm);
+    unknown names, non-numbers, non-finite values or non-positive sizes raise
+    :class:`~clpfpso.errors.InputError`, and so does a stature outside 0.3-3.5 m (numbers that are not
+    millimetres).  ``skirt_hem``: the skirt panel the fitness draws between the legs (module docstring), 0 for
+    none.  Instances are immutable.
     """
 
     segment_names = SEGMENT_NAMES
@@ -327,7 +350,9 @@ class BodyModel:
     upper = UPPER
     n_dof = N_DOF
 
-    def __init__(self, dims: Mapping[str, float] | None = None, *, _path=None, _prefix: str = "dims."):
+    def __init__(self, dims: Mapping[str, float] | None = None, *, skirt_hem: float = 0.0, _path=None,
+                 _prefix: str = "dims."):
+        self._skirt_hem = _validate_hem(skirt_hem, _path)
         merged = dict(DEFAULT_DIMS)
         if dims is not None:
             merged.update(_validate_dims(dims, _path, _prefix, partial=True))
@@ -344,6 +369,15 @@ class BodyModel:
     def dims(self) -> dict[str, float]:
         """A copy of the named dimensions (mm)."""
         return dict(self._dims)
+
+    @property
+    def skirt_hem(self) -> float:
+        """The skirt panel's hem (module docstring "Skirt panel"); 0: none."""
+        return self._skirt_hem
+
+    def with_skirt(self, hem: float) -> "BodyModel":
+        """This body with the skirt panel's hem at ``hem`` (0: none)."""
+        return BodyModel(self._dims, skirt_hem=hem)
 
     @property
     def radii(self) -> np.ndarray:
@@ -370,32 +404,34 @@ class BodyModel:
         return leg + ANKLE_FRACTION * self.stature
 
     def __repr__(self) -> str:
-        return f"<clpfpso.BodyModel stature {self.stature:.0f} mm>"
+        skirt = f", skirt hem {self._skirt_hem:g}" if self._skirt_hem else ""
+        return f"<clpfpso.BodyModel stature {self.stature:.0f} mm{skirt}>"
 
     def __eq__(self, other) -> bool:
-        return isinstance(other, BodyModel) and self._dims == other._dims
+        return (isinstance(other, BodyModel) and self._dims == other._dims
+                and self._skirt_hem == other._skirt_hem)
 
     def __hash__(self) -> int:
-        return hash(tuple(self._dims.values()))
+        return hash(tuple(self._dims.values()) + (self._skirt_hem,))
 
     # ---- serialisation ------------------------------------------------------------------------------------
     def to_dict(self) -> dict:
-        """``{"dims": {...}}``: the content of a sequence's body.json."""
-        return {"dims": self.dims}
+        """``{"dims": {...}}`` (and ``"skirt_hem"`` when there is a skirt panel): a sequence's body.json."""
+        return {"dims": self.dims, **({"skirt_hem": self._skirt_hem} if self._skirt_hem else {})}
 
     @classmethod
     def from_dict(cls, d, path=None) -> "BodyModel":
         """Inverse of :meth:`to_dict`.  Every dimension must be present; errors name ``path`` and the field."""
         if not isinstance(d, Mapping):
             raise InputError(f"expected a JSON object with a 'dims' object, got {type(d).__name__}", path=path)
-        extra = sorted(set(d) - {"dims"})
+        extra = sorted(set(d) - {"dims", "skirt_hem"})
         if extra:
-            raise InputError(f"unknown key(s) {', '.join(map(str, extra))}; a body file holds only 'dims'",
-                             path=path, field=str(extra[0]))
+            raise InputError(f"unknown key(s) {', '.join(map(str, extra))}; a body file holds 'dims' and "
+                             "optionally 'skirt_hem'", path=path, field=str(extra[0]))
         if "dims" not in d:
             raise InputError("missing 'dims' object", path=path, field="dims")
         dims = _validate_dims(d["dims"], path, "dims.", partial=False)
-        return cls(dims, _path=path)
+        return cls(dims, skirt_hem=d.get("skirt_hem", 0.0), _path=path)
 
     def save(self, path) -> None:
         """Write :meth:`to_dict` as JSON (a sequence's body.json)."""
@@ -424,6 +460,7 @@ class BodyModel:
                  0.5 * d["shoulder_width"], d["shoulder_drop"], d["shoulder_forward"]]
         p[PACKED_LIMBS:PACKED_LIMBS + 8] = [d[k] for k in _LIMB_KEYS]
         p[PACKED_RADII:PACKED_RADII + 2 * N_SEGMENTS] = self.radii.reshape(-1)
+        p[PACKED_HEM] = self._skirt_hem
         p.setflags(write=False)
         return p
 

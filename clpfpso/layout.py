@@ -10,7 +10,7 @@ from __future__ import annotations
 
 __all__ = [
     "NDOF", "NSEG", "ITER_STRIDE", "STREAMS", "RESAMPLE_SCHEMES", "FLAG_NAN", "FLAG_POSINF", "FLAG_ALL_NEGINF",
-    "FIT_NSEG", "FIT_HDR_FLOATS", "FIT_TRAP_FLOATS", "FIT_REC_FLOATS", "CAMERA_FLOATS", "BODY_PACKED_FLOATS",
+    "FIT_NSEG", "FIT_NTRAP", "FIT_HDR_FLOATS", "FIT_TRAP_FLOATS", "FIT_REC_FLOATS", "CAMERA_FLOATS", "BODY_PACKED_FLOATS",
     "DEFINES",
 ]
 
@@ -40,9 +40,10 @@ FLAG_NAN, FLAG_POSINF, FLAG_ALL_NEGINF = 1, 2, 4
 
 # ---- fitness records (fitness_project.cl writes, raster.cl reads) and camera blocks (project.cl) -----------
 FIT_NSEG = NSEG
+FIT_NTRAP = NSEG + 1      # trapezoid slots per record: the 11 cones and the skirt panel (fitness_project.cl)
 FIT_HDR_FLOATS = 8        # nvalid, bx0, bx1, ndropped, by0, by1, camera width, camera height
 FIT_TRAP_FLOATS = 12      # u0 v0 u1 v1 u2 v2 u3 v3, x0, x1 (column range), depth, segment
-FIT_REC_FLOATS = FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS
+FIT_REC_FLOATS = FIT_HDR_FLOATS + FIT_NTRAP * FIT_TRAP_FLOATS
 CAMERA_FLOATS = 32        # Camera.packed()
 
 #: the -D defines of every program build (name -> value; the kernels' macro names)
@@ -58,6 +59,7 @@ DEFINES = {
     "REDUCE_FLAG_POSINF": FLAG_POSINF,
     "REDUCE_FLAG_ALL_NEGINF": FLAG_ALL_NEGINF,
     "FIT_NSEG": FIT_NSEG,
+    "FIT_NTRAP": FIT_NTRAP,
     "FIT_HDR_FLOATS": FIT_HDR_FLOATS,
     "FIT_TRAP_FLOATS": FIT_TRAP_FLOATS,
     "FIT_REC_FLOATS": FIT_REC_FLOATS,

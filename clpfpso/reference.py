@@ -336,27 +336,90 @@ def resample(log_weights, scheme: str, uniforms, n_out: int | None = None) -> np
 import warnings  # noqa: E402  (this section's own import; the top of the file belongs to its owner)
 
 from .layout import FIT_NSEG as FITNESS_NSEG  # noqa: E402
+from .layout import FIT_NTRAP as FITNESS_NTRAP  # noqa: E402
+from .body import SEGMENT_PARENT as _SEGMENT_PARENT  # noqa: E402
+
+#: parent of each trapezoid slot (raster.cl FIT_SEG_PARENT): the body's segments, and the skirt panel hangs from
+#: the pelvis
+FITNESS_SLOT_PARENT = tuple(_SEGMENT_PARENT) + (0,)
+
+
+def _turn(a, b, c):
+    return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+
+
+def _is_convex(q):
+    t = np.stack([_turn(q[..., j, :], q[..., (j + 1) % 4, :], q[..., (j + 2) % 4, :]) for j in range(4)])
+    return np.all(t >= 0, axis=0) | np.all(t <= 0, axis=0)
+
+
+def fitness_convex_quad(q) -> np.ndarray:
+    """Twin of fitness_project.cl fit_convex_quad: the quads ``q`` ``(..., 4, 2)`` with their corners in a convex
+    cyclic order (the first convex one of the orders 0123, 0132, 0213; else the triangle of the three corners
+    around the fourth, its last corner repeated)."""
+    q = np.asarray(q, dtype=np.float64)
+    out = q.copy()
+    done = _is_convex(q)
+    for order in ((0, 1, 3, 2), (0, 2, 1, 3)):
+        qo = q[..., list(order), :]
+        pick = ~done & _is_convex(qo)
+        out[pick] = qo[pick]
+        done |= pick
+    for k in range(4):
+        a, b, c = ((k + 1) % 4, (k + 2) % 4, (k + 3) % 4)
+        t = np.stack([_turn(q[..., a, :], q[..., b, :], q[..., k, :]), _turn(q[..., b, :], q[..., c, :], q[..., k, :]),
+                      _turn(q[..., c, :], q[..., a, :], q[..., k, :])])
+        pick = ~done & (np.all(t >= 0, axis=0) | np.all(t <= 0, axis=0))
+        out[pick] = q[..., [a, b, c, c], :][pick]
+        done |= pick
+    return out
+
+
+def skirt_panel_points(E, hem: float) -> np.ndarray:
+    """The skirt panel's corners ``(n, 4, 3)`` (left hip, right hip, right hem point, left hem point; clpfpso/body.py
+    "Skirt panel") from segment endpoints ``E`` ``(n, 11, 2, 3)``."""
+    def hem_point(thigh, shank):
+        if hem <= 1.0:
+            return E[:, thigh, 0] + hem * (E[:, thigh, 1] - E[:, thigh, 0])
+        return E[:, shank, 0] + (hem - 1.0) * (E[:, shank, 1] - E[:, shank, 0])
+    return np.stack([E[:, 7, 0], E[:, 9, 0], hem_point(9, 10), hem_point(7, 8)], axis=1)
+
+
+def _bounds(uv, cw: int, ch: int):
+    """fitness_project.cl fit_trap_range: column range and whether the corners' box holds a pixel centre."""
+    umin, umax = np.nanmin(uv[..., 0], -1), np.nanmax(uv[..., 0], -1)
+    vmin, vmax = np.nanmin(uv[..., 1], -1), np.nanmax(uv[..., 1], -1)
+    x0 = np.maximum(np.ceil(np.clip(umin, -1, cw)), 0)
+    x1 = np.minimum(np.floor(np.clip(umax, -1, cw)), cw - 1)
+    y0 = np.maximum(np.ceil(np.clip(vmin, -1, ch)), 0)
+    y1 = np.minimum(np.floor(np.clip(vmax, -1, ch)), ch - 1)
+    return x0, x1, (x0 <= x1) & (y0 <= y1)
 
 
 def fitness_trapezoids(body, cameras, states, width: int, height: int) -> dict:
-    """Twin of fitness_project.cl in float64: the projected trapezoids of every (particle, camera, segment).
+    """Twin of fitness_project.cl in float64: the projected trapezoids of every (particle, camera, slot).
 
-    Returns a dict of arrays with leading shape ``(n, C, 11)`` in segment order (not sorted):
-    ``corners`` ``(..., 4, 2)`` pixels of ``A + r1 n, A - r1 n, B - r2 n, B + r2 n`` (NaN where a corner is
-    invalid), ``ok`` (every corner valid for the camera), ``x0``, ``x1`` (column range; x0 > x1 when empty),
+    Returns a dict of arrays with leading shape ``(n, C, 12)`` in slot order (not sorted): the 11 segments,
+    then the skirt panel (slot 11; empty unless ``body.skirt_hem`` > 0).
+    ``corners`` ``(..., 4, 2)`` pixels of ``A + r1 n, A - r1 n, B - r2 n, B + r2 n`` (the panel's: its four
+    points in a convex order, :func:`fitness_convex_quad`; NaN where a corner is invalid), ``ok`` (every corner
+    valid for the camera; an empty panel is ok), ``x0``, ``x1`` (column range; x0 > x1 when empty),
     ``drawable`` (ok and the corners' bounding box holds a pixel centre of the image), ``depth`` (camera z of
-    (A + B) / 2), and ``order`` ``(n, C, 11)``: the segment indices front to back as the record stores them
-    (drawable by depth, ties by index, then the others in segment order).
+    (A + B) / 2; the panel's: of its four points' mean), and ``order`` ``(n, C, 12)``: the slot indices front to
+    back as the record stores them (drawable by depth, ties by index, then the others in slot order).
     """
     with np.errstate(invalid="ignore", over="ignore"):  # non-finite states give NaN endpoints
         E = np.asarray(body.forward(states), dtype=np.float64)  # (n, 11, 2, 3)
     A, B = E[:, :, 0], E[:, :, 1]
     r = np.asarray(body.radii, dtype=np.float64)
+    hem = float(getattr(body, "skirt_hem", 0.0))
     n = E.shape[0]
     C = len(cameras)
-    out = {k: np.zeros((n, C, FITNESS_NSEG) + s, dtype=dt) for k, s, dt in (
+    out = {k: np.zeros((n, C, FITNESS_NTRAP) + s, dtype=dt) for k, s, dt in (
         ("corners", (4, 2), np.float64), ("ok", (), bool), ("x0", (), np.int64), ("x1", (), np.int64),
         ("drawable", (), bool), ("depth", (), np.float64), ("order", (), np.int64))}
+    out["ok"][..., FITNESS_NSEG] = True  # an empty panel slot: not drawable, not dropped
+    panel = skirt_panel_points(E, hem) if hem > 0 else None
     ab = B - A
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN corners of a non-finite state
@@ -375,23 +438,32 @@ def fitness_trapezoids(body, cameras, states, width: int, height: int) -> dict:
             P = np.stack([A + r1 * nrm, A - r1 * nrm, B - r2 * nrm, B + r2 * nrm], axis=-2)  # (n, 11, 4, 3)
             uv, valid = cam.project(P, return_valid=True)
             ok = valid.all(-1)
-            umin, umax = np.nanmin(uv[..., 0], -1), np.nanmax(uv[..., 0], -1)
-            vmin, vmax = np.nanmin(uv[..., 1], -1), np.nanmax(uv[..., 1], -1)
             # the camera's own size on the canvas (a mixed rig; fitness_project.cl's cw, ch)
             cw, ch = min(int(cam.width), width), min(int(cam.height), height)
-            x0 = np.maximum(np.ceil(np.clip(umin, -1, cw)), 0)
-            x1 = np.minimum(np.floor(np.clip(umax, -1, cw)), cw - 1)
-            y0 = np.maximum(np.ceil(np.clip(vmin, -1, ch)), 0)
-            y1 = np.minimum(np.floor(np.clip(vmax, -1, ch)), ch - 1)
-            drawable = ok & (x0 <= x1) & (y0 <= y1)
+            x0, x1, inside = _bounds(uv, cw, ch)
+            drawable = ok & inside
             depth = cam.depth(0.5 * (A + B))
-            out["corners"][:, c] = uv
-            out["ok"][:, c] = ok
-            out["x0"][:, c] = np.where(drawable, x0, 0)
-            out["x1"][:, c] = np.where(drawable, x1, -1)
-            out["drawable"][:, c] = drawable
-            out["depth"][:, c] = np.where(np.isfinite(depth), depth, 0.0)
-            key = np.where(drawable, depth, np.inf)
+            out["corners"][:, c, :FITNESS_NSEG] = uv
+            out["ok"][:, c, :FITNESS_NSEG] = ok
+            out["x0"][:, c, :FITNESS_NSEG] = np.where(drawable, x0, 0)
+            out["x1"][:, c, :FITNESS_NSEG] = np.where(drawable, x1, -1)
+            out["drawable"][:, c, :FITNESS_NSEG] = drawable
+            out["depth"][:, c, :FITNESS_NSEG] = np.where(np.isfinite(depth), depth, 0.0)
+            if panel is not None:
+                puv, pvalid = cam.project(panel, return_valid=True)  # (n, 4, 2)
+                pok = pvalid.all(-1)
+                puv = np.where(pok[:, None, None], fitness_convex_quad(np.nan_to_num(puv)), puv)
+                px0, px1, pin = _bounds(puv, cw, ch)
+                pdraw = pok & pin
+                pdepth = cam.depth(panel.mean(axis=1))
+                s_ = FITNESS_NSEG
+                out["corners"][:, c, s_] = puv
+                out["ok"][:, c, s_] = pok
+                out["x0"][:, c, s_] = np.where(pdraw, px0, 0)
+                out["x1"][:, c, s_] = np.where(pdraw, px1, -1)
+                out["drawable"][:, c, s_] = pdraw
+                out["depth"][:, c, s_] = np.where(np.isfinite(pdepth), pdepth, 0.0)
+            key = np.where(out["drawable"][:, c], out["depth"][:, c], np.inf)
             out["order"][:, c] = np.argsort(key, axis=-1, kind="stable")
     return out
 
@@ -442,7 +514,7 @@ def fitness_outline(mask, size=None, ranks=None, rank_segments=None) -> np.ndarr
     contours (clpfpso/fitness.py, ``contours="internal"``): also the model pixels with a 4-neighbour inside
     the image whose front-most quad comes later in the order (a larger rank).  ``rank_segments`` (``(..., k)``,
     the segment of each rank, -1 padding): contours="internal_nonadjacent": not where the two pixels' segments
-    meet at a joint (one is the other's parent, clpfpso.body.SEGMENT_PARENT)."""
+    meet at a joint (one is the other's parent, :data:`FITNESS_SLOT_PARENT`)."""
     m = np.asarray(mask, dtype=bool)
     if size is not None:
         w, h = int(size[0]), int(size[1])
@@ -464,8 +536,7 @@ def fitness_outline(mask, size=None, ranks=None, rank_segments=None) -> np.ndarr
             for a, b in sl:
                 farther |= rp[..., a, b] > r
         else:
-            from .body import SEGMENT_PARENT
-            par = np.append(np.asarray(SEGMENT_PARENT), -2)  # par[-1] = -2: off the model has no parent
+            par = np.append(np.asarray(FITNESS_SLOT_PARENT), -2)  # par[-1] = -2: off the model has no parent
             sp = _segments_of(rp, rank_segments)  # -1 off the model
             s0 = sp[..., 1:-1, 1:-1]
             for a, b in sl:
@@ -536,7 +607,7 @@ def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float =
     tz = fitness_trapezoids(body, cameras, states, W, H)
     n = tz["corners"].shape[0]
     ranks = np.full((n, C, H, W), -1, dtype=np.int64)
-    rank_segments = np.full((n, C, FITNESS_NSEG), -1, dtype=np.int64)
+    rank_segments = np.full((n, C, FITNESS_NTRAP), -1, dtype=np.int64)
     for p in range(n):
         for c in range(C):
             order = tz["order"][p, c]

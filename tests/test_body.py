@@ -214,7 +214,28 @@ def test_packed_layout(body):
     assert list(p[5:7]) == [d["shoulder_drop"], d["shoulder_forward"]]
     np.testing.assert_array_equal(p[B.PACKED_LIMBS:B.PACKED_LIMBS + 8], body.segment_lengths[3:].astype(np.float32))
     np.testing.assert_array_equal(p[B.PACKED_RADII:B.PACKED_RADII + 22].reshape(11, 2), body.radii.astype(np.float32))
-    assert p[15] == 0 and not p[38:].any()
+    assert p[15] == 0 and not p[38:].any()  # no skirt panel
+
+
+def test_skirt_hem_is_packed_compared_saved_and_checked(tmp_path):
+    skirt = BodyModel().with_skirt(1.4)
+    assert skirt.skirt_hem == 1.4 and BodyModel().skirt_hem == 0.0
+    p = skirt.packed()
+    assert p[B.PACKED_HEM] == np.float32(1.4) and p[39] == 0
+    np.testing.assert_array_equal(np.delete(p, B.PACKED_HEM), np.delete(BodyModel().packed(), B.PACKED_HEM))
+    assert skirt != BodyModel() and skirt == BodyModel(skirt.dims, skirt_hem=1.4) and hash(skirt) != hash(BodyModel())
+    np.testing.assert_array_equal(skirt.joints(skirt.neutral_state()), BodyModel().joints(BodyModel().neutral_state()))
+    skirt.save(tmp_path / "body.json")
+    assert json.loads((tmp_path / "body.json").read_text())["skirt_hem"] == 1.4
+    assert BodyModel.load(tmp_path / "body.json") == skirt
+    assert "skirt_hem" not in BodyModel().to_dict()  # body files without a panel are as before
+    for bad in (-0.1, 2.5, float("nan"), "1", True):
+        d = skirt.to_dict()
+        d["skirt_hem"] = bad
+        (tmp_path / "bad.json").write_text(json.dumps(d))  # NaN is written as NaN, which json reads back
+        with pytest.raises(InputError) as e:
+            BodyModel.load(tmp_path / "bad.json")
+        assert e.value.field == "skirt_hem" and "bad.json" in str(e.value)
 
 
 def _custom_body(rng):

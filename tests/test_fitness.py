@@ -121,9 +121,9 @@ def test_projection_records_match_oracle(dev, per_camera):
             nv = int(r[0])
             assert nv == draw.sum()
             assert int(r[3]) == int((~tz["ok"][p, c]).sum())
-            t = r[HDR_FLOATS:].reshape(11, TRAP_FLOATS)
+            t = r[HDR_FLOATS:].reshape(12, TRAP_FLOATS)
             segs = t[:, 11].astype(int)
-            assert sorted(segs) == list(range(11))
+            assert sorted(segs) == list(range(12))  # the 11 cones and the (here empty) skirt panel
             # drawable first, sorted front to back (depth non-decreasing), then the rest in segment order
             assert set(segs[:nv]) == set(np.nonzero(draw)[0])
             assert np.all(np.diff(t[:nv, 10]) >= 0)
@@ -506,9 +506,9 @@ def oracle_ranks_on_records(rec, W, H):
 
 
 def oracle_rank_segments(rec):
-    """(n, C, 11) segment of each rank of the records (-1 past the drawable ones)."""
-    t = rec[..., HDR_FLOATS:].reshape(rec.shape[:2] + (11, TRAP_FLOATS))
-    return np.where(np.arange(11) < rec[..., :1], t[..., 11], -1).astype(np.int64)
+    """(n, C, 12) slot of each rank of the records (-1 past the drawable ones)."""
+    t = rec[..., HDR_FLOATS:].reshape(rec.shape[:2] + (12, TRAP_FLOATS))
+    return np.where(np.arange(12) < rec[..., :1], t[..., 11], -1).astype(np.int64)
 
 
 # (W, H, variants (work-group size, vector_spans, contours)): both span code paths (the CPU's float16 lanes and
@@ -662,7 +662,8 @@ def test_seg_parent_table_matches_the_body():
     from clpfpso.body import SEGMENT_PARENT
     src = resources.files("clpfpso.cl").joinpath("raster.cl").read_text()
     table = re.search(r"#define FIT_SEG_PARENT \{([^}]*)\}", src).group(1)
-    assert tuple(int(v) for v in table.split(",")) == SEGMENT_PARENT
+    assert tuple(int(v) for v in table.split(",")) == ref.FITNESS_SLOT_PARENT
+    assert ref.FITNESS_SLOT_PARENT == SEGMENT_PARENT + (0,)  # the skirt panel hangs from the pelvis
 
 
 def test_contours_setting_is_checked(dev):
@@ -691,3 +692,80 @@ def test_outer_outline_is_the_one_before_internal_contours(dev, vec):
     np.testing.assert_array_equal(t["outline"], [[85, 72], [46, 57], [50, 71], [58, 54], [48, 68], [50, 45]])
     np.testing.assert_array_equal(t["overlap"], [[28, 26], [21, 28], [5, 6], [13, 6], [23, 25], [8, 16]])
     np.testing.assert_array_equal(ev.render(st, outline=True), ref.fitness_outline(ev.render(st)))
+
+
+# ---- the skirt panel (clpfpso/body.py "Skirt panel") -----------------------------------------------------
+def test_convex_quad_twin_orders_bowties_and_drops_inner_points():
+    square = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]])
+    np.testing.assert_array_equal(ref.fitness_convex_quad(square), square)  # already convex: kept
+    bowtie = square[[0, 1, 3, 2]]  # legs crossed in the image: the hem corners swapped
+    out = ref.fitness_convex_quad(bowtie)
+    assert ref._is_convex(out) and sorted(map(tuple, out)) == sorted(map(tuple, square))
+    assert ref.fitness_rasterize(out[None], 6, 6).sum() == 25  # the whole square, not two triangles
+    dart = np.array([[0.0, 0.0], [4.0, 0.0], [1.0, 1.0], [0.0, 4.0]])  # (1, 1) inside the other three
+    out = ref.fitness_convex_quad(dart)
+    assert ref._is_convex(out) and (1.0, 1.0) not in map(tuple, out)
+    assert ref.fitness_rasterize(out[None], 6, 6).sum() == ref.fitness_rasterize(dart[[0, 1, 3, 3]][None], 6, 6).sum()
+
+
+@pytest.mark.parametrize("hem", [0.5, 1.0, 1.9])
+def test_skirt_panel_matches_oracle(dev, hem):
+    """The panel's record slot, masks and fitness against the float64 twin, on poses whose legs cross (so
+    that the convex ordering is exercised); the panel only adds pixels."""
+    W, H = 160, 90
+    rng = np.random.default_rng(SEED + 40 + int(10 * hem))
+    cams = cameras(W, H)
+    body = BODY.with_skirt(hem)
+    st = poses(rng, 12)
+    st[::2, 18] = rng.uniform(0.3, 0.5, 6)    # left hip adducted, right abducted: the legs cross
+    st[::2, 22] = rng.uniform(-0.5, -0.3, 6)
+    obs = observation(cams, W, H, rng)
+    ev = FitnessEvaluator(dev, body, cams, (W, H), work_group_size=16)
+    ev.set_observation(obs)
+    rec = ev.records(st)
+    tz = ref.fitness_trapezoids(body, cams, st, W, H)
+    raw = np.stack([cam.project(ref.skirt_panel_points(body.forward(st), hem)) for cam in cams], 1)
+    reordered = 0
+    for p in range(len(st)):
+        for c in range(len(cams)):
+            t = rec[p, c, HDR_FLOATS:].reshape(12, TRAP_FLOATS)
+            k = int(np.nonzero(t[:, 11] == 11)[0][0])
+            assert (k < int(rec[p, c, 0])) == bool(tz["drawable"][p, c, 11])
+            if tz["drawable"][p, c, 11]:
+                np.testing.assert_allclose(t[k, :8].reshape(4, 2), tz["corners"][p, c, 11], atol=FITNESS_UV_ATOL_PX)
+                np.testing.assert_allclose(t[k, 10], tz["depth"][p, c, 11], rtol=1e-5)
+                reordered += not np.allclose(tz["corners"][p, c, 11], raw[p, c])
+    assert reordered > 0  # some panels were bowties or darts in the image
+    r = ref.fitness_reference(body, cams, st, obs.silhouettes, obs.edge_dist)
+    masks = ev.render(st)
+    mism = np.count_nonzero(masks != r["masks"], axis=(2, 3))
+    assert mism.max() <= FITNESS_MASK_MISMATCH_PX
+    fcam = ev.evaluate_per_camera(st)
+    np.testing.assert_allclose(fcam[mism == 0], r["fcam"][mism == 0], atol=FITNESS_SAME_MASK_ATOL)
+    plain = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=16)
+    plain.set_observation(obs)
+    bare = plain.render(st)
+    assert np.all(masks >= bare) and masks.sum() > bare.sum()  # the panel adds pixels, removes none
+
+
+def test_no_skirt_panel_is_the_body_without_it(dev):
+    """hem 0 draws nothing: the record's panel slot is empty and sorts last, and the fitness is that of a fresh
+    evaluator of the body, bit for bit, after the same evaluator drew a panel."""
+    W, H = 64, 48
+    rng = np.random.default_rng(SEED + 50)
+    cams = cameras(W, H)
+    obs = observation(cams, W, H, rng)
+    st = poses(rng, 8)
+    ev = FitnessEvaluator(dev, BODY.with_skirt(0.0), cams, (W, H))
+    ev.set_observation(obs)
+    rec = ev.records(st)
+    assert np.all(rec[..., HDR_FLOATS + 11 * TRAP_FLOATS + 11] == 11)  # the panel's slot is the last one
+    assert np.all(rec[..., HDR_FLOATS + 11 * TRAP_FLOATS:][..., :10] == np.array([0] * 8 + [0, -1]))
+    fresh = FitnessEvaluator(dev, BODY, cams, (W, H))
+    fresh.set_observation(obs)
+    ev.set_body(BODY.with_skirt(1.2))
+    with_panel = ev.evaluate(st)
+    ev.set_body(BODY.with_skirt(0.0))
+    again = ev.evaluate(st)
+    np.testing.assert_array_equal(again, fresh.evaluate(st))
+    assert not np.array_equal(with_panel, again)

@@ -25,6 +25,7 @@ def test_every_kernel_file_builds_with_the_layout_defines(dev):
     ("project.cl", "CAMERA_FLOATS", 31), ("fitness_project.cl", "CAMERA_FLOATS", 33),
     ("kinematics.cl", "BODY_PACKED_FLOATS", 41), ("kinematics.cl", "BODY_NSEG", 10),
     ("raster.cl", "FIT_NSEG", 12), ("raster.cl", "FIT_REC_FLOATS", 100), ("fitness_project.cl", "FIT_TRAP_FLOATS", 11),
+    ("raster.cl", "FIT_NTRAP", 11), ("fitness_project.cl", "FIT_NTRAP", 13),
     ("search.cl", "RESAMPLE_SYSTEMATIC", 3), ("reduce.cl", "REDUCE_FLAG_ALL_NEGINF", 8),
 ])
 def test_a_disagreeing_define_stops_the_build(dev, f, name, wrong):
@@ -37,8 +38,11 @@ def test_a_disagreeing_define_stops_the_build(dev, f, name, wrong):
 def test_python_modules_use_the_layout_values():
     from clpfpso import body, camera, fitness, primitives, reference
     from clpfpso.trackers import base, model
-    assert fitness.REC_FLOATS == layout.FIT_REC_FLOATS == layout.FIT_HDR_FLOATS + 11 * layout.FIT_TRAP_FLOATS
+    # the 11 cones and the skirt panel
+    assert fitness.REC_FLOATS == layout.FIT_REC_FLOATS == layout.FIT_HDR_FLOATS + 12 * layout.FIT_TRAP_FLOATS
     assert fitness.NSEG == reference.FITNESS_NSEG == body.N_SEGMENTS == 11
+    assert reference.FITNESS_NTRAP == layout.FIT_NTRAP == 12
+    assert body.PACKED_HEM not in range(body.PACKED_RADII, body.PACKED_RADII + 2 * body.N_SEGMENTS)
     assert base.NDOF == model.NDOF == body.N_DOF == len(body.DOF_NAMES) == 26
     assert camera.CAMERA_FLOATS == layout.CAMERA_FLOATS
     assert primitives.RESAMPLE_SCHEMES is layout.RESAMPLE_SCHEMES is reference.RESAMPLE_SCHEMES

@@ -18,6 +18,13 @@
  * whole, and so is one whose corners' bounding box holds no pixel centre of the image.  Dropped trapezoids
  * never draw; everything written stays finite.
  *
+ * Skirt panel (slot FIT_NSEG = 11, clpfpso/body.py "Skirt panel"): with the body's hem h = body[BODY_HEM] > 0
+ * the quad P0 = left hip, P1 = right hip, P2 = the right leg's hem point, P3 = the left leg's (h <= 1: hip +
+ * h (knee - hip); h > 1: knee + (h - 1) (ankle - knee)), projected corner by corner and put in a convex cyclic
+ * order (fit_convex_quad: legs that cross in the image would give a self-intersecting quad, which the
+ * half-plane raster cannot draw); its depth is the camera z of the four points' mean.  With h = 0 the slot
+ * is empty: not drawable, not dropped, corners 0.
+ *
  * Depth: the camera z of the trapezoid's centre (A + B) / 2, used only for the front-to-back order (ties keep
  * segment order).
  *
@@ -30,7 +37,8 @@
  *   max x1 over the drawable ones; 0 and -1 when there is none), [3] ndropped (trapezoids dropped for a
  *   corner the camera cannot image), [4] by0, [5] by1 (bounding-box rows, the same way from the corners'
  *   rows clipped to the image), [6], [7] 0 (padding: trapezoids start 16-byte aligned)
- *   then FIT_NSEG trapezoids of FIT_TRAP_FLOATS: u0 v0 u1 v1 u2 v2 u3 v3, x0, x1, depth, segment index,
+ *   then FIT_NTRAP (the FIT_NSEG cones and the skirt panel) trapezoids of FIT_TRAP_FLOATS: u0 v0 u1 v1 u2 v2
+ *   u3 v3, x0, x1, depth, segment index (11: the panel),
  *   drawable ones sorted by depth ascending, then the others in segment order with x0 = 0, x1 = -1 (their
  *   corners may be the finite sentinel CLPFPSO_UV_INVALID and their depth 0 when not finite).
  *
@@ -57,6 +65,9 @@
 #ifndef FIT_NSEG
 #define FIT_NSEG 11
 #endif
+#ifndef FIT_NTRAP
+#define FIT_NTRAP (FIT_NSEG + 1)
+#endif
 #ifndef FIT_HDR_FLOATS
 #define FIT_HDR_FLOATS 8
 #endif
@@ -64,7 +75,7 @@
 #define FIT_TRAP_FLOATS 12
 #endif
 #ifndef FIT_REC_FLOATS
-#define FIT_REC_FLOATS (FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS)
+#define FIT_REC_FLOATS (FIT_HDR_FLOATS + FIT_NTRAP * FIT_TRAP_FLOATS)
 #endif
 #ifndef NDOF
 #define NDOF 26
@@ -77,12 +88,71 @@
 #if NDOF != 26 || CAMERA_FLOATS != 32
 #error "fitness_project.cl is written for 26 DOFs and 32-float camera blocks (clpfpso/layout.py disagrees)"
 #endif
-#if FIT_NSEG != 11 || FIT_HDR_FLOATS != 8 || FIT_TRAP_FLOATS != 12
-#error "fitness_project.cl is written for 11 segments, 8 header and 12 trapezoid floats (clpfpso/layout.py disagrees)"
+#if FIT_NSEG != 11 || FIT_NTRAP != 12 || FIT_HDR_FLOATS != 8 || FIT_TRAP_FLOATS != 12
+#error "fitness_project.cl is written for 11 segments + 1 panel, 8 header and 12 trapezoid floats (clpfpso/layout.py disagrees)"
 #endif
-#if FIT_REC_FLOATS != FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS
-#error "FIT_REC_FLOATS must be FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS"
+#if FIT_REC_FLOATS != FIT_HDR_FLOATS + FIT_NTRAP * FIT_TRAP_FLOATS
+#error "FIT_REC_FLOATS must be FIT_HDR_FLOATS + FIT_NTRAP * FIT_TRAP_FLOATS"
 #endif
+
+/* twice the signed area of the triangle a b c (> 0: a left turn in image coordinates) */
+inline float fit_turn(float2 a, float2 b, float2 c)
+{
+    return (b.x - a.x) * (c.y - a.y) - (b.y - a.y) * (c.x - a.x);
+}
+
+/* 1 when the cyclic quad q turns the same way at all four corners (a zero turn counts as either) */
+inline int fit_is_convex(const float2 *q)
+{
+    const float t0 = fit_turn(q[0], q[1], q[2]), t1 = fit_turn(q[1], q[2], q[3]);
+    const float t2 = fit_turn(q[2], q[3], q[0]), t3 = fit_turn(q[3], q[0], q[1]);
+    return (t0 >= 0.0f && t1 >= 0.0f && t2 >= 0.0f && t3 >= 0.0f)
+        || (t0 <= 0.0f && t1 <= 0.0f && t2 <= 0.0f && t3 <= 0.0f);
+}
+
+/* Four points in a convex cyclic order (reference.fitness_convex_quad is the twin): the first of the orders
+ * 0123, 0132, 0213 that is convex; when none is, one point lies inside the triangle of the other three and is
+ * dropped (the quad becomes that triangle, its last corner repeated: a zero-length edge bounds nothing). */
+void fit_convex_quad(float2 *q)
+{
+    const float2 p0 = q[0], p1 = q[1], p2 = q[2], p3 = q[3];
+    if (fit_is_convex(q)) return;
+    q[2] = p3; q[3] = p2;
+    if (fit_is_convex(q)) return;
+    q[1] = p2; q[2] = p1; q[3] = p3;
+    if (fit_is_convex(q)) return;
+    const float2 p[4] = {p0, p1, p2, p3};
+    for (int k = 0; k < 4; ++k) {
+        const float2 a = p[(k + 1) & 3], b = p[(k + 2) & 3], c = p[(k + 3) & 3];
+        const float ta = fit_turn(a, b, p[k]), tb = fit_turn(b, c, p[k]), tc = fit_turn(c, a, p[k]);
+        if ((ta >= 0.0f && tb >= 0.0f && tc >= 0.0f) || (ta <= 0.0f && tb <= 0.0f && tc <= 0.0f)) {
+            q[0] = a; q[1] = b; q[2] = c; q[3] = c;
+            return;
+        }
+    }
+    q[0] = p0; q[1] = p1; q[2] = p2; q[3] = p3;  /* not reached for finite points */
+}
+
+/* the skirt panel's hem point on a leg: hip + h (knee - hip) for h <= 1, else knee + (h - 1) (ankle - knee) */
+inline float3 fit_hem_point(float3 hip, float3 knee, float3 ankle, float h)
+{
+    return (h <= 1.0f) ? hip + h * (knee - hip) : knee + (h - 1.0f) * (ankle - knee);
+}
+
+/* column and row range of trapezoid q in a cw x ch image (x0 > x1 when it holds no pixel centre) */
+inline void fit_trap_range(const float2 *q, int cw, int ch, int *x0, int *x1, int *y0, int *y1)
+{
+    const float umin = fmin(fmin(q[0].x, q[1].x), fmin(q[2].x, q[3].x));
+    const float umax = fmax(fmax(q[0].x, q[1].x), fmax(q[2].x, q[3].x));
+    const float vmin = fmin(fmin(q[0].y, q[1].y), fmin(q[2].y, q[3].y));
+    const float vmax = fmax(fmax(q[0].y, q[1].y), fmax(q[2].y, q[3].y));
+    /* clamp in float before converting (valid pixels can be far outside the image) */
+    *x0 = max((int)ceil(clamp(umin, -1.0f, (float)cw)), 0);
+    *x1 = min((int)floor(clamp(umax, -1.0f, (float)cw)), cw - 1);
+    *y0 = max((int)ceil(clamp(vmin, -1.0f, (float)ch)), 0);
+    *y1 = min((int)floor(clamp(vmax, -1.0f, (float)ch)), ch - 1);
+    if (*x0 > *x1 || *y0 > *y1) { *x0 = 0; *x1 = -1; *y0 = 0; *y1 = -1; }
+}
 
 void fit_project_camera(const float3 *A, const float3 *B, __constant const float *body,
                         __constant const float *cam, __global float *rec)
@@ -90,9 +160,9 @@ void fit_project_camera(const float3 *A, const float3 *B, __constant const float
     const clpfpso_camera k = camera_load_constant(cam);
     /* this camera's own image size (a rig may mix sizes): at the canvas' top left, never past it */
     const int cw = clamp((int)k.width, 1, FIT_IMG_W), ch = clamp((int)k.height, 1, FIT_IMG_H);
-    float2 q[FIT_NSEG][4];
-    float key[FIT_NSEG], depth[FIT_NSEG];
-    int cx0[FIT_NSEG], cx1[FIT_NSEG], cy0[FIT_NSEG], cy1[FIT_NSEG];
+    float2 q[FIT_NTRAP][4];
+    float key[FIT_NTRAP], depth[FIT_NTRAP];
+    int cx0[FIT_NTRAP], cx1[FIT_NTRAP], cy0[FIT_NTRAP], cy1[FIT_NTRAP];
     int ndropped = 0;
 
     for (int s = 0; s < FIT_NSEG; ++s) {
@@ -115,19 +185,37 @@ void fit_project_camera(const float3 *A, const float3 *B, __constant const float
         float d = dot(k.r2, mid) + k.t.z;
         depth[s] = isfinite(d) ? d : 0.0f;
         int x0 = 0, x1 = -1, y0 = 0, y1 = -1;
-        if (ok) {
-            const float umin = fmin(fmin(q[s][0].x, q[s][1].x), fmin(q[s][2].x, q[s][3].x));
-            const float umax = fmax(fmax(q[s][0].x, q[s][1].x), fmax(q[s][2].x, q[s][3].x));
-            const float vmin = fmin(fmin(q[s][0].y, q[s][1].y), fmin(q[s][2].y, q[s][3].y));
-            const float vmax = fmax(fmax(q[s][0].y, q[s][1].y), fmax(q[s][2].y, q[s][3].y));
-            /* clamp in float before converting (valid pixels can be far outside the image) */
-            x0 = max((int)ceil(clamp(umin, -1.0f, (float)cw)), 0);
-            x1 = min((int)floor(clamp(umax, -1.0f, (float)cw)), cw - 1);
-            y0 = max((int)ceil(clamp(vmin, -1.0f, (float)ch)), 0);
-            y1 = min((int)floor(clamp(vmax, -1.0f, (float)ch)), ch - 1);
-            if (x0 > x1 || y0 > y1) { x0 = 0; x1 = -1; y0 = 0; y1 = -1; }
-        } else {
+        if (ok)
+            fit_trap_range(q[s], cw, ch, &x0, &x1, &y0, &y1);
+        else
             ++ndropped;
+        cx0[s] = x0;
+        cx1[s] = x1;
+        cy0[s] = y0;
+        cy1[s] = y1;
+        key[s] = (x0 <= x1) ? depth[s] : INFINITY;
+    }
+    {   /* the skirt panel (header comment) */
+        const int s = FIT_NSEG;
+        const float h = body[BODY_HEM];
+        int x0 = 0, x1 = -1, y0 = 0, y1 = -1;
+        for (int j = 0; j < 4; ++j) q[s][j] = (float2)(0.0f, 0.0f);
+        depth[s] = 0.0f;
+        if (h > 0.0f) {
+            const float3 hip_l = A[7], hip_r = A[9];  /* the thighs' bases (segments luleg, ruleg) */
+            const float3 hem_r = fit_hem_point(A[9], B[9], B[10], h), hem_l = fit_hem_point(A[7], B[7], B[8], h);
+            int ok = camera_project(&k, hip_l, &q[s][0]);
+            ok &= camera_project(&k, hip_r, &q[s][1]);
+            ok &= camera_project(&k, hem_r, &q[s][2]);
+            ok &= camera_project(&k, hem_l, &q[s][3]);
+            const float d = dot(k.r2, 0.25f * (hip_l + hip_r + hem_r + hem_l)) + k.t.z;
+            depth[s] = isfinite(d) ? d : 0.0f;
+            if (ok) {
+                fit_convex_quad(q[s]);
+                fit_trap_range(q[s], cw, ch, &x0, &x1, &y0, &y1);
+            } else {
+                ++ndropped;
+            }
         }
         cx0[s] = x0;
         cx1[s] = x1;
@@ -137,10 +225,10 @@ void fit_project_camera(const float3 *A, const float3 *B, __constant const float
     }
 
     int nvalid = 0, bx0 = FIT_IMG_W, bx1 = -1, by0 = FIT_IMG_H, by1 = -1;
-    for (int s = 0; s < FIT_NSEG; ++s) {
+    for (int s = 0; s < FIT_NTRAP; ++s) {
         /* rank = number of trapezoids that come before s: smaller key, or equal key and lower index */
         int rank = 0;
-        for (int t = 0; t < FIT_NSEG; ++t)
+        for (int t = 0; t < FIT_NTRAP; ++t)
             rank += (key[t] < key[s]) || (key[t] == key[s] && t < s);
         __global float *o = rec + FIT_HDR_FLOATS + rank * FIT_TRAP_FLOATS;
         for (int j = 0; j < 4; ++j) {

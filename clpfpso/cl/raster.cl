@@ -116,15 +116,19 @@
 #ifndef FIT_CONTOURS
 #define FIT_CONTOURS 0
 #endif
-/* bit planes of the front-most trapezoid's rank per pixel (FIT_CONTOURS 1): ranks < 2^4 = 16 >= FIT_NSEG */
+/* bit planes of the front-most trapezoid's rank per pixel (FIT_CONTOURS 1): ranks < 2^4 = 16 >= FIT_NTRAP */
 #define FIT_RANK_BITS 4
-/* parent segment of each segment (-1: the root), clpfpso.body.SEGMENT_PARENT (tests/test_fitness.py checks) */
-#define FIT_SEG_PARENT {-1, 0, 1, 1, 3, 1, 5, 0, 7, 0, 9}
-#define FIT_NPAIRS (FIT_NSEG - 1)
+/* parent segment of each trapezoid slot (-1: the root), clpfpso.body.SEGMENT_PARENT, and the skirt panel (slot
+ * 11) hangs from the pelvis (tests/test_fitness.py checks) */
+#define FIT_SEG_PARENT {-1, 0, 1, 1, 3, 1, 5, 0, 7, 0, 9, 0}
+#define FIT_NPAIRS (FIT_NTRAP - 1)
 
 /* ---- record layout (same defaults in fitness_project.cl and clpfpso/fitness.py) -------------------------- */
 #ifndef FIT_NSEG
 #define FIT_NSEG 11
+#endif
+#ifndef FIT_NTRAP
+#define FIT_NTRAP (FIT_NSEG + 1)  /* the cones and the skirt panel (fitness_project.cl) */
 #endif
 #ifndef FIT_HDR_FLOATS
 #define FIT_HDR_FLOATS 8     /* nvalid, bx0, bx1, ndropped, by0, by1, camera width, height (fitness_project.cl) */
@@ -133,14 +137,14 @@
 #define FIT_TRAP_FLOATS 12   /* u0 v0 u1 v1 u2 v2 u3 v3, x0, x1 (column range), depth, segment */
 #endif
 #ifndef FIT_REC_FLOATS
-#define FIT_REC_FLOATS (FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS)
+#define FIT_REC_FLOATS (FIT_HDR_FLOATS + FIT_NTRAP * FIT_TRAP_FLOATS)
 #endif
 
-#if FIT_NSEG != 11 || FIT_HDR_FLOATS != 8 || FIT_TRAP_FLOATS != 12
-#error "raster.cl is written for 11 segments, 8 header and 12 trapezoid floats (clpfpso/layout.py disagrees)"
+#if FIT_NSEG != 11 || FIT_NTRAP != 12 || FIT_HDR_FLOATS != 8 || FIT_TRAP_FLOATS != 12
+#error "raster.cl is written for 11 segments + 1 panel, 8 header and 12 trapezoid floats (clpfpso/layout.py disagrees)"
 #endif
-#if FIT_REC_FLOATS != FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS
-#error "FIT_REC_FLOATS must be FIT_HDR_FLOATS + FIT_NSEG * FIT_TRAP_FLOATS"
+#if FIT_REC_FLOATS != FIT_HDR_FLOATS + FIT_NTRAP * FIT_TRAP_FLOATS
+#error "FIT_REC_FLOATS must be FIT_HDR_FLOATS + FIT_NTRAP * FIT_TRAP_FLOATS"
 #endif
 
 #define FIT_NWORDS ((FIT_IMG_H + 31) / 32)
@@ -373,7 +377,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #if FIT_VECTOR_SPANS
     __local float ltrap[FIT_EDGE_FLOATS * FIT_VLANES];
 #else
-    __local float ltrap[FIT_NSEG * FIT_EDGE_FLOATS];
+    __local float ltrap[FIT_NTRAP * FIT_EDGE_FLOATS];
 #endif
     __local uint lmask[FIT_NWORDS * FIT_WG];
 #if FIT_CONTOURS
@@ -404,7 +408,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 
     /* Header values are whole numbers stored as float; clamp before converting so a corrupt record cannot
      * make an out-of-range conversion or loop. */
-    const int nvalid = (int)clamp(r[0], 0.0f, (float)FIT_NSEG);
+    const int nvalid = (int)clamp(r[0], 0.0f, (float)FIT_NTRAP);
     /* this camera's image size (header [6], [7]; 0 in a record that does not say: the whole canvas); pixels
      * of the canvas past it are outside the image, like those past the canvas */
     const int cw = (r[6] >= 1.0f) ? (int)clamp(r[6], 1.0f, (float)FIT_IMG_W) : FIT_IMG_W;
@@ -425,12 +429,12 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #endif
 #if FIT_CONTOURS == 2
     if (lid == 0) {
-        const int parent[FIT_NSEG] = FIT_SEG_PARENT;
-        int rank_of[FIT_NSEG];
-        for (int s = 0; s < FIT_NSEG; ++s) rank_of[s] = -1;
+        const int parent[FIT_NTRAP] = FIT_SEG_PARENT;
+        int rank_of[FIT_NTRAP];
+        for (int s = 0; s < FIT_NTRAP; ++s) rank_of[s] = -1;
         for (int t = 0; t < nvalid; ++t)
-            rank_of[(int)clamp(r[FIT_HDR_FLOATS + t * FIT_TRAP_FLOATS + 11], 0.0f, (float)(FIT_NSEG - 1))] = t;
-        for (int s = 1; s < FIT_NSEG; ++s) {
+            rank_of[(int)clamp(r[FIT_HDR_FLOATS + t * FIT_TRAP_FLOATS + 11], 0.0f, (float)(FIT_NTRAP - 1))] = t;
+        for (int s = 1; s < FIT_NTRAP; ++s) {
             const int a = rank_of[s], b = rank_of[parent[s]];
             const int ok = (a >= 0) && (b >= 0);
             lpair[2 * (s - 1)] = ok ? min(a, b) : -1;
