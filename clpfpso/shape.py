@@ -42,10 +42,10 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from clpfpso.body import DIM_KEYS, SEGMENT_NAMES, BodyModel
+from clpfpso.body import DIM_KEYS, SEGMENT_NAMES, SKIRT_HEM_MAX, BodyModel
 from clpfpso.errors import InputError
 
-__all__ = ["estimate_shape", "DEFAULT_GROUPS", "LENGTH_PARAMS"]
+__all__ = ["estimate_shape", "DEFAULT_GROUPS", "SKIRT_HEMS", "HEM_MARGIN", "LENGTH_PARAMS"]
 
 #: radius groups: name -> radius names (``<segment>_r1`` / ``_r2``) or segment names (both radii).  The trunk
 #: is split at its natural landmarks (hips, waist, chest) because people differ most there and the default
@@ -69,6 +69,11 @@ _LAMBDA = 63
 _POSE_SIGMA_MM = 8.0
 _POSE_SIGMA_RAD = 0.03
 _POSE_GENERATIONS = 12
+#: the skirt panel hems that ``shape="skirt"`` tries (clpfpso.body "Skirt panel"): above the knee, at it,
+#: mid-shank, near the ankles
+SKIRT_HEMS = (0.6, 1.0, 1.4, 1.8)
+#: the mean fitness a panel must gain over none to be kept
+HEM_MARGIN = 0.003
 # body search: first step x1.25, stop below x1.01 (about a pixel of radius at 480 px)
 _STEP0 = math.log(1.25)
 _MIN_STEP = math.log(1.01)
@@ -87,6 +92,13 @@ def _radius_keys(names, where: str) -> tuple[str, ...]:
     return tuple(keys)
 
 
+def _check_hem(h) -> float:
+    if isinstance(h, bool) or not isinstance(h, (int, float, np.integer, np.floating)) or \
+            not 0 <= h <= SKIRT_HEM_MAX:
+        raise InputError(f"must be numbers in [0, {SKIRT_HEM_MAX:g}], got {h!r}", field="hems")
+    return float(h)
+
+
 def _check_bounds(b, field) -> tuple[float, float]:
     try:
         lo, hi = (float(v) for v in b)
@@ -102,6 +114,7 @@ class _Problem:
 
     def __init__(self, body: BodyModel, groups, lengths, bounds, length_bounds):
         self.base = body
+        self.hem = body.skirt_hem
         self.names = list(groups) + list(lengths)
         self.keys = [groups[g] for g in groups]
         self.lengths = list(lengths)
@@ -124,7 +137,7 @@ class _Problem:
                 new["pelvis_length"], new["torso_length"] = pl, spine - pl
             else:  # head_length
                 new["head_length"] = d["head_length"] * f
-        return BodyModel({**d, **new})
+        return BodyModel({**d, **new}, skirt_hem=self.hem)
 
 
 def _pose_sigma(n: int = 26) -> np.ndarray:
@@ -137,7 +150,7 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
                    groups: Mapping[str, Sequence[str]] | None = None, bounds=(0.6, 1.8),
                    lengths: Sequence[str] = (), length_bounds=(0.85, 1.2), refine_pose: bool = True,
                    rounds: int = 3, seed: int = 0, w1: float | None = None, w2: float | None = None,
-                   balance: float | None = None):
+                   balance: float | None = None, hems: Sequence[float] = (), hem_margin: float | None = None):
     """The body (radius scales per group, optional length corrections) that best explains the silhouettes.
 
     * ``body``: the starting :class:`~clpfpso.body.BodyModel` (e.g. ``BodyModel.from_joints``); the result
@@ -152,12 +165,19 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
     * ``refine_pose``: alternate body search and a local pose search per frame (``rounds`` alternations).
     * ``seed``: the pose search's generator seed (the body search is deterministic); same inputs and seed on
       the same device give the same result.  ``w1``/``w2``/``balance``: fitness weights (FitnessEvaluator defaults).
+    * ``hems``: the skirt panel's hems to try (:attr:`clpfpso.body.BodyModel.skirt_hem`, e.g.
+      :data:`SKIRT_HEMS`; the default ``()`` keeps the input body's): after the radius rounds each is scored at the final
+      poses; the best one is kept when it lowers the mean fitness by more than ``hem_margin`` (default
+      :data:`HEM_MARGIN`) against no panel (a panel must explain garment pixels, not a pixel or two of the
+      legs' outline), and then the radii are searched once more with it (a dress no longer has to be
+      explained by fat thighs) and the hem picked again.
 
     Returns ``(body, info)``; ``info``: ``fitness_before`` (mean over frames of the fitness of the input body
     at the input poses), ``fitness_input_body`` (input body at the input poses refined for it, the baseline
     of the guard), ``fitness_after`` (returned body at the final poses), ``scales`` {group: factor}, ``lengths`` {name: factor}, ``at_bound`` (parameter
     names that ended on a bound: the data wanted more), ``states`` (F, 26) final poses, ``evaluations``
-    (fitness calls), ``seconds``, ``changed`` (bool) and ``warning`` (None, or why the input body was kept).
+    (fitness calls), ``seconds``, ``changed`` (bool), ``warning`` (None, or why the input body was kept) and
+    ``skirt_hem`` with ``hem_fitness`` {hem: mean fitness} of the last pick.
     """
     from clpfpso.device import DeviceSet, open_device
     from clpfpso.fitness import FitnessEvaluator
@@ -194,6 +214,10 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
         raise InputError(f"{X.shape[0]} states but {len(obs)} observations: one observation per state",
                          field="observations")
     X = body.clip(X)
+    hems = tuple(_check_hem(h) for h in hems)
+    hem_margin = HEM_MARGIN if hem_margin is None else float(hem_margin)
+    if not (math.isfinite(hem_margin) and hem_margin >= 0):
+        raise InputError(f"must be a number >= 0, got {hem_margin!r}", field="hem_margin")
 
     dev = device[0] if isinstance(device, DeviceSet) else open_device(device)
     kw = {k: v for k, v in (("w1", w1), ("w2", w2), ("balance", balance)) if v is not None}
@@ -284,7 +308,25 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
             X = refine(prob.body(u), X)
             f = total(prob.body(u), X)
         u, f = search(u, f, _STEP0 if r == 0 else _STEP0 / 2)
+    hem_fitness = {}
+    if hems:
+        margin = hem_margin * F
+
+        def pick():
+            scores = {h: total(prob.body(u).with_skirt(h), X) for h in sorted(set(hems) | {0.0})}
+            h = min(scores, key=lambda k: (scores[k], k))
+            return (h if scores[h] < scores[0.0] - margin else 0.0), scores
+
+        h, scores = pick()
+        if h != prob.hem:
+            prob.hem, f = h, scores[h]
+            if h > 0:  # the radii again, with the panel explaining the garment
+                u, f = search(u, f, _STEP0 / 2)
+                h, scores = pick()
+                prob.hem, f = h, scores[h]
+        hem_fitness = {k: v / F for k, v in scores.items()}
     best = prob.body(u)
+    info.update(skirt_hem=best.skirt_hem, hem_fitness=hem_fitness)
     info.update(fitness_input_body=f_input / F, fitness_after=f / F, states=X.copy(),
                 scales={g: float(s) for g, s in zip(gkeys, np.exp(u[:len(gkeys)]))},
                 lengths={n: float(s) for n, s in zip(lengths, np.exp(u[len(gkeys):]))},
@@ -300,6 +342,7 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
         info["scales"] = {g: 1.0 for g in gkeys}
         info["lengths"] = {n: 1.0 for n in lengths}
         info["at_bound"] = []
+        info["skirt_hem"] = body.skirt_hem
         return body, info
     info["changed"] = True
     return best, info
@@ -321,5 +364,6 @@ def estimate_at_start(body: BodyModel, cameras, observation, joints, device=None
                "at_bound": info["at_bound"], "fitness_before": round(info["fitness_before"], 5),
                "fitness_input_body": round(info["fitness_input_body"], 5),
                "fitness_after": round(info["fitness_after"], 5), "seconds": round(info["seconds"], 3),
-               "warning": info["warning"]}
+               "warning": info["warning"], "skirt_hem": new.skirt_hem,
+               "hem_fitness": {f"{k:g}": round(v, 5) for k, v in info.get("hem_fitness", {}).items()}}
     return dev, new, summary

@@ -14,7 +14,7 @@ from clpfpso.camera import Camera
 from clpfpso.errors import InputError
 from clpfpso.fitness import FitnessEvaluator
 from clpfpso.observe import Observation, Observer
-from clpfpso.shape import DEFAULT_GROUPS, estimate_shape
+from clpfpso.shape import DEFAULT_GROUPS, SKIRT_HEMS, estimate_shape
 
 SEED = 20240923
 W, H = 256, 192
@@ -193,7 +193,33 @@ def test_track_hook_records_the_shape(dev, tmp_path):
     s = auto.report["settings"]["body_shape"]
     assert s["method"] == "silhouettes at the start frame" and set(s["scales"]) == set(DEFAULT_GROUPS)
     assert s["fitness_after"] < s["fitness_before"]
+    assert s["skirt_hem"] == 0.0 and s["hem_fitness"] == {}  # no panel unless asked for
+    res = track(seq, shape="skirt", **kw)
+    skirt = res.report["settings"]["body_shape"]
+    assert set(skirt["hem_fitness"]) == {"0", "0.6", "1", "1.4", "1.8"}  # every hem tried, the kept one tracked
+    assert skirt["skirt_hem"] == res.body.skirt_hem in (0.0,) + SKIRT_HEMS
     joints = track(seq, shape="joints", **kw)
     assert joints.report["settings"]["body_shape"] == {"method": "joints"}
     with pytest.raises(InputError, match="shape"):
         track(seq, shape="fat", **kw)
+
+
+def test_skirt_hem_is_found_and_not_invented(dev):
+    """Silhouettes of a body with a skirt panel give a panel back; those of a body without one give none."""
+    rng = np.random.default_rng(SEED + 6)
+    cams = cameras(3)
+    body = BodyModel()
+    x = poses(body, rng, 1)
+    x[:, 19], x[:, 23] = 0.45, -0.35  # a stride: the panel between the legs shows
+    skirt, info = estimate_shape(body, cams, [observe(dev, body.with_skirt(1.4), cams, x[0])], x, device=dev,
+                                 rounds=1, refine_pose=False, hems=SKIRT_HEMS)
+    assert skirt.skirt_hem == info["skirt_hem"] == 1.4, info["hem_fitness"]
+    assert info["hem_fitness"][1.4] < info["hem_fitness"][0.0]
+    plain, info = estimate_shape(body, cams, [observe(dev, body, cams, x[0])], x, device=dev, rounds=1,
+                                 refine_pose=False, hems=SKIRT_HEMS)
+    assert plain.skirt_hem == 0.0 and info["hem_fitness"][0.0] <= min(info["hem_fitness"].values())
+    none, info = estimate_shape(body, cams, [observe(dev, body.with_skirt(1.4), cams, x[0])], x, device=dev,
+                                rounds=1, refine_pose=False)  # no hems: the default fits no panel
+    assert none.skirt_hem == 0.0 and info["hem_fitness"] == {}
+    with pytest.raises(InputError, match="hems"):
+        estimate_shape(body, cams, [observe(dev, body, cams, x[0])], x, device=dev, hems=(3.0,))

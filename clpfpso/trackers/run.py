@@ -7,7 +7,8 @@ frames=None, out=None, working_width=480, overlays=True, progress=None, **tuning
 * The initial pose: the sequence's ``init`` joints, else its ground truth at the first tracked frame; the body:
   the sequence's body.json, else sized from those joints (BodyModel.from_joints) with, when ``shape="auto"``
   (the default; ``"joints"`` keeps the joint-sized radii), radii fitted to the start frame's silhouettes
-  (clpfpso.shape.estimate_at_start); the report's ``settings["body_shape"]`` says which and the scales.
+  (clpfpso.shape.estimate_at_start), and with ``shape="skirt"`` a skirt panel too; the report's
+  ``settings["body_shape"]`` says which, the scales and the hem.
 * Observations: the sequence's masks when it ships them, else background subtraction against its
   background images, else a per-camera median background estimated from (up to 100 of) its frames.
 * ``frames``: ``(start, stop)`` half-open, or None for all. Tracking starts at ``start`` from the initial pose
@@ -203,7 +204,8 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     truth there, else finds it (clpfpso.autoinit: visual hull, global heading and pose search, PSO
     refinement); ``init="auto"`` always finds it.  ``height_mm``: the subject's stature, a hint for the
     automatic start (default: the visual hull's height).  ``shape="auto"`` fits the body's radii to the start
-    frame's silhouettes when the sequence has no body.json.
+    frame's silhouettes when the sequence has no body.json; ``shape="skirt"`` also fits a skirt panel
+    (clpfpso/body.py "Skirt panel": for a subject in a skirt, a dress or a long coat) when one explains them.
 
     ``resume=True`` continues an interrupted run in ``out`` (same sequence and settings; ``clpfpso track
     --resume``): the tracker is restored from the last snapshot (``resume.npz``, written every
@@ -502,16 +504,17 @@ class _TrialRun:
                                       path=seq.path)
             init_joints, init_source, auto_info = found.joints, "auto", found.info
         body = seq.body if seq.body is not None else BodyModel.from_joints(init_joints)
-        if shape not in ("auto", "joints"):
-            raise InputError(f"must be 'auto' or 'joints', got {shape!r}", field="shape")
+        if shape not in ("auto", "skirt", "joints"):
+            raise InputError(f"must be 'auto', 'skirt' or 'joints', got {shape!r}", field="shape")
         body_shape = {"method": "body.json" if seq.body is not None else "joints"}
         if saved is not None:
             body, body_shape = saved["body"], saved["settings"].get("body_shape", body_shape)
-        elif seq.body is None and shape == "auto":  # radii from the start frame's silhouettes (clpfpso.shape)
-            from ..shape import estimate_at_start
+        elif seq.body is None and shape != "joints":  # radii from the start frame's silhouettes (clpfpso.shape)
+            from ..shape import SKIRT_HEMS, estimate_at_start
             device, body, body_shape = estimate_at_start(
                 body, observer.cameras, observe_frame(seq, observer, start), init_joints, device=device,
-                size=size, w1=tuning.get("w1"), w2=tuning.get("w2"), balance=tuning.get("balance"))
+                size=size, w1=tuning.get("w1"), w2=tuning.get("w2"), balance=tuning.get("balance"),
+                hems=SKIRT_HEMS if shape == "skirt" else ())
         self.seq, self.start, self.stop, self.plan, self.saved = seq, start, stop, plan, saved
         self.observer, self.size, self.cameras, self.device = observer, size, observer.cameras, device
         self.init_joints, self.init_source, self.auto_info = init_joints, init_source, auto_info
