@@ -24,7 +24,8 @@ fps=25.0, headings=36, keep=4, rounds=8, particles=200, radius_scales=(1.0, 1.3,
    of the particles' legs or arms swapped left for right).  Between the rounds the body is put on the floor:
    the model has no feet and the fitness lets it sink until its shanks cover them, so the body's lengths are
    scaled to span the hull (lower sole at the hull's bottom, highest point at its top; not when the stature
-   is given), the root is placed so, and the second round refines trunk and limbs with the root held.
+   is given), the root is placed so, and the second round refines trunk and limbs with the root held.  The
+   round that fits better is kept (the hull's bottom is a guess: placed on it, the held root was often worse).
 6. **Front or back**: a person seen from the front and from the back casts nearly the same silhouettes, so the
    best finalist and the best one facing the other way (more than 90 degrees off) compete over the following
    observations, when given.  When the subject moves (the visual hull's centroid, 0.3 m/s or more), the one
@@ -269,7 +270,7 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
         final[-1 if len(final) > 1 else len(final):] = [back]  # front or back: one of the other way competes
     refined = []
     for i, (fit, yaw, st, b) in enumerate(final):
-        steps = []
+        steps, kept = [], None
         for it in range(2):
             if not given_body:
                 # the body clpfpso.track builds from the joints found (lengths from the joints, default radii),
@@ -295,7 +296,11 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
             fit, st = _refine(b, cams, observation, st, seed=int(seed) + 100 + 10 * i + it, rounds=rounds,
                               particles=particles, partition=part, noise_scale=2.0, swap=0.1, **common)
             steps.append(round(fit, 5))
-        refined.append((fit, yaw, st, b, steps))
+            # the second round's floor placement is a guess from the hull's bottom (which a shadow or a hull
+            # wider than the person moves): it is kept only when it fits better than the first round
+            if kept is None or fit < kept[0]:
+                kept = (fit, st, b)
+        refined.append((kept[0], yaw, kept[1], kept[2], steps))
     refined.sort(key=lambda r: r[0])
     fit, yaw0, state, body = refined[0][:4]
     runner = next((r for r in refined[1:] if _angle_gap(r[1], yaw0) > math.radians(90)), None)
