@@ -33,7 +33,8 @@ def tracking_setup(seq, start: int = 0, observer=None, device=None, shape: str =
     """``(body, init_joints, body_shape)`` as :func:`clpfpso.trackers.run.track` builds them for ``seq``
     tracked from frame ``start``: the sequence's body.json, else a body sized from the initial joints, and then,
     where this checkout's track() has the silhouette shape hook (``clpfpso.shape.estimate_at_start``) and
-    ``shape="auto"`` (or ``"skirt"``, with a skirt panel), that body refitted to the start frame's observation by ``observer`` on ``device``
+    ``shape="auto"`` (or ``"skirt"``, with a skirt panel), that body refitted to the start frame's observation by
+    ``observer`` on ``device``
     (skipped without an observer: ``body_shape`` then says ``"joints"``).  ``body_shape`` mirrors the
     report's ``settings["body_shape"]``.  bench/accuracy.py checks the result against track() itself."""
     from .body import BodyModel

@@ -96,7 +96,8 @@ from clpfpso.errors import InputError
 
 __all__ = [
     "BodyModel", "SEGMENT_NAMES", "SEGMENT_PARENT", "JOINT_NAMES", "DOF_NAMES", "JOINT_ENDPOINTS", "LOWER", "UPPER",
-    "DEFAULT_DIMS", "PACKED_SIZE", "PACKED_LIMBS", "PACKED_RADII", "PACKED_HEM", "SKIRT_HEM_MAX", "forward_packed", "forward_on_device",
+    "DEFAULT_DIMS", "PACKED_SIZE", "PACKED_LIMBS", "PACKED_RADII", "PACKED_HEM", "SKIRT_HEM_MAX", "forward_packed",
+    "forward_on_device",
 ]
 
 from .layout import NDOF as N_DOF  # noqa: E402  (one source: clpfpso/layout.py)

@@ -166,8 +166,8 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
     * ``seed``: the pose search's generator seed (the body search is deterministic); same inputs and seed on
       the same device give the same result.  ``w1``/``w2``/``balance``: fitness weights (FitnessEvaluator defaults).
     * ``hems``: the skirt panel's hems to try (:attr:`clpfpso.body.BodyModel.skirt_hem`, e.g.
-      :data:`SKIRT_HEMS`; the default ``()`` keeps the input body's): after the radius rounds each is scored at the final
-      poses; the best one is kept when it lowers the mean fitness by more than ``hem_margin`` (default
+      :data:`SKIRT_HEMS`; the default ``()`` keeps the input body's): after the radius rounds each is scored at
+      the final poses; the best one is kept when it lowers the mean fitness by more than ``hem_margin`` (default
       :data:`HEM_MARGIN`) against no panel (a panel must explain garment pixels, not a pixel or two of the
       legs' outline), and then the radii are searched once more with it (a dress no longer has to be
       explained by fat thighs) and the hem picked again.

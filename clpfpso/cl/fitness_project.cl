@@ -89,7 +89,7 @@
 #error "fitness_project.cl is written for 26 DOFs and 32-float camera blocks (clpfpso/layout.py disagrees)"
 #endif
 #if FIT_NSEG != 11 || FIT_NTRAP != 12 || FIT_HDR_FLOATS != 8 || FIT_TRAP_FLOATS != 12
-#error "fitness_project.cl is written for 11 segments + 1 panel, 8 header and 12 trapezoid floats (clpfpso/layout.py disagrees)"
+#error "fitness_project.cl is written for 11 segments + 1 panel, 8 header, 12 trapezoid floats (clpfpso/layout.py disagrees)"
 #endif
 #if FIT_REC_FLOATS != FIT_HDR_FLOATS + FIT_NTRAP * FIT_TRAP_FLOATS
 #error "FIT_REC_FLOATS must be FIT_HDR_FLOATS + FIT_NTRAP * FIT_TRAP_FLOATS"
