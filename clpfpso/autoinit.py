@@ -1,7 +1,7 @@
 """Automatic initial pose: find the subject in one frame's silhouettes, with no hand-made pose (issue 12).
 
 ``auto_initial_pose(cameras, observations, *, device=None, size=None, height_mm=None, body=None, seed=0,
-fps=25.0, headings=36, keep=4, rounds=8, particles=200, radius_scales=(1.0, 1.3, 1.6, 1.9), finalists=3)
+fps=25.0, headings=36, keep=4, rounds=8, particles=600, radius_scales=(1.0, 1.3, 1.6, 1.9), finalists=3)
 -> AutoInit``  (``observations``: the start frame's observation, or a list of it and the frames that follow)
 
 1. **Where and how tall**: the visual hull of the silhouettes (:mod:`clpfpso.hull`) gives the pelvis position
@@ -32,8 +32,10 @@ fps=25.0, headings=36, keep=4, rounds=8, particles=200, radius_scales=(1.0, 1.3,
    facing the way it moves wins (people walk and run forwards); otherwise both are tracked through those
    frames and the one whose track fits better (mean fitness) wins (knees and elbows bend one way only).
 
-Cost (bench/autoinit.py): about 35-60 s per start on 2 shared CPU cores (PoCL), ~3x the search of the
-24-heading, 6-pose version before it; a start runs once per sequence.
+Cost (bench/autoinit.py): about 10-20 s per start on 2 CPU cores (PoCL); a start runs once per sequence.
+``particles`` (600) is the PSO refinement's swarm: with the body given and no clothes (where the truth always
+fits better than what was found) 200 found 6 of 27 starts within 60 mm, 600 11 and 1200 11 (more heading flips);
+on the clothed test set 3 of 14 at both 200 and 600 (bench/results/autoinit-*s9*).
 
 The answer is an estimate, not a measurement: a standing person seen by few cameras can still be turned by
 180 degrees, and arms held against the body are often placed wrong; ``info["runner_up"]`` says how close the
@@ -164,7 +166,7 @@ def _refine(body, cams, observation, start, *, seed, rounds, particles, device, 
 
 def auto_initial_pose(cameras, observations, *, device=None, size=None, height_mm: float | None = None,
                       body: BodyModel | None = None, seed: int = 0, fps: float = 25.0, headings: int = 36,
-                      keep: int = 4, rounds: int = 8, particles: int = 200, radius_scales=(1.0, 1.3, 1.6, 1.9),
+                      keep: int = 4, rounds: int = 8, particles: int = 600, radius_scales=(1.0, 1.3, 1.6, 1.9),
                       finalists: int = 3, frame: int | None = None, path=None) -> AutoInit:
     """See the module docstring.  ``cameras`` at the observation's working size; ``observations`` a
     :class:`clpfpso.observe.Observation` of the start frame or a list of it and the following frames;
