@@ -8,7 +8,8 @@ The page
 --------
 Everything is inside the one HTML file: the data as JSON (``<script type="application/json" id="data">``) and
 a small hand-written 2D-canvas renderer (perspective projection, painter's sort of flat-shaded faces, near-plane
-clipping of lines; no WebGL, no library, nothing fetched).  It shows the body's 11 truncated cones per frame,
+clipping of lines; no WebGL, no library, nothing fetched).  It shows the body's 11 truncated cones (and its
+skirt panel, when it has one) per frame,
 the cameras' frusta (image corners back-projected to :func:`frustum_depth` in front of each camera, pinhole
 intrinsics, distortion ignored), the ground grid (z = 0, 0.5 m cells), the pelvis path, play/pause, a frame
 slider, a view pick (a free orbit view, mouse drag to turn, shift-drag or right-drag to pan, wheel to zoom, or
@@ -27,7 +28,7 @@ title (starting ``clpfpso viewer: ERROR``), so ``chromium --headless --dump-dom`
 Data (``data`` JSON; millimetres, world z up, rounded to :data:`DECIMALS` = 0.1 mm)
 --------------------------------------------------------------------------------
 ``first`` (frame number of index 0), ``n``, ``fps``, ``title``, ``segments`` (11 names), ``radii`` (11 x
-[r1, r2]), ``endpoints`` (per frame 66 numbers, segment-major A xyz then B xyz, or null for an untracked
+[r1, r2]), ``skirt_hem`` (the body's skirt panel, drawn between the legs when > 0), ``endpoints`` (per frame 66 numbers, segment-major A xyz then B xyz, or null for an untracked
 frame), ``errors`` (per frame mm or null; absent without ground truth), ``flags`` ({index: [kinds]}),
 ``cameras`` ([{name, width, height, R (world -> camera rows), t, fx, fy, cx, cy, center, corners (4 x xyz:
 image corners at the frustum depth, clockwise from top-left)}]), ``center`` (scene centre), ``extent`` (scene
@@ -126,7 +127,7 @@ def viewer_data(body: BodyModel, cameras, states, errors=None, fps: float = 25.0
     far = [np.linalg.norm(np.asarray(c.center) - center) for c in cams] + \
           ([float(np.max(np.linalg.norm(pts - center, axis=1)))] if len(pts) else []) + [1500.0]
     data = {"version": 1, "title": str(title), "first": int(fr[0]), "n": int(n), "fps": float(fps),
-            "segments": list(SEGMENT_NAMES), "radii": _r(body.radii),
+            "segments": list(SEGMENT_NAMES), "radii": _r(body.radii), "skirt_hem": float(body.skirt_hem),
             "endpoints": [(_r(e.reshape(-1)) if k else None) for e, k in zip(E, ok)],
             "cameras": cam_data, "center": _r(center), "extent": _r(max(far)),
             "grid": {"min": _r(lo), "max": _r(hi), "step": GRID_STEP_MM}, "flags": {}}

@@ -93,6 +93,7 @@ def test_data_holds_the_cones_cameras_and_errors(tmp_path):
         else:
             np.testing.assert_allclose(np.reshape(d["endpoints"][i], (11, 2, 3)), E[i], atol=0.05 + 1e-9)
     np.testing.assert_allclose(d["radii"], body.radii, atol=0.05 + 1e-9)
+    assert d["skirt_hem"] == 0.0  # no skirt panel to draw
     assert d["errors"][3] is None and abs(d["errors"][0] - 20.0) < 0.051 and len(d["errors"]) == n
     assert d["flags"] == {"2": ["lost"]}
     assert [c["name"] for c in d["cameras"]] == [c.name for c in cams]
@@ -260,6 +261,25 @@ def test_page_loads_draws_and_the_slider_changes_the_frame(browser_page):
     diff = np.abs(a.scene.astype(int) - b.scene.astype(int)).max(axis=2) > 30
     assert diff.sum() > 500, diff.sum()
     print(f"chromium page loads: {a.seconds:.2f} s, {b.seconds:.2f} s")
+
+
+def test_a_skirt_panel_is_drawn_between_the_legs(browser_page):
+    """A body with a skirt panel draws one face more than the same body without it (the panel's side that
+    faces the viewer; the other is culled like a back face), in the panel's colour."""
+    exe, page, tmp, body, st = browser_page
+    skirt = body.with_skirt(1.5)
+    (tmp / "skirt").mkdir(exist_ok=True)
+    sp = write_viewer(tmp / "skirt", skirt, rig(), st, fps=25, frames=np.arange(FIRST, FIRST + len(st)))
+    assert page_data(sp.read_text())["skirt_hem"] == 1.5
+    plain = Shot(exe, page, f"frame={FIRST + 8}", tmp, curve=True)
+    with_panel = Shot(exe, sp, f"frame={FIRST + 8}", tmp / "skirt", curve=False)
+    check_loaded(with_panel, FIRST + 8)
+    assert int(with_panel.attrs["faces"]) == int(plain.attrs["faces"]) + 1
+
+    def panel_coloured(shot):  # the panel's colour, RGB (120, 90, 150) times a shade: R - G = R / 4, B well over G
+        px = shot.scene.reshape(-1, 3).astype(int)
+        return int(np.sum((np.abs(px[:, 2] - px[:, 1] - px[:, 2] / 4) < 12) & (px[:, 0] > px[:, 1] + 25)))
+    assert panel_coloured(with_panel) > panel_coloured(plain) + 50, (panel_coloured(with_panel), panel_coloured(plain))
 
 
 def test_camera_view_matches_camera_project(browser_page):
