@@ -49,10 +49,9 @@ def tracking_setup(seq, start: int = 0, observer=None, device=None, shape: str =
         estimate_at_start = None
     if shape not in ("auto", "skirt") or observer is None or estimate_at_start is None:
         return body, init, {"method": "joints"}
-    from .shape import SKIRT_HEMS
     _, body, info = estimate_at_start(body, observer.cameras, observe_frame(seq, observer, start), init,
                                       device=device, size=observer.working_size, w1=w1, w2=w2,
-                                      balance=balance, hems=SKIRT_HEMS if shape == "skirt" else ())
+                                      balance=balance, skirt=shape == "skirt")
     return body, init, info
 
 

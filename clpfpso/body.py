@@ -97,7 +97,7 @@ from clpfpso.errors import InputError
 __all__ = [
     "BodyModel", "SEGMENT_NAMES", "SEGMENT_PARENT", "JOINT_NAMES", "DOF_NAMES", "JOINT_ENDPOINTS", "LOWER", "UPPER",
     "DEFAULT_DIMS", "PACKED_SIZE", "PACKED_LIMBS", "PACKED_RADII", "PACKED_HEM", "SKIRT_HEM_MAX", "forward_packed",
-    "forward_on_device",
+    "forward_on_device", "validate_skirt_hem",
 ]
 
 from .layout import NDOF as N_DOF  # noqa: E402  (one source: clpfpso/layout.py)
@@ -320,11 +320,12 @@ def _validate_dims(d, path, prefix: str, partial: bool) -> dict[str, float]:
     return out
 
 
-def _validate_hem(h, path) -> float:
+def validate_skirt_hem(h, path=None, field: str = "skirt_hem") -> float:
+    """``h`` as a float when it is a skirt panel hem (a number in [0, SKIRT_HEM_MAX]), else InputError."""
     if isinstance(h, bool) or not isinstance(h, (int, float, np.integer, np.floating)) or not math.isfinite(h) \
             or not 0.0 <= float(h) <= SKIRT_HEM_MAX:
         raise InputError(f"must be a number in [0, {SKIRT_HEM_MAX:g}] (0: no skirt panel), got {h!r}", path=path,
-                         field="skirt_hem")
+                         field=field)
     return float(h)
 
 
@@ -353,7 +354,7 @@ class BodyModel:
 
     def __init__(self, dims: Mapping[str, float] | None = None, *, skirt_hem: float = 0.0, _path=None,
                  _prefix: str = "dims."):
-        self._skirt_hem = _validate_hem(skirt_hem, _path)
+        self._skirt_hem = validate_skirt_hem(skirt_hem, _path)
         merged = dict(DEFAULT_DIMS)
         if dims is not None:
             merged.update(_validate_dims(dims, _path, _prefix, partial=True))

@@ -42,7 +42,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from clpfpso.body import DIM_KEYS, SEGMENT_NAMES, SKIRT_HEM_MAX, BodyModel
+from clpfpso.body import DIM_KEYS, SEGMENT_NAMES, BodyModel, validate_skirt_hem
 from clpfpso.errors import InputError
 
 __all__ = ["estimate_shape", "DEFAULT_GROUPS", "SKIRT_HEMS", "HEM_MARGIN", "LENGTH_PARAMS"]
@@ -90,13 +90,6 @@ def _radius_keys(names, where: str) -> tuple[str, ...]:
             raise InputError(f"{n!r} is neither a segment ({', '.join(SEGMENT_NAMES)}) nor a radius name "
                              "(<segment>_r1/_r2)", field=where)
     return tuple(keys)
-
-
-def _check_hem(h) -> float:
-    if isinstance(h, bool) or not isinstance(h, (int, float, np.integer, np.floating)) or \
-            not 0 <= h <= SKIRT_HEM_MAX:
-        raise InputError(f"must be numbers in [0, {SKIRT_HEM_MAX:g}], got {h!r}", field="hems")
-    return float(h)
 
 
 def _check_bounds(b, field) -> tuple[float, float]:
@@ -214,7 +207,7 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
         raise InputError(f"{X.shape[0]} states but {len(obs)} observations: one observation per state",
                          field="observations")
     X = body.clip(X)
-    hems = tuple(_check_hem(h) for h in hems)
+    hems = tuple(validate_skirt_hem(h, field="hems") for h in hems)
     hem_margin = HEM_MARGIN if hem_margin is None else float(hem_margin)
     if not (math.isfinite(hem_margin) and hem_margin >= 0):
         raise InputError(f"must be a number >= 0, got {hem_margin!r}", field="hem_margin")
@@ -348,16 +341,19 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
     return best, info
 
 
-def estimate_at_start(body: BodyModel, cameras, observation, joints, device=None, size=None, **kw):
+def estimate_at_start(body: BodyModel, cameras, observation, joints, device=None, size=None, skirt: bool = False,
+                      **kw):
     """The hook of :func:`clpfpso.trackers.run.track`: fit the start pose to ``joints`` with ``body``, run
-    :func:`estimate_shape` on that one frame, and return ``(device, body, summary)``: the opened device (so the
-    tracker reuses its context and program cache), the body to track with, and a JSON-ready summary for the
-    report's ``settings["body_shape"]``.  ``kw`` goes to :func:`estimate_shape` (``w1``/``w2``/``balance`` included)."""
+    :func:`estimate_shape` on that one frame (with ``skirt``, trying :data:`SKIRT_HEMS` too: track's
+    ``shape="skirt"``), and return ``(device, body, summary)``: the opened device (so the tracker reuses its
+    context and program cache), the body to track with, and a JSON-ready summary for the report's
+    ``settings["body_shape"]``.  ``kw`` goes to :func:`estimate_shape` (``w1``/``w2``/``balance`` included)."""
     from clpfpso.device import DeviceSet, open_device
 
     dev = device if isinstance(device, DeviceSet) else open_device(device)
     state = body.fit_state(joints)
-    new, info = estimate_shape(body, cameras, [observation], state, device=dev, size=size, **kw)
+    new, info = estimate_shape(body, cameras, [observation], state, device=dev, size=size,
+                               hems=SKIRT_HEMS if skirt else (), **kw)
     summary = {"method": "silhouettes at the start frame" if info["changed"] else "joints",
                "scales": {k: round(v, 4) for k, v in info["scales"].items()},
                "lengths": {k: round(v, 4) for k, v in info["lengths"].items()},

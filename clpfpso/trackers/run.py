@@ -510,11 +510,11 @@ class _TrialRun:
         if saved is not None:
             body, body_shape = saved["body"], saved["settings"].get("body_shape", body_shape)
         elif seq.body is None and shape != "joints":  # radii from the start frame's silhouettes (clpfpso.shape)
-            from ..shape import SKIRT_HEMS, estimate_at_start
+            from ..shape import estimate_at_start
             device, body, body_shape = estimate_at_start(
                 body, observer.cameras, observe_frame(seq, observer, start), init_joints, device=device,
                 size=size, w1=tuning.get("w1"), w2=tuning.get("w2"), balance=tuning.get("balance"),
-                hems=SKIRT_HEMS if shape == "skirt" else ())
+                skirt=shape == "skirt")
         self.seq, self.start, self.stop, self.plan, self.saved = seq, start, stop, plan, saved
         self.observer, self.size, self.cameras, self.device = observer, size, observer.cameras, device
         self.init_joints, self.init_source, self.auto_info = init_joints, init_source, auto_info
