@@ -684,19 +684,11 @@ def trk_motion_prior(x, f, center, spread, weight, free, dof_w=None) -> np.ndarr
     return (np.asarray(f, _F32) + _F32(weight) * np.sum(w[None] * np.maximum(z, 0) ** 2, axis=1)).astype(_F32)
 
 
-def _trk_rot(angle, axis: int) -> np.ndarray:
-    """Rotations ``(..., 3, 3)`` about ``axis`` by ``angle`` (any shape)."""
-    a = np.asarray(angle, np.float64)
-    c, s = np.cos(a), np.sin(a)
-    R = np.zeros(a.shape + (3, 3))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    R[..., axis, axis] = 1.0
-    R[..., i, i] = R[..., j, j] = c
-    R[..., i, j], R[..., j, i] = -s, s
-    return R
+from .body import _limb_rotvec, _rot_axis  # noqa: E402  (the body's rotations: the same arithmetic)
 
 
 def _trk_exp(w) -> np.ndarray:
+    """Rodrigues in trackers.cl m3_exp's form ((1 - cos t) / t^2, not body._rotvec's half-angle one): its twin."""
     t = float(np.linalg.norm(w))
     a, b = (1.0, 0.5) if t < 1e-4 else (np.sin(t) / t, (1.0 - np.cos(t)) / (t * t))
     K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
@@ -721,7 +713,9 @@ def trk_tilt_rows(x, offsets, lower, upper, legs=(18, 22)) -> np.ndarray:
     x = np.asarray(x, np.float64)
     lo, hi = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
     d = np.asarray(offsets, np.float64).reshape(-1, 2)
-    euler = lambda a, b, c, axes: _trk_rot(a, axes[0]) @ _trk_rot(b, axes[1]) @ _trk_rot(c, axes[2])  # noqa: E731
+    def euler(a, b, c, axes):
+        return (_rot_axis(np.asarray(a, np.float64), axes[0]) @ _rot_axis(np.asarray(b, np.float64), axes[1])
+                @ _rot_axis(np.asarray(c, np.float64), axes[2]))
     Rp = euler(x[3], x[4], x[5], (2, 1, 0))
     Rt = Rp @ euler(x[6], x[7], x[8], (1, 0, 2))
     out = np.repeat(x[None], len(d), axis=0)
@@ -732,10 +726,10 @@ def trk_tilt_rows(x, offsets, lower, upper, legs=(18, 22)) -> np.ndarray:
     ang = np.stack([np.arctan2(M[:, 0, 2], M[:, 2, 2]), np.arcsin(np.clip(-M[:, 1, 2], -1.0, 1.0)),
                     np.arctan2(M[:, 1, 0], M[:, 1, 1])], axis=-1)
     out[:, 6:9] = np.clip(ang, lo[6:9], hi[6:9])
-    for j, sg in zip(legs, (1.0, -1.0)):
-        U = Rp @ _trk_exp(np.array([sg * x[j], -x[j + 1], sg * x[j + 2]]))
+    for j, right in zip(legs, (False, True)):  # anatomical <-> rotation vector: _limb_rotvec is its own inverse
+        U = Rp @ _trk_exp(_limb_rotvec(x[j:j + 3], right))
         w, ok = _trk_log(RqT @ U)
-        an = np.clip(np.stack([sg * w[:, 0], -w[:, 1], sg * w[:, 2]], axis=-1), lo[j:j + 3], hi[j:j + 3])
+        an = np.clip(_limb_rotvec(w, right), lo[j:j + 3], hi[j:j + 3])
         out[ok, j:j + 3] = an[ok]
     return out
 
