@@ -49,12 +49,15 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--short", action="store_true", help="only a few configurations")
     ap.add_argument("--tag", default=None, help="name of the combined .md/.png (default: the device slugs)")
+    ap.add_argument("--limb-refine", type=int, default=0,
+                    help="PSO / PF-PSO limb refinement candidates (0, the default: the paper's algorithms)")
     args = ap.parse_args(argv)
     if not args.device:
         from clpfpso.device import working_devices
         args.device = [i.spec for i in working_devices()]
     seq = sequence("walk", frames=args.frames, width=1920, height=1080, seed=0)
-    res = run_table(args.device, seq, SHORT_CONFIGS if args.short else FULL_CONFIGS, warmup=args.warmup)
+    res = run_table(args.device, seq, SHORT_CONFIGS if args.short else FULL_CONFIGS, warmup=args.warmup,
+                    limb_refine=args.limb_refine)
     res["environment"] = environment()
     slugs = []
     for d in res["devices"]:

@@ -39,7 +39,8 @@ def _record(est):
 
 
 def _single(dev, body, cams, case, seed, init, obs):
-    t = Tracker(body, cams, device=dev, size=(W, H), seed=seed, **case)
+    # a batch tracker does not refine limbs (clpfpso.trackers.batch); nor, here, the single one it is compared with
+    t = Tracker(body, cams, device=dev, size=(W, H), seed=seed, limb_refine=0, **case)
     t.initialize(state=init)
     return np.array([_record(t.step(o)) for o in obs])
 
@@ -81,7 +82,7 @@ def test_batch_of_subjects_and_rigs_equals_separate_runs(dev, case):
     bt.initialize(states=[init for init, _ in seqs])
     got = np.array([[_record(e) for e in bt.step([obs[k] for _, obs in seqs])] for k in range(FRAMES)])
     for s, (init, obs) in enumerate(seqs):
-        t = Tracker(bodies[s], rigs[s], device=dev, size=(W, H), seed=SEEDS[s], **CASES[case])
+        t = Tracker(bodies[s], rigs[s], device=dev, size=(W, H), seed=SEEDS[s], limb_refine=0, **CASES[case])
         t.initialize(state=init)
         want = np.array([_record(t.step(o)) for o in obs])
         assert got[:, s].tobytes() == want.tobytes(), (s, np.abs(got[:, s] - want).max())
@@ -126,7 +127,7 @@ def test_launches_per_frame_do_not_depend_on_B(dev, algorithm):
         counts[B] = rec.kernels
     # one single-sequence tracker's frame, the same settings
     init, obs = _sequences(dev, body, cams, 1)[0]
-    t = Tracker(body, cams, device=dev, size=(W, H), seed=0, **kw)
+    t = Tracker(body, cams, device=dev, size=(W, H), seed=0, limb_refine=0, **kw)
     t.initialize(state=init)
     t.step(obs[0])
     with launch.record() as rec:
@@ -173,7 +174,7 @@ def test_batch_gpu_kernel_variants(dev, n, wg):
     bt.initialize(states=[init for init, _ in seqs])
     got = np.array([[_record(e) for e in bt.step([obs[k] for _, obs in seqs])] for k in range(FRAMES)])
     for s, (init, obs) in enumerate(seqs):
-        t = Tracker(body, cams, device=dev, seed=SEEDS[s], fitness=fitness(1), **case)
+        t = Tracker(body, cams, device=dev, seed=SEEDS[s], fitness=fitness(1), limb_refine=0, **case)
         t.initialize(state=init)
         want = np.array([_record(t.step(o)) for o in obs])
         assert got[:, s].tobytes() == want.tobytes(), (s, np.abs(got[:, s] - want).max())

@@ -101,7 +101,7 @@ def test_fused_falls_back_where_it_cannot_apply(dev, algorithm, kw):
     ("pfpso", dict(particles=40, iterations=5, swarms=4), 1 + 2 + 7 + 1 + 2 * 4 + 1),
 ])
 def test_fused_swarm_iteration_is_two_launches(dev, algorithm, kw, bound):
-    _, t = _run(dev, algorithm, True, frames=1, **kw)
+    _, t = _run(dev, algorithm, True, frames=1, limb_refine=0, **kw)   # the swarm's launches alone
     with launch.record() as rec:
         t.track_frame()
     by = rec.counts

@@ -21,10 +21,14 @@ W, H = 32, 24
 # max, weights, both scans, normalisation, positions; resample_pick), gather + start + g_best 1, 2 per
 # iteration; PF: resampling 2, predict + projection 1, raster + combine + log-weights 1, weighted mean 1; APF per
 # layer: resampling 2, diffuse + projection 1, raster + combine 1, beta + log-weights 1; + weighted mean 1.
+# The swarms are counted without the limb refinement after the frame (limb_refine=0); "pfpso-refined" is PF-PSO
+# with its default refinement (clpfpso.trackers.refine: the estimate's per-camera fitness, 3 rounds of candidates,
+# a combination per round at most, the adopted pose's fitness: each evaluation a projection and a raster launch).
 BOUNDS = {
     "pf": (dict(particles=4000), 6, 1),
-    "pso": (dict(particles=300, iterations=10, swarms=1), 22, 0),
-    "pfpso": (dict(particles=300, iterations=10, swarms=4), 24, 0),
+    "pso": (dict(particles=300, iterations=10, swarms=1, limb_refine=0), 22, 0),
+    "pfpso": (dict(particles=300, iterations=10, swarms=4, limb_refine=0), 24, 0),
+    "pfpso-refined": (dict(algorithm="pfpso", particles=300, iterations=10, swarms=4), 24 + 2 * 8, 0),
     "apf": (dict(particles=500, layers=5), 27, 5),
 }
 
@@ -36,8 +40,9 @@ def _cameras():
 @pytest.mark.parametrize("algorithm", sorted(BOUNDS))
 def test_launches_per_frame_do_not_grow(dev, algorithm, record_property):
     kw, max_kernels, max_copies = BOUNDS[algorithm]
+    kw = {"algorithm": algorithm, **kw}
     body = BodyModel()
-    t = Tracker(body, _cameras(), algorithm=algorithm, device=dev, size=(W, H), seed=1, **kw)
+    t = Tracker(body, _cameras(), device=dev, size=(W, H), seed=1, **kw)
     state = np.zeros(26)
     state[2] = 900.0
     t.initialize(state=state)
@@ -50,7 +55,8 @@ def test_launches_per_frame_do_not_grow(dev, algorithm, record_property):
             t.track_frame()
         counts.append((rec.kernels, rec.copies, rec.counts))
     kernels, copies, by_name = counts[-1]
-    assert counts[1][:2] == counts[2][:2]
+    if not t.limb_refine:   # (the refinement's combinations and adoption depend on the frame)
+        assert counts[1][:2] == counts[2][:2]
     print(f"{algorithm} {kw}: {kernels} kernel launches + {copies} copies per frame: {dict(by_name)}")
     record_property("launches_per_frame", kernels)
     assert kernels > 0

@@ -14,7 +14,8 @@ from clpfpso.errors import InputError
 from clpfpso.trackers.run import track_batch
 
 WIDTH = 160
-TRACK = dict(algorithm="pfpso", particles=16, iterations=3, swarms=2, seed=11, working_width=WIDTH)
+# limb_refine=0: a batch does not refine limbs (track()'s default for one sequence; see the test below)
+TRACK = dict(algorithm="pfpso", particles=16, iterations=3, swarms=2, seed=11, working_width=WIDTH, limb_refine=0)
 LENGTHS = {"a": 5, "b": 3, "c": 4}  # b ends first: a and c go on with its slot fed its last observation
 
 
@@ -59,6 +60,19 @@ def test_lockstep_equals_separate_runs(dev, trials, tmp_path):
     assert got[0].report["settings"]["cameras"] == got[3].report["settings"]["cameras"]
     assert json.loads((trials / "c" / "calibration.json").read_text()) != \
         json.loads((trials / "a" / "calibration.json").read_text())
+
+
+def test_default_limb_refine_runs_each_sequence_alone_with_track_s_result(dev, trials, tmp_path):
+    """track()'s default refines a swarm's limbs, which the batch tracker does not: without limb_refine=0 each
+    sequence runs on its own (the report says why) and gives track()'s files."""
+    kw = {k: v for k, v in TRACK.items() if k != "limb_refine"}
+    got = track_batch([trials / "a", trials / "c"], [tmp_path / "a", tmp_path / "c"], device=dev, overlays=False,
+                      frames=(0, 3), **kw)
+    for n, res in zip("ac", got):
+        assert res.report["batch"]["sequences"] == 1 and "limb_refine" in res.report["batch"]["why"]
+        assert res.report["settings"]["limb_refine"] > 0
+        clpfpso.track(trials / n, out=tmp_path / "ref" / n, device=dev, overlays=False, frames=(0, 3), **kw)
+        assert _files(tmp_path / n) == _files(tmp_path / "ref" / n), n
 
 
 def _frames(path):

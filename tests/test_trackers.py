@@ -161,6 +161,10 @@ def test_bad_arguments_are_clear_errors(dev, tiny_sequence):
         Tracker(body, cams, algorithm="pfpso", particles=8, device=dev, tilt_refine=True, tilt_margin=-0.1)
     with pytest.raises(InputError, match="tilt_refine needs a swarm tracker"):
         Tracker(body, cams, algorithm="pf", particles=8, device=dev, tilt_refine=True)
+    with pytest.raises(InputError, match="limb_refine needs a swarm tracker"):
+        Tracker(body, cams, algorithm="apf", particles=8, device=dev, limb_refine=8)
+    with pytest.raises(InputError, match="limb_refine must be an integer >= 0"):
+        Tracker(body, cams, algorithm="pfpso", particles=8, device=dev, limb_refine=-1)
     with pytest.raises(InputError, match="limit_free is a fraction"):
         Tracker(body, cams, algorithm="pso", particles=8, device=dev, limit_prior=0.5, limit_free=0)
     with pytest.raises(InputError, match="unknown DOF group 'wings' in prior_dofs"):
@@ -264,6 +268,62 @@ def test_tilt_refine_adopts_a_better_retilted_pelvis_and_only_then(dev, tiny_seq
         assert np.all(np.isfinite(est.state))
     ref = [plain.step(observe_frame(tiny_sequence, obs, i)).state for i in range(4)]
     assert moved == 0 or not np.array_equal(np.stack(states), np.stack(ref))
+
+
+@pytest.mark.parametrize("algorithm", ["pso", "pfpso"])
+def test_limb_refine_puts_a_lost_arm_back_and_only_a_better_pose(dev, tiny_sequence, algorithm):
+    """limb_refine: an estimate whose left arm is far off (the rest right) is replaced by a better-fitting pose
+    with the limbs moved and the trunk held; the adopted pose and its fitness are what the device holds for the
+    next frame; the margin and an estimate nothing beats keep the record as it is; end to end the frame info says
+    when a pose was adopted and the run differs from the one without it."""
+    kw = dict(seed=2, **SMALL[algorithm])
+    t, obs = _tracker(dev, tiny_sequence, algorithm, limb_refine=16, **kw)
+    plain, _ = _tracker(dev, tiny_sequence, algorithm, **kw)
+    o = observe_frame(tiny_sequence, obs, 0)
+    t.fitness.set_observation(o)
+    truth = t.body.fit_state(tiny_sequence.ground_truth[0]).astype(np.float32)
+    wrong = truth.copy()
+    wrong[10:14] = np.clip(truth[10:14] + np.float32([0.9, 0.9, 0.0, 0.6]), t.lower[10:14], t.upper[10:14])
+    fw, ft = (float(v) for v in t.fitness.evaluate(np.stack([wrong, truth])))
+    assert ft < fw - 0.002
+    rec = np.concatenate([wrong, [fw, 0.0, 0.0]]).astype(np.float32)
+    out = t._refine_limbs(rec)
+    assert out is not rec and out[26] < fw - 0.002 and t._limb_gain == pytest.approx(fw - float(out[26]))
+    assert float(t.fitness.evaluate(out[None, :26])[0]) == out[26]
+    assert np.any(out[10:26] != wrong[10:26])   # (that it finds the right limb: tests/test_refine.py, numpy)
+    assert np.array_equal(out[:10], wrong[:10])                          # the trunk is not moved
+    assert t.dev.from_device(t.d_est, 29, np.float32).tobytes() == out.tobytes()
+    pb = t.dev.from_device(t.d_pbest, (t.n, 26), np.float32)
+    assert np.all(pb[: max(1, t.n // 4)] == out[:26])
+    t._limb_gain, t.limb_margin = None, fw - float(out[26]) + 1e-4      # a gain below the margin: kept as it is
+    assert t._refine_limbs(rec) is rec and t._limb_gain is None
+    t.limb_margin = 0.0
+    best = np.concatenate([truth, [0.0, 0.0, 0.0]]).astype(np.float32)   # fitness 0: nothing beats it
+    assert t._refine_limbs(best) is best
+    states, adopted = [], 0
+    for i in range(4):
+        est = t.step(observe_frame(tiny_sequence, obs, i))
+        states.append(est.state)
+        adopted += "limb_gain" in est.info
+        assert np.all(np.isfinite(est.state)) and t.device_seconds_of_last_frame() > 0
+    ref = [plain.step(observe_frame(tiny_sequence, obs, i)).state for i in range(4)]
+    assert adopted > 0 and not np.array_equal(np.stack(states), np.stack(ref))
+
+
+def test_limb_refine_default_is_on_for_a_swarm_over_three_or_more_cameras(dev):
+    from clpfpso.trackers.base import LIMB_REFINE
+    from rig import ring_cameras
+    from clpfpso.errors import InputError
+    body, cams = clpfpso.BodyModel(), ring_cameras(4, 64, 48, 30.0)
+    kw = dict(particles=8, iterations=2, device=dev, size=(64, 48))
+    assert Tracker(body, cams, algorithm="pfpso", **kw).limb_refine == LIMB_REFINE > 0
+    assert Tracker(body, cams, algorithm="pso", **kw).settings()["limb_refine"] == LIMB_REFINE
+    assert Tracker(body, cams[:2], algorithm="pfpso", **kw).limb_refine == 0        # no majority of views
+    assert Tracker(body, cams, algorithm="pfpso", prior_weight=0.05, **kw).limb_refine == 0
+    assert Tracker(body, cams, algorithm="pf", particles=8, device=dev, size=(64, 48)).limb_refine == 0
+    assert Tracker(body, cams[:2], algorithm="pso", limb_refine=4, **kw).limb_refine == 4  # asked for: done
+    with pytest.raises(InputError, match="prior_weight"):
+        Tracker(body, cams, algorithm="pso", limb_refine=4, prior_weight=0.05, **kw)
 
 
 def test_a_lost_track_is_moved_back_onto_the_visual_hull(dev, tiny_sequence):

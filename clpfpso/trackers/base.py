@@ -77,6 +77,10 @@ class _Tuning(dict):
 RETILT_GRID = tuple((p, r) for p in (-0.6, -0.3, 0.0, 0.3, 0.6) for r in (-1.2, -0.6, -0.3, 0.0, 0.3, 0.6, 1.2)
                     if (p, r) != (0.0, 0.0))
 RETILT_MARGIN = 0.002
+# limb_refine's default: candidates per limb and round (clpfpso.trackers.refine: 3 rounds x 4 limbs, ~390
+# evaluations a frame, 13 % of PF-PSO 300x10).  PF-PSO 300x10, 2-core PoCL, nine subjects, 2 seeds (README,
+# Accuracy): without loose clothes 139.6 -> 82.3 mm, dressed 195.8 -> 194.4 mm.
+LIMB_REFINE = 32
 
 
 class TrackerBase:
@@ -109,6 +113,15 @@ class TrackerBase:
         scored (34 evaluations, one host round trip); when one fits better by ``tilt_margin``
         (:data:`RETILT_MARGIN`), it is the frame's estimate and a quarter of the swarms' p_best start the next
         frame from it; the frame's ``info["pelvis_retilt"]`` names the offset; not batched);
+        ``limb_refine`` (PSO and PF-PSO of one sequence: candidates per limb and round, default
+        :data:`LIMB_REFINE` with 3+ cameras and no motion prior, else 0 = off; 0 for PF, APF and batched
+        trackers; ``clpfpso track --set limb_refine=0`` switches it off): after each frame each
+        limb (arm: shoulder + elbow, leg: hip + knee) is searched on its own with the rest of the body held,
+        3 rounds from wide to narrow (clpfpso.trackers.refine); a move counts only when the cameras without the
+        one that gains most still gain (a prop or a broken silhouette in one view does not pull a limb); the
+        best pose, when it fits better by ``limb_margin`` (0), is the frame's estimate and a quarter of p_best
+        start the next frame from it; ``info["limb_gain"]`` is its fitness gain; the frame's device time
+        includes these evaluations, ``evaluations_per_frame`` does not (it is the swarm's budget);
         ``camera_weighting`` (each frame, cameras whose view the predicted pose explains much worse than the
         others' count less: clpfpso.trackers.model.camera_weights; needs 3+ cameras; default off: it silenced
         the very view that showed an error, mismatched walk 94 vs 79 mm, jump 69 vs 68, 2 seeds, PoCL,
@@ -167,6 +180,11 @@ class TrackerBase:
         if not (math.isfinite(self.tilt_margin) and self.tilt_margin >= 0):
             raise InputError(f"tilt_margin must be >= 0, got {self.tilt_margin}", field="tilt_margin")
         self._retilted = None      # this frame's adopted RETILT_GRID offset
+        limb_refine = t.setdefault("limb_refine", None)   # None: the default, resolved after _build (below)
+        self.limb_margin = float(t.setdefault("limb_margin", 0.0))
+        if not (math.isfinite(self.limb_margin) and self.limb_margin >= 0):
+            raise InputError(f"limb_margin must be >= 0, got {self.limb_margin}", field="limb_margin")
+        self._limb_gain = None     # this frame's fitness gain from limb_refine
         # fused launches (issue 11 item 4): moves fused with the projection, the raster with its epilogue; the
         # same bits as the un-fused launches.  Only over one FitnessEvaluator holding all particles (not with
         # cameras split over devices); algorithms switch it off where their stages cannot fuse.
@@ -178,8 +196,22 @@ class TrackerBase:
         self.frame = 0
         self.initialized = False
         self._build()
-        if self.tilt_refine and (not hasattr(self, "d_pbest") or self.B > 1):
-            raise InputError("tilt_refine needs a swarm tracker (PSO, PF-PSO) of one sequence", field="tilt_refine")
+        refinable = hasattr(self, "d_pbest") and self.B == 1
+        prior = float(getattr(getattr(self, "swarm", None), "prior_weight", 0.0)) > 0
+        if limb_refine is None:
+            # the default refines where its gain is measured: 3+ cameras (with 2 there is no majority for the
+            # robust gain, and on the 2-camera test walk at 160 px it tracked worse), no motion prior (the swarm
+            # compares p_best with the prior added, the refinement scores bare fitness)
+            limb_refine = LIMB_REFINE if refinable and len(self.cameras) >= 3 and not prior else 0
+        if isinstance(limb_refine, bool) or int(limb_refine) != limb_refine or int(limb_refine) < 0:
+            raise InputError(f"limb_refine must be an integer >= 0, got {limb_refine!r}", field="limb_refine")
+        self.limb_refine = t["limb_refine"] = int(limb_refine)
+        for name in ("tilt_refine", "limb_refine"):
+            if getattr(self, name) and not refinable:
+                raise InputError(f"{name} needs a swarm tracker (PSO, PF-PSO) of one sequence", field=name)
+        if self.limb_refine and prior:
+            raise InputError("limb_refine scores bare fitness, the motion prior (prior_weight) adds to the swarm's: "
+                             "use one of them", field="limb_refine")
         unknown = sorted(set(tuning) - self.tuning.used)
         if unknown:
             raise InputError(f"unknown setting(s) {', '.join(unknown)} for {self.algorithm}; it takes "
@@ -397,9 +429,44 @@ class TrackerBase:
         done = cl.enqueue_copy(q, rec, self.d_est, is_blocking=False)
         done.wait()
         self.last_frame_events = (start, done)
-        if self.tilt_refine:
-            rec = self._retilt(rec)
+        if self.tilt_refine or self.limb_refine:
+            if self.tilt_refine:
+                rec = self._retilt(rec)
+            if self.limb_refine:
+                rec = self._refine_limbs(rec)
+            end = cl.enqueue_marker(q)   # the frame's device time includes the refinements' evaluations
+            end.wait()
+            self.last_frame_events = (start, end)
         return self._finish_frame(rec)
+
+    def _refine_limbs(self, rec: np.ndarray) -> np.ndarray:
+        """limb_refine: the estimate record ``rec`` with each limb searched on its own (clpfpso.trackers.refine,
+        ``limb_refine`` candidates per limb and round) when that fits better by ``limb_margin``, else ``rec``."""
+        from .refine import refine_limbs
+        s = rec[:NDOF]
+        if not np.all(np.isfinite(s)):
+            return rec
+        ev = self.fitness.evaluate_per_camera
+        f0 = ev(s[None].astype(np.float32))[0]
+        best, _ = refine_limbs(s, f0, ev, self.lower, self.upper, self.seed, self.frame, self.limb_refine)
+        if np.array_equal(best, s):
+            return rec
+        fb = float(self.fitness.evaluate(best[None].astype(np.float32))[0])
+        if not fb < float(rec[NDOF]) - self.limb_margin:
+            return rec
+        self._limb_gain = float(rec[NDOF]) - fb
+        return self._adopt(rec, best, fb)
+
+    def _adopt(self, rec: np.ndarray, state: np.ndarray, f: float) -> np.ndarray:
+        """``rec`` with ``state`` (fitness ``f``) as the frame's estimate, written to the estimate and to the first
+        quarter of p_best on the device (PF-PSO's next prediction starts from p_best, PSO's from the estimate)."""
+        rec = rec.copy()
+        rec[:NDOF], rec[NDOF] = state, f
+        rows = max(1, self.n // 4)
+        self.dev.write(self.d_est, rec)
+        self.dev.write(self.d_pbest, np.repeat(np.asarray(state, np.float32)[None], rows, axis=0))
+        self.dev.write(self.d_pbest_f, np.full(rows, f, np.float32))
+        return rec
 
     def _retilt(self, rec: np.ndarray) -> np.ndarray:
         """tilt_refine: the estimate record ``rec`` with the best re-tilted pelvis when it fits the frame better
@@ -418,14 +485,8 @@ class TrackerBase:
         k = int(np.argmin(f))
         if not float(f[k]) < float(rec[NDOF]) - self.tilt_margin:
             return rec
-        rec = rec.copy()
-        rec[:NDOF], rec[NDOF] = cands[k], f[k]
-        rows = max(1, self.n // 4)
-        self.dev.write(self.d_est, rec)
-        self.dev.write(self.d_pbest, np.repeat(cands[k][None], rows, axis=0))   # rows 0.. of the buffer
-        self.dev.write(self.d_pbest_f, np.full(rows, f[k], np.float32))
         self._retilted = RETILT_GRID[k]
-        return rec
+        return self._adopt(rec, cands[k], f[k])
 
     def _finish_frame(self, rec) -> Estimate:
         """The host's part of a frame after the read-back of its estimate record ``rec``: the estimate, the
@@ -445,6 +506,9 @@ class TrackerBase:
         if self._retilted is not None:
             info["pelvis_retilt"] = list(self._retilted)
             self._retilted = None
+        if self._limb_gain is not None:
+            info["limb_gain"] = self._limb_gain
+            self._limb_gain = None
         est = Estimate(frame=self.frame, state=state, joints=self.body.joints(state)[0],
                        fitness=float(rec[NDOF]), info=info)
         self.frame += 1

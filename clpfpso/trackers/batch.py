@@ -84,9 +84,10 @@ class BatchTracker:
         seeds = [int(s) for s in seeds]
         if len(seeds) != self.B:
             raise InputError(f"{len(seeds)} seeds for {self.B} sequences", field="seeds")
-        for name in ("camera_weighting", "tilt_refine"):
+        for name in ("camera_weighting", "tilt_refine", "limb_refine"):
             if tuning.get(name):
                 raise InputError(f"{name} is not batched", field=name)
+        tuning["limb_refine"] = 0   # (a single-sequence swarm refines its limbs by default: base.LIMB_REFINE)
         self.seeds = seeds
         bodies, rigs = _per_sequence(body, cameras, self.B)
         if tuning.get("size") is None:  # one canvas that holds every rig's cameras

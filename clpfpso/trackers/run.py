@@ -343,6 +343,10 @@ def _batch_tracker(runs):
     kw = runs[0].tracker_kwargs()
     if isinstance(kw["device"], DeviceSet):
         return None, "several devices"
+    if kw.get("limb_refine") is None and str(kw.get("algorithm", "")).lower().replace("-", "") in ("pso", "pfpso"):
+        # track() refines a swarm's limbs by default (clpfpso.trackers.base.LIMB_REFINE), a batch does not: each
+        # sequence runs on its own so that its result is track()'s
+        return None, "limb_refine (on by default) is not batched: pass limb_refine=0 to batch these sequences"
     seed = kw.pop("seed")
     try:
         with device_faults(kw["device"], kw["particles"], runs[0].size[0]):
