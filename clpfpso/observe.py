@@ -216,6 +216,19 @@ def _odd(x: float) -> int:
     return k if k % 2 else k + 1
 
 
+
+def exact_distance_transform(mask: np.ndarray) -> np.ndarray:
+    """Euclidean distance (float32, px) of every pixel to the nearest zero pixel of ``mask`` (uint8), exact.
+
+    ``cv2.distanceTransform`` (DIST_MASK_PRECISE) returns the root of an integer (the squared distance between
+    pixel centres) with a rounding that depends on where its buffer lies in memory (its SIMD loops' head and
+    tail): the same frame's edge distances differed by one float32 ulp between runs, and a tracker's path with
+    them (the same seed gave a 65 or a 70 mm run).  Rounding ``d^2`` to its integer and taking the float32 root
+    of that gives the exact distance, the same bits every time (``d^2`` is within 1e-4 of its integer for the
+    image sizes used here)."""
+    d = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return np.sqrt(np.rint(d.astype(np.float64) ** 2)).astype(np.float32)
+
 class Observer:
     """Turns full-resolution frames (or masks) of calibrated cameras into :class:`Observation` objects.
 
@@ -546,7 +559,7 @@ class Observer:
             return self._edge_distance_fast(edges)
         if not edges.any():
             return np.ones(edges.shape, dtype=np.float32)
-        d = cv2.distanceTransform((edges == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        d = exact_distance_transform((edges == 0).astype(np.uint8))
         return (np.minimum(d, self.d_max) / self.d_max).astype(np.float32)
 
     # ----- fast path (module docstring "Fast path"); the methods above with fast=False are the reference -----
@@ -669,7 +682,7 @@ class Observer:
         r = int(np.ceil(self.d_max)) + 2
         x0, y0, x1, y1 = max(0, x - r), max(0, y - r), min(w, x + bw + r), min(h, y + bh + r)
         sub = (edges[y0:y1, x0:x1] == 0).astype(np.uint8)
-        d = cv2.distanceTransform(sub, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        d = exact_distance_transform(sub)
         out[y0:y1, x0:x1] = np.minimum(d, self.d_max) / self.d_max
         return out
 

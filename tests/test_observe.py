@@ -111,6 +111,27 @@ def test_edge_distance_map_is_normalised_euclidean():
     assert d.min() == 0 and d.max() == 1.0
 
 
+@pytest.mark.parametrize("shape", [(63, 127), (64, 128), (65, 129)])
+def test_distance_transform_is_exact_and_the_same_bits_wherever_its_buffer_lies(shape):
+    """observe.exact_distance_transform: the float32 root of the exact squared distance (brute force over the
+    zero pixels), also on copies at other memory offsets (OpenCV's own rounding depended on them)."""
+    from clpfpso.observe import exact_distance_transform
+    rng = np.random.default_rng(shape[0])
+    mask = (rng.random(shape) > 0.003).astype(np.uint8)
+    mask[rng.integers(shape[0]), rng.integers(shape[1])] = 0
+    zy, zx = np.nonzero(mask == 0)
+    yy, xx = np.mgrid[:shape[0], :shape[1]]
+    d2 = np.min((yy[..., None] - zy) ** 2 + (xx[..., None] - zx) ** 2, axis=-1)
+    want = np.sqrt(d2.astype(np.float64)).astype(np.float32)
+    got = exact_distance_transform(mask)
+    assert got.dtype == np.float32 and got.tobytes() == want.tobytes()
+    for off in (1, 3, 5):   # the same mask at odd byte offsets inside a bigger buffer
+        buf = np.zeros(mask.size + off, np.uint8)
+        shifted = buf[off:].reshape(shape)
+        shifted[:] = mask
+        assert exact_distance_transform(shifted).tobytes() == want.tobytes()
+
+
 def test_mask_input_path_with_specks_and_holes():
     rng = np.random.default_rng(SEED + 2)
     cams = _cams(2)
