@@ -79,7 +79,7 @@ RETILT_GRID = tuple((p, r) for p in (-0.6, -0.3, 0.0, 0.3, 0.6) for r in (-1.2, 
 RETILT_MARGIN = 0.002
 # limb_refine's default: candidates per limb and round (clpfpso.trackers.refine: 3 rounds x 4 limbs, ~390
 # evaluations a frame, 13 % of PF-PSO 300x10).  PF-PSO 300x10, 2-core PoCL, nine subjects, 2 seeds (README,
-# Accuracy): without loose clothes 139.6 -> 82.3 mm, dressed 195.8 -> 194.4 mm.
+# Accuracy): without loose clothes 139.8 -> 82.3 mm, dressed 194.9 -> 196.7 mm (within the runs' spread).
 LIMB_REFINE = 32
 
 

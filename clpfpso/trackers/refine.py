@@ -10,8 +10,8 @@ evaluation around the best pose so far and keeps the best limb alone or, when it
 limb's best at once (scored once more: limbs overlap in the silhouettes, so the combination is checked, not
 assumed).
 
-Randomness: Philox through reference.trk_randoms (counter: DOF block (0 uniforms, 1 normals), candidate, frame * 64 + round, stream
-layout.STREAM_LIMB_REFINE), so the candidates are the same on every device for a seed.
+Randomness: Philox through reference.trk_randoms (counter: DOF block (0 uniforms, 1 normals), candidate,
+frame * 64 + round, stream layout.STREAM_LIMB_REFINE), so the candidates are the same on every device for a seed.
 """
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ def robust_gain(f_base, f_cand) -> np.ndarray:
 
 
 def refine_limbs(base, f_base, evaluate, lower, upper, seed: int, frame: int, k: int,
-                 spreads=LIMB_SPREADS, uniform: float = LIMB_UNIFORM, round0: int = 0):
+                 spreads=LIMB_SPREADS, uniform: float = LIMB_UNIFORM):
     """The best pose found from ``base`` (per-camera fitness ``f_base``, (ncam,)) by the rounds of
     :data:`LIMB_SPREADS`, and its per-camera fitness: ``(state (NDOF,) float32, f_cam)``; ``base`` itself when
     nothing gains (:func:`robust_gain`).  ``evaluate``: (n, NDOF) float32 -> (n, ncam) per-camera fitness."""
@@ -72,8 +72,7 @@ def refine_limbs(base, f_base, evaluate, lower, upper, seed: int, frame: int, k:
     fb = np.asarray(f_base, np.float64).reshape(-1)
     nl = len(LIMB_FIRST)
     for r, spread in enumerate(spreads):
-        cands = limb_candidates(best, k, spread, uniform if r == 0 else 0.0, lower, upper, seed, frame,
-                                round0 + r)
+        cands = limb_candidates(best, k, spread, uniform if r == 0 else 0.0, lower, upper, seed, frame, r)
         fc = np.asarray(evaluate(cands), np.float64).reshape(nl * k, -1)
         g = robust_gain(fb, fc).reshape(nl, k)
         j = np.argmax(g, axis=1)
