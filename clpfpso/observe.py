@@ -216,7 +216,6 @@ def _odd(x: float) -> int:
     return k if k % 2 else k + 1
 
 
-
 def exact_distance_transform(mask: np.ndarray) -> np.ndarray:
     """Euclidean distance (float32, px) of every pixel to the nearest zero pixel of ``mask`` (uint8), exact.
 
@@ -228,6 +227,7 @@ def exact_distance_transform(mask: np.ndarray) -> np.ndarray:
     image sizes used here)."""
     d = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     return np.sqrt(np.rint(d.astype(np.float64) ** 2)).astype(np.float32)
+
 
 class Observer:
     """Turns full-resolution frames (or masks) of calibrated cameras into :class:`Observation` objects.

@@ -83,6 +83,14 @@ RETILT_MARGIN = 0.002
 LIMB_REFINE = 32
 
 
+def limb_refine_default(swarm: bool, ncam: int, prior: bool) -> int:
+    """``limb_refine`` when not given: :data:`LIMB_REFINE` for a swarm (PSO, PF-PSO) of one sequence over 3+
+    cameras without the motion prior, else 0.  With 2 cameras there is no majority for the robust gain (and the
+    2-camera test walk at 160 px tracked worse); with the prior the swarm compares p_best with the prior added,
+    while the refinement scores bare fitness."""
+    return LIMB_REFINE if swarm and ncam >= 3 and not prior else 0
+
+
 class TrackerBase:
     """Device buffers, kernels and the frame loop skeleton shared by every algorithm.
 
@@ -199,10 +207,7 @@ class TrackerBase:
         refinable = hasattr(self, "d_pbest") and self.B == 1
         prior = float(getattr(getattr(self, "swarm", None), "prior_weight", 0.0)) > 0
         if limb_refine is None:
-            # the default refines where its gain is measured: 3+ cameras (with 2 there is no majority for the
-            # robust gain, and on the 2-camera test walk at 160 px it tracked worse), no motion prior (the swarm
-            # compares p_best with the prior added, the refinement scores bare fitness)
-            limb_refine = LIMB_REFINE if refinable and len(self.cameras) >= 3 and not prior else 0
+            limb_refine = limb_refine_default(refinable, len(self.cameras), prior)
         if isinstance(limb_refine, bool) or int(limb_refine) != limb_refine or int(limb_refine) < 0:
             raise InputError(f"limb_refine must be an integer >= 0, got {limb_refine!r}", field="limb_refine")
         self.limb_refine = t["limb_refine"] = int(limb_refine)

@@ -339,13 +339,16 @@ def _batch_tracker(runs):
     """``(BatchTracker, None)`` for the prepared runs, or ``(None, why)`` where the batch tracker does not take
     their settings (an InputError of its own); a device fault is raised (one line)."""
     from ..device import DeviceSet, device_faults
+    from .base import limb_refine_default
     from .batch import BatchTracker
     kw = runs[0].tracker_kwargs()
     if isinstance(kw["device"], DeviceSet):
         return None, "several devices"
-    if kw.get("limb_refine") is None and str(kw.get("algorithm", "")).lower().replace("-", "") in ("pso", "pfpso"):
-        # track() refines a swarm's limbs by default (clpfpso.trackers.base.LIMB_REFINE), a batch does not: each
-        # sequence runs on its own so that its result is track()'s
+    swarm = str(kw.get("algorithm", "")).lower().replace("-", "") in ("pso", "pfpso")
+    prior = float(kw.get("prior_weight") or 0.0) > 0
+    if kw.get("limb_refine") is None and limb_refine_default(swarm, len(runs[0].cameras), prior):
+        # track() refines a swarm's limbs by default, a batch does not: each sequence runs on its own so that its
+        # result is track()'s
         return None, "limb_refine (on by default) is not batched: pass limb_refine=0 to batch these sequences"
     seed = kw.pop("seed")
     try:
