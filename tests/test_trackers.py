@@ -271,7 +271,7 @@ def test_tilt_refine_adopts_a_better_retilted_pelvis_and_only_then(dev, tiny_seq
 
 
 @pytest.mark.parametrize("algorithm", ["pso", "pfpso"])
-def test_limb_refine_puts_a_lost_arm_back_and_only_a_better_pose(dev, tiny_sequence, algorithm):
+def test_limb_refine_adopts_a_better_pose_with_the_trunk_held_and_only_then(dev, tiny_sequence, algorithm):
     """limb_refine: an estimate whose left arm is far off (the rest right) is replaced by a better-fitting pose
     with the limbs moved and the trunk held; the adopted pose and its fitness are what the device holds for the
     next frame; the margin and an estimate nothing beats keep the record as it is; end to end the frame info says
