@@ -6,16 +6,15 @@
 
 The page
 --------
-Everything is inside the one HTML file: the data as JSON (``<script type="application/json" id="data">``) and
-a small hand-written 2D-canvas renderer (perspective projection, painter's sort of flat-shaded faces, near-plane
-clipping of lines; no WebGL, no library, nothing fetched).  It shows the body's 11 truncated cones (and its
-skirt panel, when it has one) per frame,
-the cameras' frusta (image corners back-projected to :func:`frustum_depth` in front of each camera, pinhole
-intrinsics, distortion ignored), the ground grid (z = 0, 0.5 m cells), the pelvis path, play/pause, a frame
-slider, a view pick (a free orbit view, mouse drag to turn, shift-drag or right-drag to pan, wheel to zoom, or
-any calibrated camera's own view, letterboxed to its image), and with ground truth the error-per-frame curve
-(click it to seek; frames flagged "lost" are red ticks under it).  Keys: space play/pause, left/right a frame,
-0 orbit, 1-9 a camera.
+Everything is inside the one HTML file: the data as JSON (``<script type="application/json" id="data">``) and a
+small hand-written 2D-canvas renderer (perspective projection, painter's sort of flat-shaded faces, near-plane
+clipping of lines; no WebGL, no library, nothing fetched). It shows the body's 11 truncated cones (and its skirt
+panel, when it has one) per frame, the cameras' frusta (image corners back-projected to :func:`frustum_depth` in
+front of each camera, pinhole intrinsics, distortion ignored), the ground grid (z = 0, 0.5 m cells), the pelvis
+path, play/pause, a frame slider, a view pick (a free orbit view, mouse drag to turn, shift-drag or right-drag to
+pan, wheel to zoom, or any calibrated camera's own view, letterboxed to its image), and with ground truth the
+error-per-frame curve (click it to seek; frames flagged "lost" are red ticks under it). Keys: space play/pause,
+left/right a frame, 0 orbit, 1-9 a camera.
 
 The URL's hash (or query) sets the start: ``#frame=N`` (a frame number as in poses.csv; the page then starts
 paused, by setting the slider and firing its ``input`` event, the same path as a user's drag), ``view=NAME``
@@ -28,8 +27,9 @@ title (starting ``clpfpso viewer: ERROR``), so ``chromium --headless --dump-dom`
 Data (``data`` JSON; millimetres, world z up, rounded to :data:`DECIMALS` = 0.1 mm)
 --------------------------------------------------------------------------------
 ``first`` (frame number of index 0), ``n``, ``fps``, ``title``, ``segments`` (11 names), ``radii`` (11 x
-[r1, r2]), ``skirt_hem`` (the body's skirt panel, drawn between the legs when > 0), ``endpoints`` (per frame 66 numbers, segment-major A xyz then B xyz, or null for an untracked
-frame), ``errors`` (per frame mm or null; absent without ground truth), ``flags`` ({index: [kinds]}),
+[r1, r2]), ``skirt_hem`` (the body's skirt panel, drawn between the legs when > 0), ``endpoints`` (per frame
+66 numbers, segment-major A xyz then B xyz, or null for an untracked frame), ``errors`` (per frame mm or null;
+absent without ground truth), ``flags`` ({index: [kinds]}),
 ``cameras`` ([{name, width, height, R (world -> camera rows), t, fx, fy, cx, cy, center, corners (4 x xyz:
 image corners at the frustum depth, clockwise from top-left)}]), ``center`` (scene centre), ``extent`` (scene
 radius), ``grid`` ({min: [x, y], max: [x, y], step}).  A 1000-frame run is about 0.5 MB.

@@ -49,7 +49,7 @@ def limb_candidates(base, k: int, spread: float, uniform: float, lower, upper, s
         moved = np.clip(base[sl] + np.float32(spread) * g[rows], lo, hi)
         moved[:nu] = lo + (hi - lo) * u[rows][:nu]
         out[rows, sl] = moved
-    return out.astype(np.float32)
+    return out
 
 
 def robust_gain(f_base, f_cand) -> np.ndarray:
