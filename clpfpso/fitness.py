@@ -620,6 +620,12 @@ class FitnessEvaluator:
         return dict(self._size_defines)
 
     @property
+    def combine_weights(self):
+        """``(camw buffer, scale)`` of the combined fitness ``scale * sum_c camw[c] f_cam[c]`` (raster.cl
+        fit_combine; scale = 1 / mean_over): for kernels that combine per-camera fitness themselves."""
+        return self._d_camw, 1.0 / self.mean_over
+
+    @property
     def camera_blocks(self) -> np.ndarray:
         """``(ncam, 32)`` float32 camera blocks in this evaluator's order (the ``cams`` argument)."""
         return np.stack([np.asarray(c.packed(), dtype=np.float32) for c in self.cameras])

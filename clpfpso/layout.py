@@ -33,7 +33,7 @@ STREAM_APF = 7           # annealed particle filter layer noise
 STREAM_SYNTH = 8         # synthetic data generation (clpfpso.synth)
 STREAM_SWAP = 9          # left/right limb swaps of predicted particles (trackers.cl swap_sides)
 STREAM_PSO_STAGE = 10    # velocities at the start of a partitioned-search stage
-STREAM_LIMB_REFINE = 11  # limb refinement candidates (host side: clpfpso.trackers.refine)
+STREAM_LIMB_REFINE = 11  # limb refinement candidates (refine.cl limb_candidates)
 STREAMS = {k: v for k, v in dict(globals()).items() if k.startswith("STREAM_") and isinstance(v, int)}
 
 # ---- resampling scheme codes (search.cl RESAMPLE_*) and weight flag bits (reduce.cl REDUCE_FLAG_*) ---------

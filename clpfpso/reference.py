@@ -834,6 +834,105 @@ def trk_apf_beta(f, survival: float, beta_max: float) -> float:
 
 
 # =============================================================================================================
+# refine.cl -- limb refinement on the device (driver: clpfpso.trackers.refine)
+# =============================================================================================================
+# A round's rows: row 0 is the round's base pose, row 1 + l * k + j limb l's candidate j (limbs in the order
+# of LIMB_FIRST: left arm, right arm, left leg, right leg; each moves its 4 DOFs).  Gains are float32 sums in
+# camera order, so the kernel's decisions and these agree bit for bit given the same fitness values.
+LIMB_FIRST = (10, 14, 18, 22)   # trackers.cl LARM0, RARM0, LLEG0, RLEG0
+LIMB_WIDTH = 4                  # trackers.cl LIMB_DOF
+
+
+def trk_limb_candidates(base, k: int, spread: float, nu: int, lower, upper, seed: int, frame: int,
+                        round_: int) -> np.ndarray:
+    """Twin of ``limb_candidates``: ``(1 + 4 k, NDOF)`` float32 rows around ``base``.  Candidate c = l * k + j
+    moves only limb l's DOFs: for j < ``nu`` uniformly within ``[lower, upper]`` (counter block 0), else
+    ``clamp(base + spread * N(0, 1))`` (block 1); counter (block, c, frame * ITER_STRIDE + round_,
+    STREAM_LIMB_REFINE)."""
+    from .layout import STREAM_LIMB_REFINE
+    base = np.asarray(base, _F32).reshape(-1)
+    lower, upper = np.asarray(lower, _F32), np.asarray(upper, _F32)
+    nl = len(LIMB_FIRST)
+    out = np.repeat(base[None], 1 + nl * k, axis=0)
+    u = trk_randoms(nl * k, LIMB_WIDTH, seed, frame, round_, STREAM_LIMB_REFINE)
+    g = trk_randoms(nl * k, LIMB_WIDTH, seed, frame, round_, STREAM_LIMB_REFINE, block0=1, normal=True)
+    for li, d0 in enumerate(LIMB_FIRST):
+        sl, cr = slice(d0, d0 + LIMB_WIDTH), slice(li * k, (li + 1) * k)
+        lo, hi = lower[sl], upper[sl]
+        moved = np.clip(base[sl] + _F32(spread) * g[cr], lo, hi)
+        moved[:nu] = lo + (hi - lo) * u[cr][:nu]
+        out[1 + li * k:1 + (li + 1) * k, sl] = moved
+    return out
+
+
+def trk_robust_gain(f_base, f_cand) -> np.ndarray:
+    """Twin of ``lr_gain``: ``(n,)`` float32 gains of candidates ``f_cand`` (n, ncam) over ``f_base`` (ncam,):
+    the per-camera gains f_base - f_cand summed in camera order, less the largest one with 3+ cameras; NaN
+    gives -inf (never taken)."""
+    fb = np.asarray(f_base, _F32).reshape(-1)
+    d = fb[None, :] - np.asarray(f_cand, _F32).reshape(-1, len(fb))
+    s = np.zeros(len(d), _F32)
+    for c in range(len(fb)):
+        s = s + d[:, c]
+    if len(fb) >= 3:
+        s = s - d.max(axis=1)
+    s[np.isnan(s)] = -np.inf
+    return s
+
+
+def trk_limb_select(x, f, k: int):
+    """Twin of ``limb_select`` on a round's rows ``x`` (1 + 4 k, NDOF) and per-camera fitness ``f``
+    (1 + 4 k, ncam) -> ``(comb, ngains, single, g_single)``: each limb's first best candidate by
+    :func:`trk_robust_gain` over row 0; the limbs whose best gains (> 0); ``single`` the row of the one that
+    gains most (the first of equals; 0 when none) and its gain ``g_single`` (-inf when none); ``comb`` row 0
+    with every gaining limb's best DOFs."""
+    x, f = np.asarray(x, _F32), np.asarray(f, _F32)
+    nl = len(LIMB_FIRST)
+    g = trk_robust_gain(f[0], f[1:]).reshape(nl, k)
+    j = np.argmax(g, axis=1)
+    comb = x[0].copy()
+    ngains, single, g_single = 0, 0, _F32(-np.inf)
+    for li, d0 in enumerate(LIMB_FIRST):
+        gl = g[li, j[li]]
+        if gl > 0:
+            ngains += 1
+            if gl > g_single:
+                single, g_single = 1 + li * k + int(j[li]), gl
+            comb[d0:d0 + LIMB_WIDTH] = x[1 + li * k + j[li], d0:d0 + LIMB_WIDTH]
+    return comb, ngains, single, _F32(g_single)
+
+
+def trk_limb_choice(f0, f_comb, ngains: int, single: int, g_single) -> int:
+    """Twin of ``lr_choice``: the round's outcome as a row of its rows (0: the base kept; ``single``: the best
+    limb alone) or -1 (every gaining limb at once, when it gains more than the best limb alone)."""
+    if ngains == 0:
+        return 0
+    if ngains == 1:
+        return int(single)
+    return -1 if trk_robust_gain(f0, np.asarray(f_comb, _F32)[None])[0] > _F32(g_single) else int(single)
+
+
+def trk_fit_combine(f_cam, camw, scale: float) -> np.float32:
+    """Twin of raster.cl ``fit_combine``: sum of camw[c] * f_cam[c] in camera order, times ``scale``."""
+    s = _F32(0)
+    for fc, w in zip(np.asarray(f_cam, _F32).reshape(-1), np.asarray(camw, _F32)):
+        s = _F32(s + _F32(w * fc))
+    return _F32(s * _F32(scale))
+
+
+def trk_limb_finish(est, best, f_best, camw, scale: float, margin: float):
+    """Twin of ``limb_finish``'s decision: ``(adopt, f)`` for the estimate record ``est`` (NDOF + 3) and the
+    rounds' best pose ``best`` with per-camera fitness ``f_best``: f its combined fitness; adopt when the
+    estimate is finite, ``best`` differs from it and ``f < est[NDOF] - margin`` (float32)."""
+    est, best = np.asarray(est, _F32), np.asarray(best, _F32)
+    from .layout import NDOF
+    f = trk_fit_combine(f_best, camw, scale)
+    s = est[:NDOF]
+    adopt = bool(np.all(np.isfinite(s)) and not np.array_equal(best, s) and f < _F32(est[NDOF] - _F32(margin)))
+    return adopt, f
+
+
+# =============================================================================================================
 # project.cl -- camera projection (OpenCV and Tsai models) from the packed camera block (clpfpso/camera.py)
 # =============================================================================================================
 def project_points(cam_block, points):

@@ -22,13 +22,13 @@ W, H = 32, 24
 # iteration; PF: resampling 2, predict + projection 1, raster + combine + log-weights 1, weighted mean 1; APF per
 # layer: resampling 2, diffuse + projection 1, raster + combine 1, beta + log-weights 1; + weighted mean 1.
 # The swarms are counted without the limb refinement after the frame (limb_refine=0); "pfpso-refined" is PF-PSO
-# with its default refinement (clpfpso.trackers.refine: the estimate's per-camera fitness, 3 rounds of candidates,
-# a combination per round at most, the adopted pose's fitness: each evaluation a projection and a raster launch).
+# with its default refinement on the device (refine.cl, the same launches every frame: per round the candidates
+# 1, their fitness 2 (projection, raster), the selection 1, the combination's fitness 2; the finish 1).
 BOUNDS = {
     "pf": (dict(particles=4000), 6, 1),
     "pso": (dict(particles=300, iterations=10, swarms=1, limb_refine=0), 22, 0),
     "pfpso": (dict(particles=300, iterations=10, swarms=4, limb_refine=0), 24, 0),
-    "pfpso-refined": (dict(algorithm="pfpso", particles=300, iterations=10, swarms=4), 24 + 2 * 8, 0),
+    "pfpso-refined": (dict(algorithm="pfpso", particles=300, iterations=10, swarms=4), 24 + 3 * 6 + 1, 0),
     "apf": (dict(particles=500, layers=5), 27, 5),
 }
 

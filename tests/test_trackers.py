@@ -271,6 +271,41 @@ def test_tilt_refine_adopts_a_better_retilted_pelvis_and_only_then(dev, tiny_seq
 
 
 @pytest.mark.parametrize("algorithm", ["pso", "pfpso"])
+def test_limb_refine_on_the_device_adopts_what_the_host_driver_adopts(dev, tiny_sequence, algorithm):
+    """DeviceLimbRefiner (refine.cl, what track_frame runs on one device) and the host driver (refine_limbs over
+    refine.cl's numpy twins, what runs with a fitness over several devices) adopt the same pose from the same
+    estimate record; the candidates' normals differ by the device's ulps, so the poses agree within that."""
+    t, obs = _tracker(dev, tiny_sequence, algorithm, limb_refine=16, seed=2, **SMALL[algorithm])
+    assert t._limb_dev is not None and t._limb_dev.nrows == 65
+    t.fitness.set_observation(observe_frame(tiny_sequence, obs, 0))
+    truth = t.body.fit_state(tiny_sequence.ground_truth[0]).astype(np.float32)
+    for limb in (10, 18):
+        wrong = truth.copy()
+        wrong[limb:limb + 4] = np.clip(truth[limb:limb + 4] + np.float32([0.9, 0.9, 0.0, 0.6]),
+                                       t.lower[limb:limb + 4], t.upper[limb:limb + 4])
+        fw = float(t.fitness.evaluate(wrong[None])[0])
+        rec = np.concatenate([wrong, [fw, 5.0, 6.0]]).astype(np.float32)
+        host = t._refine_limbs(rec)
+        assert host is not rec and host[26] < fw
+        t.dev.write(t.d_est, rec)
+        t._write_frame()
+        t._limb_dev.enqueue()
+        t._limb_dev.read_outcome().wait()
+        got = t.dev.from_device(t.d_est, 29, np.float32)
+        np.testing.assert_allclose(got[:26], host[:26], rtol=0, atol=1e-4)
+        assert got[26] == pytest.approx(host[26], abs=1e-6) and np.array_equal(got[27:], rec[27:])
+        assert t._limb_dev.outcome() == pytest.approx(fw - float(host[26]), abs=1e-6)
+        pb = t.dev.from_device(t.d_pbest, (t.n, 26), np.float32)
+        assert np.all(pb[: max(1, t.n // 4)] == got[:26])
+    # an estimate nothing beats (the truth, fitness 0 claimed): kept, no gain reported
+    t.dev.write(t.d_est, np.concatenate([truth, [0.0, 0.0, 0.0]]).astype(np.float32))
+    t._limb_dev.enqueue()
+    t._limb_dev.read_outcome().wait()
+    assert t._limb_dev.outcome() is None
+    assert np.array_equal(t.dev.from_device(t.d_est, 29, np.float32)[:26], truth)
+
+
+@pytest.mark.parametrize("algorithm", ["pso", "pfpso"])
 def test_limb_refine_adopts_a_better_pose_with_the_trunk_held_and_only_then(dev, tiny_sequence, algorithm):
     """limb_refine: an estimate whose left arm is far off (the rest right) is replaced by a better-fitting pose
     with the limbs moved and the trunk held; the adopted pose and its fitness are what the device holds for the

@@ -42,6 +42,7 @@ from .. import launch as L
 from ..device import DeviceSet, open_device
 from ..errors import InputError
 from ..layout import ITER_STRIDE, NDOF
+from ..reference import LIMB_FIRST
 from .model import LostTrackDetector, MotionModel, camera_weights
 
 _PROGRAM = ("philox.cl", "trackers.cl")
@@ -129,7 +130,9 @@ class TrackerBase:
         one that gains most still gain (a prop or a broken silhouette in one view does not pull a limb); the
         best pose, when it fits better by ``limb_margin`` (0), is the frame's estimate and a quarter of p_best
         start the next frame from it; ``info["limb_gain"]`` is its fitness gain; the frame's device time
-        includes these evaluations, ``evaluations_per_frame`` does not (it is the swarm's budget);
+        includes these evaluations, ``evaluations_per_frame`` does not (it is the swarm's budget); the rounds
+        run on the device (refine.cl) when one FitnessEvaluator holds the cameras, else on the host
+        (``limb_on_device=False`` forces the host driver: the same rounds, one round trip per evaluation);
         ``camera_weighting`` (each frame, cameras whose view the predicted pose explains much worse than the
         others' count less: clpfpso.trackers.model.camera_weights; needs 3+ cameras; default off: it silenced
         the very view that showed an error, mismatched walk 94 vs 79 mm, jump 69 vs 68, 2 seeds, PoCL,
@@ -165,8 +168,12 @@ class TrackerBase:
             self.dev = open_device(device)
             self.devices = None
         if fitness is None:
+            # room for a limb refinement's rows on the device (clpfpso.trackers.refine), whatever it is set to
+            lr = tuning.get("limb_refine")
+            lr = int(lr) if isinstance(lr, (int, np.integer)) and not isinstance(lr, bool) and lr > 0 else 0
+            rows = 1 + len(LIMB_FIRST) * max(lr, LIMB_REFINE)
             fitness = make_fitness(self.dev if self.devices is None else self.devices, body, self.cameras,
-                                   size=size, max_particles=self.n, w1=w1, w2=w2,
+                                   size=size, max_particles=max(self.n, rows), w1=w1, w2=w2,
                                    balance=balance, contours=contours, batch=self.B)
         if getattr(fitness, "batch", 1) != self.B:
             raise InputError(f"the fitness evaluator holds {getattr(fitness, 'batch', 1)} sequences, the tracker "
@@ -193,6 +200,7 @@ class TrackerBase:
         if not (math.isfinite(self.limb_margin) and self.limb_margin >= 0):
             raise InputError(f"limb_margin must be >= 0, got {self.limb_margin}", field="limb_margin")
         self._limb_gain = None     # this frame's fitness gain from limb_refine
+        limb_on_device = bool(t.setdefault("limb_on_device", True))
         # fused launches (issue 11 item 4): moves fused with the projection, the raster with its epilogue; the
         # same bits as the un-fused launches.  Only over one FitnessEvaluator holding all particles (not with
         # cameras split over devices); algorithms switch it off where their stages cannot fuse.
@@ -217,6 +225,15 @@ class TrackerBase:
         if self.limb_refine and prior:
             raise InputError("limb_refine scores bare fitness, the motion prior (prior_weight) adds to the swarm's: "
                              "use one of them", field="limb_refine")
+        # on the device when one FitnessEvaluator holds all cameras and the rows (else the host driver)
+        self._limb_dev = None
+        if (self.limb_refine and limb_on_device and type(self.fitness) is FitnessEvaluator
+                and self.fitness.max_particles >= 1 + len(LIMB_FIRST) * self.limb_refine):
+            from .refine import DeviceLimbRefiner
+            self._limb_dev = DeviceLimbRefiner(self.dev, self.fitness, self.limb_refine, lower=self.d_lower,
+                                               upper=self.d_upper, key=self.key, frame_buf=self.d_frame,
+                                               est=self.d_est, pbest=self.d_pbest, pbest_f=self.d_pbest_f,
+                                               rows=max(1, self.n // 4), margin=self.limb_margin)
         unknown = sorted(set(tuning) - self.tuning.used)
         if unknown:
             raise InputError(f"unknown setting(s) {', '.join(unknown)} for {self.algorithm}; it takes "
@@ -430,30 +447,46 @@ class TrackerBase:
         start = self._write_frame()
         self._c_motion()
         self._enqueue_frame(self.frame)
-        rec = np.empty(NDOF + 3, np.float32)
-        done = cl.enqueue_copy(q, rec, self.d_est, is_blocking=False)
-        done.wait()
-        self.last_frame_events = (start, done)
-        if self.tilt_refine or self.limb_refine:
-            if self.tilt_refine:
-                rec = self._retilt(rec)
-            if self.limb_refine:
-                rec = self._refine_limbs(rec)
+        limbs = self._limb_dev
+        if limbs is not None and not self.tilt_refine:
+            limbs.enqueue()              # the limbs searched on the device: still one read-back per frame
+            limbs.read_outcome()
+        rec = self._read_estimate()
+        self.last_frame_events = (start, self._read_event)
+        if self.tilt_refine:
+            rec = self._retilt(rec)      # host round trip; written back to the device when adopted
+            if limbs is not None:
+                limbs.enqueue()
+                limbs.read_outcome()
+                rec = self._read_estimate()
+                self.last_frame_events = (start, self._read_event)
+        if self.limb_refine and limbs is None:
+            rec = self._refine_limbs(rec)
+        if self.tilt_refine or (self.limb_refine and limbs is None):
             end = cl.enqueue_marker(q)   # the frame's device time includes the refinements' evaluations
             end.wait()
             self.last_frame_events = (start, end)
+        if limbs is not None:
+            self._limb_gain = limbs.outcome()
         return self._finish_frame(rec)
 
+    def _read_estimate(self) -> np.ndarray:
+        """Read the estimate record back (waits for every launch enqueued before; the event: ``_read_event``)."""
+        rec = np.empty(NDOF + 3, np.float32)
+        self._read_event = cl.enqueue_copy(self.dev.queue, rec, self.d_est, is_blocking=False)
+        self._read_event.wait()
+        return rec
+
     def _refine_limbs(self, rec: np.ndarray) -> np.ndarray:
-        """limb_refine: the estimate record ``rec`` with each limb searched on its own (clpfpso.trackers.refine,
-        ``limb_refine`` candidates per limb and round) when that fits better by ``limb_margin``, else ``rec``."""
+        """limb_refine on the host (a fitness over several devices): the estimate record ``rec`` with each limb
+        searched on its own (clpfpso.trackers.refine.refine_limbs, ``limb_refine`` candidates per limb and round)
+        when that fits better by ``limb_margin``, else ``rec``.  On one device DeviceLimbRefiner does this."""
         from .refine import refine_limbs
         s = rec[:NDOF]
         if not np.all(np.isfinite(s)):
             return rec
-        ev = self.fitness.evaluate_per_camera
-        f0 = ev(s[None].astype(np.float32))[0]
-        best, _ = refine_limbs(s, f0, ev, self.lower, self.upper, self.seed, self.frame, self.limb_refine)
+        best, _ = refine_limbs(s, self.fitness.evaluate_per_camera, self.lower, self.upper, self.seed, self.frame,
+                               self.limb_refine)
         if np.array_equal(best, s):
             return rec
         fb = float(self.fitness.evaluate(best[None].astype(np.float32))[0])

@@ -10,88 +10,124 @@ evaluation around the best pose so far and keeps the best limb alone or, when it
 limb's best at once (scored once more: limbs overlap in the silhouettes, so the combination is checked, not
 assumed).
 
-Randomness: Philox through reference.trk_randoms (counter: DOF block (0 uniforms, 1 normals), candidate,
-frame * 64 + round, stream layout.STREAM_LIMB_REFINE), so the candidates are the same on every device for a seed.
+Two drivers of the same rounds: :class:`DeviceLimbRefiner` enqueues them on the tracker's device (refine.cl, no
+host round trip inside a frame); :func:`refine_limbs` runs them on the host with any ``evaluate`` (a fitness
+spread over devices) from the numpy twins of refine.cl's kernels (clpfpso.reference, section "refine.cl").
+Both score a candidate by its robust gain, a float32 sum in camera order (reference.trk_robust_gain).
+
+Randomness: Philox (counter: DOF block (0 uniforms, 1 normals), candidate, frame * 64 + round, stream
+layout.STREAM_LIMB_REFINE), so the candidates are the same on every device for a seed (the normals within the
+devices' transcendental ulps).
 """
 from __future__ import annotations
 
 import numpy as np
+import pyopencl as cl
 
+from .. import launch as L
 from ..layout import NDOF, STREAM_LIMB_REFINE
+from ..reference import (LIMB_FIRST, LIMB_WIDTH, trk_limb_candidates, trk_limb_choice, trk_limb_finish,
+                         trk_limb_select, trk_robust_gain)
 
-# first DOF of each limb's 4 (body.DOF_NAMES): left arm, right arm, left leg, right leg
-LIMB_FIRST = (10, 14, 18, 22)
-LIMB_WIDTH = 4
 # the spread of each round [rad] and the share of a round's candidates drawn uniformly within the limits
 # (only in the first round: a limb lost for several frames is not near its last estimate any more)
 LIMB_SPREADS = (0.6, 0.25, 0.1)
 LIMB_UNIFORM = 0.25
+_PROGRAM = ("philox.cl", "refine.cl")
+
+robust_gain = trk_robust_gain
 
 
-def limb_candidates(base, k: int, spread: float, uniform: float, lower, upper, seed: int, frame: int,
-                    round_: int) -> np.ndarray:
-    """``(len(LIMB_FIRST) * k, NDOF)`` float32: ``k`` variants of ``base`` per limb, only that limb's DOFs moved.
-
-    Candidate j of limb l: the first ``round(uniform * k)`` are drawn uniformly within ``[lower, upper]``, the
-    others as ``base + spread * N(0, 1)`` clamped into the limits."""
-    from ..reference import trk_randoms
-    base = np.asarray(base, np.float32)
-    lower, upper = np.asarray(lower, np.float32), np.asarray(upper, np.float32)
-    nl = len(LIMB_FIRST)
-    out = np.repeat(base[None], nl * k, axis=0)
-    nu = int(round(uniform * k))
-    u = trk_randoms(nl * k, LIMB_WIDTH, seed, frame, round_, STREAM_LIMB_REFINE)
-    g = trk_randoms(nl * k, LIMB_WIDTH, seed, frame, round_, STREAM_LIMB_REFINE, block0=1, normal=True)
-    for li, d0 in enumerate(LIMB_FIRST):
-        sl = slice(d0, d0 + LIMB_WIDTH)
-        rows = slice(li * k, (li + 1) * k)
-        lo, hi = lower[sl], upper[sl]
-        moved = np.clip(base[sl] + np.float32(spread) * g[rows], lo, hi)
-        moved[:nu] = lo + (hi - lo) * u[rows][:nu]
-        out[rows, sl] = moved
-    return out
+def uniform_count(k: int, round_: int, uniform: float = LIMB_UNIFORM) -> int:
+    """How many of a limb's ``k`` candidates round ``round_`` draws uniformly within the limits."""
+    return int(round(uniform * k)) if round_ == 0 else 0
 
 
-def robust_gain(f_base, f_cand) -> np.ndarray:
-    """The fitness gain of each candidate over the base, per camera ``(n, ncam)`` against ``(ncam,)``, summed
-    over the cameras without the one that gained most (with 3+ cameras), over the number of cameras: a move
-    that only one view asks for (a prop hides the subject there, its silhouette is broken) gains nothing."""
-    d = np.asarray(f_base, np.float64)[None, :] - np.asarray(f_cand, np.float64).reshape(-1, len(f_base))
-    g = d.sum(axis=1)
-    if d.shape[1] >= 3:
-        g = g - d.max(axis=1)
-    return g / d.shape[1]
-
-
-def refine_limbs(base, f_base, evaluate, lower, upper, seed: int, frame: int, k: int,
-                 spreads=LIMB_SPREADS, uniform: float = LIMB_UNIFORM):
-    """The best pose found from ``base`` (per-camera fitness ``f_base``, (ncam,)) by the rounds of
-    :data:`LIMB_SPREADS`, and its per-camera fitness: ``(state (NDOF,) float32, f_cam)``; ``base`` itself when
-    nothing gains (:func:`robust_gain`).  ``evaluate``: (n, NDOF) float32 -> (n, ncam) per-camera fitness."""
-    best = np.asarray(base, np.float32).copy()
-    fb = np.asarray(f_base, np.float64).reshape(-1)
-    nl = len(LIMB_FIRST)
+def refine_limbs(base, evaluate, lower, upper, seed: int, frame: int, k: int, spreads=LIMB_SPREADS,
+                 uniform: float = LIMB_UNIFORM):
+    """The rounds of :data:`LIMB_SPREADS` from ``base`` on the host: ``(best (NDOF,) float32, its per-camera
+    fitness)``; ``base`` itself when nothing gains.  ``evaluate``: (n, NDOF) float32 -> (n, ncam) per-camera
+    fitness.  Round by round what :class:`DeviceLimbRefiner` does on the device (the same twins)."""
+    best = np.asarray(base, np.float32).reshape(NDOF).copy()
+    fb = None
     for r, spread in enumerate(spreads):
-        cands = limb_candidates(best, k, spread, uniform if r == 0 else 0.0, lower, upper, seed, frame, r)
-        fc = np.asarray(evaluate(cands), np.float64).reshape(nl * k, -1)
-        g = robust_gain(fb, fc).reshape(nl, k)
-        j = np.argmax(g, axis=1)
-        gains = [li for li in range(nl) if g[li, j[li]] > 0]
-        if not gains:
-            continue
-        top = max(gains, key=lambda li: g[li, j[li]])
-        single, f_single, g_single = cands[top * k + j[top]], fc[top * k + j[top]], g[top, j[top]]
-        if len(gains) > 1:
-            # every gaining limb's best at once, kept when it gains more than the best limb alone (limbs
-            # overlap in the silhouettes: two arms can both explain one blob, so the combination is scored)
-            comb = best.copy()
-            for li in gains:
-                d0 = LIMB_FIRST[li]
-                comb[d0:d0 + LIMB_WIDTH] = cands[li * k + j[li], d0:d0 + LIMB_WIDTH]
-            f_comb = np.asarray(evaluate(comb[None]), np.float64).reshape(-1)
-            if robust_gain(fb, f_comb[None])[0] > g_single:
-                best, fb = comb, f_comb
-                continue
-        best, fb = single.copy(), f_single
-    assert best.shape == (NDOF,)
+        rows = trk_limb_candidates(best, k, spread, uniform_count(k, r, uniform), lower, upper, seed, frame, r)
+        f = np.asarray(evaluate(rows), np.float32).reshape(len(rows), -1)
+        comb, ngains, single, g_single = trk_limb_select(rows, f, k)
+        f_comb = np.asarray(evaluate(comb[None]), np.float32).reshape(-1) if ngains > 1 else None
+        c = trk_limb_choice(f[0], f_comb, ngains, single, g_single)
+        best, fb = (comb, f_comb) if c < 0 else (rows[c].copy(), f[c])
     return best, fb
+
+
+class DeviceLimbRefiner:
+    """The limb refinement of one tracker on its device: :meth:`enqueue` adds the rounds after the frame's
+    search (they read the estimate record and write it, and the first ``rows`` rows of p_best, when the best pose
+    fits better by ``margin``); :meth:`outcome` reads what the last frame's refinement did.
+
+    Launches per frame: per round candidates, the fitness of the rows and of the combination (2 each) and the
+    selection; then the finish: 3 x 6 + 1.  Needs one FitnessEvaluator that holds ``1 + 4 k`` particles."""
+
+    def __init__(self, dev, fitness, k: int, *, lower, upper, key, frame_buf, est, pbest, pbest_f, rows: int,
+                 margin: float, spreads=LIMB_SPREADS, uniform: float = LIMB_UNIFORM, work_group: int | None = None):
+        self.dev, self.fitness, self.k, self.spreads = dev, fitness, int(k), tuple(spreads)
+        self.nrows = 1 + len(LIMB_FIRST) * self.k
+        ncam = fitness.ncam
+        wg = int(work_group or max(1, min(64, dev.max_work_group_size)))
+        prg = dev.program(_PROGRAM, {"LR_WG": wg})
+        f4 = 4
+        self.d_x = [dev.empty(self.nrows * NDOF * f4) for _ in range(2)]   # a round's rows, alternating
+        self.d_f = [dev.empty(self.nrows * ncam * f4) for _ in range(2)]   # their per-camera fitness
+        self.d_comb, self.d_combf = dev.empty(NDOF * f4), dev.empty(ncam * f4)
+        self.d_sel = dev.to_device(np.zeros(2, np.int32))
+        self.d_gsingle = dev.to_device(np.zeros(1, np.float32))
+        self.d_out = dev.to_device(np.zeros(4, np.float32))
+        self.out = np.zeros(4, np.float32)
+        u32, f32 = np.uint32, np.float32
+        self._rounds = []
+        for r, spread in enumerate(self.spreads):
+            x, px, pf = self.d_x[r % 2], self.d_x[(r + 1) % 2], self.d_f[(r + 1) % 2]
+            ls = min(64, wg)
+            cand = L.Launch(dev, prg, "limb_candidates", L.cover(self.nrows, ls), ls,
+                            x, px, pf, self.d_comb, self.d_combf, self.d_sel, self.d_gsingle, est, lower, upper,
+                            key[0], key[1], frame_buf, u32(r), u32(STREAM_LIMB_REFINE), u32(self.k),
+                            u32(uniform_count(self.k, r, uniform)), f32(spread), u32(ncam))
+            select = L.Launch(dev, prg, "limb_select", wg, wg, x, self.d_f[r % 2], u32(self.k), u32(ncam),
+                              self.d_comb, self.d_sel, self.d_gsingle)
+            self._rounds.append((cand, x, self.d_f[r % 2], select))
+        last = len(self.spreads) - 1
+        camw, scale = fitness.combine_weights
+        self._finish = L.Launch(dev, prg, "limb_finish", wg, wg, self.d_x[last % 2], self.d_f[last % 2],
+                                self.d_comb, self.d_combf, self.d_sel, self.d_gsingle, est, pbest, pbest_f,
+                                u32(rows), camw, f32(scale), f32(margin), u32(ncam), self.d_out)
+
+    def enqueue(self):
+        """Enqueue the rounds and the finish (no wait); returns the finish's event."""
+        fit = self.fitness
+        for cand, x, f, select in self._rounds:
+            cand()
+            fit.enqueue_per_camera(x, self.nrows, f)
+            select()
+            fit.enqueue_per_camera(self.d_comb, 1, self.d_combf)
+        return self._finish()
+
+    def read_outcome(self):
+        """Non-blocking read of the finish's (adopted, fitness before, fitness after) into ``self.out``."""
+        return cl.enqueue_copy(self.dev.queue, self.out, self.d_out, is_blocking=False)
+
+    def outcome(self) -> float | None:
+        """The fitness gain the last frame's refinement adopted, None when it kept the estimate (after the
+        event of :meth:`read_outcome` completed)."""
+        return float(self.out[1]) - float(self.out[2]) if self.out[0] > 0 else None
+
+
+def refine_limbs_host(rec, evaluate, lower, upper, seed: int, frame: int, k: int, camw, scale: float,
+                      margin: float):
+    """The host driver's decision for an estimate record ``rec``: ``(state, f)`` to adopt, or None
+    (reference.trk_limb_finish's rule, as limb_finish)."""
+    s = np.asarray(rec[:NDOF], np.float32)
+    if not np.all(np.isfinite(s)):
+        return None
+    best, fb = refine_limbs(s, evaluate, lower, upper, seed, frame, k)
+    adopt, f = trk_limb_finish(rec, best, fb, camw, scale, margin)
+    return (best, f) if adopt else None

@@ -1,0 +1,191 @@
+// clpfpso-requires: philox.cl reduce.cl batch.cl trackers.cl
+/* refine.cl -- limb refinement on the device (clpfpso/trackers/refine.py; numpy twins: clpfpso/reference.py,
+ * section "refine.cl").
+ *
+ * After a frame's search each limb (4 DOFs from trackers.cl's LARM0, RARM0, LLEG0, RLEG0) is searched on its own
+ * with the rest of the body held, in rounds from wide to narrow.  A round is
+ *   limb_candidates (base pose + 4 k candidates) -> fitness per camera -> limb_select -> fitness of the
+ *   combination (every gaining limb at once)
+ * and its outcome (lr_choice) is read by the next round's limb_candidates and, after the last, by limb_finish,
+ * which adopts the best pose into the estimate record and the first rows of p_best.  No host round trip: the
+ * host enqueues every launch of the frame and reads the estimate once.
+ *
+ * Gains (lr_gain) are float32 sums in camera order: a candidate's per-camera gains over the base, less the
+ * largest (3+ cameras: a move that only one view asks for gains nothing).  limb_select and limb_finish run as
+ * one work-group of LR_WG items; barriers only in uniform control flow.
+ */
+#ifndef CLPFPSO_REFINE_CL
+#define CLPFPSO_REFINE_CL
+
+/* every step one IEEE-rounded op, as in the numpy twins (the uniform candidates lo + (hi - lo) u are exact) */
+#pragma OPENCL FP_CONTRACT OFF
+
+#ifndef LR_WG
+#define LR_WG 64
+#endif
+#define LR_NLIMB 4
+
+/* the first DOF of limb li (0 left arm, 1 right arm, 2 left leg, 3 right leg) */
+inline int lr_first(const uint li)
+{
+    return li == 0u ? LARM0 : (li == 1u ? RARM0 : (li == 2u ? LLEG0 : RLEG0));
+}
+
+/* the robust gain of per-camera fitness fc over fb (reference.trk_robust_gain); NaN -> -inf */
+inline float lr_gain(__global const float *fb, __global const float *fc, const uint ncam)
+{
+    float s = 0.0f, mx = -INFINITY;
+    for (uint c = 0; c < ncam; ++c) {
+        const float d = fb[c] - fc[c];
+        s += d;
+        mx = fmax(mx, d);
+    }
+    if (ncam >= 3u) s -= mx;
+    return isnan(s) ? -INFINITY : s;
+}
+
+/* a round's outcome from its rows' per-camera fitness pf, the combination's combf and limb_select's sel
+ * (ngains, single row) and gsingle (reference.trk_limb_choice): a row of the round, or -1 for the combination */
+inline int lr_choice(__global const float *pf, __global const float *combf, __global const int *sel,
+                     __global const float *gsingle, const uint ncam)
+{
+    const int ng = sel[0];
+    if (ng == 0) return 0;
+    if (ng == 1) return sel[1];
+    return lr_gain(pf, combf, ncam) > gsingle[0] ? -1 : sel[1];
+}
+
+/* Rows 0 .. 4 k of x: row 0 the round's base (the estimate record's pose in round 0, else the previous round's
+ * outcome: rows px / per-camera fitness pf, the combination comb / combf), row 1 + c candidate c = l k + j of
+ * limb l (reference.trk_limb_candidates).  One work-item per row. */
+__kernel void limb_candidates(__global float *x, __global const float *px, __global const float *pf,
+                              __global const float *comb, __global const float *combf, __global const int *sel,
+                              __global const float *gsingle, __global const float *est,
+                              __constant const float *lower, __constant const float *upper, const uint key_lo,
+                              const uint key_hi, __global const uint *framep, const uint round_,
+                              const uint stream, const uint k, const uint nu, const float spread,
+                              const uint ncam)
+{
+    const uint i = get_global_id(0);
+    if (i > LR_NLIMB * k) return;
+    __global const float *base = est;
+    if (round_ > 0u) {
+        const int c = lr_choice(pf, combf, sel, gsingle, ncam);
+        base = c < 0 ? comb : px + (size_t)c * NDOF;
+    }
+    __global float *out = x + (size_t)i * NDOF;
+    for (int d = 0; d < NDOF; ++d) out[d] = base[d];
+    if (i == 0u) return;
+    const uint c = i - 1u, li = c / k, j = c % k;
+    const int d0 = lr_first(li);
+    const uint2 key = (uint2)(key_lo, key_hi);
+    const uint frame = framep[0];
+    if (j < nu) {
+        const float4 u = philox_uniform4(key, trk_ctr(0u, c, frame, round_, stream));
+        for (int w = 0; w < LIMB_DOF; ++w) {
+            const float lo = lower[d0 + w], hi = upper[d0 + w];
+            out[d0 + w] = lo + (hi - lo) * pick4(u, w);
+        }
+    } else {
+        const float4 g = philox_normal4(key, trk_ctr(1u, c, frame, round_, stream));
+        for (int w = 0; w < LIMB_DOF; ++w)
+            out[d0 + w] = clamp(base[d0 + w] + spread * pick4(g, w), lower[d0 + w], upper[d0 + w]);
+    }
+}
+
+/* One work-group: each limb's first best candidate by lr_gain over row 0 (argmax with the lower index among
+ * equals), then sel = (number of gaining limbs, row of the one that gains most or 0), gsingle = its gain
+ * (-inf when none) and comb = row 0 with every gaining limb's best DOFs (reference.trk_limb_select). */
+__kernel __attribute__((reqd_work_group_size(LR_WG, 1, 1)))
+void limb_select(__global const float *x, __global const float *f, const uint k, const uint ncam,
+                 __global float *comb, __global int *sel, __global float *gsingle)
+{
+    __local float l_g[LR_WG];
+    __local uint l_j[LR_WG];
+    __local float l_bg[LR_NLIMB];
+    __local uint l_bj[LR_NLIMB];
+    const uint l = get_local_id(0);
+    for (uint li = 0; li < LR_NLIMB; ++li) {
+        float bg = -INFINITY;
+        uint bj = l;
+        for (uint j = l; j < k; j += LR_WG) {
+            const float g = lr_gain(f, f + (size_t)(1u + li * k + j) * ncam, ncam);
+            if (g > bg) { bg = g; bj = j; }
+        }
+        l_g[l] = bg;
+        l_j[l] = bj;
+#define LR_ARGMAX_STEP(a, b)                                                                        \
+        if (l_g[b] > l_g[a] || (l_g[b] == l_g[a] && l_j[b] < l_j[a])) { l_g[a] = l_g[b]; l_j[a] = l_j[b]; }
+        CLPFPSO_WG_REDUCE(l, LR_WG, LR_ARGMAX_STEP);
+#undef LR_ARGMAX_STEP
+        if (l == 0u) { l_bg[li] = l_g[0]; l_bj[li] = l_j[0]; }
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (l == 0u) {
+        int ng = 0, single = 0;
+        float gt = -INFINITY;
+        for (uint li = 0; li < LR_NLIMB; ++li) {
+            if (l_bg[li] > 0.0f) {
+                ++ng;
+                if (l_bg[li] > gt) { gt = l_bg[li]; single = (int)(1u + li * k + l_bj[li]); }
+            }
+        }
+        sel[0] = ng;
+        sel[1] = single;
+        gsingle[0] = gt;
+    }
+    for (uint d = l; d < NDOF; d += LR_WG) {
+        float v = x[d];
+        for (uint li = 0; li < LR_NLIMB; ++li) {
+            const int d0 = lr_first(li);
+            if (l_bg[li] > 0.0f && (int)d >= d0 && (int)d < d0 + LIMB_DOF)
+                v = x[(size_t)(1u + li * k + l_bj[li]) * NDOF + d];
+        }
+        comb[d] = v;
+    }
+}
+
+/* One work-group after the last round: its outcome (lr_choice) is the best pose; its fitness
+ * f = fit_combine of its per-camera fitness (camw, scale: the evaluator's camera weights and 1 / mean_over).
+ * Adopted when the estimate record est is finite, the pose differs from it and f < est[NDOF] - margin: written
+ * to est (pose, fitness) and to the first ``rows`` rows of p_best (reference.trk_limb_finish).
+ * out = (adopted 0/1, the estimate's fitness before, f). */
+__kernel __attribute__((reqd_work_group_size(LR_WG, 1, 1)))
+void limb_finish(__global const float *px, __global const float *pf, __global const float *comb,
+                 __global const float *combf, __global const int *sel, __global const float *gsingle,
+                 __global float *est, __global float *pbest, __global float *pbest_f, const uint rows,
+                 __global const float *camw, const float scale, const float margin, const uint ncam,
+                 __global float *out)
+{
+    __local int l_adopt;
+    __local float l_f;
+    const uint l = get_local_id(0);
+    const int c = lr_choice(pf, combf, sel, gsingle, ncam);
+    __global const float *best = c < 0 ? comb : px + (size_t)c * NDOF;
+    __global const float *bf = c < 0 ? combf : pf + (size_t)c * ncam;
+    if (l == 0u) {
+        int finite = 1, same = 1;
+        for (int d = 0; d < NDOF; ++d) {
+            finite = finite && isfinite(est[d]);
+            same = same && best[d] == est[d];
+        }
+        float f = 0.0f;
+        for (uint q = 0; q < ncam; ++q) f += camw[q] * bf[q];
+        f *= scale;
+        const float f0 = est[NDOF];
+        const int adopt = finite && !same && f < f0 - margin;
+        l_adopt = adopt;
+        l_f = f;
+        out[0] = adopt ? 1.0f : 0.0f;
+        out[1] = f0;
+        out[2] = f;
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);   /* est is read above by item 0 only, written below */
+    if (!l_adopt) return;           /* the same for every item */
+    for (uint e = l; e < rows * NDOF; e += LR_WG) pbest[e] = best[e % NDOF];
+    for (uint r = l; r < rows; r += LR_WG) pbest_f[r] = l_f;
+    for (uint d = l; d < NDOF; d += LR_WG) est[d] = best[d];
+    if (l == 0u) est[NDOF] = l_f;
+}
+
+#endif
