@@ -51,13 +51,15 @@ def main(argv=None) -> int:
     ap.add_argument("--tag", default=None, help="name of the combined .md/.png (default: the device slugs)")
     ap.add_argument("--limb-refine", type=int, default=0,
                     help="PSO / PF-PSO limb refinement candidates (0, the default: the paper's algorithms)")
+    ap.add_argument("--limb-host", action="store_true",
+                    help="the limb refinement's host driver (one round trip per evaluation) instead of refine.cl")
     args = ap.parse_args(argv)
     if not args.device:
         from clpfpso.device import working_devices
         args.device = [i.spec for i in working_devices()]
     seq = sequence("walk", frames=args.frames, width=1920, height=1080, seed=0)
     res = run_table(args.device, seq, SHORT_CONFIGS if args.short else FULL_CONFIGS, warmup=args.warmup,
-                    limb_refine=args.limb_refine)
+                    limb_refine=args.limb_refine, limb_on_device=not args.limb_host)
     res["environment"] = environment()
     slugs = []
     for d in res["devices"]:

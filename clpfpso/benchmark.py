@@ -71,10 +71,10 @@ def time_config(dev, body, cameras, observations, ground_truth, init_joints, alg
 
 
 def run_table(devices, seq_dir, configs=FULL_CONFIGS, frames: int | None = None, warmup: int = 2,
-              working_width: int = 480, progress=print, limb_refine: int = 0) -> dict:
+              working_width: int = 480, progress=print, limb_refine: int = 0, limb_on_device: bool = True) -> dict:
     """Time every configuration on every device, on the same observations. Returns a JSON-ready dict.
     ``limb_refine``: the swarms' limb refinement (clpfpso.trackers.refine); 0, the default, times the paper's
-    algorithms (the trackers' own default refines, at ~2.4 ms of host round trips a frame on an H200)."""
+    algorithms (the trackers' own default refines); ``limb_on_device=False``: its host driver instead."""
     import clpfpso
     from .device import open_device
     from .trackers.run import make_observer, observe_frame
@@ -88,13 +88,14 @@ def run_table(devices, seq_dir, configs=FULL_CONFIGS, frames: int | None = None,
     init = seq.init_joints if seq.init_joints is not None else gt[0]
     body = seq.body if seq.body is not None else clpfpso.BodyModel.from_joints(init)
     out = {"sequence": str(seq_dir), "frames": n, "warmup": warmup, "working_size": list(observer.working_size),
-           "limb_refine": int(limb_refine),
+           "limb_refine": int(limb_refine), "limb_on_device": bool(limb_on_device),
            "cameras": len(observer.cameras), "host_observation_seconds_per_frame": prep / n, "devices": []}
     for spec in devices:
         dev = open_device(spec)
         rows = []
         for (a, p, k) in configs:
-            kw = {"limb_refine": int(limb_refine)} if a in ("pso", "pfpso") else {}
+            kw = ({"limb_refine": int(limb_refine), "limb_on_device": bool(limb_on_device)}
+                  if a in ("pso", "pfpso") else {})
             t = time_config(dev, body, observer.cameras, obs, gt, init, a, p, k, warmup=warmup, **kw)
             rows.append(t.as_dict())
             if progress:
