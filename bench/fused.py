@@ -1,8 +1,10 @@
-"""Fused vs un-fused launches (issue 11 item 4): ms per frame and kernel launches per frame of one tracker
-configuration, both paths in one process on the same observations, alternating, so a shared machine's load
-hits both alike.
+"""Launch paths compared (issue 11): ms per frame and kernel launches per frame of one tracker configuration
+on each path of ``--paths``, all in one process on the same observations, alternating, so a shared machine's
+load hits them alike.  Paths (:data:`PATHS`): ``fused`` / ``unfused`` launches (item 4), and the limb
+refinement off (``norefine``), on the device (``refine``, refine.cl) or on the host (``refine-host``).
 
   python bench/fused.py [--algorithm pfpso] [--particles 300] [--iterations 10] [--frames 10] [--rounds 3]
+                        [--paths unfused,fused | norefine,refine,refine-host] [--json NAME]
 
 Tracking time only (clpfpso.benchmark.time_config: observation uploaded untimed, median over frames after
 the warm-up). Prints one line per path: host and device ms per frame (median over rounds) and launches.
@@ -14,7 +16,11 @@ import argparse
 import numpy as np
 
 import common  # noqa: F401  (sys.path for a checkout)
-from common import observations, sequence
+from common import environment, observations, save_json, sequence
+
+# path -> tracker settings (the defaults otherwise: fused launches, the limb refinement on the device)
+PATHS = {"unfused": {"fused": False}, "fused": {"fused": True}, "norefine": {"limb_refine": 0},
+         "refine": {"limb_refine": 32}, "refine-host": {"limb_refine": 32, "limb_on_device": False}}
 
 
 def main(argv=None) -> int:
@@ -31,10 +37,11 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--paths", default="unfused,fused", help="comma list of unfused, fused (old code: unfused)")
+    ap.add_argument("--paths", default="unfused,fused", help=f"comma list of {', '.join(PATHS)} (old code: unfused)")
+    ap.add_argument("--json", default=None, help="also write bench/results/NAME.json")
     args = ap.parse_args(argv)
     dev = open_device(args.device)
-    seq, observer, obs = observations(sequence("walk", frames=12, width=1920, height=1080, seed=0),
+    seq, observer, obs = observations(sequence("walk", frames=max(12, args.frames), width=1920, height=1080, seed=0),
                                       frames=(0, args.frames))
     cams = observer.cameras
     init = seq.init_joints if seq.init_joints is not None else seq.ground_truth[0]
@@ -44,13 +51,16 @@ def main(argv=None) -> int:
     kw = dict(iterations=args.iterations) if args.algorithm != "pf" else {}
     for _ in range(args.rounds):
         for p in paths:
-            tuning = {} if p == "unfused" and args.paths == "unfused" else {"fused": p == "fused"}
+            tuning = {} if p == "unfused" and args.paths == "unfused" else dict(PATHS[p])
             t = time_config(dev, body, cams, obs, seq.ground_truth[:args.frames], init, args.algorithm, args.particles,
                             args.iterations, warmup=args.warmup, **tuning)
             res[p][0].append(t.host_ms)
             res[p][1].append(t.device_ms)
+    out = {"algorithm": args.algorithm, "particles": args.particles, "iterations": args.iterations,
+           "frames": args.frames, "warmup": args.warmup, "rounds": args.rounds, "device": dev.describe(),
+           "environment": environment(), "paths": {}}
     for p in paths:
-        tuning = {} if p == "unfused" and args.paths == "unfused" else {"fused": p == "fused"}
+        tuning = {} if p == "unfused" and args.paths == "unfused" else dict(PATHS[p])
         W, H = cams[0].width, cams[0].height
         tr = Tracker(body, cams, algorithm=args.algorithm, particles=args.particles, device=dev, size=(W, H),
                      **kw, **tuning)
@@ -64,6 +74,11 @@ def main(argv=None) -> int:
               f"device {np.median(res[p][1]):7.2f} ms per frame (median of {args.rounds} rounds, "
               f"{args.frames - args.warmup} frames each; rounds {', '.join(f'{v:.1f}' for v in res[p][0])})  "
               f"{rec.kernels} kernel launches + {rec.copies} copies  [{dev.name}]")
+        out["paths"][p] = {"tuning": tuning, "host_ms": float(np.median(res[p][0])),
+                           "device_ms": float(np.median(res[p][1])), "host_ms_rounds": res[p][0],
+                           "device_ms_rounds": res[p][1], "kernel_launches": rec.kernels}
+    if args.json:
+        save_json(f"{args.json}.json", out)
     return 0
 
 

@@ -7,7 +7,8 @@
 #                                             Table 1 with both (issues 11, 15)
 #   bash bench/gpu_session.sh batch           the batched tracker's tests on the GPU and its B sweep (~3 min)
 #   bash bench/gpu_session.sh refine          the limb refinement on the device (refine.cl): its tests on the GPU,
-#                                             Table 1 with and without it, PF-PSO's budget sweep with it (~9 min)
+#                                             PF-PSO with it off / on the device / on the host (bench/fused.py),
+#                                             a fitness profile, PF-PSO's budget sweep with it (~9 min)
 # Needs the pyopencl wheels in .gpuwheels/ (copied from ../shared/gpu/wheels; carried with the call) and writes
 # what comes back under $OUT (a tarball of bench/results/accuracy-*, the log, nvidia-smi's card and driver).
 set -euo pipefail
@@ -84,17 +85,15 @@ batch)
     exit 0
     ;;
 refine)
-    # issue 11 / 10: the limb refinement's kernels on this device, then the frame's device time with and without
-    # it (Table 1, PSO and PF-PSO rows; the same warm machine), then the budget sweep with it (no loose clothes, 1
-    # seed: the sweep of 2026-12-17 without it is accuracy-s10gpu-nc-norefine-*)
+    # issue 11 / 10: the limb refinement's kernels on this device, then the frame's time with it off, on the device
+    # and on the host (one process, alternating), then the budget sweep with it (no loose clothes, 1 seed: the
+    # sweep of 2026-12-17 without it is accuracy-s10gpu-nc-norefine-*)
     T="tests/test_refine.py tests/test_launch_counts.py tests/test_fused.py tests/test_layout.py"
     ( timeout "${TEST_TIMEOUT:-120}" python3 -m pytest -q -p no:cacheprovider -rf $T \
         "tests/test_trackers.py::test_limb_refine_on_the_device_adopts_what_the_host_driver_adopts" 2>&1 | tail -25; \
       echo "rc=${PIPESTATUS[0]}" ) | tee -a "$log" "$OUT/tests-nvidia.log" || true
-    for v in "0" "32" "32 --limb-host"; do
-        timeout "${BENCH_TIMEOUT:-80}" python3 bench/table1.py --device nvidia --frames 12 --short --limb-refine $v \
-            --tag "${TAG:-s11}-limbrefine${v// /}" 2>&1 | tail -8 | tee -a "$log" || true
-    done
+    timeout "${BENCH_TIMEOUT:-120}" python3 bench/fused.py --device nvidia --paths norefine,refine,refine-host \
+        --frames 12 --rounds 5 --json "fused-refine-${TAG:-s11}-nvidia" 2>&1 | tail -4 | tee -a "$log" || true
     # issue 11 item 6: where the fitness time goes (work-group size, spans, projection per camera; stages)
     for o in "" "--wg 32" "--wg 128" "--vector-spans 1" "--project-per-camera 0" "--particles 16384"; do
         echo "=== fitness $o" | tee -a "$log"
@@ -105,7 +104,7 @@ refine)
         --synth clothing='"none"' --algorithms pfpso --attribute none --no-check --tag "${TAG:-s11}gpu-nc-devlimb" \
         --sweep --sweep-algorithms pfpso --sweep-budgets "${BUDGETS:-300x10,500x20,1000x30,2500x40}" "$@" 2>&1 | tail -30 \
         | tee -a "$log" || true
-    tar czf "$OUT/results-$stage.tgz" bench/results/table1-* bench/results/accuracy-"${TAG:-s11}"gpu-* 2>/dev/null || true
+    tar czf "$OUT/results-$stage.tgz" bench/results/fused-refine-* bench/results/accuracy-"${TAG:-s11}"gpu-* 2>/dev/null || true
     exit 0
     ;;
 *) echo "unknown stage $stage" >&2; exit 2 ;;

@@ -573,6 +573,7 @@ class TrackerBase:
     def settings(self) -> dict:
         return {"algorithm": self.algorithm, "particles": self.n, "iterations": self.iterations,
                 "swarms": self.swarms, "seed": self.seed, "evaluations_per_frame": self.evaluations_per_frame,
+                "limb_evaluations_per_frame": self.limb_evaluations_per_frame,
                 "fitness_weights": self.fitness_weights(), **self._fitness_contours(),
                 **{k: v for k, v in self.tuning.items()}}
 
@@ -601,6 +602,14 @@ class TrackerBase:
     @property
     def evaluations_per_frame(self) -> int:
         return self.n * self.iterations
+
+    @property
+    def limb_evaluations_per_frame(self) -> int:
+        """The limb refinement's evaluations a frame, besides :attr:`evaluations_per_frame` (the swarm's budget):
+        per round the base, 4 limbs x ``limb_refine`` candidates and the combination (clpfpso.trackers.refine)."""
+        from .refine import LIMB_SPREADS
+        k = getattr(self, "limb_refine", 0)
+        return len(LIMB_SPREADS) * (2 + len(LIMB_FIRST) * k) if k else 0
 
     # ----- to implement ------------------------------------------------------------------------------------
     def _reset(self, state: np.ndarray) -> None:
