@@ -9,6 +9,8 @@
 #   bash bench/gpu_session.sh refine          the limb refinement on the device (refine.cl): its tests on the GPU,
 #                                             PF-PSO with it off / on the device / on the host (bench/fused.py),
 #                                             a fitness profile, PF-PSO's budget sweep with it (~9 min)
+#   bash bench/gpu_session.sh pocl5           which kernel tests abort on the machine's PoCL 5.0, file by file (-v -x:
+#                                             the last test named is the one that aborted; ~2 min)
 # Needs the pyopencl wheels in .gpuwheels/ (copied from ../shared/gpu/wheels; carried with the call) and writes
 # what comes back under $OUT (a tarball of bench/results/accuracy-*, the log, nvidia-smi's card and driver).
 set -euo pipefail
@@ -105,6 +107,17 @@ refine)
         --sweep --sweep-algorithms pfpso --sweep-budgets "${BUDGETS:-300x10,500x20,1000x30,2500x40}" "$@" 2>&1 | tail -30 \
         | tee -a "$log" || true
     tar czf "$OUT/results-$stage.tgz" bench/results/fused-refine-* bench/results/accuracy-"${TAG:-s11}"gpu-* 2>/dev/null || true
+    exit 0
+    ;;
+pocl5)
+    # issue 11 item 5: each kernel test file in its own process on PoCL 5.0; an abort ends only that file
+    for f in tests/test_primitives.py tests/test_project.py tests/test_kinematics.py tests/test_fitness.py \
+             tests/test_refine.py tests/test_tracker_kernels.py tests/test_fused.py tests/test_observe_device.py; do
+        echo "=== $f" | tee -a "$log"
+        ( CLPFPSO_DEVICE=pocl timeout "${FILE_TIMEOUT:-25}" python3 -m pytest -v -x -p no:cacheprovider "$f" 2>&1 \
+            | grep -E "PASSED|FAILED|ERROR|SKIPPED|Assert|assert|abort|Error|passed|failed" | tail -4; \
+          echo "rc=${PIPESTATUS[0]}" ) | tee -a "$log" || true
+    done
     exit 0
     ;;
 *) echo "unknown stage $stage" >&2; exit 2 ;;

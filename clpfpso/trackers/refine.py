@@ -26,8 +26,8 @@ import pyopencl as cl
 
 from .. import launch as L
 from ..layout import NDOF, STREAM_LIMB_REFINE
-from ..reference import (LIMB_FIRST, LIMB_WIDTH, trk_limb_candidates, trk_limb_choice, trk_limb_finish,
-                         trk_limb_select, trk_robust_gain)
+from ..reference import (LIMB_FIRST, LIMB_WIDTH, trk_limb_candidates, trk_limb_choice, trk_limb_select,  # noqa: F401
+                         trk_robust_gain)
 
 # the spread of each round [rad] and the share of a round's candidates drawn uniformly within the limits
 # (only in the first round: a limb lost for several frames is not near its last estimate any more)
@@ -120,14 +120,3 @@ class DeviceLimbRefiner:
         event of :meth:`read_outcome` completed)."""
         return float(self.out[1]) - float(self.out[2]) if self.out[0] > 0 else None
 
-
-def refine_limbs_host(rec, evaluate, lower, upper, seed: int, frame: int, k: int, camw, scale: float,
-                      margin: float):
-    """The host driver's decision for an estimate record ``rec``: ``(state, f)`` to adopt, or None
-    (reference.trk_limb_finish's rule, as limb_finish)."""
-    s = np.asarray(rec[:NDOF], np.float32)
-    if not np.all(np.isfinite(s)):
-        return None
-    best, fb = refine_limbs(s, evaluate, lower, upper, seed, frame, k)
-    adopt, f = trk_limb_finish(rec, best, fb, camw, scale, margin)
-    return (best, f) if adopt else None
