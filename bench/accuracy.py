@@ -208,7 +208,9 @@ def run_stats(res, gt) -> dict:
            "max_mm": float(ok.max()), "per_joint_mm": np.nanmean(pj, axis=0).tolist(),
            # the first frames include first-touch allocations (clpfpso.benchmark drops 2 as warm-up)
            "host_ms_per_frame": 1e3 * float(np.median(np.asarray(res.seconds)[2:] if len(e) > 2 else res.seconds)),
-           "per_frame_mm": [round(float(x), 2) for x in e]}
+           "per_frame_mm": [round(float(x), 2) for x in e],
+           # the limb refinement's evaluations besides the swarm's budget (0 when off; unknown via track())
+           "limb_evaluations_per_frame": int(getattr(res, "limb_evaluations", 0))}
     dsec = getattr(res, "device_seconds", None)
     if dsec is not None and len(dsec):
         out["device_ms_per_frame"] = 1e3 * float(np.median(dsec[2:] if len(dsec) > 2 else dsec))
@@ -220,6 +222,8 @@ SCALARS = ("mean_mm", "median_mm", "p95_mm", "over_100_frac", "max_mm", "host_ms
 
 def aggregate(algo: str, n: int, k: int, per_seed: list, seconds: float) -> dict:
     row = {"algorithm": algo, "particles": n, "iterations": k, "evaluations_per_frame": n * k,
+           "limb_evaluations_per_frame": max((int(r.get("limb_evaluations_per_frame", 0)) for r in per_seed),
+                                             default=0),
            "seeds": len(per_seed), "seconds": seconds}
     for s in SCALARS:
         if not all(s in r for r in per_seed):
@@ -302,7 +306,8 @@ def track_direct(mo: Motion, algo, n, k, seed, dev, tuning):
     tr = Tracker(body, mo.observer.cameras, algorithm=base(algo), particles=n, seed=seed, device=dev, fps=mo.seq.fps,
                  size=mo.observer.working_size, **tracker_kw(algo, k, t))
     tr.initialize(joints=init, frame=0)
-    r = SimpleNamespace(frames=[], states=[], joints=[], fitness=[], errors=[], seconds=[], device_seconds=[])
+    r = SimpleNamespace(frames=[], states=[], joints=[], fitness=[], errors=[], seconds=[], device_seconds=[],
+                        limb_evaluations=tr.limb_evaluations_per_frame)
     for i, o in enumerate(mo.obs):
         t0 = time.perf_counter()
         est = tr.step(o)
@@ -340,6 +345,12 @@ def _pct(x) -> str:
     return "" if x is None else f"{100 * x:.0f} %"
 
 
+def _limb(row) -> str:
+    """' + N' for a row whose trackers spent N limb-refinement evaluations a frame besides its budget."""
+    n = int(row.get("limb_evaluations_per_frame", 0) or 0)
+    return f" + {n}" if n else ""
+
+
 def _f(x, fmt=".1f") -> str:
     return "" if x is None else format(x, fmt)
 
@@ -366,6 +377,9 @@ def markdown(out: dict) -> str:
     for a in algos:
         n, k = budget_config(a, st["budget"])
         cfg = str(n) if base(a) == "pf" else (f"{n} x {k} layers" if base(a) == "apf" else f"{n} x {k}")
+        lev = max((motions[m]["runs"][a].get("limb_evaluations_per_frame", 0) for m in names
+                   if a in motions[m]["runs"]), default=0)
+        cfg += f" + {lev} limb ev." if lev else ""    # the refinement's evaluations besides the budget
         cells = [label(a), cfg]
         for m in names:
             r = motions[m]["runs"].get(a)
@@ -439,7 +453,7 @@ def markdown(out: dict) -> str:
                   "|---|---|---|---|---|---|"]
         for r in sw["rows"]:
             lines.append(f"| {label(r['algorithm'])} | {r['particles']} x {r['iterations']} | "
-                         f"{r['evaluations_per_frame']} | {_f(r.get('device_ms'), '.2f')} | "
+                         f"{r['evaluations_per_frame']}{_limb(r)} | {_f(r.get('device_ms'), '.2f')} | "
                          f"{_f(r.get('host_ms'), '.2f')} | {_f(r.get('error_mm'))} |")
         lines += ["", "| device time per frame | best error [mm] | by |", "|---|---|---|"]
         for lim, b in sw.get("best_within_ms", {}).items():
@@ -724,7 +738,7 @@ def main(argv=None) -> int:
                 t0 = time.perf_counter()
                 row = done_rows.get((a, n, k))
                 if row is None:
-                    per_motion, dms, hms = {}, [], []
+                    per_motion, dms, hms, lev = {}, [], [], 0
                     for m in ev_names:
                         errs = []
                         for s in range(seeds):
@@ -736,11 +750,12 @@ def main(argv=None) -> int:
                                 st = cache[(m, a, n, k, s)] = {"seed": s, **run_stats(
                                     track_direct(mo, a, n, k, s, dev, sets.get(a, {})), mo.gt)}
                             errs.append(st["mean_mm"])
+                            lev = max(lev, int(st.get("limb_evaluations_per_frame", 0)))
                             dms.append(st["device_ms_per_frame"])
                             hms.append(st["host_ms_per_frame"])
                         per_motion[m] = float(np.mean(errs))
                     row = {"algorithm": a, "particles": n, "iterations": k, "evaluations_per_frame": n * k,
-                           "device_ms": float(np.median(dms)), "host_ms": float(np.median(hms)),
+                           "limb_evaluations_per_frame": lev, "device_ms": float(np.median(dms)), "host_ms": float(np.median(hms)),
                            "error_mm": float(np.mean(list(per_motion.values()))), "per_motion_mm": per_motion,
                            "seconds": time.perf_counter() - t0}
                 sw["rows"].append(row)
