@@ -11,7 +11,7 @@ iterations; APF with L layers of 10 N / L particles.
 """
 from __future__ import annotations
 
-from .base import Estimate, TrackerBase
+from .base import Estimate, TrackerBase, algorithm_key
 from .apf import APFTracker
 from .pf import PFTracker
 from .pfpso import PFPSOTracker
@@ -26,7 +26,7 @@ def Tracker(body, cameras, algorithm: str = "pfpso", particles: int = 300, itera
     """Make a tracker. ``iterations``/``swarms`` apply to PSO/PF-PSO (PSO uses one swarm unless given);
     ``swarms`` defaults to 4 for PF-PSO and 1 for PSO; APF takes ``layers`` (default 5); PF ignores both."""
     from ..errors import InputError
-    algo = str(algorithm).lower().replace("-", "")
+    algo = algorithm_key(algorithm)
     cls = ALGORITHMS.get(algo)
     if cls is None:
         raise InputError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}",

@@ -84,6 +84,11 @@ RETILT_MARGIN = 0.002
 LIMB_REFINE = 32
 
 
+def algorithm_key(name) -> str:
+    """An algorithm's name as the trackers key it: lower case, no hyphen ("PF-PSO" -> "pfpso")."""
+    return str(name).lower().replace("-", "")
+
+
 def limb_refine_default(swarm: bool, ncam: int, prior: bool) -> int:
     """``limb_refine`` when not given: :data:`LIMB_REFINE` for a swarm (PSO, PF-PSO) of one sequence over 3+
     cameras without the motion prior, else 0.  With 2 cameras there is no majority for the robust gain (and the

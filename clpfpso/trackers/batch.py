@@ -32,7 +32,7 @@ import pyopencl as cl
 from ..errors import InputError
 from ..fitness import canvas_size
 from ..layout import NDOF
-from .base import Estimate
+from .base import Estimate, algorithm_key
 
 BATCH_ALGORITHMS = ("pso", "pfpso")
 
@@ -74,7 +74,7 @@ class BatchTracker:
     def __init__(self, body, cameras, B: int, seeds, algorithm: str = "pfpso", particles: int = 300,
                  iterations: int = 10, swarms: int | None = None, device=None, **tuning):
         from . import Tracker
-        algo = str(algorithm).lower().replace("-", "")
+        algo = algorithm_key(algorithm)
         if algo not in BATCH_ALGORITHMS:
             raise InputError(f"a batch tracker runs {', '.join(BATCH_ALGORITHMS)}, not {algorithm!r}",
                              field="algorithm")

@@ -339,12 +339,12 @@ def _batch_tracker(runs):
     """``(BatchTracker, None)`` for the prepared runs, or ``(None, why)`` where the batch tracker does not take
     their settings (an InputError of its own); a device fault is raised (one line)."""
     from ..device import DeviceSet, device_faults
-    from .base import limb_refine_default
+    from .base import algorithm_key, limb_refine_default
     from .batch import BATCH_ALGORITHMS, BatchTracker
     kw = runs[0].tracker_kwargs()
     if isinstance(kw["device"], DeviceSet):
         return None, "several devices"
-    swarm = str(kw.get("algorithm", "")).lower().replace("-", "") in BATCH_ALGORITHMS
+    swarm = algorithm_key(kw.get("algorithm", "")) in BATCH_ALGORITHMS
     prior = float(kw.get("prior_weight") or 0.0) > 0
     if kw.get("limb_refine") is None and limb_refine_default(swarm, len(runs[0].cameras), prior):
         # track() refines a swarm's limbs by default, a batch does not: each sequence runs on its own so that its
