@@ -24,9 +24,8 @@ from pathlib import Path
 import common  # noqa: F401
 from common import RESULTS, device_slug, environment, save_json, sequence
 
-# limb_refine=0: the trackers' limb refinement is not batched (with it every trial would run alone: this bench
-# times the batch path)
-TRACK = dict(algorithm="pfpso", particles=100, iterations=5, seed=0, overlays=False, limb_refine=0)
+# the trackers' defaults (the limb refinement on, batched with the swarm)
+TRACK = dict(algorithm="pfpso", particles=100, iterations=5, seed=0, overlays=False)
 WIDTH = 160
 
 

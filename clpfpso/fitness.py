@@ -557,15 +557,29 @@ class FitnessEvaluator:
         return e
 
     # ----- fused launches (the trackers' two-launch iterations, clpfpso.trackers.base) -------------------------
-    def fused_project_launch(self, name: str, n: int, *args, names) -> Launch:
-        """A launch of fused.cl kernel ``name`` (a particle move fused with the projection) for ``n``
-        particles: its arguments are ``args`` (``names``), then this evaluator's body, cameras and records.
-        One work-item per (particle, camera) or per particle as :attr:`project_per_camera` (the raster of
-        :meth:`fused_raster_launch` reads the same records)."""
+    def fused_kernel(self, files, name: str, defines=None):
+        """Kernel ``name`` of a program over ``files`` (fused.cl or a file that requires it) built with this
+        evaluator's projection defines, so that it writes the records :meth:`fused_raster_launch` reads, and
+        ``defines``."""
+        return self.dev.kernel(tuple(files), name, dict(self._size_defines,
+                                                        FUSED_PER_CAMERA=int(self.project_per_camera),
+                                                        **self._batch_defines, **(defines or {})))
+
+    @property
+    def fused_buffers(self) -> dict:
+        """This evaluator's device buffers for kernels fused with it: ``body``, ``cams`` (the arguments after a
+        fused move's own), ``rec`` (the records) and ``fcam`` (the per-camera fitness the fused raster writes,
+        ``(n, ncam)`` per sequence for a launch over n particles)."""
+        return {"body": self._d_body, "cams": self._d_cams, "rec": self._d_rec, "fcam": self._d_fcam}
+
+    def fused_project_launch(self, name: str, n: int, *args, names, files=FUSED_PROJECT_FILES,
+                             defines=None) -> Launch:
+        """A launch of fused.cl kernel ``name`` (a particle move fused with the projection; or of a kernel of
+        ``files`` built as :meth:`fused_kernel`) for ``n`` particles: its arguments are ``args`` (``names``),
+        then this evaluator's body, cameras and records.  One work-item per (particle, camera) or per particle
+        as :attr:`project_per_camera` (the raster of :meth:`fused_raster_launch` reads the same records)."""
         n = self._check_n(n)
-        k = self.dev.kernel(FUSED_PROJECT_FILES, name,
-                            dict(self._size_defines, FUSED_PER_CAMERA=int(self.project_per_camera),
-                                 **self._batch_defines))
+        k = self.fused_kernel(files, name, defines)
         big = self.dev.max_work_group_size >= 64
         return Launch(self.dev, k, name, *self._grid(cover(n * self.ncam if self.project_per_camera else n, 64),
                                                      64 if big else None), *args, self._d_body, self._d_cams, np.uint32(self.ncam), self._d_rec,

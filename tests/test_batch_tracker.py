@@ -19,6 +19,7 @@ CASES = {  # odd sizes: the last swarm is short (33 / 5), a swarm count that doe
     "pfpso-default": dict(algorithm="pfpso", particles=32, iterations=3, swarms=4),
     "pso": dict(algorithm="pso", particles=17, iterations=4, swarms=2, w_end=0.4),
     "pfpso-contours": dict(algorithm="pfpso", particles=16, iterations=3, swarms=2, contours="internal"),
+    "pfpso-norefine": dict(algorithm="pfpso", particles=16, iterations=3, swarms=2, limb_refine=0),
 }
 SEEDS = [5, 2**40 + 7, 123456789]  # the high key word differs too
 
@@ -35,12 +36,13 @@ def _sequences(dev, body, cams, B):
 
 
 def _record(est):
-    return np.concatenate([est.state, [est.fitness, est.info.get("best_particle", -1), est.info["lost"]]])
+    return np.concatenate([est.state, [est.fitness, est.info.get("best_particle", -1), est.info["lost"],
+                                       est.info.get("limb_gain", -1.0)]])
 
 
 def _single(dev, body, cams, case, seed, init, obs):
-    # a batch tracker does not refine limbs (clpfpso.trackers.batch); nor, here, the single one it is compared with
-    t = Tracker(body, cams, device=dev, size=(W, H), seed=seed, limb_refine=0, **case)
+    # with the same defaults as the batch (the limb refinement on: 4 cameras)
+    t = Tracker(body, cams, device=dev, size=(W, H), seed=seed, **case)
     t.initialize(state=init)
     return np.array([_record(t.step(o)) for o in obs])
 
@@ -57,6 +59,8 @@ def test_batch_equals_separate_runs(dev, case, B):
         want = _single(dev, body, cams, CASES[case], SEEDS[s], init, obs)
         assert np.all(np.isfinite(want))
         assert got[:, s].tobytes() == want.tobytes(), (s, np.abs(got[:, s] - want).max())
+    # the limb refinement (on by default with these 3 cameras) adopted poses, the same ones (its gain recorded)
+    assert np.any(got[..., -1] > 0) == (case != "pfpso-norefine")
     # a test that cannot fail is a defect: the sequences' estimates differ from each other, and they moved
     if B > 1:
         assert got[:, 0, :26].tobytes() != got[:, 1, :26].tobytes()
@@ -82,7 +86,7 @@ def test_batch_of_subjects_and_rigs_equals_separate_runs(dev, case):
     bt.initialize(states=[init for init, _ in seqs])
     got = np.array([[_record(e) for e in bt.step([obs[k] for _, obs in seqs])] for k in range(FRAMES)])
     for s, (init, obs) in enumerate(seqs):
-        t = Tracker(bodies[s], rigs[s], device=dev, size=(W, H), seed=SEEDS[s], limb_refine=0, **CASES[case])
+        t = Tracker(bodies[s], rigs[s], device=dev, size=(W, H), seed=SEEDS[s], **CASES[case])
         t.initialize(state=init)
         want = np.array([_record(t.step(o)) for o in obs])
         assert got[:, s].tobytes() == want.tobytes(), (s, np.abs(got[:, s] - want).max())
@@ -127,7 +131,7 @@ def test_launches_per_frame_do_not_depend_on_B(dev, algorithm):
         counts[B] = rec.kernels
     # one single-sequence tracker's frame, the same settings
     init, obs = _sequences(dev, body, cams, 1)[0]
-    t = Tracker(body, cams, device=dev, size=(W, H), seed=0, limb_refine=0, **kw)
+    t = Tracker(body, cams, device=dev, size=(W, H), seed=0, **kw)
     t.initialize(state=init)
     t.step(obs[0])
     with launch.record() as rec:
@@ -165,21 +169,26 @@ def test_batch_gpu_kernel_variants(dev, n, wg):
     body, cams = BodyModel(), _cameras()
     B = 3
     seqs = _sequences(dev, body, cams, B)
-    case = dict(algorithm="pfpso", particles=n, iterations=3, swarms=3)
+    # with the limb refinement (8 candidates: 33 rows), whose selection projects per camera here
+    case = dict(algorithm="pfpso", particles=n, iterations=3, swarms=3, limb_refine=8)
 
     def fitness(batch):
-        return FitnessEvaluator(dev, body, cams, size=(W, H), max_particles=n, work_group_size=wg,
+        return FitnessEvaluator(dev, body, cams, size=(W, H), max_particles=max(n, 33), work_group_size=wg,
                                 project_per_camera=True, vector_spans=False, group_argmin=True, batch=batch)
     bt = BatchTracker(body, cams, B, seeds=SEEDS, device=dev, fitness=fitness(B), **case)
     bt.initialize(states=[init for init, _ in seqs])
     got = np.array([[_record(e) for e in bt.step([obs[k] for _, obs in seqs])] for k in range(FRAMES)])
     for s, (init, obs) in enumerate(seqs):
-        t = Tracker(body, cams, device=dev, seed=SEEDS[s], fitness=fitness(1), limb_refine=0, **case)
+        t = Tracker(body, cams, device=dev, seed=SEEDS[s], fitness=fitness(1), **case)
         t.initialize(state=init)
         want = np.array([_record(t.step(o)) for o in obs])
         assert got[:, s].tobytes() == want.tobytes(), (s, np.abs(got[:, s] - want).max())
     with pytest.raises(InputError, match="sequences"):
         Tracker(body, cams, device=dev, seed=1, fitness=fitness(2), **case)
+    # the refinement's rows must fit the batched evaluator (one sequence falls back to the host driver)
+    small = FitnessEvaluator(dev, body, cams, size=(W, H), max_particles=n, batch=B)
+    with pytest.raises(InputError, match="limb_refine=8 needs a fitness evaluator for 33"):
+        BatchTracker(body, cams, B, seeds=SEEDS, device=dev, fitness=small, **case)
 
 
 def test_evaluator_per_sequence_blocks(dev):

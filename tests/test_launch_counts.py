@@ -23,12 +23,13 @@ W, H = 32, 24
 # layer: resampling 2, diffuse + projection 1, raster + combine 1, beta + log-weights 1; + weighted mean 1.
 # The swarms are counted without the limb refinement after the frame (limb_refine=0); "pfpso-refined" is PF-PSO
 # with its default refinement on the device (refine.cl, the same launches every frame: per round the candidates
-# 1, their fitness 2 (projection, raster), the selection 1, the combination's fitness 2; the finish 1).
+# with their projection 1, their raster 1, the selection with the combination's projection 1, its raster 1;
+# the finish 1).
 BOUNDS = {
     "pf": (dict(particles=4000), 6, 1),
     "pso": (dict(particles=300, iterations=10, swarms=1, limb_refine=0), 22, 0),
     "pfpso": (dict(particles=300, iterations=10, swarms=4, limb_refine=0), 24, 0),
-    "pfpso-refined": (dict(algorithm="pfpso", particles=300, iterations=10, swarms=4), 24 + 3 * 6 + 1, 0),
+    "pfpso-refined": (dict(algorithm="pfpso", particles=300, iterations=10, swarms=4), 24 + 3 * 4 + 1, 0),
     "apf": (dict(particles=500, layers=5), 27, 5),
 }
 

@@ -68,7 +68,7 @@ def test_robust_gain_ignores_a_move_that_one_camera_alone_asks_for():
 
 # ----- kernels against their twins ---------------------------------------------------------------------------
 def _program(dev, wg):
-    return dev.program(("philox.cl", "refine.cl"), {"LR_WG": wg})
+    return dev.program(("refine.cl",), {"LR_WG": wg})
 
 
 def _work_groups(dev):
@@ -107,7 +107,8 @@ def test_limb_candidates_kernel_matches_its_twin(dev, k, round_):
         base = est[:NDOF] if round_ == 0 else (comb if c < 0 else px[c])
         want = R.trk_limb_candidates(base, k, 0.25, nu, LO, HI, seed=(3 << 32) | 9, frame=7, round_=round_)
         d_x = dev.empty(nrows * NDOF * 4)
-        bufs = [dev.to_device(a) for a in (px, pf, comb, combf, sel, np.array([gs], np.float32), est)]
+        fsel = np.concatenate([pf[0], pf[sel[1]]])                  # limb_select's (row 0, single row)
+        bufs = [dev.to_device(a) for a in (px, fsel, comb, combf, sel, np.array([gs], np.float32), est)]
         knl = cl.Kernel(prg, "limb_candidates")
         for ls in (1, 8):
             knl(dev.queue, (-(-nrows // ls) * ls,), (ls,), d_x, *bufs, lo, hi, u32(9), u32(3),
@@ -141,10 +142,12 @@ def test_limb_select_kernel_matches_its_twin_bit_for_bit(dev, k, ncam):
     comb, ng, single, gs = R.trk_limb_select(x, f, k)
     assert ng > 0
     for wg in _work_groups(dev):
-        d_comb, d_sel, d_gs = dev.empty(NDOF * 4), dev.empty(8), dev.empty(4)
-        cl.Kernel(_program(dev, wg), "limb_select")(dev.queue, (wg,), (wg,), dev.to_device(x), dev.to_device(f), np.uint32(k),
-                        np.uint32(ncam), d_comb, d_sel, d_gs)
+        d_comb, d_sel, d_gs, d_fsel = dev.empty(NDOF * 4), dev.empty(8), dev.empty(4), dev.empty(8 * ncam)
+        cl.Kernel(_program(dev, wg), "limb_select")(dev.queue, (wg,), (wg,), dev.to_device(x), dev.to_device(f),
+                                                    np.uint32(k), np.uint32(ncam), d_comb, d_sel, d_gs, d_fsel)
         assert dev.from_device(d_comb, NDOF, np.float32).tobytes() == comb.tobytes(), wg
+        fsel = dev.from_device(d_fsel, 2 * ncam, np.float32)
+        assert fsel.tobytes() == np.concatenate([f[0], f[single]]).tobytes(), wg
         assert list(dev.from_device(d_sel, 2, np.int32)) == [ng, single], wg
         assert dev.from_device(d_gs, 1, np.float32)[0] == gs, wg
     # nothing gains: sel (0, 0), the base as the combination
@@ -152,9 +155,9 @@ def test_limb_select_kernel_matches_its_twin_bit_for_bit(dev, k, ncam):
     f2[1:] = np.float32(0.5)
     comb, ng, single, gs = R.trk_limb_select(x, f2, k)
     assert (ng, single, gs) == (0, 0, -np.inf) and np.array_equal(comb, x[0])
-    d_comb, d_sel, d_gs = dev.empty(NDOF * 4), dev.empty(8), dev.empty(4)
-    cl.Kernel(_program(dev, 8), "limb_select")(dev.queue, (8,), (8,), dev.to_device(x), dev.to_device(f2), np.uint32(k), np.uint32(ncam),
-                    d_comb, d_sel, d_gs)
+    d_comb, d_sel, d_gs, d_fsel = dev.empty(NDOF * 4), dev.empty(8), dev.empty(4), dev.empty(8 * ncam)
+    cl.Kernel(_program(dev, 8), "limb_select")(dev.queue, (8,), (8,), dev.to_device(x), dev.to_device(f2),
+                                               np.uint32(k), np.uint32(ncam), d_comb, d_sel, d_gs, d_fsel)
     assert list(dev.from_device(d_sel, 2, np.int32)) == [0, 0]
     assert dev.from_device(d_gs, 1, np.float32)[0] == -np.inf
 
@@ -182,9 +185,11 @@ def test_limb_finish_kernel_matches_its_twin(dev, kind):
                 pbest0 = rng.normal(size=(n, NDOF)).astype(np.float32)
                 pbf0 = rng.uniform(size=n).astype(np.float32)
                 d_est, d_pb, d_pbf, d_out = (dev.to_device(a) for a in (est, pbest0, pbf0, np.zeros(4, np.float32)))
-                bufs = [dev.to_device(a) for a in (px, pf, comb, combf, sel, np.array([gs], np.float32))]
-                knl(dev.queue, (wg,), (wg,), *bufs, d_est, d_pb, d_pbf, np.uint32(rows), dev.to_device(camw),
-                    np.float32(1.0 / ncam), np.float32(margin), np.uint32(ncam), d_out)
+                fsel = np.concatenate([pf[0], pf[sel[1]]])
+                bufs = [dev.to_device(a) for a in (px, fsel, comb, combf, sel, np.array([gs], np.float32))]
+                knl(dev.queue, (wg,), (wg,), *bufs, np.uint32(len(px)), d_est, d_pb, d_pbf, np.uint32(rows),
+                    np.uint32(n), dev.to_device(camw), np.float32(1.0 / ncam), np.float32(margin), np.uint32(ncam),
+                    d_out)
                 out = dev.from_device(d_out, 4, np.float32)
                 e, pb, pbf = (dev.from_device(b, s, np.float32) for b, s in ((d_est, NDOF + 3), (d_pb, (n, NDOF)),
                                                                              (d_pbf, n)))

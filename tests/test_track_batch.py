@@ -14,8 +14,8 @@ from clpfpso.errors import InputError
 from clpfpso.trackers.run import track_batch
 
 WIDTH = 160
-# limb_refine=0: a batch does not refine limbs (track()'s default for one sequence; see the test below)
-TRACK = dict(algorithm="pfpso", particles=16, iterations=3, swarms=2, seed=11, working_width=WIDTH, limb_refine=0)
+# the trackers' defaults otherwise: the limb refinement on (4 cameras), batched as for one sequence
+TRACK = dict(algorithm="pfpso", particles=16, iterations=3, swarms=2, seed=11, working_width=WIDTH)
 LENGTHS = {"a": 5, "b": 3, "c": 4}  # b ends first: a and c go on with its slot fed its last observation
 
 
@@ -50,6 +50,7 @@ def test_lockstep_equals_separate_runs(dev, trials, tmp_path):
         assert res.frames == list(range(LENGTHS[n]))
         rep = json.loads((out / "report.json").read_text())
         assert rep["complete"] and rep["batch"] == {"sequences": 3, "index": ["a", "b", "c"].index(n)}
+        assert rep["settings"]["limb_refine"] > 0          # the default refinement, batched
         ref = clpfpso.track(trials / n, out=tmp_path / "ref" / n, device=dev, overlays=False, **TRACK)
         assert _files(out) == _files(tmp_path / "ref" / n), n
         assert np.array_equal(res.states, ref.states) and np.array_equal(res.errors, ref.errors)
@@ -62,17 +63,17 @@ def test_lockstep_equals_separate_runs(dev, trials, tmp_path):
         json.loads((trials / "a" / "calibration.json").read_text())
 
 
-def test_default_limb_refine_runs_each_sequence_alone_with_track_s_result(dev, trials, tmp_path):
-    """track()'s default refines a swarm's limbs, which the batch tracker does not: without limb_refine=0 each
-    sequence runs on its own (the report says why) and gives track()'s files."""
-    kw = {k: v for k, v in TRACK.items() if k != "limb_refine"}
+def test_without_limb_refine_a_batch_gives_track_s_result_too(dev, trials, tmp_path):
+    """limb_refine=0 (the paper's algorithms) batched: still track()'s files, and others than with the default."""
+    kw = dict(TRACK, limb_refine=0)
     got = track_batch([trials / "a", trials / "c"], [tmp_path / "a", tmp_path / "c"], device=dev, overlays=False,
                       frames=(0, 3), **kw)
     for n, res in zip("ac", got):
-        assert res.report["batch"]["sequences"] == 1 and "limb_refine" in res.report["batch"]["why"]
-        assert res.report["settings"]["limb_refine"] > 0
+        assert res.report["batch"]["sequences"] == 2 and res.report["settings"]["limb_refine"] == 0
         clpfpso.track(trials / n, out=tmp_path / "ref" / n, device=dev, overlays=False, frames=(0, 3), **kw)
         assert _files(tmp_path / n) == _files(tmp_path / "ref" / n), n
+        clpfpso.track(trials / n, out=tmp_path / "dflt" / n, device=dev, overlays=False, frames=(0, 3), **TRACK)
+        assert _files(tmp_path / n) != _files(tmp_path / "dflt" / n), n
 
 
 def _frames(path):

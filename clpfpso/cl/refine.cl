@@ -1,14 +1,16 @@
-// clpfpso-requires: philox.cl reduce.cl batch.cl trackers.cl
+// clpfpso-requires: fused.cl
 /* refine.cl -- limb refinement on the device (clpfpso/trackers/refine.py; numpy twins: clpfpso/reference.py,
  * section "refine.cl").
  *
  * After a frame's search each limb (4 DOFs from trackers.cl's LARM0, RARM0, LLEG0, RLEG0) is searched on its own
- * with the rest of the body held, in rounds from wide to narrow.  A round is
- *   limb_candidates (base pose + 4 k candidates) -> fitness per camera -> limb_select -> fitness of the
- *   combination (every gaining limb at once)
- * and its outcome (lr_choice) is read by the next round's limb_candidates and, after the last, by limb_finish,
- * which adopts the best pose into the estimate record and the first rows of p_best.  No host round trip: the
- * host enqueues every launch of the frame and reads the estimate once.
+ * with the rest of the body held, in rounds from wide to narrow.  A round scores the base pose and 4 k
+ * candidates per camera, selects each limb's best, and scores the combination (every gaining limb at once),
+ * fused as fused.cl's moves are: limb_candidates_project (the rows, projected) -> the fused raster (per-camera
+ * fitness) -> limb_select_project (the selection and the combination, projected) -> the one-row raster; its
+ * outcome (lr_choice) is read by the next round's candidates and, after the last, by limb_finish, which adopts
+ * the best pose into the estimate record and the first rows of p_best: 4 launches a round, 13 a frame.  No host
+ * round trip: the host enqueues every launch of the frame and reads the estimate once.  Batched (batch.cl) like
+ * the trackers' fused launches.
  *
  * Gains (lr_gain) are float32 sums in camera order: a candidate's per-camera gains over the base, less the
  * largest (3+ cameras: a move that only one view asks for gains nothing).  limb_select and limb_finish run as
@@ -44,42 +46,38 @@ inline float lr_gain(__global const float *fb, __global const float *fc, const u
     return isnan(s) ? -INFINITY : s;
 }
 
-/* a round's outcome from its rows' per-camera fitness pf, the combination's combf and limb_select's sel
- * (ngains, single row) and gsingle (reference.trk_limb_choice): a row of the round, or -1 for the combination */
-inline int lr_choice(__global const float *pf, __global const float *combf, __global const int *sel,
+/* a round's outcome (reference.trk_limb_choice) from limb_select's fsel = (f0: the base row's per-camera
+ * fitness, the single row's), the combination's combf, sel = (ngains, single row) and gsingle: a row of the
+ * round (0: the base kept), or -1 for the combination */
+inline int lr_choice(__global const float *fsel, __global const float *combf, __global const int *sel,
                      __global const float *gsingle, const uint ncam)
 {
     const int ng = sel[0];
     if (ng == 0) return 0;
     if (ng == 1) return sel[1];
-    return lr_gain(pf, combf, ncam) > gsingle[0] ? -1 : sel[1];
+    return lr_gain(fsel, combf, ncam) > gsingle[0] ? -1 : sel[1];
 }
 
-/* Rows 0 .. 4 k of x: row 0 the round's base (the estimate record's pose in round 0, else the previous round's
- * outcome: rows px / per-camera fitness pf, the combination comb / combf), row 1 + c candidate c = l k + j of
- * limb l (reference.trk_limb_candidates).  One work-item per row. */
-__kernel void limb_candidates(__global float *x, __global const float *px, __global const float *pf,
-                              __global const float *comb, __global const float *combf, __global const int *sel,
-                              __global const float *gsingle, __global const float *est,
-                              __constant const float *lower, __constant const float *upper, const uint key_lo,
-                              const uint key_hi, __global const uint *framep, const uint round_,
-                              const uint stream, const uint k, const uint nu, const float spread,
-                              const uint ncam)
+/* the round's base pose: the estimate record's in round 0, else the previous round's outcome (its rows px) */
+inline __global const float *lr_base(const uint round_, __global const float *est, __global const float *px,
+                                     __global const float *fsel, __global const float *comb,
+                                     __global const float *combf, __global const int *sel,
+                                     __global const float *gsingle, const uint ncam)
 {
-    const uint i = get_global_id(0);
-    if (i > LR_NLIMB * k) return;
-    __global const float *base = est;
-    if (round_ > 0u) {
-        const int c = lr_choice(pf, combf, sel, gsingle, ncam);
-        base = c < 0 ? comb : px + (size_t)c * NDOF;
-    }
-    __global float *out = x + (size_t)i * NDOF;
+    if (round_ == 0u) return est;
+    const int c = lr_choice(fsel, combf, sel, gsingle, ncam);
+    return c < 0 ? comb : px + (size_t)c * NDOF;
+}
+
+/* row i of a round (reference.trk_limb_candidates): 0 the base, 1 + c candidate c = l k + j of limb l */
+inline void lr_row(float *out, const uint i, __global const float *base, const uint k, const uint nu,
+                   const float spread, __constant const float *lower, __constant const float *upper,
+                   const uint2 key, const uint frame, const uint round_, const uint stream)
+{
     for (int d = 0; d < NDOF; ++d) out[d] = base[d];
     if (i == 0u) return;
     const uint c = i - 1u, li = c / k, j = c % k;
     const int d0 = lr_first(li);
-    const uint2 key = (uint2)(key_lo, key_hi);
-    const uint frame = framep[0];
     if (j < nu) {
         const float4 u = philox_uniform4(key, trk_ctr(0u, c, frame, round_, stream));
         for (int w = 0; w < LIMB_DOF; ++w) {
@@ -93,17 +91,14 @@ __kernel void limb_candidates(__global float *x, __global const float *px, __glo
     }
 }
 
-/* One work-group: each limb's first best candidate by lr_gain over row 0 (argmax with the lower index among
- * equals), then sel = (number of gaining limbs, row of the one that gains most or 0), gsingle = its gain
- * (-inf when none) and comb = row 0 with every gaining limb's best DOFs (reference.trk_limb_select). */
-__kernel __attribute__((reqd_work_group_size(LR_WG, 1, 1)))
-void limb_select(__global const float *x, __global const float *f, const uint k, const uint ncam,
-                 __global float *comb, __global int *sel, __global float *gsingle)
+/* The whole work-group: each limb's first best candidate by lr_gain over row 0 of the round's rows' per-camera
+ * fitness f (argmax, the lower index among equals) into l_bg / l_bj; then item 0 writes sel = (number of gaining
+ * limbs, the row of the one that gains most or 0), gsingle = its gain (-inf when none) and fsel = (f of row 0,
+ * f of that row) (reference.trk_limb_select) */
+inline void lr_select(__global const float *f, const uint k, const uint ncam, __global int *sel,
+                      __global float *gsingle, __global float *fsel, __local float *l_g, __local uint *l_j,
+                      __local float *l_bg, __local uint *l_bj)
 {
-    __local float l_g[LR_WG];
-    __local uint l_j[LR_WG];
-    __local float l_bg[LR_NLIMB];
-    __local uint l_bj[LR_NLIMB];
     const uint l = get_local_id(0);
     for (uint li = 0; li < LR_NLIMB; ++li) {
         float bg = -INFINITY;
@@ -133,36 +128,105 @@ void limb_select(__global const float *x, __global const float *f, const uint k,
         sel[0] = ng;
         sel[1] = single;
         gsingle[0] = gt;
-    }
-    for (uint d = l; d < NDOF; d += LR_WG) {
-        float v = x[d];
-        for (uint li = 0; li < LR_NLIMB; ++li) {
-            const int d0 = lr_first(li);
-            if (l_bg[li] > 0.0f && (int)d >= d0 && (int)d < d0 + LIMB_DOF)
-                v = x[(size_t)(1u + li * k + l_bj[li]) * NDOF + d];
+        for (uint q = 0; q < ncam; ++q) {
+            fsel[q] = f[q];
+            fsel[ncam + q] = f[(size_t)single * ncam + q];
         }
-        comb[d] = v;
     }
 }
 
-/* One work-group after the last round: its outcome (lr_choice) is the best pose; its fitness
+/* the combination: row 0 of x with every gaining limb's best DOFs (after lr_select) */
+inline void lr_comb(float *out, __global const float *x, const uint k, __local const float *l_bg,
+                    __local const uint *l_bj)
+{
+    for (int d = 0; d < NDOF; ++d) out[d] = x[d];
+    for (uint li = 0; li < LR_NLIMB; ++li) {
+        if (!(l_bg[li] > 0.0f)) continue;
+        const int d0 = lr_first(li);
+        for (int w = 0; w < LIMB_DOF; ++w) out[d0 + w] = x[(size_t)(1u + li * k + l_bj[li]) * NDOF + d0 + w];
+    }
+}
+
+/* ----- the launches of a frame (clpfpso.trackers.refine.DeviceLimbRefiner) ----------------------------------- */
+
+/* Rows 0 .. 4 k of a round into x (one work-item per row, or per (row, camera): fused.cl's FUSED_PER_CAMERA),
+ * each projected into the fitness records rec as fused.cl does (the raster that follows scores them). ``combf``:
+ * the combination's per-camera fitness (the fused raster's per-camera output of the one-row launch). */
+__kernel void limb_candidates_project(__global float *x, __global const float *px, __global const float *fsel,
+                                      __global const float *comb, __global const float *combf,
+                                      __global const int *sel, __global const float *gsingle,
+                                      __global const float *est, __constant const float *lower,
+                                      __constant const float *upper, const uint key_lo, const uint key_hi,
+                                      __global const uint *framep, const uint round_, const uint stream,
+                                      const uint k, const uint nu, const float spread, const uint n,
+                                      __constant const float *body, __constant const float *cams, const uint ncam,
+                                      __global float *rec)
+{
+    uint p, c;
+    if (!fused_item(n, ncam, &p, &c)) return;
+    BATCH_SHIFT(x, n * NDOF); BATCH_SHIFT(px, n * NDOF); BATCH_SHIFT(fsel, 2 * ncam); BATCH_SHIFT(comb, NDOF);
+    BATCH_SHIFT(combf, ncam); BATCH_SHIFT(sel, 2); BATCH_SHIFT(gsingle, 1); BATCH_SHIFT(est, NDOF + 3);
+    BATCH_SHIFT(framep, BATCH_FRAME_WORDS); BATCH_SHIFT(rec, n * ncam * FIT_REC_FLOATS);
+    BATCH_SHIFT(body, BODY_PACKED_SIZE); BATCH_SHIFT(cams, ncam * FIT_CAMERA_FLOATS);
+    __global const float *base = lr_base(round_, est, px, fsel, comb, combf, sel, gsingle, ncam);
+    float xn[NDOF];
+    lr_row(xn, p, base, k, nu, spread, lower, upper, BATCH_KEY(key_lo, key_hi, framep), framep[0], round_, stream);
+    if (c == 0) {
+        for (int d = 0; d < NDOF; ++d) x[(size_t)p * NDOF + d] = xn[d];
+    }
+    fused_project(xn, p, c, body, cams, ncam, rec);
+}
+
+/* One work-group: lr_select over the round's rows (x, their per-camera fitness f), then the combination into
+ * comb and projected into the records of particle 0 (the one-row raster that follows scores it). */
+__kernel __attribute__((reqd_work_group_size(LR_WG, 1, 1)))
+void limb_select_project(__global const float *x, __global const float *f, const uint k, const uint n,
+                         __global float *comb, __global int *sel, __global float *gsingle, __global float *fsel,
+                         __constant const float *body, __constant const float *cams, const uint ncam,
+                         __global float *rec)
+{
+    __local float l_g[LR_WG];
+    __local uint l_j[LR_WG];
+    __local float l_bg[LR_NLIMB];
+    __local uint l_bj[LR_NLIMB];
+    BATCH_SHIFT(x, n * NDOF); BATCH_SHIFT(f, n * ncam); BATCH_SHIFT(comb, NDOF); BATCH_SHIFT(sel, 2);
+    BATCH_SHIFT(gsingle, 1); BATCH_SHIFT(fsel, 2 * ncam); BATCH_SHIFT(body, BODY_PACKED_SIZE);
+    BATCH_SHIFT(cams, ncam * FIT_CAMERA_FLOATS); BATCH_SHIFT(rec, ncam * FIT_REC_FLOATS);
+    lr_select(f, k, ncam, sel, gsingle, fsel, l_g, l_j, l_bg, l_bj);
+    const uint l = get_local_id(0);
+    float xc[NDOF];
+    lr_comb(xc, x, k, l_bg, l_bj);
+    if (l == 0u) {
+        for (int d = 0; d < NDOF; ++d) comb[d] = xc[d];
+    }
+#if FUSED_PER_CAMERA
+    for (uint c = l; c < ncam; c += LR_WG) fused_project(xc, 0u, c, body, cams, ncam, rec);
+#else
+    if (l == 0u) fused_project(xc, 0u, 0u, body, cams, ncam, rec);
+#endif
+}
+
+/* One work-group after the last round: its outcome (lr_choice) is the best pose, its fitness
  * f = fit_combine of its per-camera fitness (camw, scale: the evaluator's camera weights and 1 / mean_over).
  * Adopted when the estimate record est is finite, the pose differs from it and f < est[NDOF] - margin: written
- * to est (pose, fitness) and to the first ``rows`` rows of p_best (reference.trk_limb_finish).
- * out = (adopted 0/1, the estimate's fitness before, f). */
+ * to est (pose, fitness) and to the first ``rows`` rows of p_best (``npart`` rows a sequence)
+ * (reference.trk_limb_finish).  out = (adopted 0/1, the estimate's fitness before, f). */
 __kernel __attribute__((reqd_work_group_size(LR_WG, 1, 1)))
-void limb_finish(__global const float *px, __global const float *pf, __global const float *comb,
+void limb_finish(__global const float *px, __global const float *fsel, __global const float *comb,
                  __global const float *combf, __global const int *sel, __global const float *gsingle,
-                 __global float *est, __global float *pbest, __global float *pbest_f, const uint rows,
-                 __global const float *camw, const float scale, const float margin, const uint ncam,
-                 __global float *out)
+                 const uint nrows, __global float *est, __global float *pbest, __global float *pbest_f,
+                 const uint rows, const uint npart, __global const float *camw, const float scale,
+                 const float margin, const uint ncam, __global float *out)
 {
     __local int l_adopt;
     __local float l_f;
+    BATCH_SHIFT(px, nrows * NDOF); BATCH_SHIFT(fsel, 2 * ncam); BATCH_SHIFT(comb, NDOF); BATCH_SHIFT(combf, ncam);
+    BATCH_SHIFT(sel, 2); BATCH_SHIFT(gsingle, 1); BATCH_SHIFT(est, NDOF + 3); BATCH_SHIFT(pbest, npart * NDOF);
+    BATCH_SHIFT(pbest_f, npart); BATCH_SHIFT(out, 4);
     const uint l = get_local_id(0);
-    const int c = lr_choice(pf, combf, sel, gsingle, ncam);
+    const int c = lr_choice(fsel, combf, sel, gsingle, ncam);
     __global const float *best = c < 0 ? comb : px + (size_t)c * NDOF;
-    __global const float *bf = c < 0 ? combf : pf + (size_t)c * ncam;
+    __global const float *bf = c < 0 ? combf : (c == 0 ? fsel : fsel + ncam);
     if (l == 0u) {
         int finite = 1, same = 1;
         for (int d = 0; d < NDOF; ++d) {
@@ -186,6 +250,39 @@ void limb_finish(__global const float *px, __global const float *pf, __global co
     for (uint r = l; r < rows; r += LR_WG) pbest_f[r] = l_f;
     for (uint d = l; d < NDOF; d += LR_WG) est[d] = best[d];
     if (l == 0u) est[NDOF] = l_f;
+}
+
+/* ----- the same steps without the projection (tests/test_refine.py compares them with their twins) --------- */
+__kernel void limb_candidates(__global float *x, __global const float *px, __global const float *fsel,
+                              __global const float *comb, __global const float *combf, __global const int *sel,
+                              __global const float *gsingle, __global const float *est,
+                              __constant const float *lower, __constant const float *upper, const uint key_lo,
+                              const uint key_hi, __global const uint *framep, const uint round_,
+                              const uint stream, const uint k, const uint nu, const float spread,
+                              const uint ncam)
+{
+    const uint i = get_global_id(0);
+    if (i > LR_NLIMB * k) return;
+    __global const float *base = lr_base(round_, est, px, fsel, comb, combf, sel, gsingle, ncam);
+    float xn[NDOF];
+    lr_row(xn, i, base, k, nu, spread, lower, upper, (uint2)(key_lo, key_hi), framep[0], round_, stream);
+    for (int d = 0; d < NDOF; ++d) x[(size_t)i * NDOF + d] = xn[d];
+}
+
+__kernel __attribute__((reqd_work_group_size(LR_WG, 1, 1)))
+void limb_select(__global const float *x, __global const float *f, const uint k, const uint ncam,
+                 __global float *comb, __global int *sel, __global float *gsingle, __global float *fsel)
+{
+    __local float l_g[LR_WG];
+    __local uint l_j[LR_WG];
+    __local float l_bg[LR_NLIMB];
+    __local uint l_bj[LR_NLIMB];
+    lr_select(f, k, ncam, sel, gsingle, fsel, l_g, l_j, l_bg, l_bj);
+    float xc[NDOF];
+    lr_comb(xc, x, k, l_bg, l_bj);
+    if (get_local_id(0) == 0u) {
+        for (int d = 0; d < NDOF; ++d) comb[d] = xc[d];
+    }
 }
 
 #endif

@@ -127,9 +127,9 @@ class TrackerBase:
         scored (34 evaluations, one host round trip); when one fits better by ``tilt_margin``
         (:data:`RETILT_MARGIN`), it is the frame's estimate and a quarter of the swarms' p_best start the next
         frame from it; the frame's ``info["pelvis_retilt"]`` names the offset; not batched);
-        ``limb_refine`` (PSO and PF-PSO of one sequence: candidates per limb and round, default
-        :data:`LIMB_REFINE` with 3+ cameras and no motion prior, else 0 = off; 0 for PF, APF and batched
-        trackers; ``clpfpso track --set limb_refine=0`` switches it off): after each frame each
+        ``limb_refine`` (PSO and PF-PSO: candidates per limb and round, default :data:`LIMB_REFINE` with 3+
+        cameras and no motion prior, else 0 = off; 0 for PF and APF; ``clpfpso track --set limb_refine=0``
+        switches it off): after each frame each
         limb (arm: shoulder + elbow, leg: hip + knee) is searched on its own with the rest of the body held,
         3 rounds from wide to narrow (clpfpso.trackers.refine); a move counts only when the cameras without the
         one that gains most still gain (a prop or a broken silhouette in one view does not pull a limb); the
@@ -217,28 +217,37 @@ class TrackerBase:
         self.frame = 0
         self.initialized = False
         self._build()
-        refinable = hasattr(self, "d_pbest") and self.B == 1
+        swarm = hasattr(self, "d_pbest")
+        # the limb refinement runs on the device when one FitnessEvaluator holds all cameras (and its rows), else
+        # on the host; batched sequences need the device (refine.cl is batched, the host driver is not)
+        on_device = limb_on_device and type(self.fitness) is FitnessEvaluator
+        limbs_ok = swarm and (self.B == 1 or on_device)
         prior = float(getattr(getattr(self, "swarm", None), "prior_weight", 0.0)) > 0
         if limb_refine is None:
-            limb_refine = limb_refine_default(refinable, len(self.cameras), prior)
+            limb_refine = limb_refine_default(limbs_ok, len(self.cameras), prior)
         if isinstance(limb_refine, bool) or int(limb_refine) != limb_refine or int(limb_refine) < 0:
             raise InputError(f"limb_refine must be an integer >= 0, got {limb_refine!r}", field="limb_refine")
         self.limb_refine = t["limb_refine"] = int(limb_refine)
-        for name in ("tilt_refine", "limb_refine"):
-            if getattr(self, name) and not refinable:
-                raise InputError(f"{name} needs a swarm tracker (PSO, PF-PSO) of one sequence", field=name)
+        if self.tilt_refine and not (swarm and self.B == 1):
+            raise InputError("tilt_refine needs a swarm tracker (PSO, PF-PSO) of one sequence", field="tilt_refine")
+        if self.limb_refine and not limbs_ok:
+            raise InputError("limb_refine needs a swarm tracker (PSO, PF-PSO); batched, on one device",
+                             field="limb_refine")
         if self.limb_refine and prior:
             raise InputError("limb_refine scores bare fitness, the motion prior (prior_weight) adds to the swarm's: "
                              "use one of them", field="limb_refine")
-        # on the device when one FitnessEvaluator holds all cameras and the rows (else the host driver)
+        rows_needed = 1 + len(LIMB_FIRST) * self.limb_refine
+        if self.limb_refine and self.B > 1 and self.fitness.max_particles < rows_needed:
+            raise InputError(f"limb_refine={self.limb_refine} needs a fitness evaluator for {rows_needed} particles "
+                             f"(it holds {self.fitness.max_particles})", field="limb_refine")
         self._limb_dev = None
-        if (self.limb_refine and limb_on_device and type(self.fitness) is FitnessEvaluator
-                and self.fitness.max_particles >= 1 + len(LIMB_FIRST) * self.limb_refine):
+        if self.limb_refine and on_device and self.fitness.max_particles >= rows_needed:
             from .refine import DeviceLimbRefiner
-            self._limb_dev = DeviceLimbRefiner(self.dev, self.fitness, self.limb_refine, lower=self.d_lower,
+            self._limb_dev = DeviceLimbRefiner(self.fitness, self.limb_refine, lower=self.d_lower,
                                                upper=self.d_upper, key=self.key, frame_buf=self.d_frame,
                                                est=self.d_est, pbest=self.d_pbest, pbest_f=self.d_pbest_f,
-                                               rows=max(1, self.n // 4), margin=self.limb_margin)
+                                               rows=max(1, self.n // 4), npart=self.n,
+                                               margin=self.limb_margin, batch=self.B)
         unknown = sorted(set(tuning) - self.tuning.used)
         if unknown:
             raise InputError(f"unknown setting(s) {', '.join(unknown)} for {self.algorithm}; it takes "

@@ -19,7 +19,8 @@ run once per sequence with that sequence's host state swapped in (``_SeqState``)
 
 Limits (InputError): PSO and PF-PSO, on their fused path (one device, iterations >= 2, no partitioned stages,
 no motion prior); the same number of cameras, working canvas, fps and settings for all B sequences; no
-``camera_weighting``; every sequence advances one frame per ``step``.
+``camera_weighting`` or ``tilt_refine``; every sequence advances one frame per ``step``.  The limb refinement
+(``limb_refine``, on by default with 3+ cameras as for one sequence) runs batched on the device (refine.cl).
 """
 from __future__ import annotations
 
@@ -84,10 +85,9 @@ class BatchTracker:
         seeds = [int(s) for s in seeds]
         if len(seeds) != self.B:
             raise InputError(f"{len(seeds)} seeds for {self.B} sequences", field="seeds")
-        for name in ("camera_weighting", "tilt_refine", "limb_refine"):
+        for name in ("camera_weighting", "tilt_refine"):
             if tuning.get(name):
                 raise InputError(f"{name} is not batched", field=name)
-        tuning["limb_refine"] = 0   # (a single-sequence swarm refines its limbs by default: base.LIMB_REFINE)
         self.seeds = seeds
         bodies, rigs = _per_sequence(body, cameras, self.B)
         if tuning.get("size") is None:  # one canvas that holds every rig's cameras
@@ -171,6 +171,10 @@ class BatchTracker:
         start = self._write_frames()
         t._c_motion()
         t._enqueue_frame(self._seqs[0].frame)
+        limbs = t._limb_dev
+        if limbs is not None:   # every sequence's limbs in the same launches (refine.cl, batched)
+            limbs.enqueue()
+            limbs.read_outcome()
         rec = np.empty((self.B, NDOF + 3), np.float32)
         done = cl.enqueue_copy(self.dev.queue, rec, t.d_est, is_blocking=False)
         done.wait()
@@ -178,6 +182,8 @@ class BatchTracker:
         ests = []
         for s in range(self.B):
             self._swap_in(s)
+            if limbs is not None:
+                t._limb_gain = limbs.outcome(s)
             ests.append(t._finish_frame(rec[s]))
             self._swap_out(s)
         return ests

@@ -33,7 +33,7 @@ from ..reference import (LIMB_FIRST, LIMB_WIDTH, trk_limb_candidates, trk_limb_c
 # (only in the first round: a limb lost for several frames is not near its last estimate any more)
 LIMB_SPREADS = (0.6, 0.25, 0.1)
 LIMB_UNIFORM = 0.25
-_PROGRAM = ("philox.cl", "refine.cl")
+_PROGRAM = ("refine.cl",)   # requires fused.cl and what it requires
 
 robust_gain = trk_robust_gain
 
@@ -61,62 +61,75 @@ def refine_limbs(base, evaluate, lower, upper, seed: int, frame: int, k: int, sp
 
 
 class DeviceLimbRefiner:
-    """The limb refinement of one tracker on its device: :meth:`enqueue` adds the rounds after the frame's
-    search (they read the estimate record and write it, and the first ``rows`` rows of p_best, when the best pose
-    fits better by ``margin``); :meth:`outcome` reads what the last frame's refinement did.
+    """The limb refinement of a tracker on its device (refine.cl): :meth:`enqueue` adds the rounds after the
+    frame's search (they read the estimate record ``est`` and, when the best pose fits better by ``margin``,
+    write it and the first ``rows`` of the ``npart`` rows of p_best); :meth:`outcome` reads what the last frame's
+    refinement did.  ``batch`` sequences in the same launches (batch.cl) as the tracker's.
 
-    Launches per frame: per round candidates, the fitness of the rows and of the combination (2 each) and the
-    selection; then the finish: 3 x 6 + 1.  Needs one FitnessEvaluator that holds ``1 + 4 k`` particles."""
+    Launches per frame, fused with the fitness (FitnessEvaluator.fused_kernel / fused_raster_launch): per round
+    the rows projected, their raster, the selection with the combination projected, its raster; then the finish:
+    3 x 4 + 1.  Needs a FitnessEvaluator that holds ``1 + 4 k`` particles."""
 
-    def __init__(self, dev, fitness, k: int, *, lower, upper, key, frame_buf, est, pbest, pbest_f, rows: int,
-                 margin: float, spreads=LIMB_SPREADS, uniform: float = LIMB_UNIFORM, work_group: int | None = None):
-        self.dev, self.fitness, self.k, self.spreads = dev, fitness, int(k), tuple(spreads)
-        self.nrows = 1 + len(LIMB_FIRST) * self.k
-        ncam = fitness.ncam
+    def __init__(self, fitness, k: int, *, lower, upper, key, frame_buf, est, pbest, pbest_f, rows: int,
+                 npart: int, margin: float, batch: int = 1, spreads=LIMB_SPREADS,
+                 uniform: float = LIMB_UNIFORM, work_group: int | None = None):
+        dev = fitness.dev
+        self.dev, self.fitness, self.k, self.spreads, self.B = dev, fitness, int(k), tuple(spreads), int(batch)
+        self.nrows = nrows = 1 + len(LIMB_FIRST) * self.k
+        ncam, B = fitness.ncam, self.B
         wg = int(work_group or max(1, min(64, dev.max_work_group_size)))
-        prg = dev.program(_PROGRAM, {"LR_WG": wg})
+        defines = {"LR_WG": wg}
+        fb = fitness.fused_buffers
         f4 = 4
-        self.d_x = [dev.empty(self.nrows * NDOF * f4) for _ in range(2)]   # a round's rows, alternating
-        self.d_f = [dev.empty(self.nrows * ncam * f4) for _ in range(2)]   # their per-camera fitness
-        self.d_comb, self.d_combf = dev.empty(NDOF * f4), dev.empty(ncam * f4)
-        self.d_sel = dev.to_device(np.zeros(2, np.int32))
-        self.d_gsingle = dev.to_device(np.zeros(1, np.float32))
-        self.d_out = dev.to_device(np.zeros(4, np.float32))
-        self.out = np.zeros(4, np.float32)
+        self.d_x = [dev.empty(B * nrows * NDOF * f4) for _ in range(2)]   # a round's rows, alternating
+        self.d_comb, self.d_fsel = dev.empty(B * NDOF * f4), dev.empty(B * 2 * ncam * f4)
+        self.d_sel = dev.to_device(np.zeros(2 * B, np.int32))
+        self.d_gsingle = dev.to_device(np.zeros(B, np.float32))
+        self.d_fout = dev.empty(B * nrows * f4)      # the rasters' combined fitness (not used: fcam is)
+        self.d_out = dev.to_device(np.zeros(4 * B, np.float32))
+        # the fused rasters' last-block-done counters (batch.cl: 2 n + 1 a sequence; zero between launches)
+        counts = dev.to_device(np.zeros(B * (2 * nrows + 1), np.uint32))
+        self.out = np.zeros((B, 4), np.float32)
         u32, f32 = np.uint32, np.float32
-        self._rounds = []
+        names = ("x", "px", "fsel", "comb", "combf", "sel", "gsingle", "est", "lower", "upper", "key_lo", "key_hi",
+                 "framep", "round", "stream", "k", "nu", "spread", "n")
+        self._launches = []
         for r, spread in enumerate(self.spreads):
-            x, px, pf = self.d_x[r % 2], self.d_x[(r + 1) % 2], self.d_f[(r + 1) % 2]
-            ls = min(64, wg)
-            cand = L.Launch(dev, prg, "limb_candidates", L.cover(self.nrows, ls), ls,
-                            x, px, pf, self.d_comb, self.d_combf, self.d_sel, self.d_gsingle, est, lower, upper,
-                            key[0], key[1], frame_buf, u32(r), u32(STREAM_LIMB_REFINE), u32(self.k),
-                            u32(uniform_count(self.k, r, uniform)), f32(spread), u32(ncam))
-            select = L.Launch(dev, prg, "limb_select", wg, wg, x, self.d_f[r % 2], u32(self.k), u32(ncam),
-                              self.d_comb, self.d_sel, self.d_gsingle)
-            self._rounds.append((cand, x, self.d_f[r % 2], select))
-        last = len(self.spreads) - 1
+            x, px = self.d_x[r % 2], self.d_x[(r + 1) % 2]
+            cand = fitness.fused_project_launch(
+                "limb_candidates_project", nrows, x, px, self.d_fsel, self.d_comb, fb["fcam"], self.d_sel,
+                self.d_gsingle, est, lower, upper, key[0], key[1], frame_buf, u32(r), u32(STREAM_LIMB_REFINE),
+                u32(self.k), u32(uniform_count(self.k, r, uniform)), f32(spread), u32(nrows), names=names,
+                files=_PROGRAM, defines=defines)
+            raster = fitness.fused_raster_launch("combine", nrows, counts=counts, f_out=self.d_fout,
+                                                 label="fitness_raster+limbs")
+            select = L.Launch(dev, fitness.fused_kernel(_PROGRAM, "limb_select_project", defines),
+                              "limb_select_project", *L.batched(wg, wg, B), x, fb["fcam"],
+                              u32(self.k), u32(nrows), self.d_comb, self.d_sel, self.d_gsingle, self.d_fsel,
+                              fb["body"], fb["cams"], u32(ncam), fb["rec"])
+            raster1 = fitness.fused_raster_launch("combine", 1, counts=counts, f_out=self.d_fout,
+                                                  label="fitness_raster+limbs")
+            self._launches += [cand, raster, select, raster1]
+        last = self.d_x[(len(self.spreads) - 1) % 2]
         camw, scale = fitness.combine_weights
-        self._finish = L.Launch(dev, prg, "limb_finish", wg, wg, self.d_x[last % 2], self.d_f[last % 2],
-                                self.d_comb, self.d_combf, self.d_sel, self.d_gsingle, est, pbest, pbest_f,
-                                u32(rows), camw, f32(scale), f32(margin), u32(ncam), self.d_out)
+        self._launches.append(L.Launch(dev, fitness.fused_kernel(_PROGRAM, "limb_finish", defines), "limb_finish",
+                                       *L.batched(wg, wg, B), last, self.d_fsel, self.d_comb, fb["fcam"], self.d_sel,
+                                       self.d_gsingle, u32(nrows), est, pbest, pbest_f, u32(rows), u32(npart),
+                                       camw, f32(scale), f32(margin), u32(ncam), self.d_out))
 
     def enqueue(self):
         """Enqueue the rounds and the finish (no wait); returns the finish's event."""
-        fit = self.fitness
-        for cand, x, f, select in self._rounds:
-            cand()
-            fit.enqueue_per_camera(x, self.nrows, f)
-            select()
-            fit.enqueue_per_camera(self.d_comb, 1, self.d_combf)
-        return self._finish()
+        for launch in self._launches:
+            e = launch()
+        return e
 
     def read_outcome(self):
-        """Non-blocking read of the finish's (adopted, fitness before, fitness after) into ``self.out``."""
+        """Non-blocking read of the finish's (adopted, fitness before, fitness after) per sequence into
+        ``self.out``."""
         return cl.enqueue_copy(self.dev.queue, self.out, self.d_out, is_blocking=False)
 
-    def outcome(self) -> float | None:
-        """The fitness gain the last frame's refinement adopted, None when it kept the estimate (after the
-        event of :meth:`read_outcome` completed)."""
-        return float(self.out[1]) - float(self.out[2]) if self.out[0] > 0 else None
-
+    def outcome(self, seq: int = 0) -> float | None:
+        """The fitness gain the last frame's refinement adopted for sequence ``seq``, None when it kept the
+        estimate (after the event of :meth:`read_outcome` completed)."""
+        o = self.out[seq]
+        return float(o[1]) - float(o[2]) if o[0] > 0 else None

@@ -339,17 +339,10 @@ def _batch_tracker(runs):
     """``(BatchTracker, None)`` for the prepared runs, or ``(None, why)`` where the batch tracker does not take
     their settings (an InputError of its own); a device fault is raised (one line)."""
     from ..device import DeviceSet, device_faults
-    from .base import algorithm_key, limb_refine_default
-    from .batch import BATCH_ALGORITHMS, BatchTracker
+    from .batch import BatchTracker
     kw = runs[0].tracker_kwargs()
     if isinstance(kw["device"], DeviceSet):
         return None, "several devices"
-    swarm = algorithm_key(kw.get("algorithm", "")) in BATCH_ALGORITHMS
-    prior = float(kw.get("prior_weight") or 0.0) > 0
-    if kw.get("limb_refine") is None and limb_refine_default(swarm, len(runs[0].cameras), prior):
-        # track() refines a swarm's limbs by default, a batch does not: each sequence runs on its own so that its
-        # result is track()'s
-        return None, "limb_refine (on by default) is not batched: pass limb_refine=0 to batch these sequences"
     seed = kw.pop("seed")
     try:
         with device_faults(kw["device"], kw["particles"], runs[0].size[0]):
