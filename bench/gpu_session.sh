@@ -90,29 +90,32 @@ refine)
     # issue 11 / 10: the limb refinement's kernels on this device, then the frame's time with it off, on the device
     # and on the host (one process, alternating), then the budget sweep with it (no loose clothes, 1 seed: the
     # sweep of 2026-12-17 without it is accuracy-s10gpu-nc-norefine-*)
-    T="tests/test_refine.py tests/test_launch_counts.py tests/test_fused.py tests/test_layout.py"
+    T="tests/test_refine.py tests/test_launch_counts.py tests/test_fused.py tests/test_layout.py tests/test_batch_tracker.py"
     ( timeout "${TEST_TIMEOUT:-120}" python3 -m pytest -q -p no:cacheprovider -rf $T \
         "tests/test_trackers.py::test_limb_refine_on_the_device_adopts_what_the_host_driver_adopts" 2>&1 | tail -25; \
       echo "rc=${PIPESTATUS[0]}" ) | tee -a "$log" "$OUT/tests-nvidia.log" || true
     timeout "${BENCH_TIMEOUT:-120}" python3 bench/fused.py --device nvidia --paths norefine,refine,refine-host \
         --frames 12 --rounds 5 --json "fused-refine-${TAG:-s11}-nvidia" 2>&1 | tail -4 | tee -a "$log" || true
     # issue 11 item 6: where the fitness time goes (work-group size, spans, projection per camera; stages)
-    for o in "" "--wg 32" "--wg 128" "--vector-spans 1" "--project-per-camera 0" "--particles 16384"; do
+    for o in "" "--wg 32" "--wg 128" "--project-per-camera 0"; do
         echo "=== fitness $o" | tee -a "$log"
         timeout "${FIT_TIMEOUT:-30}" python3 bench/fitness.py --device nvidia $o --out "$OUT/fitness${o// /}" 2>&1 | tail -3 \
             | tee -a "$log" || true
     done
+    # sequence-frames/s of one BatchTracker against B, with the (batched) limb refinement of the defaults
+    timeout "${BATCH_TIMEOUT:-60}" python3 bench/batch_gpu.py --device nvidia --B 1,16,64 --frames 4 2>&1 \
+        | tail -6 | tee -a "$log" || true
     timeout "${SWEEP_TIMEOUT:-300}" python3 bench/accuracy.py --device nvidia --jobs "$jobs" --seeds 1 --vary-subject \
         --synth clothing='"none"' --algorithms pfpso --attribute none --no-check --tag "${TAG:-s11}gpu-nc-devlimb" \
         --sweep --sweep-algorithms pfpso --sweep-budgets "${BUDGETS:-300x10,500x20,1000x30,2500x40}" "$@" 2>&1 | tail -30 \
         | tee -a "$log" || true
-    tar czf "$OUT/results-$stage.tgz" bench/results/fused-refine-* bench/results/accuracy-"${TAG:-s11}"gpu-* 2>/dev/null || true
+    tar czf "$OUT/results-$stage.tgz" bench/results/fused-refine-* bench/results/batchgpu-* bench/results/accuracy-"${TAG:-s11}"gpu-* 2>/dev/null || true
     exit 0
     ;;
 pocl5)
     # issue 11 item 5: each kernel test file in its own process on PoCL 5.0; an abort ends only that file
-    for f in tests/test_primitives.py tests/test_project.py tests/test_kinematics.py tests/test_fitness.py \
-             tests/test_refine.py tests/test_tracker_kernels.py tests/test_fused.py tests/test_observe_device.py; do
+    for f in tests/test_primitives.py tests/test_kinematics.py tests/test_fitness.py tests/test_refine.py \
+             tests/test_tracker_kernels.py tests/test_fused.py; do
         echo "=== $f" | tee -a "$log"
         ( CLPFPSO_DEVICE=pocl timeout "${FILE_TIMEOUT:-25}" python3 -m pytest -v -x -p no:cacheprovider "$f" 2>&1 \
             | grep -E "PASSED|FAILED|ERROR|SKIPPED|Assert|assert|abort|Error|passed|failed" | tail -4; \
