@@ -153,6 +153,9 @@ def test_batch_input_errors(dev):
     with pytest.raises(InputError, match="tilt_refine is not batched"):
         BatchTracker(body, cams, 2, seeds=[1, 2], device=dev, size=(W, H), particles=8, iterations=2,
                      tilt_refine=True)
+    with pytest.raises(InputError, match="limb_refine in a batch runs on the device"):
+        BatchTracker(body, cams, 2, seeds=[1, 2], device=dev, size=(W, H), particles=8, iterations=2,
+                     limb_refine=8, limb_on_device=False)
     bt = BatchTracker(body, cams, 2, seeds=[1, 2], device=dev, size=(W, H), particles=8, iterations=2)
     with pytest.raises(InputError):
         bt.step([None, None])

@@ -231,8 +231,9 @@ class TrackerBase:
         if self.tilt_refine and not (swarm and self.B == 1):
             raise InputError("tilt_refine needs a swarm tracker (PSO, PF-PSO) of one sequence", field="tilt_refine")
         if self.limb_refine and not limbs_ok:
-            raise InputError("limb_refine needs a swarm tracker (PSO, PF-PSO); batched, on one device",
-                             field="limb_refine")
+            raise InputError("limb_refine needs a swarm tracker (PSO, PF-PSO)" if not swarm else
+                             "limb_refine in a batch runs on the device: it needs one FitnessEvaluator and "
+                             "limb_on_device", field="limb_refine")
         if self.limb_refine and prior:
             raise InputError("limb_refine scores bare fitness, the motion prior (prior_weight) adds to the swarm's: "
                              "use one of them", field="limb_refine")
