@@ -305,6 +305,25 @@ def test_limb_refine_on_the_device_adopts_what_the_host_driver_adopts(dev, tiny_
     assert np.array_equal(t.dev.from_device(t.d_est, 29, np.float32)[:26], truth)
 
 
+def test_tilt_and_limb_refine_together_on_the_device_and_on_the_host_agree(dev, tiny_sequence):
+    """tilt_refine (a host round trip) then the limb refinement: on the device (after the re-tilt is written back)
+    and by the host driver the frames agree within the candidates' normals' ulps, and both refinements adopt."""
+    kw = dict(seed=2, tilt_refine=True, limb_refine=16, **SMALL["pfpso"])
+    a, obs = _tracker(dev, tiny_sequence, "pfpso", **kw)
+    b, _ = _tracker(dev, tiny_sequence, "pfpso", limb_on_device=False, **kw)
+    assert a._limb_dev is not None and b._limb_dev is None
+    limbs = 0
+    for i in range(4):
+        o = observe_frame(tiny_sequence, obs, i)
+        ea, eb = a.step(o), b.step(o)
+        np.testing.assert_allclose(ea.state, eb.state, rtol=0, atol=1e-3)
+        assert ("limb_gain" in ea.info) == ("limb_gain" in eb.info)
+        assert ea.info.get("pelvis_retilt") == eb.info.get("pelvis_retilt")
+        limbs += "limb_gain" in ea.info
+        assert a.device_seconds_of_last_frame() > 0
+    assert limbs > 0
+
+
 @pytest.mark.parametrize("algorithm", ["pso", "pfpso"])
 def test_limb_refine_adopts_a_better_pose_with_the_trunk_held_and_only_then(dev, tiny_sequence, algorithm):
     """limb_refine: an estimate whose left arm is far off (the rest right) is replaced by a better-fitting pose
