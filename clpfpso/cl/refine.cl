@@ -13,8 +13,9 @@
  * the trackers' fused launches.
  *
  * Gains (lr_gain) are float32 sums in camera order: a candidate's per-camera gains over the base, less the
- * largest (3+ cameras: a move that only one view asks for gains nothing).  limb_select and limb_finish run as
- * one work-group of LR_WG items; barriers only in uniform control flow.
+ * largest (3+ cameras: a move that only one view asks for gains nothing).  limb_select_project, limb_finish (and
+ * the test vehicle limb_select) run as one work-group of LR_WG items a sequence; barriers only in uniform control
+ * flow.
  */
 #ifndef CLPFPSO_REFINE_CL
 #define CLPFPSO_REFINE_CL
