@@ -16,7 +16,7 @@ from clpfpso.errors import InputError
 FRAMES = 8
 TRACK = dict(algorithm="pf", particles=64, seed=3, snapshot_every=2, overlays=False)
 WIDTH = 160
-# limb_refine=0: batched trials do not refine limbs (track()'s default with 3+ cameras; clpfpso.trackers.run)
+# limb_refine=0: the paper's PF-PSO (batched trials with the default refinement: tests/test_track_batch.py)
 TRACK_BATCHED = dict(algorithm="pfpso", particles=16, iterations=3, swarms=2, seed=3, overlays=False, limb_refine=0)
 
 

@@ -289,8 +289,7 @@ def test_limb_refine_on_the_device_adopts_what_the_host_driver_adopts(dev, tiny_
         assert host is not rec and host[26] < fw
         t.dev.write(t.d_est, rec)
         t._write_frame()
-        t._limb_dev.enqueue()
-        t._limb_dev.read_outcome().wait()
+        t._limb_dev.enqueue().wait()
         got = t.dev.from_device(t.d_est, 29, np.float32)
         np.testing.assert_allclose(got[:26], host[:26], rtol=0, atol=1e-4)
         assert got[26] == pytest.approx(host[26], abs=1e-6) and np.array_equal(got[27:], rec[27:])
@@ -299,8 +298,7 @@ def test_limb_refine_on_the_device_adopts_what_the_host_driver_adopts(dev, tiny_
         assert np.all(pb[: max(1, t.n // 4)] == got[:26])
     # an estimate nothing beats (the truth, fitness 0 claimed): kept, no gain reported
     t.dev.write(t.d_est, np.concatenate([truth, [0.0, 0.0, 0.0]]).astype(np.float32))
-    t._limb_dev.enqueue()
-    t._limb_dev.read_outcome().wait()
+    t._limb_dev.enqueue().wait()
     assert t._limb_dev.outcome() is None
     assert np.array_equal(t.dev.from_device(t.d_est, 29, np.float32)[:26], truth)
 

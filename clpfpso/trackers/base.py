@@ -465,14 +465,12 @@ class TrackerBase:
         limbs = self._limb_dev
         if limbs is not None and not self.tilt_refine:
             limbs.enqueue()              # the limbs searched on the device: still one read-back per frame
-            limbs.read_outcome()
         rec = self._read_estimate()
         self.last_frame_events = (start, self._read_event)
         if self.tilt_refine:
             rec = self._retilt(rec)      # host round trip; written back to the device when adopted
             if limbs is not None:
                 limbs.enqueue()
-                limbs.read_outcome()
                 rec = self._read_estimate()
                 self.last_frame_events = (start, self._read_event)
         if self.limb_refine and limbs is None:

@@ -174,7 +174,6 @@ class BatchTracker:
         limbs = t._limb_dev
         if limbs is not None:   # every sequence's limbs in the same launches (refine.cl, batched)
             limbs.enqueue()
-            limbs.read_outcome()
         rec = np.empty((self.B, NDOF + 3), np.float32)
         done = cl.enqueue_copy(self.dev.queue, rec, t.d_est, is_blocking=False)
         done.wait()

@@ -118,18 +118,14 @@ class DeviceLimbRefiner:
                                        camw, f32(scale), f32(margin), u32(ncam), self.d_out))
 
     def enqueue(self):
-        """Enqueue the rounds and the finish (no wait); returns the finish's event."""
+        """Enqueue the rounds, the finish and the non-blocking read of its (adopted, fitness before, fitness
+        after) per sequence into ``self.out`` (no wait); returns the read's event."""
         for launch in self._launches:
-            e = launch()
-        return e
-
-    def read_outcome(self):
-        """Non-blocking read of the finish's (adopted, fitness before, fitness after) per sequence into
-        ``self.out``."""
+            launch()
         return cl.enqueue_copy(self.dev.queue, self.out, self.d_out, is_blocking=False)
 
     def outcome(self, seq: int = 0) -> float | None:
         """The fitness gain the last frame's refinement adopted for sequence ``seq``, None when it kept the
-        estimate (after the event of :meth:`read_outcome` completed)."""
+        estimate (after the event of :meth:`enqueue` completed)."""
         o = self.out[seq]
         return float(o[1]) - float(o[2]) if o[0] > 0 else None
