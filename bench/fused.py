@@ -12,6 +12,7 @@ the warm-up). Prints one line per path: host and device ms per frame (median ove
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
@@ -39,44 +40,58 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--paths", default="unfused,fused", help=f"comma list of {', '.join(PATHS)} (old code: unfused)")
     ap.add_argument("--json", default=None, help="also write bench/results/NAME.json")
+    ap.add_argument("--source", action="append", default=[], metavar="FILE.cl=PATH",
+                    help="also run every path as PATH@alt on a second context of the same device whose FILE.cl "
+                         "is read from PATH (a kernel rewrite against the landed code, in one run; repeatable)")
     args = ap.parse_args(argv)
     dev = open_device(args.device)
+    devs = {"": dev}
+    if args.source:
+        alt = open_device(args.device)
+        for s in args.source:
+            name, _, path = s.partition("=")
+            alt.source_overrides[name] = Path(path).read_text(encoding="utf-8")
+        devs["@alt"] = alt
     seq, observer, obs = observations(sequence("walk", frames=max(12, args.frames), width=1920, height=1080, seed=0),
                                       frames=(0, args.frames))
     cams = observer.cameras
     init = seq.init_joints if seq.init_joints is not None else seq.ground_truth[0]
     body = seq.body if seq.body is not None else clpfpso.BodyModel.from_joints(init)
-    paths = args.paths.split(",")
-    res = {p: ([], []) for p in paths}
+    paths = [p + d for p in args.paths.split(",") for d in devs]
+    res = {p: ([], [], []) for p in paths}
     kw = dict(iterations=args.iterations) if args.algorithm != "pf" else {}
     for _ in range(args.rounds):
-        for p in paths:
+        for pd in paths:
+            p, _, d = pd.partition("@")
             tuning = {} if p == "unfused" and args.paths == "unfused" else dict(PATHS[p])
-            t = time_config(dev, body, cams, obs, seq.ground_truth[:args.frames], init, args.algorithm, args.particles,
-                            args.iterations, warmup=args.warmup, **tuning)
-            res[p][0].append(t.host_ms)
-            res[p][1].append(t.device_ms)
+            t = time_config(devs["@" + d if d else ""], body, cams, obs, seq.ground_truth[:args.frames], init,
+                            args.algorithm, args.particles, args.iterations, warmup=args.warmup, **tuning)
+            res[pd][0].append(t.host_ms)
+            res[pd][1].append(t.device_ms)
+            res[pd][2].append(t.error_mm)
     out = {"algorithm": args.algorithm, "particles": args.particles, "iterations": args.iterations,
            "frames": args.frames, "warmup": args.warmup, "rounds": args.rounds, "device": dev.describe(),
-           "environment": environment(), "paths": {}}
-    for p in paths:
+           "environment": environment(), "sources": dict(s.split("=", 1) for s in args.source), "paths": {}}
+    for pd in paths:
+        p, _, d = pd.partition("@")
         tuning = {} if p == "unfused" and args.paths == "unfused" else dict(PATHS[p])
         W, H = cams[0].width, cams[0].height
-        tr = Tracker(body, cams, algorithm=args.algorithm, particles=args.particles, device=dev, size=(W, H),
-                     **kw, **tuning)
+        tr = Tracker(body, cams, algorithm=args.algorithm, particles=args.particles, device=devs["@" + d if d else ""],
+                     size=(W, H), **kw, **tuning)
         tr.initialize(joints=init)
         tr.fitness.set_observation(obs[0])
         tr.track_frame()
         tr.fitness.set_observation(obs[1])
         with launch.record() as rec:
             tr.track_frame()
-        print(f"{args.algorithm} {args.particles}x{args.iterations} {p:8s} host {np.median(res[p][0]):7.2f} ms  "
-              f"device {np.median(res[p][1]):7.2f} ms per frame (median of {args.rounds} rounds, "
-              f"{args.frames - args.warmup} frames each; rounds {', '.join(f'{v:.1f}' for v in res[p][0])})  "
-              f"{rec.kernels} kernel launches + {rec.copies} copies  [{dev.name}]")
-        out["paths"][p] = {"tuning": tuning, "host_ms": float(np.median(res[p][0])),
-                           "device_ms": float(np.median(res[p][1])), "host_ms_rounds": res[p][0],
-                           "device_ms_rounds": res[p][1], "kernel_launches": rec.kernels}
+        r = res[pd]
+        print(f"{args.algorithm} {args.particles}x{args.iterations} {pd:12s} host {np.median(r[0]):7.2f} ms  "
+              f"device {np.median(r[1]):7.2f} ms per frame (median of {args.rounds} rounds, "
+              f"{args.frames - args.warmup} frames each; rounds {', '.join(f'{v:.1f}' for v in r[0])})  "
+              f"{rec.kernels} kernel launches + {rec.copies} copies  error {r[2][0]:.6f} mm  [{dev.name}]")
+        out["paths"][pd] = {"tuning": tuning, "host_ms": float(np.median(r[0])),
+                            "device_ms": float(np.median(r[1])), "host_ms_rounds": r[0],
+                            "device_ms_rounds": r[1], "kernel_launches": rec.kernels, "error_mm": r[2][0]}
     if args.json:
         save_json(f"{args.json}.json", out)
     return 0

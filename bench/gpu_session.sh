@@ -113,7 +113,15 @@ refine)
     exit 0
     ;;
 pocl5)
-    # issue 11 item 5: each kernel test file in its own process on PoCL 5.0; an abort ends only that file
+    # issue 11 item 5: which control-flow shapes and which fitness variants abort there (bench/pocl_probe.py,
+    # each case in its own process; PROBE_SOURCES="--source raster.cl=PATH" compares a rewrite in the same run)
+    timeout "${PROBE_TIMEOUT:-150}" python3 bench/pocl_probe.py --device pocl --timeout 30 --out "$OUT/pocl-probe.json" \
+        2>&1 | tee -a "$log" || true
+    if [ -n "${PROBE_SOURCES:-}" ]; then
+        timeout "${PROBE_TIMEOUT:-150}" python3 bench/pocl_probe.py --device pocl --timeout 30 --only fitness \
+            $PROBE_SOURCES --out "$OUT/pocl-probe-rewrite.json" 2>&1 | tee -a "$log" || true
+    fi
+    # each kernel test file in its own process on PoCL 5.0; an abort ends only that file
     for f in tests/test_primitives.py tests/test_kinematics.py tests/test_fitness.py tests/test_refine.py \
              tests/test_tracker_kernels.py tests/test_fused.py; do
         echo "=== $f" | tee -a "$log"

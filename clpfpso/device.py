@@ -201,6 +201,9 @@ class Device:
         self.queue = cl.CommandQueue(self.ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
         self._programs: dict[tuple, cl.Program] = {}
         self._lock = threading.Lock()
+        # kernel file name -> source text used instead of the package's (bench/: a rewrite timed against the
+        # landed code in one run, on a Device of its own); empty for every other use
+        self.source_overrides: dict[str, str] = {}
 
     # ----- description -------------------------------------------------------------------------------------
     name = property(lambda self: self.info.name)
@@ -235,7 +238,8 @@ class Device:
             prg = self._programs.get(key)
             if prg is not None:
                 return prg
-            src = "\n".join(f"// ---- {f} ----\n#line 1\n" + load_source(f) for f in with_requirements(files))
+            src = "\n".join(f"// ---- {f} ----\n#line 1\n" + (self.source_overrides.get(f) or load_source(f))
+                            for f in with_requirements(files))
             prg = self._build(src, files, options)
             self._programs[key] = prg
             return prg

@@ -82,6 +82,21 @@ def test_program_cache_keyed_by_files_and_defines(dev):
     assert dev.program("philox.cl", {"CLPFPSO_UNUSED_TEST_MACRO": 3}) is not p1
 
 
+def test_source_overrides_change_only_their_own_device(dev):
+    """bench/fused.py --source: a second context of the same device builds a kernel file from another text."""
+    alt = D.open_device(dev.info.spec)
+    alt.source_overrides["philox.cl"] = D.load_source("philox.cl") + (
+        "\n__kernel void override_marker(__global int *o) { o[0] = 1234; }\n")
+    names = lambda d: {k.function_name for k in d.program("philox.cl").all_kernels()}
+    assert "override_marker" in names(alt)
+    assert "override_marker" not in names(dev)
+    o = alt.empty(4)
+    k = alt.kernel("philox.cl", "override_marker")
+    k.set_args(o)
+    cl.enqueue_nd_range_kernel(alt.queue, k, (1,), None)
+    assert alt.from_device(o, 1, np.int32)[0] == 1234
+
+
 def test_build_error_names_file_options_device_and_log(dev, monkeypatch):
     monkeypatch.setattr(D, "load_source", lambda name: "__kernel void f(__global float *a) { a[0] = undefined_x; }")
     with pytest.raises(D.BuildError) as ei:
