@@ -456,26 +456,17 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     {
         for (int ci = 0, start = bx0; ci < nchunk; ++ci, start += FIT_WG - 2) {
             const int x = start - 1 + lid;
-            /* ---- paint column x into slot lid ----
-             * Between two barriers every loop has a constant trip count (the words FIT_NWORDS, the trapezoids
-             * FIT_NTRAP) and skips, inside its body, what is outside the box, past nvalid or not this item's:
-             * no branch around a loop of varying trip count.  That shape (a branch after a barrier that skips
-             * such a loop and rejoins before the next barrier) is the one pocl's issue tracker names for the
-             * abort PoCL 5.0 gives on this kernel (Assertion region_entry_barrier != NULL); whether it is the
-             * cause here, bench/pocl_probe.py tells on such a PoCL.  The same operations on the same operands
-             * as the branchy form: the same bits, and the same speed on PoCL 3.1. */
-            const int paint = x <= bx1 + 1;  /* past the box and its right halo column nobody reads the slot */
-            const int outside = x < 0 || x >= cw;  /* outside the image = model, rank planes 0 */
-            for (int w = 0; w < FIT_NWORDS; ++w) {
-                if (!paint || w < wlo || w > whi) continue;
-                lmask[w * FIT_WG + lid] = outside ? 0xffffffffu : 0u;
+            /* ---- paint column x into slot lid ---- */
+            if (x > bx1 + 1) {
+                /* past the box and its right halo column: nobody reads this slot */
+            } else if (x < 0 || x >= cw) {
+                for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0xffffffffu;  /* outside = model */
 #if FIT_CONTOURS
-                for (int k = 0; k < FIT_RANK_BITS; ++k) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
+                for (int k = 0; k < FIT_RANK_BITS; ++k)
+                    for (int w = wlo; w <= whi; ++w) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
 #endif
-            }
-            {
+            } else {
                 const float xc = (float)x;
-                const int draw = paint && !outside;
 #if FIT_VECTOR_SPANS
                 const float16 xv = (float16)(xc);
                 const int16 inr = (vload16(0, ltrap) <= xv) & (xv <= vload16(1, ltrap));
@@ -490,8 +481,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                 r1 = select(r0 - 1, r1, inr);  /* lanes out of their column range: empty */
                 /* each word is the OR of the bits of all spans, computed for all lanes at once (the union,
                  * which any painting order gives) */
-                for (int w = 0; w < FIT_NWORDS; ++w) {
-                    if (!draw || w < wlo || w > whi) continue;
+                for (int w = wlo; w <= whi; ++w) {
                     const int16 b0 = clamp(r0 - 32 * w, 0, 32);
                     const int16 len = clamp(r1 - 32 * w + 1, 0, 32) - b0;
                     const uint16 bits = select((uint16)(0u),
@@ -502,8 +492,8 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                     uint bl[FIT_VLANES];
                     vstore16(bits, 0, bl);
                     uint painted = 0u, pl[FIT_RANK_BITS] = {0u, 0u, 0u, 0u};
-                    for (int t = 0; t < FIT_NTRAP; ++t) {
-                        const uint nw = (t < nvalid) ? bl[t] & ~painted : 0u;
+                    for (int t = 0; t < nvalid; ++t) {
+                        const uint nw = bl[t] & ~painted;
                         painted |= nw;
                         for (int k = 0; k < FIT_RANK_BITS; ++k) pl[k] |= ((t >> k) & 1) ? nw : 0u;
                     }
@@ -517,8 +507,12 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #endif
                 }
 #else
-                for (int t = 0; t < FIT_NTRAP; ++t) {
-                    if (!draw || t >= nvalid) continue;
+                for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0u;
+#if FIT_CONTOURS
+                for (int k = 0; k < FIT_RANK_BITS; ++k)
+                    for (int w = wlo; w <= whi; ++w) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
+#endif
+                for (int t = 0; t < nvalid; ++t) {
                     __local const float *tp = ltrap + t * FIT_EDGE_FLOATS;
                     if (xc < tp[0] || xc > tp[1]) continue;  /* constrained rasterisation area */
                     const float2 span = raster_column_span(tp, xc);
@@ -537,16 +531,14 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
             }
             barrier(CLK_LOCAL_MEM_FENCE);
             /* ---- owners count their column ---- */
-            {
-                const int own = lid >= 1 && lid <= FIT_WG - 2 && x <= bx1;
+            if (lid >= 1 && lid <= FIT_WG - 2 && x <= bx1) {
                 /* rows above / below the box rows are empty, or outside the image (= model) at its border */
                 uint prev = (wlo == 0) ? 0xffffffffu : 0u;
 #if FIT_CONTOURS
                 /* rank planes of this word, of the previous one (0 above the box / the image: never greater) */
                 uint rk[FIT_RANK_BITS], rprev[FIT_RANK_BITS] = {0u, 0u, 0u, 0u};
 #endif
-                for (int w = 0; w < FIT_NWORDS; ++w) {  /* constant trip count: see the paint section */
-                    if (!own || w < wlo || w > whi) continue;
+                for (int w = wlo; w <= whi; ++w) {
                     const uint m = lmask[w * FIT_WG + lid];
 #if FIT_CONTOURS
                     for (int k = 0; k < FIT_RANK_BITS; ++k) rk[k] = lrank[(k * FIT_NWORDS + w) * FIT_WG + lid];
