@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+import common  # noqa: F401  (sys.path for a checkout: the checkout's kernels, not an installed copy's)
+
 import clpfpso
 from clpfpso.body import BodyModel
 from clpfpso.camera import Camera

@@ -19,6 +19,8 @@ from collections import defaultdict
 
 import numpy as np
 
+import common  # noqa: F401  (sys.path for a checkout: the checkout's kernels, not an installed copy's)
+
 from common import device_slug, environment, save_json, sequence
 
 

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+import common  # noqa: F401  (sys.path for a checkout: the checkout's kernels, not an installed copy's)
+
 import clpfpso
 from clpfpso import primitives as P
 

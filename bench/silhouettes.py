@@ -12,6 +12,8 @@ import json
 import cv2
 import numpy as np
 
+import common  # noqa: F401  (sys.path for a checkout: the checkout's kernels, not an installed copy's)
+
 
 def truth_and_frames(clip: str, frames: int, width: int, height: int, seed: int):
     from clpfpso.synth import deepmimic, render, rig

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+import common  # noqa: F401  (sys.path for a checkout: the checkout's kernels, not an installed copy's)
+
 from common import RESULTS, device_slug, environment, save_json, sequence
 
 
