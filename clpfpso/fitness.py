@@ -48,6 +48,10 @@ Definitions (the oracle is :func:`clpfpso.reference.fitness_reference`, section 
   ``contours="internal_nonadjacent"``: the same, less the boundaries between two parts that meet at a joint
   (a segment and its parent, :data:`clpfpso.body.SEGMENT_PARENT`): no joint lines, but also no contour of an
   upper arm in front of the torso or of a forearm across its upper arm.
+  ``contours="exposed"``: the outer outline less the pixels whose non-model 4-neighbours inside the image are
+  all silhouette pixels (a garment, hair or a prop next to the model): an image edge is expected where the model
+  says the person ends *and* the silhouette does not go on; what the cones do not describe is left to the
+  overlap terms.
 * ``f1 = b |M & S| / |M| + (1 - b) |M & S| / |S|``: the two-way overlap (model -> silhouette and silhouette ->
   model), in [0, 1]; ``b = balance`` in [0, 1] weighs the model side (0.5: the paper's symmetric form).
 * ``f2 = 1 - mean(edge_dist over O)``: edge_dist is the normalised distance to the nearest image edge, in
@@ -109,8 +113,17 @@ DEFAULT_BALANCE = 0.5
 #: Cost (one evaluate of 300 poses x 4 cameras at 480x270, 2-core PoCL, load ~3): outer / internal /
 #: internal_nonadjacent 22 / 104 / 173 ms on the CPU's float16 span path, 100 / 126 / 219 ms on the GPUs' scalar
 #: path (the per-lane front-to-back loop is not vectorised); tracking host time per frame 1.5-2x the outer's.
+#: "exposed" (2026-12-17, twelfth session; the nine subjects, 2 seeds, bench/results/accuracy-s12*-exposed-*):
+#: at the dressed run's 20 far frames (every 3rd of 60) the truth scores better than the default tracker's
+#: estimates at 16 (0 with "outer"; the exposed edge term f2 0.94-0.99 truth / 0.95-0.98 estimate, against
+#: 0.78-0.84 / 0.83-0.89), but tracking with it is no better: dressed 209.5 mm (outer 194.8; run 160 -> 141,
+#: jump 160 -> 133, punch 140 -> 121, walk 70 -> 89, turn 96 -> 138, dance_b 180 -> 288), without loose clothes
+#: 98.9 (92.1; dance_b 79 -> 65, spin 92 -> 125).  So "outer" stays the default.
 DEFAULT_CONTOURS = "outer"
-CONTOURS = {"outer": 0, "internal": 1, "internal_nonadjacent": 2}  # raster.cl FIT_CONTOURS
+#: "exposed": the outer outline less the pixels whose non-model 4-neighbours are all silhouette (raster.cl
+#: FIT_EXPOSED): where a garment or anything else the cones do not describe lies next to the model, no image
+#: edge is to be expected, and the overlap terms already count that area.
+CONTOURS = {"outer": 0, "internal": 1, "internal_nonadjacent": 2, "exposed": 0}  # raster.cl FIT_CONTOURS
 RANK_BITS = 4  # raster.cl FIT_RANK_BITS: bit planes of the front-most trapezoid's rank
 # fitness_raster's argument list: rec, silbits, edp, silarea, ncam, w1, w2, balance, fcam, ...
 RASTER_OUT_ARG = 8
@@ -234,7 +247,8 @@ class FitnessEvaluator:
     * ``mean_over``: the fitness is ``sum over these cameras of f_cam / mean_over`` (default: the number of
       cameras, i.e. the mean); ``camera_index``: which cameras of the observation these are (default: all of
       them, in order).  See the module docstring for splitting cameras over devices.
-    * ``contours``: the outline of the edge term, ``"outer"``, ``"internal"`` or ``"internal_nonadjacent"``
+    * ``contours``: the outline of the edge term, ``"outer"``, ``"internal"``, ``"internal_nonadjacent"`` or
+      ``"exposed"``
       (module docstring, "Outline").
     * ``batch``: B sequences' observations (``set_observation(obs, seq)``), bodies (``set_body(body, seq)``),
       rigs (``set_cameras(cameras, seq)``) and records for a batched tracker's fused launches
@@ -317,6 +331,8 @@ class FitnessEvaluator:
         self._raster_defines = dict(self._size_defines, FIT_WG=wg, FIT_VECTOR_SPANS=int(self.vector_spans))
         if CONTOURS[contours]:  # the outer outline's program keeps its defines (and its cached binary)
             self._raster_defines["FIT_CONTOURS"] = CONTOURS[contours]
+        if contours == "exposed":
+            self._raster_defines["FIT_EXPOSED"] = 1
 
         # one projection work-item per (particle, camera) on GPUs (parallelism), per particle elsewhere
         # (kinematics once for all cameras); both write the same records

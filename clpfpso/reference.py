@@ -505,7 +505,7 @@ def fitness_rasterize_ranks(corners, width: int, height: int) -> np.ndarray:
     return rank
 
 
-def fitness_outline(mask, size=None, ranks=None, rank_segments=None) -> np.ndarray:
+def fitness_outline(mask, size=None, ranks=None, rank_segments=None, silhouette=None) -> np.ndarray:
     """Outline ``(..., H, W)`` bool of model masks: model pixels with a 4-neighbour inside the image that is
     not a model pixel (pixels outside the image count as model).  ``size = (w, h)``: the image is only the
     top-left w x h of the canvas (a camera of a mixed rig): the rest counts as outside.
@@ -514,17 +514,31 @@ def fitness_outline(mask, size=None, ranks=None, rank_segments=None) -> np.ndarr
     contours (clpfpso/fitness.py, ``contours="internal"``): also the model pixels with a 4-neighbour inside
     the image whose front-most quad comes later in the order (a larger rank).  ``rank_segments`` (``(..., k)``,
     the segment of each rank, -1 padding): contours="internal_nonadjacent": not where the two pixels' segments
-    meet at a joint (one is the other's parent, :data:`FITNESS_SLOT_PARENT`)."""
+    meet at a joint (one is the other's parent, :data:`FITNESS_SLOT_PARENT`).  ``silhouette`` (``(H, W)``,
+    broadcast; contours="exposed", no ranks): only the outline pixels with a 4-neighbour inside the image that
+    is neither model nor silhouette."""
     m = np.asarray(mask, dtype=bool)
+    sil = None if silhouette is None else np.broadcast_to(np.asarray(silhouette) != 0, m.shape)
+    if sil is not None and ranks is not None:
+        raise ValueError("the exposed outline is an outer-outline mode: no ranks")
     if size is not None:
         w, h = int(size[0]), int(size[1])
         out = np.zeros_like(m)
         out[..., :h, :w] = fitness_outline(m[..., :h, :w], None,
-                                           None if ranks is None else np.asarray(ranks)[..., :h, :w], rank_segments)
+                                           None if ranks is None else np.asarray(ranks)[..., :h, :w], rank_segments,
+                                           None if sil is None else sil[..., :h, :w])
         return out
     pads = [(0, 0)] * (m.ndim - 2) + [(1, 1), (1, 1)]
     pad = np.pad(m, pads, constant_values=True)
-    interior = (pad[..., :-2, 1:-1] & pad[..., 2:, 1:-1] & pad[..., 1:-1, :-2] & pad[..., 1:-1, 2:])
+    nbrs = (pad[..., :-2, 1:-1], pad[..., 2:, 1:-1], pad[..., 1:-1, :-2], pad[..., 1:-1, 2:])  # up, down, left, right
+    if sil is not None:
+        spad = np.pad(sil, pads, constant_values=True)  # outside the image is model anyway
+        snbrs = (spad[..., :-2, 1:-1], spad[..., 2:, 1:-1], spad[..., 1:-1, :-2], spad[..., 1:-1, 2:])
+        exposed = np.zeros_like(m)
+        for a, b in zip(nbrs, snbrs):
+            exposed |= ~a & ~b
+        return m & exposed
+    interior = nbrs[0] & nbrs[1] & nbrs[2] & nbrs[3]
     out = m & ~interior
     if ranks is not None:
         r = np.asarray(ranks, dtype=np.int64)
@@ -557,19 +571,22 @@ def _segments_of(ranks, rank_segments) -> np.ndarray:
     return np.take_along_axis(lut.reshape(b, -1), r.reshape(b, -1), 1).reshape(r.shape)
 
 
-def fitness_terms(masks, silhouettes, edge_dist, sizes=None, ranks=None, rank_segments=None) -> dict:
+def fitness_terms(masks, silhouettes, edge_dist, sizes=None, ranks=None, rank_segments=None,
+                  exposed: bool = False) -> dict:
     """Terms of masks ``(n, C, H, W)`` against silhouettes / edge_dist ``(C, H, W)``: ``area``, ``overlap``,
     ``outline`` (int64, (n, C)) and ``edge`` (float64 sum of edge_dist over the outline); ``sizes``: each
     camera's ``(w, h)`` on the canvas (default: the whole canvas); ``ranks`` ``(n, C, H, W)``: the outline
-    with internal contours and ``rank_segments`` ``(n, C, k)`` without the joints' (:func:`fitness_outline`)."""
+    with internal contours and ``rank_segments`` ``(n, C, k)`` without the joints' (:func:`fitness_outline`);
+    ``exposed``: the outline's exposed pixels only (contours="exposed")."""
     m = np.asarray(masks, dtype=bool)
     s = np.asarray(silhouettes) != 0
     e = np.asarray(edge_dist, dtype=np.float64)
     if sizes is None:
-        o = fitness_outline(m, None, ranks, rank_segments)
+        o = fitness_outline(m, None, ranks, rank_segments, s[None] if exposed else None)
     else:
         o = np.stack([fitness_outline(m[:, c], sz, None if ranks is None else ranks[:, c],
-                                      None if rank_segments is None else rank_segments[:, c])
+                                      None if rank_segments is None else rank_segments[:, c],
+                                      s[c] if exposed else None)
                       for c, sz in enumerate(sizes)], axis=1)
     return {"area": m.sum((-2, -1)).astype(np.int64), "overlap": (m & s[None]).sum((-2, -1)).astype(np.int64),
             "outline": o.sum((-2, -1)).astype(np.int64), "edge": (o * e[None]).sum((-2, -1))}
@@ -600,8 +617,9 @@ def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float =
     front-most drawable trapezoid's rank in the front-to-back order, -1 off the model), the ``terms`` and the
     ``trapezoids`` of :func:`fitness_trapezoids`.  ``mean_over`` defaults to the number of cameras;
     ``contours``: ``"outer"`` or ``"internal"`` (clpfpso/fitness.py)."""
-    if contours not in ("outer", "internal", "internal_nonadjacent"):
-        raise ValueError(f"contours must be 'outer', 'internal' or 'internal_nonadjacent', got {contours!r}")
+    if contours not in ("outer", "internal", "internal_nonadjacent", "exposed"):
+        raise ValueError("contours must be 'outer', 'internal', 'internal_nonadjacent' or 'exposed', "
+                         f"got {contours!r}")
     sil = np.asarray(silhouettes)
     C, H, W = sil.shape
     tz = fitness_trapezoids(body, cameras, states, W, H)
@@ -617,8 +635,8 @@ def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float =
             ranks[p, c, :ch, :cw] = fitness_rasterize_ranks(tz["corners"][p, c][d], cw, ch)
     masks = ranks >= 0
     t = fitness_terms(masks, sil, edge_dist, [(min(c.width, W), min(c.height, H)) for c in cameras],
-                      None if contours == "outer" else ranks,
-                      rank_segments if contours == "internal_nonadjacent" else None)
+                      None if contours in ("outer", "exposed") else ranks,
+                      rank_segments if contours == "internal_nonadjacent" else None, exposed=contours == "exposed")
     S = (sil != 0).reshape(C, -1).sum(1)
     fcam = fitness_from_terms(t["area"], t["overlap"], t["outline"], t["edge"], S[None, :], w1, w2, balance)
     cw = np.ones(C) if camera_weights is None else np.asarray(camera_weights, np.float64)

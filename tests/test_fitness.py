@@ -655,6 +655,60 @@ def test_internal_contours_full_pipeline_matches_the_oracle(dev, contours):
     np.testing.assert_allclose(ev.evaluate(st), got.mean(1), rtol=1e-6, atol=1e-7)
 
 
+# ---- the exposed outline (contours="exposed") ---------------------------------------------------------------
+@pytest.mark.parametrize("W,H,wg,vec", [(63, 31, 3, True), (64, 32, 5, False), (65, 33, 16, True),
+                                        (47, 63, 7, False)])
+def test_exposed_outline_matches_the_oracle_on_the_kernels_masks(dev, W, H, wg, vec):
+    """contours="exposed": the outline pixels with a non-model, non-silhouette 4-neighbour inside the image.
+    On the kernel's own painted masks (so float rounding at corners cannot differ) the outline and all four
+    terms equal the oracle's bit for bit, for both span paths, small groups, sizes around powers of two and a
+    camera smaller than the canvas; the exposed outline is a strict subset of the outer one where a silhouette
+    lies next to the model."""
+    rng = np.random.default_rng(SEED + 50 + W + wg)
+    cams = cameras(W, H, n=2, radius=2200.0 * max(1.0, 48.0 / H))
+    if W == 47:  # a mixed rig: the second camera is smaller than the canvas
+        cams[1] = Camera.look_at("small", 40, 50, eye=(2600.0, -900.0, 1400.0), target=(0, 0, 900), focal_px=36.0)
+    obs = observation(cams, W, H, rng)
+    for c, cam in enumerate(cams):
+        obs.silhouettes[c, cam.height:], obs.silhouettes[c, :, cam.width:] = 0, 0
+    st = poses(rng, 6, spread=150.0)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=wg, vector_spans=vec, contours="exposed")
+    ev.set_observation(obs)
+    d = ev._debug(st)
+    m = d["masks"].astype(bool)
+    sizes = [(min(c.width, W), min(c.height, H)) for c in cams]
+    want = ref.fitness_terms(m, obs.silhouettes, obs.edge_dist, sizes, exposed=True)
+    want_o = np.stack([ref.fitness_outline(m[:, c], sizes[c], silhouette=obs.silhouettes[c]) for c in range(2)], 1)
+    np.testing.assert_array_equal(d["outlines"].astype(bool), want_o)
+    np.testing.assert_array_equal(d["terms"][..., 0], want["area"])
+    np.testing.assert_array_equal(d["terms"][..., 1], want["overlap"])
+    np.testing.assert_array_equal(d["terms"][..., 2], want["outline"])
+    np.testing.assert_allclose(d["terms"][..., 3], want["edge"], rtol=1e-5, atol=1e-4)
+    outer = np.stack([ref.fitness_outline(m[:, c], sizes[c]) for c in range(2)], 1)
+    assert np.all(outer >= want_o) and (outer & ~want_o).sum() > 0, "the silhouette hides some outline pixels"
+    assert want_o.sum() > 0
+    np.testing.assert_allclose(ev.evaluate_per_camera(st), d["fcam"], atol=0)  # the fitness path = debug path
+
+
+def test_exposed_outline_full_pipeline_matches_the_oracle(dev):
+    """fitness_reference(contours="exposed") against the whole device pipeline, where the masks agree."""
+    W, H = 64, 48
+    rng = np.random.default_rng(SEED + 60)
+    cams = cameras(W, H, n=3)
+    obs = observation(cams, W, H, rng)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=8, contours="exposed")
+    ev.set_observation(obs)
+    st = poses(rng, 8)
+    got = ev.evaluate_per_camera(st)
+    want = ref.fitness_reference(BODY, cams, st, obs.silhouettes, obs.edge_dist, contours="exposed")
+    outer = ref.fitness_reference(BODY, cams, st, obs.silhouettes, obs.edge_dist)
+    assert np.all(want["terms"]["outline"] <= outer["terms"]["outline"])
+    assert np.any(want["fcam"] != outer["fcam"])
+    same = np.all(ev.render(st) == want["masks"], axis=(2, 3))
+    assert same.mean() > 0.8
+    np.testing.assert_allclose(got[same], want["fcam"][same], atol=FITNESS_SAME_MASK_ATOL)
+
+
 def test_seg_parent_table_matches_the_body():
     import re
     from importlib import resources

@@ -45,6 +45,11 @@
  *                      kinematic tree of clpfpso.body.SEGMENT_PARENT): the pairs of ranks of the drawable
  *                      adjacent segments are listed per record (lpair), and a candidate pixel of rank a next
  *                      to rank b is dropped for each listed pair (a, b) (bit-sliced equality tests).
+ *            FIT_EXPOSED = 1 ("exposed", with FIT_CONTOURS 0) keeps only the outline pixels with a 4-neighbour
+ *            inside the image that is neither a model pixel nor a silhouette pixel: where the model says "the
+ *            person ends here" and the silhouette agrees or the model spills out.  An outline pixel whose
+ *            non-model neighbours are all silhouette (a garment, hair or a prop the cones do not describe, next
+ *            to the model) is left to the overlap terms: an image edge is not to be expected there.
  *   edge     sum of edge_dist over O (edge_dist in [0, 1], distance to the nearest image edge, normalised),
  *            summed one run of consecutive outline rows at a time from per-word inclusive prefix sums of the
  *            map, P[c, x, w, b] = sum of edge_dist[c, 32 w .. 32 w + b, x] (made on the host once per frame;
@@ -68,7 +73,8 @@
  * FIT_VECTOR_SPANS (1: all spans of a column in one float16 computation, for CPUs; 0: one overlapping
  * trapezoid at a time, for GPUs; the same results), FIT_CONTOURS (0: outer outline only; 1: also the internal
  * contours between visible parts, see "outline" above; with FIT_RENDER it also writes the rank planes,
- * ranks (n*ncam, FIT_RANK_BITS, NWORDS, W), as the last argument).
+ * ranks (n*ncam, FIT_RANK_BITS, NWORDS, W), as the last argument), FIT_EXPOSED (1: the outer outline's
+ * exposed pixels only, see "outline").
  */
 #ifndef CLPFPSO_RASTER_CL
 #define CLPFPSO_RASTER_CL
@@ -115,6 +121,12 @@
 #endif
 #ifndef FIT_CONTOURS
 #define FIT_CONTOURS 0
+#endif
+#ifndef FIT_EXPOSED
+#define FIT_EXPOSED 0
+#endif
+#if FIT_EXPOSED && FIT_CONTOURS
+#error "FIT_EXPOSED is an outer-outline mode (FIT_CONTOURS 0)"
 #endif
 /* bit planes of the front-most trapezoid's rank per pixel (FIT_CONTOURS 1): ranks < 2^4 = 16 >= FIT_NTRAP */
 #define FIT_RANK_BITS 4
@@ -534,6 +546,10 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
             if (lid >= 1 && lid <= FIT_WG - 2 && x <= bx1) {
                 /* rows above / below the box rows are empty, or outside the image (= model) at its border */
                 uint prev = (wlo == 0) ? 0xffffffffu : 0u;
+#if FIT_EXPOSED
+                /* silhouette word above the first one (its top bit is the row above the box) */
+                uint sprev = (wlo > 0) ? sil[(wlo - 1) * FIT_IMG_W + x] : 0u;
+#endif
 #if FIT_CONTOURS
                 /* rank planes of this word, of the previous one (0 above the box / the image: never greater) */
                 uint rk[FIT_RANK_BITS], rprev[FIT_RANK_BITS] = {0u, 0u, 0u, 0u};
@@ -554,7 +570,20 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                         const uint left = lmask[w * FIT_WG + lid - 1], right = lmask[w * FIT_WG + lid + 1];
                         const uint up = (m << 1) | (prev >> 31);               /* row - 1 */
                         const uint down = ((m | below) >> 1) | (next << 31);   /* row + 1 */
+#if FIT_EXPOSED
+                        {
+                            /* the neighbours' silhouette bits (a neighbour outside the image is model, so its
+                             * silhouette bit does not matter: clamp the column to stay in the buffer) */
+                            const uint sw = sil[w * FIT_IMG_W + x];
+                            const uint sl = sil[w * FIT_IMG_W + max(x - 1, 0)];
+                            const uint sr = sil[w * FIT_IMG_W + min(x + 1, FIT_IMG_W - 1)];
+                            const uint snext = (w + 1 < FIT_NWORDS) ? sil[(w + 1) * FIT_IMG_W + x] : 0u;
+                            const uint su = (sw << 1) | (sprev >> 31), sd = (sw >> 1) | (snext << 31);
+                            outl = m & ((~left & ~sl) | (~right & ~sr) | (~up & ~su) | (~down & ~sd));
+                        }
+#else
                         outl = m & ~(left & right & up & down);
+#endif
 #if FIT_CONTOURS
                         /* internal contours: a 4-neighbour whose front-most trapezoid is farther in the order */
                         uint rl[FIT_RANK_BITS], rr[FIT_RANK_BITS], ru[FIT_RANK_BITS], rd[FIT_RANK_BITS];
@@ -615,6 +644,9 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #endif
 #endif
                     prev = m;
+#if FIT_EXPOSED
+                    sprev = sil[w * FIT_IMG_W + x];
+#endif
 #if FIT_CONTOURS
                     for (int k = 0; k < FIT_RANK_BITS; ++k) rprev[k] = rk[k];
 #endif
