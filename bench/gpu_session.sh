@@ -9,6 +9,8 @@
 #   bash bench/gpu_session.sh refine          the limb refinement on the device (refine.cl): its tests on the GPU,
 #                                             PF-PSO with it off / on the device / on the host (bench/fused.py),
 #                                             a fitness profile, PF-PSO's budget sweep with it (~9 min)
+#   bash bench/gpu_session.sh s12             the refinement's tests and frame time, the frame loop end to end,
+#                                             the PoCL 5.0 probe, the B sweep: one call (~9 min)
 #   bash bench/gpu_session.sh pocl5           which kernel tests abort on the machine's PoCL 5.0, file by file (-v -x:
 #                                             the last test named is the one that aborted; ~2 min)
 # Needs the pyopencl wheels in .gpuwheels/ (copied from ../shared/gpu/wheels; carried with the call) and writes
@@ -110,6 +112,36 @@ refine)
         --sweep --sweep-algorithms pfpso --sweep-budgets "${BUDGETS:-300x10,500x20,1000x30,2500x40}" "$@" 2>&1 | tail -30 \
         | tee -a "$log" || true
     tar czf "$OUT/results-$stage.tgz" bench/results/fused-refine-* bench/results/batchgpu-* bench/results/accuracy-"${TAG:-s11}"gpu-* 2>/dev/null || true
+    exit 0
+    ;;
+s12)
+    # one call for the twelfth session's open GPU questions, most important first (~9 min): the limb
+    # refinement's kernels and the exposed outline on this device; the PF-PSO frame with the refinement off / on
+    # the device / on the host (issue 11's 0.5 ms); the frame loop end to end (issue 14's 30 frames/s); which
+    # shapes PoCL 5.0 aborts on, and whether the raster rewrite passes there; the batched B sweep
+    T="tests/test_refine.py tests/test_launch_counts.py tests/test_fused.py tests/test_batch_tracker.py"
+    ( timeout "${TEST_TIMEOUT:-80}" python3 -m pytest -q -p no:cacheprovider -rf $T \
+        "tests/test_trackers.py::test_limb_refine_on_the_device_adopts_what_the_host_driver_adopts" \
+        "tests/test_fitness.py::test_exposed_outline_full_pipeline_matches_the_oracle" 2>&1 | tail -12; \
+      echo "rc=${PIPESTATUS[0]}" ) | tee -a "$log" "$OUT/tests-nvidia.log" || true
+    timeout "${BENCH_TIMEOUT:-70}" python3 bench/fused.py --device nvidia --paths norefine,refine,refine-host \
+        --frames 12 --rounds 5 --json "fused-refine-s12-nvidia" 2>&1 | grep -v warning | tail -4 | tee -a "$log" || true
+    timeout "${PIPE_TIMEOUT:-90}" python3 bench/pipeline.py --device nvidia --frames 20 --cameras 4 \
+        --observe-on-device --tag -s12 2>&1 | grep -v warning | tail -14 | tee -a "$log" || true
+    timeout "${PROBE_TIMEOUT:-80}" python3 bench/pocl_probe.py --device pocl --timeout 25 --only shape,fitness-wg16 \
+        --out "$OUT/pocl-probe.json" 2>&1 | tee -a "$log" || true
+    timeout "${PROBE_TIMEOUT:-80}" python3 bench/pocl_probe.py --device pocl --timeout 25 --only fitness-wg16 \
+        --source raster.cl=bench/probe_raster_rewrite.cl --out "$OUT/pocl-probe-rewrite.json" 2>&1 | tee -a "$log" || true
+    for f in tests/test_fitness.py tests/test_refine.py tests/test_tracker_kernels.py tests/test_fused.py; do
+        echo "=== pocl $f" | tee -a "$log"
+        ( CLPFPSO_DEVICE=pocl timeout "${FILE_TIMEOUT:-15}" python3 -m pytest -v -x -p no:cacheprovider "$f" 2>&1 \
+            | grep -E "PASSED|FAILED|ERROR|Assert|abort|passed|failed" | tail -3; echo "rc=${PIPESTATUS[0]}" ) \
+            | tee -a "$log" || true
+    done
+    timeout "${BATCH_TIMEOUT:-50}" python3 bench/batch_gpu.py --device nvidia --B 1,16,64 --frames 4 2>&1 \
+        | grep -v warning | tail -6 | tee -a "$log" || true
+    tar czf "$OUT/results-$stage.tgz" bench/results/fused-refine-s12-* bench/results/pipeline-* bench/results/batchgpu-* \
+        2>/dev/null || true
     exit 0
     ;;
 pocl5)

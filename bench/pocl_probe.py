@@ -42,7 +42,7 @@ _SHAPES = {
         REDUCE_AND_WRITE
     """,
     # raster.cl's owner section: after a barrier, a branch that skips a loop of varying trip count and
-    # rejoins before the next barrier (pocl PR 2281 describes this shape)
+    # rejoins before the next barrier (the shape pocl's tracker describes for this abort)
     "branch-skips-loop": r"""
         int acc = 0;
         l[lid] = a[lid];
