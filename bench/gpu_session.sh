@@ -131,7 +131,7 @@ s12)
     timeout "${PROBE_TIMEOUT:-80}" python3 bench/pocl_probe.py --device pocl --timeout 25 --only shape,fitness-wg16 \
         --out "$OUT/pocl-probe.json" 2>&1 | tee -a "$log" || true
     timeout "${PROBE_TIMEOUT:-80}" python3 bench/pocl_probe.py --device pocl --timeout 25 --only fitness-wg16 \
-        --source raster.cl=bench/probe_raster_rewrite.cl --out "$OUT/pocl-probe-rewrite.json" 2>&1 | tee -a "$log" || true
+        --rewrite constant-trip --out "$OUT/pocl-probe-rewrite.json" 2>&1 | tee -a "$log" || true
     for f in tests/test_fitness.py tests/test_refine.py tests/test_tracker_kernels.py tests/test_fused.py; do
         echo "=== pocl $f" | tee -a "$log"
         ( CLPFPSO_DEVICE=pocl timeout "${FILE_TIMEOUT:-15}" python3 -m pytest -v -x -p no:cacheprovider "$f" 2>&1 \
@@ -146,7 +146,8 @@ s12)
     ;;
 pocl5)
     # issue 11 item 5: which control-flow shapes and which fitness variants abort there (bench/pocl_probe.py,
-    # each case in its own process; PROBE_SOURCES="--source raster.cl=PATH" compares a rewrite in the same run)
+    # each case in its own process; PROBE_SOURCES="--rewrite constant-trip" or "--source raster.cl=PATH" compares
+    # a rewrite in the same run)
     timeout "${PROBE_TIMEOUT:-150}" python3 bench/pocl_probe.py --device pocl --timeout 30 --out "$OUT/pocl-probe.json" \
         2>&1 | tee -a "$log" || true
     if [ -n "${PROBE_SOURCES:-}" ]; then

@@ -11,10 +11,11 @@ status.  Cases:
 * ``fitness-*``: the real fitness (fitness_project.cl + raster.cl through FitnessEvaluator) with each work-group
   size, span mode and contour mode, checked against the numpy oracle.
 
-``--source raster.cl=PATH`` runs the fitness cases on another copy of a kernel file (to compare a rewrite with
-the landed code in one run).  Usage::
+``--source raster.cl=PATH`` runs the fitness cases on another copy of a kernel file, and ``--rewrite
+constant-trip`` on the rewrite of raster.cl tried against the abort (to compare it with the landed code in one
+run).  Usage::
 
-    python bench/pocl_probe.py --device pocl [--source raster.cl=old.cl] [--out results.json]
+    python bench/pocl_probe.py --device pocl [--source raster.cl=old.cl | --rewrite constant-trip] [--out FILE]
 """
 from __future__ import annotations
 
@@ -240,6 +241,71 @@ def run_fitness(dev, wg: int, vector_spans: bool, contours: str) -> str:
     return "ok" if err < 0.05 else f"MISMATCH max |f - oracle| = {err:.3g}"
 
 
+# The raster rewrite tried against the abort: between two barriers no branch around a loop of varying trip count
+# (the word and trapezoid loops run their constant counts, FIT_NWORDS and FIT_NTRAP, and skip inside).  The same
+# bits on PoCL 3.1, ~10 % slower there (bench/fused.py --source, 2026-12-17), so it is not the landed code:
+# made here from the landed raster.cl, each replacement checked to apply once.
+_CONSTANT_TRIP = [
+    ("""            if (x > bx1 + 1) {
+                /* past the box and its right halo column: nobody reads this slot */
+            } else if (x < 0 || x >= cw) {
+                for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0xffffffffu;  /* outside = model */
+#if FIT_CONTOURS
+                for (int k = 0; k < FIT_RANK_BITS; ++k)
+                    for (int w = wlo; w <= whi; ++w) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
+#endif
+            } else {
+                const float xc = (float)x;""",
+     """            const int paint = x <= bx1 + 1, outside = x < 0 || x >= cw;
+            for (int w = 0; w < FIT_NWORDS; ++w) {
+                if (!paint || w < wlo || w > whi) continue;
+                lmask[w * FIT_WG + lid] = outside ? 0xffffffffu : 0u;
+#if FIT_CONTOURS
+                for (int k = 0; k < FIT_RANK_BITS; ++k) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
+#endif
+            }
+            {
+                const float xc = (float)x;
+                const int draw = paint && !outside;"""),
+    ("""                for (int w = wlo; w <= whi; ++w) {
+                    const int16 b0 = clamp(r0 - 32 * w, 0, 32);""",
+     """                for (int w = 0; w < FIT_NWORDS; ++w) {
+                    if (!draw || w < wlo || w > whi) continue;
+                    const int16 b0 = clamp(r0 - 32 * w, 0, 32);"""),
+    ("""                    for (int t = 0; t < nvalid; ++t) {
+                        const uint nw = bl[t] & ~painted;""",
+     """                    for (int t = 0; t < FIT_NTRAP; ++t) {
+                        const uint nw = (t < nvalid) ? bl[t] & ~painted : 0u;"""),
+    ("""                for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0u;
+#if FIT_CONTOURS
+                for (int k = 0; k < FIT_RANK_BITS; ++k)
+                    for (int w = wlo; w <= whi; ++w) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
+#endif
+                for (int t = 0; t < nvalid; ++t) {
+                    __local const float *tp""",
+     """                for (int t = 0; t < FIT_NTRAP; ++t) {
+                    if (!draw || t >= nvalid) continue;
+                    __local const float *tp"""),
+    ("""            if (lid >= 1 && lid <= FIT_WG - 2 && x <= bx1) {""",
+     """            {
+                const int own = lid >= 1 && lid <= FIT_WG - 2 && x <= bx1;"""),
+    ("""                for (int w = wlo; w <= whi; ++w) {
+                    const uint m = lmask[w * FIT_WG + lid];""",
+     """                for (int w = 0; w < FIT_NWORDS; ++w) {
+                    if (!own || w < wlo || w > whi) continue;
+                    const uint m = lmask[w * FIT_WG + lid];"""),
+]
+
+
+def constant_trip_raster(src: str) -> str:
+    """raster.cl with the constant-trip rewrite (_CONSTANT_TRIP) applied."""
+    for old, new in _CONSTANT_TRIP:
+        if src.count(old) != 1:
+            raise SystemExit(f"the constant-trip rewrite no longer applies to raster.cl at: {old.strip()[:60]!r}")
+        src = src.replace(old, new)
+    return src
+
+
 def cases() -> list[str]:
     out = [f"shape-{s}" for s in _SHAPES]
     for wg in (16, 64):
@@ -268,11 +334,19 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--device", default="pocl")
     ap.add_argument("--source", action="append", default=[], help="FILE.cl=PATH: use PATH for FILE.cl")
+    ap.add_argument("--rewrite", choices=["constant-trip"], help="run the fitness cases on this rewrite of the "
+                    "landed raster.cl (written to a temporary file and passed on as --source)")
     ap.add_argument("--case", help="run one case in this process")
     ap.add_argument("--only", default="", help="comma list of case name prefixes")
     ap.add_argument("--timeout", type=float, default=60.0)
     ap.add_argument("--out", help="JSON file for the results")
     args = ap.parse_args(argv)
+    if args.rewrite:
+        import tempfile
+        from clpfpso.device import load_source
+        tmp = Path(tempfile.mkdtemp()) / "raster-constant-trip.cl"
+        tmp.write_text(constant_trip_raster(load_source("raster.cl")))
+        args.source.append(f"raster.cl={tmp}")
     sources = dict(s.split("=", 1) for s in args.source)
     if args.case:
         return child(args.case, args.device, sources)
