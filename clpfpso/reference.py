@@ -616,7 +616,7 @@ def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float =
     Returns ``fitness`` (n,), ``fcam`` (n, C), ``masks`` (n, C, H, W) bool, ``ranks`` (n, C, H, W) (the
     front-most drawable trapezoid's rank in the front-to-back order, -1 off the model), the ``terms`` and the
     ``trapezoids`` of :func:`fitness_trapezoids`.  ``mean_over`` defaults to the number of cameras;
-    ``contours``: ``"outer"`` or ``"internal"`` (clpfpso/fitness.py)."""
+    ``contours``: ``"outer"``, ``"internal"``, ``"internal_nonadjacent"`` or ``"exposed"`` (clpfpso/fitness.py)."""
     if contours not in ("outer", "internal", "internal_nonadjacent", "exposed"):
         raise ValueError("contours must be 'outer', 'internal', 'internal_nonadjacent' or 'exposed', "
                          f"got {contours!r}")
