@@ -556,6 +556,9 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #endif
                 for (int w = wlo; w <= whi; ++w) {
                     const uint m = lmask[w * FIT_WG + lid];
+#if FIT_EXPOSED
+                    const uint sw = sil[w * FIT_IMG_W + x];  /* this word's silhouette (also the next word's "up") */
+#endif
 #if FIT_CONTOURS
                     for (int k = 0; k < FIT_RANK_BITS; ++k) rk[k] = lrank[(k * FIT_NWORDS + w) * FIT_WG + lid];
 #endif
@@ -574,7 +577,6 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                         {
                             /* the neighbours' silhouette bits (a neighbour outside the image is model, so its
                              * silhouette bit does not matter: clamp the column to stay in the buffer) */
-                            const uint sw = sil[w * FIT_IMG_W + x];
                             const uint sl = sil[w * FIT_IMG_W + max(x - 1, 0)];
                             const uint sr = sil[w * FIT_IMG_W + min(x + 1, FIT_IMG_W - 1)];
                             const uint snext = (w + 1 < FIT_NWORDS) ? sil[(w + 1) * FIT_IMG_W + x] : 0u;
@@ -645,7 +647,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #endif
                     prev = m;
 #if FIT_EXPOSED
-                    sprev = sil[w * FIT_IMG_W + x];
+                    sprev = sw;
 #endif
 #if FIT_CONTOURS
                     for (int k = 0; k < FIT_RANK_BITS; ++k) rprev[k] = rk[k];
