@@ -42,7 +42,7 @@ from .. import launch as L
 from ..device import DeviceSet, open_device
 from ..errors import InputError
 from ..layout import ITER_STRIDE, NDOF
-from ..reference import LIMB_FIRST
+from .refine import LIMB_SPREADS, DeviceLimbRefiner, refine_limbs, round_rows
 from .model import LostTrackDetector, MotionModel, camera_weights
 
 _PROGRAM = ("philox.cl", "trackers.cl")
@@ -176,7 +176,7 @@ class TrackerBase:
             # room for a limb refinement's rows on the device (clpfpso.trackers.refine), whatever it is set to
             lr = tuning.get("limb_refine")
             lr = int(lr) if isinstance(lr, (int, np.integer)) and not isinstance(lr, bool) and lr > 0 else 0
-            rows = 1 + len(LIMB_FIRST) * max(lr, LIMB_REFINE)
+            rows = round_rows(max(lr, LIMB_REFINE))
             fitness = make_fitness(self.dev if self.devices is None else self.devices, body, self.cameras,
                                    size=size, max_particles=max(self.n, rows), w1=w1, w2=w2,
                                    balance=balance, contours=contours, batch=self.B)
@@ -237,13 +237,12 @@ class TrackerBase:
         if self.limb_refine and prior:
             raise InputError("limb_refine scores bare fitness, the motion prior (prior_weight) adds to the swarm's: "
                              "use one of them", field="limb_refine")
-        rows_needed = 1 + len(LIMB_FIRST) * self.limb_refine
+        rows_needed = round_rows(self.limb_refine)
         if self.limb_refine and self.B > 1 and self.fitness.max_particles < rows_needed:
             raise InputError(f"limb_refine={self.limb_refine} needs a fitness evaluator for {rows_needed} particles "
                              f"(it holds {self.fitness.max_particles})", field="limb_refine")
         self._limb_dev = None
         if self.limb_refine and on_device and self.fitness.max_particles >= rows_needed:
-            from .refine import DeviceLimbRefiner
             self._limb_dev = DeviceLimbRefiner(self.fitness, self.limb_refine, lower=self.d_lower,
                                                upper=self.d_upper, key=self.key, frame_buf=self.d_frame,
                                                est=self.d_est, pbest=self.d_pbest, pbest_f=self.d_pbest_f,
@@ -494,7 +493,6 @@ class TrackerBase:
         """limb_refine on the host (a fitness over several devices): the estimate record ``rec`` with each limb
         searched on its own (clpfpso.trackers.refine.refine_limbs, ``limb_refine`` candidates per limb and round)
         when that fits better by ``limb_margin``, else ``rec``.  On one device DeviceLimbRefiner does this."""
-        from .refine import refine_limbs
         s = rec[:NDOF]
         if not np.all(np.isfinite(s)):
             return rec
@@ -620,9 +618,8 @@ class TrackerBase:
     def limb_evaluations_per_frame(self) -> int:
         """The limb refinement's evaluations a frame, besides :attr:`evaluations_per_frame` (the swarm's budget):
         per round the base, 4 limbs x ``limb_refine`` candidates and the combination (clpfpso.trackers.refine)."""
-        from .refine import LIMB_SPREADS
         k = getattr(self, "limb_refine", 0)
-        return len(LIMB_SPREADS) * (2 + len(LIMB_FIRST) * k) if k else 0
+        return len(LIMB_SPREADS) * (round_rows(k) + 1) if k else 0
 
     # ----- to implement ------------------------------------------------------------------------------------
     def _reset(self, state: np.ndarray) -> None:

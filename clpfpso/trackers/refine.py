@@ -38,6 +38,12 @@ _PROGRAM = ("refine.cl",)   # requires fused.cl and what it requires
 robust_gain = trk_robust_gain
 
 
+def round_rows(k: int) -> int:
+    """Rows a round scores with ``k`` candidates per limb: the base and ``k`` per limb (the combination, when
+    scored, is one more)."""
+    return 1 + len(LIMB_FIRST) * int(k)
+
+
 def uniform_count(k: int, round_: int, uniform: float = LIMB_UNIFORM) -> int:
     """How many of a limb's ``k`` candidates round ``round_`` draws uniformly within the limits."""
     return int(round(uniform * k)) if round_ == 0 else 0
@@ -75,7 +81,7 @@ class DeviceLimbRefiner:
                  uniform: float = LIMB_UNIFORM, work_group: int | None = None):
         dev = fitness.dev
         self.dev, self.fitness, self.k, self.spreads, self.B = dev, fitness, int(k), tuple(spreads), int(batch)
-        self.nrows = nrows = 1 + len(LIMB_FIRST) * self.k
+        self.nrows = nrows = round_rows(self.k)
         ncam, B = fitness.ncam, self.B
         wg = int(work_group or max(1, min(64, dev.max_work_group_size)))
         defines = {"LR_WG": wg}
