@@ -57,14 +57,14 @@ def main(argv=None) -> int:
     cams = observer.cameras
     init = seq.init_joints if seq.init_joints is not None else seq.ground_truth[0]
     body = seq.body if seq.body is not None else clpfpso.BodyModel.from_joints(init)
-    paths = [p + d for p in args.paths.split(",") for d in devs]
+    # label -> (tuning, device): "unfused" alone is the old code's default (it has no "fused" setting)
+    paths = {p + d: ({} if p == "unfused" and args.paths == "unfused" else dict(PATHS[p]), pdev)
+             for p in args.paths.split(",") for d, pdev in devs.items()}
     res = {p: ([], [], []) for p in paths}
     kw = dict(iterations=args.iterations) if args.algorithm != "pf" else {}
     for _ in range(args.rounds):
-        for pd in paths:
-            p, _, d = pd.partition("@")
-            tuning = {} if p == "unfused" and args.paths == "unfused" else dict(PATHS[p])
-            t = time_config(devs["@" + d if d else ""], body, cams, obs, seq.ground_truth[:args.frames], init,
+        for pd, (tuning, pdev) in paths.items():
+            t = time_config(pdev, body, cams, obs, seq.ground_truth[:args.frames], init,
                             args.algorithm, args.particles, args.iterations, warmup=args.warmup, **tuning)
             res[pd][0].append(t.host_ms)
             res[pd][1].append(t.device_ms)
@@ -72,12 +72,10 @@ def main(argv=None) -> int:
     out = {"algorithm": args.algorithm, "particles": args.particles, "iterations": args.iterations,
            "frames": args.frames, "warmup": args.warmup, "rounds": args.rounds, "device": dev.describe(),
            "environment": environment(), "sources": dict(s.split("=", 1) for s in args.source), "paths": {}}
-    for pd in paths:
-        p, _, d = pd.partition("@")
-        tuning = {} if p == "unfused" and args.paths == "unfused" else dict(PATHS[p])
+    for pd, (tuning, pdev) in paths.items():
         W, H = cams[0].width, cams[0].height
-        tr = Tracker(body, cams, algorithm=args.algorithm, particles=args.particles, device=devs["@" + d if d else ""],
-                     size=(W, H), **kw, **tuning)
+        tr = Tracker(body, cams, algorithm=args.algorithm, particles=args.particles, device=pdev, size=(W, H),
+                     **kw, **tuning)
         tr.initialize(joints=init)
         tr.fitness.set_observation(obs[0])
         tr.track_frame()

@@ -25,6 +25,16 @@ unset OCL_ICD_VENDORS
 export PYTHONUNBUFFERED=1 CLPFPSO_DEVICE=nvidia
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv | tee "$OUT/gpu.txt"
 log="$OUT/$stage.log"
+# each kernel test file in its own process on the machine's PoCL (an abort ends only that file; -v -x: the last
+# test named is the one that aborted), FILE_TIMEOUT seconds each
+pocl_test_files() {
+    for f in "$@"; do
+        echo "=== pocl $f" | tee -a "$log"
+        ( CLPFPSO_DEVICE=pocl timeout "$FILE_TIMEOUT" python3 -m pytest -v -x -p no:cacheprovider "$f" 2>&1 \
+            | grep -E "PASSED|FAILED|ERROR|SKIPPED|Assert|assert|abort|Error|passed|failed" | tail -4; \
+          echo "rc=${PIPESTATUS[0]}" ) | tee -a "$log" || true
+    done
+}
 jobs=$(( $(nproc) - 2 ))
 case "$stage" in
 variants)
@@ -132,12 +142,8 @@ s12)
         --out "$OUT/pocl-probe.json" 2>&1 | tee -a "$log" || true
     timeout "${PROBE_TIMEOUT:-80}" python3 bench/pocl_probe.py --device pocl --timeout 25 --only fitness-wg16 \
         --rewrite constant-trip --out "$OUT/pocl-probe-rewrite.json" 2>&1 | tee -a "$log" || true
-    for f in tests/test_fitness.py tests/test_refine.py tests/test_tracker_kernels.py tests/test_fused.py; do
-        echo "=== pocl $f" | tee -a "$log"
-        ( CLPFPSO_DEVICE=pocl timeout "${FILE_TIMEOUT:-15}" python3 -m pytest -v -x -p no:cacheprovider "$f" 2>&1 \
-            | grep -E "PASSED|FAILED|ERROR|Assert|abort|passed|failed" | tail -3; echo "rc=${PIPESTATUS[0]}" ) \
-            | tee -a "$log" || true
-    done
+    FILE_TIMEOUT="${FILE_TIMEOUT:-15}" pocl_test_files tests/test_fitness.py tests/test_refine.py \
+        tests/test_tracker_kernels.py tests/test_fused.py
     timeout "${BATCH_TIMEOUT:-50}" python3 bench/batch_gpu.py --device nvidia --B 1,16,64 --frames 4 2>&1 \
         | grep -v warning | tail -6 | tee -a "$log" || true
     tar czf "$OUT/results-$stage.tgz" bench/results/fused-refine-s12-* bench/results/pipeline-* bench/results/batchgpu-* \
@@ -154,14 +160,8 @@ pocl5)
         timeout "${PROBE_TIMEOUT:-150}" python3 bench/pocl_probe.py --device pocl --timeout 30 --only fitness \
             $PROBE_SOURCES --out "$OUT/pocl-probe-rewrite.json" 2>&1 | tee -a "$log" || true
     fi
-    # each kernel test file in its own process on PoCL 5.0; an abort ends only that file
-    for f in tests/test_primitives.py tests/test_kinematics.py tests/test_fitness.py tests/test_refine.py \
-             tests/test_tracker_kernels.py tests/test_fused.py; do
-        echo "=== $f" | tee -a "$log"
-        ( CLPFPSO_DEVICE=pocl timeout "${FILE_TIMEOUT:-25}" python3 -m pytest -v -x -p no:cacheprovider "$f" 2>&1 \
-            | grep -E "PASSED|FAILED|ERROR|SKIPPED|Assert|assert|abort|Error|passed|failed" | tail -4; \
-          echo "rc=${PIPESTATUS[0]}" ) | tee -a "$log" || true
-    done
+    FILE_TIMEOUT="${FILE_TIMEOUT:-25}" pocl_test_files tests/test_primitives.py tests/test_kinematics.py \
+        tests/test_fitness.py tests/test_refine.py tests/test_tracker_kernels.py tests/test_fused.py
     exit 0
     ;;
 *) echo "unknown stage $stage" >&2; exit 2 ;;
