@@ -950,6 +950,19 @@ def trk_limb_finish(est, best, f_best, camw, scale: float, margin: float):
     return adopt, f
 
 
+def trk_limb_share(pbest, est_state, best, rows: int, share_limbs: bool):
+    """Twin of ``limb_finish``'s p_best writes when it adopts ``best`` over the estimate ``est_state``: rows
+    ``[0, rows)`` of ``pbest`` (n, NDOF) become ``best``; with ``share_limbs`` every other row also takes the
+    limb DOFs (``LIMB_FIRST[0]`` on) in which ``best`` differs from ``est_state``, its trunk kept.  A copy."""
+    pb = np.array(pbest, _F32, copy=True)
+    best, s = np.asarray(best, _F32), np.asarray(est_state, _F32)
+    pb[:rows] = best
+    if share_limbs:
+        d = np.flatnonzero((np.arange(best.size) >= LIMB_FIRST[0]) & (best != s))
+        pb[rows:, d] = best[d]
+    return pb
+
+
 # =============================================================================================================
 # project.cl -- camera projection (OpenCV and Tsai models) from the packed camera block (clpfpso/camera.py)
 # =============================================================================================================

@@ -67,8 +67,8 @@ def test_robust_gain_ignores_a_move_that_one_camera_alone_asks_for():
 
 
 # ----- kernels against their twins ---------------------------------------------------------------------------
-def _program(dev, wg):
-    return dev.program(("refine.cl",), {"LR_WG": wg})
+def _program(dev, wg, share_limbs=0):
+    return dev.program(("refine.cl",), {"LR_WG": wg, "LR_SHARE_LIMBS": share_limbs})
 
 
 def _work_groups(dev):
@@ -162,8 +162,11 @@ def test_limb_select_kernel_matches_its_twin_bit_for_bit(dev, k, ncam):
     assert dev.from_device(d_gs, 1, np.float32)[0] == -np.inf
 
 
+@pytest.mark.parametrize("share", [0, 1])
 @pytest.mark.parametrize("kind", ["keep", "single", "comb", "comb-loses"])
-def test_limb_finish_kernel_matches_its_twin(dev, kind):
+def test_limb_finish_kernel_matches_its_twin(dev, kind, share):
+    """limb_finish's decision (trk_limb_finish) and its p_best writes (trk_limb_share: the first rows take the
+    pose; with LR_SHARE_LIMBS the others its changed limbs) bit for bit, at several work-group sizes."""
     rng = np.random.default_rng(["keep", "single", "comb", "comb-loses"].index(kind))
     k, ncam, n, rows = 9, 4, 33, 8
     px, pf, comb, combf, sel, gs = _round_outcome_inputs(rng, k, ncam, kind)
@@ -175,13 +178,15 @@ def test_limb_finish_kernel_matches_its_twin(dev, kind):
     other = best + np.float32(0.05)                         # an estimate with another pose
     for case, f0 in cases.items():
         margin = 0.02 if case == "margin" else 0.0
-        for which, est_state in (("other", other), ("same", best),
+        one_limb = best.copy()
+        one_limb[14:18] += np.float32(0.05)                  # an estimate that differs in the right arm only
+        for which, est_state in (("other", other), ("limb", one_limb), ("same", best),
                                  ("nan", np.where(np.arange(NDOF) == 5, np.nan, other))):
             est = np.concatenate([est_state, [f0, 3.0, 4.0]]).astype(np.float32)
             adopt, f = R.trk_limb_finish(est, best, fbest, camw, 1.0 / ncam, margin)
-            assert f == f_best and adopt == (which == "other" and case == "better"), (case, which)
+            assert f == f_best and adopt == (which in ("other", "limb") and case == "better"), (case, which)
             for wg in _work_groups(dev):
-                knl = cl.Kernel(_program(dev, wg), "limb_finish")
+                knl = cl.Kernel(_program(dev, wg, share), "limb_finish")
                 pbest0 = rng.normal(size=(n, NDOF)).astype(np.float32)
                 pbf0 = rng.uniform(size=n).astype(np.float32)
                 d_est, d_pb, d_pbf, d_out = (dev.to_device(a) for a in (est, pbest0, pbf0, np.zeros(4, np.float32)))
@@ -196,11 +201,20 @@ def test_limb_finish_kernel_matches_its_twin(dev, kind):
                 assert (out[0] == 1) == adopt and out[1] == f0 and out[2] == f, (case, which, wg)
                 if adopt:
                     assert e[:NDOF].tobytes() == best.tobytes() and e[NDOF] == f
-                    assert np.all(pb[:rows] == best) and np.all(pbf[:rows] == f)
+                    assert np.all(pbf[:rows] == f)
+                    want = R.trk_limb_share(pbest0, est_state, best, rows, bool(share))
+                    assert pb.tobytes() == want.tobytes(), (case, which, wg)
+                    # the twin itself: the other rows keep their trunk and unchanged limbs and, shared, take
+                    # the changed limbs' DOFs (all of them for "other", the right arm's for "limb")
+                    moved = np.arange(10, NDOF) if which == "other" else np.arange(14, 18)
+                    kept = np.setdiff1d(np.arange(NDOF), moved) if share else np.arange(NDOF)
+                    assert np.array_equal(want[rows:, kept], pbest0[rows:, kept])
+                    if share:
+                        assert np.all(want[rows:, moved] == best[moved])
                 else:
-                    assert e.tobytes() == est.tobytes() and pb[:rows].tobytes() == pbest0[:rows].tobytes()
+                    assert e.tobytes() == est.tobytes() and pb.tobytes() == pbest0.tobytes()
                 assert e[NDOF + 1:].tobytes() == est[NDOF + 1:].tobytes()            # the rest of the record
-                assert pb[rows:].tobytes() == pbest0[rows:].tobytes() and pbf[rows:].tobytes() == pbf0[rows:].tobytes()
+                assert pbf[rows:].tobytes() == pbf0[rows:].tobytes()
 
 
 # ----- the host driver ------------------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import clpfpso
+from clpfpso import reference as R
 from clpfpso.trackers import Tracker
 from clpfpso.trackers.run import make_observer, observe_frame, track
 
@@ -74,7 +75,6 @@ def _assert_swarm_fitness(t, states, pf):
     """Each p_best fitness is what the swarm compared for it: the fitness plus the motion prior of the last
     frame (reference twin) when it came from an iteration, the bare fitness when PF-PSO's prediction (which
     has no prior term) is still the best."""
-    from clpfpso import reference as R
     from clpfpso.trackers.model import dof_mask
     f = t.fitness.evaluate(states)
     sw = t.swarm
@@ -231,7 +231,6 @@ def test_tilt_refine_adopts_a_better_retilted_pelvis_and_only_then(dev, tiny_seq
     """tilt_refine: the frame's estimate with its pelvis tilted the wrong way (and the torso and thighs making
     up for it, the kick's mode) is put back; the adopted pose is one of the grid's compensated moves, it is what
     the device holds for the next frame, and a frame with no better candidate keeps the swarm's estimate."""
-    from clpfpso import reference as R
     from clpfpso.trackers.base import RETILT_GRID
     kw = dict(seed=2, **SMALL[algorithm])
     t, obs = _tracker(dev, tiny_sequence, algorithm, tilt_refine=True, **kw)
@@ -287,6 +286,12 @@ def test_limb_refine_on_the_device_adopts_what_the_host_driver_adopts(dev, tiny_
         rec = np.concatenate([wrong, [fw, 5.0, 6.0]]).astype(np.float32)
         host = t._refine_limbs(rec)
         assert host is not rec and host[26] < fw
+        # the host driver shared its limbs with every p_best (limb_share, the default): the limb it moved
+        pb_host = t.dev.from_device(t.d_pbest, (t.n, 26), np.float32)
+        moved = np.flatnonzero(host[:26] != wrong)
+        assert len(moved) and np.all(moved >= 10) and np.all(pb_host[:, moved] == host[moved])
+        pbest0 = np.random.default_rng(limb).normal(size=(t.n, 26)).astype(np.float32)
+        t.dev.write(t.d_pbest, pbest0)
         t.dev.write(t.d_est, rec)
         t._write_frame()
         t._limb_dev.enqueue().wait()
@@ -295,7 +300,10 @@ def test_limb_refine_on_the_device_adopts_what_the_host_driver_adopts(dev, tiny_
         assert got[26] == pytest.approx(host[26], abs=1e-6) and np.array_equal(got[27:], rec[27:])
         assert t._limb_dev.outcome() == pytest.approx(fw - float(host[26]), abs=1e-6)
         pb = t.dev.from_device(t.d_pbest, (t.n, 26), np.float32)
-        assert np.all(pb[: max(1, t.n // 4)] == got[:26])
+        rows = max(1, t.n // 4)
+        assert np.all(pb[:rows] == got[:26])
+        assert pb.tobytes() == R.trk_limb_share(pbest0, wrong, got[:26], rows, True).tobytes()
+        assert not np.array_equal(pb[rows:], pbest0[rows:]) and np.array_equal(pb[rows:, :10], pbest0[rows:, :10])
     # an estimate nothing beats (the truth, fitness 0 claimed): kept, no gain reported
     t.dev.write(t.d_est, np.concatenate([truth, [0.0, 0.0, 0.0]]).astype(np.float32))
     t._limb_dev.enqueue().wait()

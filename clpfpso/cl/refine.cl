@@ -23,6 +23,10 @@
 /* every step one IEEE-rounded op, as in the numpy twins (the uniform candidates lo + (hi - lo) u are exact) */
 #pragma OPENCL FP_CONTRACT OFF
 
+/* LR_SHARE_LIMBS 1: limb_finish also gives every other p_best row the adopted pose's changed limbs */
+#ifndef LR_SHARE_LIMBS
+#define LR_SHARE_LIMBS 0
+#endif
 #ifndef LR_WG
 #define LR_WG 64
 #endif
@@ -210,8 +214,9 @@ void limb_select_project(__global const float *x, __global const float *f, const
 /* One work-group after the last round: its outcome (lr_choice) is the best pose, its fitness
  * f = fit_combine of its per-camera fitness (camw, scale: the evaluator's camera weights and 1 / mean_over).
  * Adopted when the estimate record est is finite, the pose differs from it and f < est[NDOF] - margin: written
- * to est (pose, fitness) and to the first ``rows`` rows of p_best (``npart`` rows a sequence)
- * (reference.trk_limb_finish).  out = (adopted 0/1, the estimate's fitness before, f). */
+ * to est (pose, fitness) and to the first ``rows`` rows of p_best (``npart`` rows a sequence); with
+ * LR_SHARE_LIMBS the other rows take its changed limb DOFs (PF-PSO's next prediction starts from every p_best)
+ * (reference.trk_limb_finish, trk_limb_share).  out = (adopted 0/1, the estimate's fitness before, f). */
 __kernel __attribute__((reqd_work_group_size(LR_WG, 1, 1)))
 void limb_finish(__global const float *px, __global const float *fsel, __global const float *comb,
                  __global const float *combf, __global const int *sel, __global const float *gsingle,
@@ -221,6 +226,9 @@ void limb_finish(__global const float *px, __global const float *fsel, __global 
 {
     __local int l_adopt;
     __local float l_f;
+#if LR_SHARE_LIMBS
+    __local int l_changed[NDOF];    /* the DOFs in which the adopted pose differs from the estimate */
+#endif
     BATCH_SHIFT(px, nrows * NDOF); BATCH_SHIFT(fsel, 2 * ncam); BATCH_SHIFT(comb, NDOF); BATCH_SHIFT(combf, ncam);
     BATCH_SHIFT(sel, 2); BATCH_SHIFT(gsingle, 1); BATCH_SHIFT(est, NDOF + 3); BATCH_SHIFT(pbest, npart * NDOF);
     BATCH_SHIFT(pbest_f, npart); BATCH_SHIFT(out, 4);
@@ -239,6 +247,9 @@ void limb_finish(__global const float *px, __global const float *fsel, __global 
         f *= scale;
         const float f0 = est[NDOF];
         const int adopt = finite && !same && f < f0 - margin;
+#if LR_SHARE_LIMBS
+        for (int d = 0; d < NDOF; ++d) l_changed[d] = best[d] != est[d];
+#endif
         l_adopt = adopt;
         l_f = f;
         out[0] = adopt ? 1.0f : 0.0f;
@@ -249,6 +260,11 @@ void limb_finish(__global const float *px, __global const float *fsel, __global 
     if (!l_adopt) return;           /* the same for every item */
     for (uint e = l; e < rows * NDOF; e += LR_WG) pbest[e] = best[e % NDOF];
     for (uint r = l; r < rows; r += LR_WG) pbest_f[r] = l_f;
+#if LR_SHARE_LIMBS
+    /* the other rows take the changed limbs, their trunk kept (reference.trk_limb_share) */
+    for (uint e = rows * NDOF + l; e < npart * NDOF; e += LR_WG)
+        if (e % NDOF >= LARM0 && l_changed[e % NDOF]) pbest[e] = best[e % NDOF];
+#endif
     for (uint d = l; d < NDOF; d += LR_WG) est[d] = best[d];
     if (l == 0u) est[NDOF] = l_f;
 }

@@ -42,7 +42,7 @@ from .. import launch as L
 from ..device import DeviceSet, open_device
 from ..errors import InputError
 from ..layout import ITER_STRIDE, NDOF
-from .refine import LIMB_SPREADS, DeviceLimbRefiner, refine_limbs, round_rows
+from .refine import LIMB_SPREADS, DeviceLimbRefiner, refine_limbs, round_rows, trk_limb_share
 from .model import LostTrackDetector, MotionModel, camera_weights
 
 _PROGRAM = ("philox.cl", "trackers.cl")
@@ -134,7 +134,10 @@ class TrackerBase:
         3 rounds from wide to narrow (clpfpso.trackers.refine); a move counts only when the cameras without the
         one that gains most still gain (a prop or a broken silhouette in one view does not pull a limb); the
         best pose, when it fits better by ``limb_margin`` (0), is the frame's estimate and a quarter of p_best
-        start the next frame from it; ``info["limb_gain"]`` is its fitness gain; the frame's device time
+        start the next frame from it, and with ``limb_share`` (default on) every other p_best takes the limbs it
+        changed, its trunk kept (PF-PSO predicts from every p_best: without it a fast arm found by the
+        refinement reached only that quarter; no loose clothes, 6 seeds: 83.5 mm against 92.3, PSO 85.7);
+        ``info["limb_gain"]`` is its fitness gain; the frame's device time
         includes these evaluations, ``evaluations_per_frame`` does not (it is the swarm's budget); the rounds
         run on the device (refine.cl) when one FitnessEvaluator holds the cameras, else on the host
         (``limb_on_device=False`` forces the host driver: the same rounds, one round trip per evaluation);
@@ -206,6 +209,7 @@ class TrackerBase:
             raise InputError(f"limb_margin must be >= 0, got {self.limb_margin}", field="limb_margin")
         self._limb_gain = None     # this frame's fitness gain from limb_refine
         limb_on_device = bool(t.setdefault("limb_on_device", True))
+        self.limb_share = bool(t.setdefault("limb_share", True))
         # fused launches (issue 11 item 4): moves fused with the projection, the raster with its epilogue; the
         # same bits as the un-fused launches.  Only over one FitnessEvaluator holding all particles (not with
         # cameras split over devices); algorithms switch it off where their stages cannot fuse.
@@ -247,7 +251,8 @@ class TrackerBase:
                                                upper=self.d_upper, key=self.key, frame_buf=self.d_frame,
                                                est=self.d_est, pbest=self.d_pbest, pbest_f=self.d_pbest_f,
                                                rows=max(1, self.n // 4), npart=self.n,
-                                               margin=self.limb_margin, batch=self.B)
+                                               margin=self.limb_margin, batch=self.B,
+                                               share_limbs=self.limb_share)
         unknown = sorted(set(tuning) - self.tuning.used)
         if unknown:
             raise InputError(f"unknown setting(s) {', '.join(unknown)} for {self.algorithm}; it takes "
@@ -504,16 +509,22 @@ class TrackerBase:
         if not fb < float(rec[NDOF]) - self.limb_margin:
             return rec
         self._limb_gain = float(rec[NDOF]) - fb
-        return self._adopt(rec, best, fb)
+        return self._adopt(rec, best, fb, share_from=s if self.limb_share else None)
 
-    def _adopt(self, rec: np.ndarray, state: np.ndarray, f: float) -> np.ndarray:
+    def _adopt(self, rec: np.ndarray, state: np.ndarray, f: float, share_from=None) -> np.ndarray:
         """``rec`` with ``state`` (fitness ``f``) as the frame's estimate, written to the estimate and to the first
-        quarter of p_best on the device (PF-PSO's next prediction starts from p_best, PSO's from the estimate)."""
+        quarter of p_best on the device (PF-PSO's next prediction starts from p_best, PSO's from the estimate);
+        with ``share_from`` (the estimate before) the other p_best rows take the limbs in which ``state`` differs
+        from it (reference.trk_limb_share, as refine.cl's limb_finish with LR_SHARE_LIMBS)."""
         rec = rec.copy()
         rec[:NDOF], rec[NDOF] = state, f
         rows = max(1, self.n // 4)
         self.dev.write(self.d_est, rec)
-        self.dev.write(self.d_pbest, np.repeat(np.asarray(state, np.float32)[None], rows, axis=0))
+        if share_from is None:
+            self.dev.write(self.d_pbest, np.repeat(np.asarray(state, np.float32)[None], rows, axis=0))
+        else:
+            pb = self.dev.from_device(self.d_pbest, (self.n, NDOF), np.float32)
+            self.dev.write(self.d_pbest, trk_limb_share(pb, share_from, state, rows, True))
         self.dev.write(self.d_pbest_f, np.full(rows, f, np.float32))
         return rec
 

@@ -27,7 +27,7 @@ import pyopencl as cl
 from .. import launch as L
 from ..layout import NDOF, STREAM_LIMB_REFINE
 from ..reference import (LIMB_FIRST, LIMB_WIDTH, trk_limb_candidates, trk_limb_choice, trk_limb_select,  # noqa: F401
-                         trk_robust_gain)
+                         trk_limb_share, trk_robust_gain)
 
 # the spread of each round [rad] and the share of a round's candidates drawn uniformly within the limits
 # (only in the first round: a limb lost for several frames is not near its last estimate any more)
@@ -69,8 +69,8 @@ def refine_limbs(base, evaluate, lower, upper, seed: int, frame: int, k: int, sp
 class DeviceLimbRefiner:
     """The limb refinement of a tracker on its device (refine.cl): :meth:`enqueue` adds the rounds after the
     frame's search (they read the estimate record ``est`` and, when the best pose fits better by ``margin``,
-    write it and the first ``rows`` of the ``npart`` rows of p_best); :meth:`outcome` reads what the last frame's
-    refinement did.  ``batch`` sequences in the same launches (batch.cl) as the tracker's.
+    write it and the first ``rows`` of the ``npart`` rows of p_best, and with ``share_limbs`` its changed limbs
+    into the other rows: reference.trk_limb_share); :meth:`outcome` reads what the last frame's refinement did.  ``batch`` sequences in the same launches (batch.cl) as the tracker's.
 
     Launches per frame, fused with the fitness (FitnessEvaluator.fused_kernel / fused_raster_launch): per round
     the rows projected, their raster, the selection with the combination projected, its raster; then the finish:
@@ -78,13 +78,13 @@ class DeviceLimbRefiner:
 
     def __init__(self, fitness, k: int, *, lower, upper, key, frame_buf, est, pbest, pbest_f, rows: int,
                  npart: int, margin: float, batch: int = 1, spreads=LIMB_SPREADS,
-                 uniform: float = LIMB_UNIFORM, work_group: int | None = None):
+                 uniform: float = LIMB_UNIFORM, work_group: int | None = None, share_limbs: bool = False):
         dev = fitness.dev
         self.dev, self.fitness, self.k, self.spreads, self.B = dev, fitness, int(k), tuple(spreads), int(batch)
         self.nrows = nrows = round_rows(self.k)
         ncam, B = fitness.ncam, self.B
         wg = int(work_group or max(1, min(64, dev.max_work_group_size)))
-        defines = {"LR_WG": wg}
+        defines = {"LR_WG": wg, "LR_SHARE_LIMBS": int(bool(share_limbs))}
         fb = fitness.fused_buffers
         f4 = 4
         self.d_x = [dev.empty(B * nrows * NDOF * f4) for _ in range(2)]   # a round's rows, alternating
