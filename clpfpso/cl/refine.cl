@@ -239,17 +239,18 @@ void limb_finish(__global const float *px, __global const float *fsel, __global 
     if (l == 0u) {
         int finite = 1, same = 1;
         for (int d = 0; d < NDOF; ++d) {
+            const int changed = best[d] != est[d];
             finite = finite && isfinite(est[d]);
-            same = same && best[d] == est[d];
+            same = same && !changed;
+#if LR_SHARE_LIMBS
+            l_changed[d] = changed;
+#endif
         }
         float f = 0.0f;
         for (uint q = 0; q < ncam; ++q) f += camw[q] * bf[q];
         f *= scale;
         const float f0 = est[NDOF];
         const int adopt = finite && !same && f < f0 - margin;
-#if LR_SHARE_LIMBS
-        for (int d = 0; d < NDOF; ++d) l_changed[d] = best[d] != est[d];
-#endif
         l_adopt = adopt;
         l_f = f;
         out[0] = adopt ? 1.0f : 0.0f;

@@ -250,7 +250,7 @@ class TrackerBase:
             self._limb_dev = DeviceLimbRefiner(self.fitness, self.limb_refine, lower=self.d_lower,
                                                upper=self.d_upper, key=self.key, frame_buf=self.d_frame,
                                                est=self.d_est, pbest=self.d_pbest, pbest_f=self.d_pbest_f,
-                                               rows=max(1, self.n // 4), npart=self.n,
+                                               rows=self._adopt_rows(), npart=self.n,
                                                margin=self.limb_margin, batch=self.B,
                                                share_limbs=self.limb_share)
         unknown = sorted(set(tuning) - self.tuning.used)
@@ -511,6 +511,11 @@ class TrackerBase:
         self._limb_gain = float(rec[NDOF]) - fb
         return self._adopt(rec, best, fb, share_from=s if self.limb_share else None)
 
+    def _adopt_rows(self) -> int:
+        """How many p_best rows take a refinement's adopted pose (the first quarter; refine.cl's limb_finish and
+        :meth:`_adopt`)."""
+        return max(1, self.n // 4)
+
     def _adopt(self, rec: np.ndarray, state: np.ndarray, f: float, share_from=None) -> np.ndarray:
         """``rec`` with ``state`` (fitness ``f``) as the frame's estimate, written to the estimate and to the first
         quarter of p_best on the device (PF-PSO's next prediction starts from p_best, PSO's from the estimate);
@@ -518,7 +523,7 @@ class TrackerBase:
         from it (reference.trk_limb_share, as refine.cl's limb_finish with LR_SHARE_LIMBS)."""
         rec = rec.copy()
         rec[:NDOF], rec[NDOF] = state, f
-        rows = max(1, self.n // 4)
+        rows = self._adopt_rows()
         self.dev.write(self.d_est, rec)
         if share_from is None:
             self.dev.write(self.d_pbest, np.repeat(np.asarray(state, np.float32)[None], rows, axis=0))
