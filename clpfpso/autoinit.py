@@ -148,15 +148,85 @@ def _angle_gap(a: float, b: float) -> float:
     return min(d, 2 * math.pi - d)
 
 
+def pose_grid(body: BodyModel, centre, yaws, poses, dz, offs) -> np.ndarray:
+    """The global search's candidates, clipped into the limits: every heading of ``yaws`` x start pose of
+    ``poses`` (:func:`start_poses`) x pelvis height offset of ``dz`` (mm, from the standing height) x
+    horizontal offset of ``offs`` (mm) from ``centre`` (x, y), in that nesting order."""
+    cx, cy = (float(v) for v in centre)
+    out = []
+    for yaw in yaws:
+        for p in poses:
+            for z in dz:
+                for o in offs:
+                    x = p.copy()
+                    x[0], x[1], x[2], x[3] = cx + o[0], cy + o[1], body.standing_height + z + p[2], yaw
+                    out.append(x)
+    return body.clip(np.array(out))
+
+
+# the global search's small horizontal offsets (mm) around the hull's centroid
+_OFFSETS = np.array([[0.0, 0.0], [80.0, 0.0], [-80.0, 0.0], [0.0, 80.0], [0.0, -80.0]])
+
+
+def _height_offsets(body: BodyModel) -> np.ndarray:
+    return np.array([-80.0, 0.0, 60.0]) * (body.stature / _STATURE_DEFAULT)
+
+
+def _distinct_headings(per: np.ndarray, yaws, keep: int) -> list[int]:
+    """Of the best candidate per heading (rows of ``per``), the ``keep`` best at least 45 degrees apart, and
+    the heading opposite the best (front and back cast nearly the same silhouettes)."""
+    order = np.argsort(per.min(axis=1))
+    chosen: list[int] = []
+    for h in order:
+        if all(_angle_gap(yaws[h], yaws[c]) >= math.radians(45) for c in chosen):
+            chosen.append(int(h))
+        if len(chosen) >= max(1, int(keep)):
+            break
+    opposite = int(np.argmin([_angle_gap(y, yaws[chosen[0]] + math.pi) for y in yaws]))
+    if opposite not in chosen:
+        chosen.append(opposite)
+    return chosen
+
+
+def reacquire(body: BodyModel, cameras, observation, evaluate, state, *, seed: int, device, fps: float, size,
+              headings: int = 36, keep: int = 2, rounds: int = 3, particles: int = 300, fitness_kw=None):
+    """A lost track found again as the automatic start finds a subject (module docstring, steps 1, 3 and 4,
+    the body given): the global search around the silhouettes' visual hull scored by ``evaluate`` ((n, 26)
+    float32 -> (n,) fitness: the tracker's), then the PSO refinement of the ``keep`` best headings and the
+    opposite one, ``rounds`` frames of ``particles`` each.  Returns ``(fitness by evaluate, state)`` of the
+    best, its heading on ``state``'s turn (the yaw is not wrapped back to one turn), or None when the
+    silhouettes give no hull.  ``fitness_kw``: the tracker's fitness settings (w1, w2, balance, contours)."""
+    from .hull import visual_hull
+    hull = visual_hull(cameras, np.asarray(observation.silhouettes))
+    if hull.empty:
+        return None
+    yaws = np.arange(int(headings)) * (2 * math.pi / int(headings))
+    poses = start_poses()
+    cand = pose_grid(body, hull.centroid[:2], yaws, poses, _height_offsets(body), _OFFSETS)
+    turn = 2 * math.pi * np.round((float(state[3]) - cand[:, 3]) / (2 * math.pi))
+    cand[:, 3] = np.clip(cand[:, 3] + turn, body.lower[3], body.upper[3])
+    per = np.asarray(evaluate(cand.astype(np.float32)), np.float64).reshape(len(yaws), -1)
+    best_per_yaw = per.argmin(axis=1)
+    best = None
+    for h in _distinct_headings(per, yaws, keep):
+        start = cand[h * per.shape[1] + best_per_yaw[h]]
+        fit, st = _refine(body, cameras, observation, start, seed=int(seed) + h, rounds=rounds,
+                          particles=particles, device=device, fps=fps, size=size, **dict(fitness_kw or {}))
+        if best is None or fit < best[0]:
+            best = (fit, st)
+    st = body.clip(best[1][None])[0].astype(np.float32)
+    return float(np.asarray(evaluate(st[None]))[0]), st
+
+
 def _refine(body, cams, observation, start, *, seed, rounds, particles, device, fps, size, partition="none",
-            noise_scale=3.0, swap=0.0):
+            noise_scale=3.0, swap=0.0, **fitness_kw):
     """The PSO tracker run ``rounds`` times on this one frame from ``start``: ``(fitness, state)``."""
     from .trackers import Tracker
     # limb_refine=0: the search here is tuned without the trackers' limb refinement; with it (its default) the
     # first tracked frame's error on the accuracy test set rose (walk start 0: 57 -> 158 mm, jump 56 -> 252)
     tr = Tracker(body, cams, algorithm="pso", particles=int(particles), iterations=10, seed=int(seed),
                  device=device, fps=fps, size=size, noise_scale=float(noise_scale), partition=partition,
-                 swap_legs=float(swap), swap_arms=float(swap), limb_refine=0)
+                 swap_legs=float(swap), swap_arms=float(swap), limb_refine=0, **fitness_kw)
     tr.initialize(state=start, frame=0)
     best = None
     for _ in range(max(1, int(rounds))):
@@ -214,15 +284,7 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
     ev.set_observation(observation)
 
     def candidates(b, yaws, poses, dz, offs):
-        out = []
-        for yaw in yaws:
-            for p in poses:
-                for z in dz:
-                    for o in offs:
-                        x = p.copy()
-                        x[0], x[1], x[2], x[3] = cx + o[0], cy + o[1], b.standing_height + z + p[2], yaw
-                        out.append(x)
-        return b.clip(np.array(out))
+        return pose_grid(b, (cx, cy), yaws, poses, dz, offs)
 
     def score(b, cand):
         ev.set_body(b)
@@ -231,7 +293,7 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
     # ---- build: clothes and build make the person thicker or thinner than the default cones, and a body
     # too thin prefers wrong poses (limbs pulled into the silhouette); a few radius scales on simple poses
     poses = start_poses()
-    offs = np.array([[0.0, 0.0], [80.0, 0.0], [-80.0, 0.0], [0.0, 80.0], [0.0, -80.0]])
+    offs = _OFFSETS
     yaws = np.arange(int(headings)) * (2 * math.pi / int(headings))
     if not given_body and radius_scales:
         probe = candidates(body, yaws[::2], poses, [0.0], offs[:1])
@@ -240,21 +302,11 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
         body = with_radii(body, rscale)
         info["radius_scale"] = rscale
     # ---- global search: heading x start pose x height x small offset ------------------------------------
-    dz = np.array([-80.0, 0.0, 60.0]) * (body.stature / _STATURE_DEFAULT)
-    cand = candidates(body, yaws, poses, dz, offs)
+    cand = candidates(body, yaws, poses, _height_offsets(body), offs)
     f = score(body, cand)
     per = f.reshape(len(yaws), -1)
     best_per_yaw = per.argmin(axis=1)
-    order = np.argsort(per.min(axis=1))
-    chosen: list[int] = []
-    for h in order:
-        if all(_angle_gap(yaws[h], yaws[c]) >= math.radians(45) for c in chosen):
-            chosen.append(int(h))
-        if len(chosen) >= max(1, int(keep)):
-            break
-    opposite = int(np.argmin([_angle_gap(y, yaws[chosen[0]] + math.pi) for y in yaws]))
-    if opposite not in chosen:
-        chosen.append(opposite)
+    chosen = _distinct_headings(per, yaws, keep)
 
     # ---- refinement: the PSO tracker on this one frame, from each chosen start --------------------------
     results = []

@@ -411,6 +411,58 @@ def test_a_lost_track_is_moved_back_onto_the_visual_hull(dev, tiny_sequence):
             assert "recovered_mm" not in est.info and miss > 400.0
 
 
+@pytest.mark.parametrize("algorithm", ["pso", "pfpso"])
+def test_reacquire_finds_a_lost_subject_again_and_only_then(dev, tiny_sequence, algorithm, monkeypatch):
+    """reacquire: an estimate beside the subject and facing away is replaced by the pose the global search
+    finds around the visual hull, written to the estimate and every p_best row; the same seed and frame find
+    the same pose; a pose that does not fit better by reacquire_margin is not taken; end to end a frame flagged
+    lost runs it and says so, and a tracker without the setting stays lost."""
+    import math
+    kw = dict(seed=2, **SMALL[algorithm])
+    t, obs = _tracker(dev, tiny_sequence, algorithm, reacquire=True, **kw)
+    o = observe_frame(tiny_sequence, obs, 0)
+    t.fitness.set_observation(o)
+    gt = tiny_sequence.ground_truth[0]
+    truth = t.body.fit_state(gt)
+    lost = truth.copy()
+    lost[0] += 600.0
+    lost[3] += math.pi
+    fl, ft = (float(v) for v in t.fitness.evaluate(np.stack([lost, truth]).astype(np.float32)))
+    rec = np.concatenate([lost, [fl, 0.0, 0.0]]).astype(np.float32)
+    t._observation = o
+    out = t._reacquire(rec)
+    assert out is not None and out[26] < fl - t.reacquire_margin
+    found = t.body.joints(out[:26].astype(np.float64))[0]
+    assert np.linalg.norm(found[0, :2] - gt[0, :2]) < 150.0           # back on the subject
+    assert t.dev.from_device(t.d_est, 29, np.float32).tobytes() == out.tobytes()
+    assert np.all(t.dev.from_device(t.d_pbest, (t.n, 26), np.float32) == out[:26])
+    assert np.all(t.dev.from_device(t.d_pbest_f, t.n, np.float32) == out[26])
+    t2, _ = _tracker(dev, tiny_sequence, algorithm, reacquire=True, **kw)
+    t2.fitness.set_observation(o)
+    t2._observation = o
+    assert t2._reacquire(rec).tobytes() == out.tobytes()
+    # the margin: what is found must fit better than the estimate by reacquire_margin
+    t2.reacquire_margin = fl - float(out[26]) + 1e-4
+    assert t2._reacquire(rec) is None
+    # end to end: a lost frame (the detector forced) runs it; without the setting the track stays lost
+    errs = {}
+    for on in (True, False):
+        t3, _ = _tracker(dev, tiny_sequence, algorithm, reacquire=on, **kw)
+        t3.initialize(state=lost)
+        monkeypatch.setattr(t3.lost, "update", lambda f: (True, 1.0))
+        est = t3.step(o)
+        assert est.info.get("reacquired", False) == on and np.all(np.isfinite(est.state))
+        errs[on] = float(np.linalg.norm(est.joints[0, :2] - gt[0, :2]))
+    assert errs[True] < 150.0 < errs[False]
+
+
+@pytest.mark.parametrize("algorithm", ["pf", "apf"])
+def test_reacquire_needs_a_swarm_tracker(dev, tiny_sequence, algorithm):
+    from clpfpso.errors import InputError
+    with pytest.raises(InputError, match="reacquire"):
+        _tracker(dev, tiny_sequence, algorithm, reacquire=True, **SMALL[algorithm])
+
+
 def test_a_hull_that_is_not_the_subject_does_not_move_a_good_track(dev, tiny_sequence, monkeypatch):
     """A hull whose centroid is far from a track that is on the subject (carving artefacts where views overlap
     only partly; the spin's jump put it 474 mm from the pelvis) does not move the track: the moved pose

@@ -78,6 +78,11 @@ class _Tuning(dict):
 RETILT_GRID = tuple((p, r) for p in (-0.6, -0.3, 0.0, 0.3, 0.6) for r in (-1.2, -0.6, -0.3, 0.0, 0.3, 0.6, 1.2)
                     if (p, r) != (0.0, 0.0))
 RETILT_MARGIN = 0.002
+# reacquire: the fitness gain a re-acquired pose must bring over the lost estimate (tuning reacquire_margin; at
+# 0.005 a turn's run took a pose facing the other way, 48 -> 62 mm over 6 seeds; README, Accuracy), and the
+# frames between two re-acquisitions (a track lost for longer is searched again every so many frames)
+REACQUIRE_MARGIN = 0.02
+REACQUIRE_GAP = 5
 # limb_refine's default: candidates per limb and round (clpfpso.trackers.refine: 3 rounds x 4 limbs, ~390
 # evaluations a frame, 13 % of PF-PSO 300x10).  PF-PSO 300x10, 2-core PoCL, nine subjects, 2 seeds (README,
 # Accuracy): without loose clothes 139.8 -> 82.3 mm, dressed 194.9 -> 196.7 mm (within the runs' spread).
@@ -127,6 +132,12 @@ class TrackerBase:
         scored (34 evaluations, one host round trip); when one fits better by ``tilt_margin``
         (:data:`RETILT_MARGIN`), it is the frame's estimate and a quarter of the swarms' p_best start the next
         frame from it; the frame's ``info["pelvis_retilt"]`` names the offset; not batched);
+        ``reacquire`` (PSO and PF-PSO of one sequence, default off): at a frame flagged lost (``lost_delta``),
+        at most every :data:`REACQUIRE_GAP` frames, the subject is searched for again as the automatic start
+        does (clpfpso.autoinit.reacquire: headings x start poses around the visual hull, then a PSO refinement
+        of the best headings on this frame, ~40,000 evaluations); when the pose found fits the frame better by
+        ``reacquire_margin`` (:data:`REACQUIRE_MARGIN`), it is the frame's estimate and every p_best row starts
+        the next frame from it (``info["reacquired"]``);
         ``limb_refine`` (PSO and PF-PSO: candidates per limb and round, default :data:`LIMB_REFINE` with 3+
         cameras and no motion prior, else 0 = off; 0 for PF and APF; ``clpfpso track --set limb_refine=0``
         switches it off): after each frame each
@@ -203,6 +214,14 @@ class TrackerBase:
         if not (math.isfinite(self.tilt_margin) and self.tilt_margin >= 0):
             raise InputError(f"tilt_margin must be >= 0, got {self.tilt_margin}", field="tilt_margin")
         self._retilted = None      # this frame's adopted RETILT_GRID offset
+        self.reacquire = bool(t.setdefault("reacquire", False))
+        self.reacquire_margin = float(t.setdefault("reacquire_margin", REACQUIRE_MARGIN))
+        if not (math.isfinite(self.reacquire_margin) and self.reacquire_margin >= 0):
+            raise InputError(f"reacquire_margin must be >= 0, got {self.reacquire_margin}", field="reacquire_margin")
+        self._reacquired_at = -REACQUIRE_GAP   # the frame of the last re-acquisition tried
+        self._observation = None   # the frame's observation while it is tracked (reacquire reads it)
+        self._fit_kw = {"w1": w1, "w2": w2, "balance": balance, "contours": contours}
+        self._size, self._fps = size, float(fps)
         limb_refine = t.setdefault("limb_refine", None)   # None: the default, resolved after _build (below)
         self.limb_margin = float(t.setdefault("limb_margin", 0.0))
         if not (math.isfinite(self.limb_margin) and self.limb_margin >= 0):
@@ -232,6 +251,8 @@ class TrackerBase:
         if isinstance(limb_refine, bool) or int(limb_refine) != limb_refine or int(limb_refine) < 0:
             raise InputError(f"limb_refine must be an integer >= 0, got {limb_refine!r}", field="limb_refine")
         self.limb_refine = t["limb_refine"] = int(limb_refine)
+        if self.reacquire and not (swarm and self.B == 1):
+            raise InputError("reacquire needs a swarm tracker (PSO, PF-PSO) of one sequence", field="reacquire")
         if self.tilt_refine and not (swarm and self.B == 1):
             raise InputError("tilt_refine needs a swarm tracker (PSO, PF-PSO) of one sequence", field="tilt_refine")
         if self.limb_refine and not limbs_ok:
@@ -416,7 +437,11 @@ class TrackerBase:
             self.fitness.set_camera_weights(self._camw)
         if self._boost > 1.0 and self.recover_mm > 0:
             self._corr = self._hull_correction(observation)
-        return self.track_frame()
+        self._observation = observation
+        try:
+            return self.track_frame()
+        finally:
+            self._observation = None
 
     def _hull_correction(self, observation) -> tuple[float, float]:
         """After a lost frame: the horizontal move that puts the estimated pelvis on the centroid of the
@@ -553,6 +578,25 @@ class TrackerBase:
         self._retilted = RETILT_GRID[k]
         return self._adopt(rec, cands[k], f[k])
 
+    def _reacquire(self, rec: np.ndarray):
+        """reacquire: the estimate record with the pose clpfpso.autoinit.reacquire finds on this frame, written
+        to the estimate and to every p_best row (the swarms' modes are the lost track's), when it fits better by
+        ``reacquire_margin``; else None.  Seeded by the tracker's seed and the frame (the same result on the
+        same device)."""
+        from ..autoinit import reacquire
+        found = reacquire(self.body, self.cameras, self._observation, self.fitness.evaluate, rec[:NDOF],
+                          seed=(self.seed + 7919 * self.frame) % (2**64 - 64), device=self.dev, fps=self._fps,
+                          size=self._size, fitness_kw={k: v for k, v in self._fit_kw.items() if v is not None})
+        if found is None or not found[0] < float(rec[NDOF]) - self.reacquire_margin:
+            return None
+        f, st = found
+        rec = rec.copy()
+        rec[:NDOF], rec[NDOF] = st, f
+        self.dev.write(self.d_est, rec)
+        self.dev.write(self.d_pbest, np.repeat(st[None], self.n, axis=0))
+        self.dev.write(self.d_pbest_f, np.full(self.n, f, np.float32))
+        return rec
+
     def _finish_frame(self, rec) -> Estimate:
         """The host's part of a frame after the read-back of its estimate record ``rec``: the estimate, the
         lost-track detector, the search boost and correction for the next frame; advances ``self.frame``."""
@@ -562,6 +606,15 @@ class TrackerBase:
         self.state = state
         info = self._frame_info(rec)
         lost, self._boost = self.lost.update(float(rec[NDOF]))
+        if lost and self.reacquire and self._observation is not None \
+                and self.frame - self._reacquired_at >= REACQUIRE_GAP:
+            self._reacquired_at = self.frame
+            found = self._reacquire(rec)
+            if found is not None:
+                rec = found
+                self.state = state = rec[:NDOF].astype(np.float64)
+                info = self._frame_info(rec)
+                info["reacquired"] = True
         info["lost"] = lost
         if self._corr != (0.0, 0.0):
             info["recovered_mm"] = float(np.hypot(*self._corr))
