@@ -428,6 +428,7 @@ def test_reacquire_finds_a_lost_subject_again_and_only_then(dev, tiny_sequence, 
     lost[0] += 600.0
     lost[3] += math.pi
     fl, ft = (float(v) for v in t.fitness.evaluate(np.stack([lost, truth]).astype(np.float32)))
+    assert ft < fl - 0.05                                               # the lost pose is far worse
     rec = np.concatenate([lost, [fl, 0.0, 0.0]]).astype(np.float32)
     t._observation = o
     out = t._reacquire(rec)

@@ -135,7 +135,7 @@ class TrackerBase:
         ``reacquire`` (PSO and PF-PSO of one sequence, default off): at a frame flagged lost (``lost_delta``),
         at most every :data:`REACQUIRE_GAP` frames, the subject is searched for again as the automatic start
         does (clpfpso.autoinit.reacquire: headings x start poses around the visual hull, then a PSO refinement
-        of the best headings on this frame, ~40,000 evaluations); when the pose found fits the frame better by
+        of the best headings on this frame, ~36,000 evaluations); when the pose found fits the frame better by
         ``reacquire_margin`` (:data:`REACQUIRE_MARGIN`), it is the frame's estimate and every p_best row starts
         the next frame from it (``info["reacquired"]``);
         ``limb_refine`` (PSO and PF-PSO: candidates per limb and round, default :data:`LIMB_REFINE` with 3+
