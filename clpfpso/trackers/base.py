@@ -220,8 +220,7 @@ class TrackerBase:
             raise InputError(f"reacquire_margin must be >= 0, got {self.reacquire_margin}", field="reacquire_margin")
         self._reacquired_at = -REACQUIRE_GAP   # the frame of the last re-acquisition tried
         self._observation = None   # the frame's observation while it is tracked (reacquire reads it)
-        self._fit_kw = {"w1": w1, "w2": w2, "balance": balance, "contours": contours}
-        self._size, self._fps = size, float(fps)
+        self._fps = float(fps)     # reacquire's one-frame PSO runs at the tracker's frame rate
         limb_refine = t.setdefault("limb_refine", None)   # None: the default, resolved after _build (below)
         self.limb_margin = float(t.setdefault("limb_margin", 0.0))
         if not (math.isfinite(self.limb_margin) and self.limb_margin >= 0):
@@ -541,14 +540,15 @@ class TrackerBase:
         :meth:`_adopt`)."""
         return max(1, self.n // 4)
 
-    def _adopt(self, rec: np.ndarray, state: np.ndarray, f: float, share_from=None) -> np.ndarray:
+    def _adopt(self, rec: np.ndarray, state: np.ndarray, f: float, share_from=None, rows=None) -> np.ndarray:
         """``rec`` with ``state`` (fitness ``f``) as the frame's estimate, written to the estimate and to the first
-        quarter of p_best on the device (PF-PSO's next prediction starts from p_best, PSO's from the estimate);
-        with ``share_from`` (the estimate before) the other p_best rows take the limbs in which ``state`` differs
-        from it (reference.trk_limb_share, as refine.cl's limb_finish with LR_SHARE_LIMBS)."""
+        ``rows`` rows of p_best on the device (default the first quarter, :meth:`_adopt_rows`; PF-PSO's next
+        prediction starts from p_best, PSO's from the estimate); with ``share_from`` (the estimate before) the
+        other p_best rows take the limbs in which ``state`` differs from it (reference.trk_limb_share, as
+        refine.cl's limb_finish with LR_SHARE_LIMBS)."""
         rec = rec.copy()
         rec[:NDOF], rec[NDOF] = state, f
-        rows = self._adopt_rows()
+        rows = self._adopt_rows() if rows is None else int(rows)
         self.dev.write(self.d_est, rec)
         if share_from is None:
             self.dev.write(self.d_pbest, np.repeat(np.asarray(state, np.float32)[None], rows, axis=0))
@@ -584,18 +584,13 @@ class TrackerBase:
         ``reacquire_margin``; else None.  Seeded by the tracker's seed and the frame (the same result on the
         same device)."""
         from ..autoinit import reacquire
+        ev = self._evaluator()
         found = reacquire(self.body, self.cameras, self._observation, self.fitness.evaluate, rec[:NDOF],
                           seed=(self.seed + 7919 * self.frame) % (2**64 - 64), device=self.dev, fps=self._fps,
-                          size=self._size, fitness_kw={k: v for k, v in self._fit_kw.items() if v is not None})
+                          size=(ev.width, ev.height), fitness_kw={**self.fitness_weights(), "contours": self._contours()})
         if found is None or not found[0] < float(rec[NDOF]) - self.reacquire_margin:
             return None
-        f, st = found
-        rec = rec.copy()
-        rec[:NDOF], rec[NDOF] = st, f
-        self.dev.write(self.d_est, rec)
-        self.dev.write(self.d_pbest, np.repeat(st[None], self.n, axis=0))
-        self.dev.write(self.d_pbest_f, np.full(self.n, f, np.float32))
-        return rec
+        return self._adopt(rec, found[1], found[0], rows=self.n)
 
     def _finish_frame(self, rec) -> Estimate:
         """The host's part of a frame after the read-back of its estimate record ``rec``: the estimate, the
