@@ -374,8 +374,13 @@ class FitnessEvaluator:
         self.silhouette_area = None  # (ncam,) int64 once an observation is set
 
         # launches (clpfpso.launch): arguments set once; the particle count and buffers re-set when they change
-        big = dev_.max_work_group_size >= 64
-        self._project = Launch(dev_, self._k_project, "fitness_project", 64, 64 if big else None, self._d_states,
+        # projection work-groups: 64 items on GPUs; 4 on CPUs, where PoCL runs a group's items as one loop on
+        # one core and 300 particles in groups of 64 gave 5 groups to 2 cores (one core did 3: ~1.2x the
+        # time of even groups, bench/fused.py)
+        self._project_ls = 64 if dev_.is_gpu else 4
+        if dev_.max_work_group_size < self._project_ls:
+            self._project_ls = None
+        self._project = Launch(dev_, self._k_project, "fitness_project", 64, self._project_ls, self._d_states,
                                np.uint32(0), self._d_body, self._d_cams, np.uint32(self.ncam), self._d_rec,
                                names=("states", "n", "body", "cams", "ncam", "rec"))
         raster_args = (self._d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(self.ncam),
@@ -385,7 +390,7 @@ class FitnessEvaluator:
         self._raster = Launch(dev_, self._k_raster, "fitness_raster", wg, wg, *raster_args, names=raster_names)
         self._raster_pc = Launch(dev_, self._k_raster_pc, "fitness_raster", wg, wg, *raster_args,
                                  names=raster_names)
-        self._combine_ls = 64 if big else 1
+        self._combine_ls = 64 if dev_.max_work_group_size >= 64 else 1
         self._combine = Launch(dev_, self._k_combine_ext, "fitness_combine", self._combine_ls, self._combine_ls,
                                self._d_fcam, np.uint32(0), np.uint32(self.ncam), np.float32(1.0 / self.mean_over),
                                self._d_camw, self._d_fit, names=("fcam", "n", "ncam", "scale", "camw", "fitness"))
@@ -418,7 +423,8 @@ class FitnessEvaluator:
 
     def _launch_project(self, n: int, wait_for):
         self._project.set("n", n)
-        return self._project(wait_for, gsize=cover(n * self.ncam if self.project_per_camera else n, 64))
+        return self._project(wait_for, gsize=cover(n * self.ncam if self.project_per_camera else n,
+                                                    self._project_ls or 64))
 
     def _launch_combine(self, n: int, wait_for):
         self._combine.set("n", n)
@@ -596,9 +602,9 @@ class FitnessEvaluator:
         as :attr:`project_per_camera` (the raster of :meth:`fused_raster_launch` reads the same records)."""
         n = self._check_n(n)
         k = self.fused_kernel(files, name, defines)
-        big = self.dev.max_work_group_size >= 64
-        return Launch(self.dev, k, name, *self._grid(cover(n * self.ncam if self.project_per_camera else n, 64),
-                                                     64 if big else None), *args, self._d_body, self._d_cams, np.uint32(self.ncam), self._d_rec,
+        ls = self._project_ls
+        return Launch(self.dev, k, name, *self._grid(cover(n * self.ncam if self.project_per_camera else n, ls or 64),
+                                                     ls), *args, self._d_body, self._d_cams, np.uint32(self.ncam), self._d_rec,
                       names=tuple(names) + ("body", "cams", "ncam", "rec"))
 
     def fused_raster_launch(self, epilogue: str, n: int, *, counts, f_out, xs=None, pbest=None, pbest_f=None,

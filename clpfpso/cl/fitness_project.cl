@@ -139,6 +139,11 @@ inline float3 fit_hem_point(float3 hip, float3 knee, float3 ankle, float h)
     return (h <= 1.0f) ? hip + h * (knee - hip) : knee + (h - 1.0f) * (ankle - knee);
 }
 
+/* (int)ceil(f) and (int)floor(f) for |f| < 2^31 without the library calls (PoCL does not inline ceil/floor):
+ * the truncation toward zero, moved by one where it lies on the wrong side of f */
+inline int fit_ceil_int(float f) { const int t = (int)f; return t + ((float)t < f); }
+inline int fit_floor_int(float f) { const int t = (int)f; return t - ((float)t > f); }
+
 /* column and row range of trapezoid q in a cw x ch image (x0 > x1 when it holds no pixel centre) */
 inline void fit_trap_range(const float2 *q, int cw, int ch, int *x0, int *x1, int *y0, int *y1)
 {
@@ -147,10 +152,10 @@ inline void fit_trap_range(const float2 *q, int cw, int ch, int *x0, int *x1, in
     const float vmin = fmin(fmin(q[0].y, q[1].y), fmin(q[2].y, q[3].y));
     const float vmax = fmax(fmax(q[0].y, q[1].y), fmax(q[2].y, q[3].y));
     /* clamp in float before converting (valid pixels can be far outside the image) */
-    *x0 = max((int)ceil(clamp(umin, -1.0f, (float)cw)), 0);
-    *x1 = min((int)floor(clamp(umax, -1.0f, (float)cw)), cw - 1);
-    *y0 = max((int)ceil(clamp(vmin, -1.0f, (float)ch)), 0);
-    *y1 = min((int)floor(clamp(vmax, -1.0f, (float)ch)), ch - 1);
+    *x0 = max(fit_ceil_int(clamp(umin, -1.0f, (float)cw)), 0);
+    *x1 = min(fit_floor_int(clamp(umax, -1.0f, (float)cw)), cw - 1);
+    *y0 = max(fit_ceil_int(clamp(vmin, -1.0f, (float)ch)), 0);
+    *y1 = min(fit_floor_int(clamp(vmax, -1.0f, (float)ch)), ch - 1);
     if (*x0 > *x1 || *y0 > *y1) { *x0 = 0; *x1 = -1; *y0 = 0; *y1 = -1; }
 }
 

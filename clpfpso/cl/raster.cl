@@ -165,6 +165,20 @@
 #endif
 
 /* Rows [r0, r1] (0 <= r0 <= r1 < 32 * NWORDS) of the column at local slot `slot`, painted where not painted. */
+/* convert_int16(ceil(f)) and convert_int16(floor(f)) for |f| < 2^31, the same bits without the library
+ * calls (PoCL 3.1 does not inline the vector ceil / floor: ~2x the span arithmetic's time on CPUs): the
+ * truncation toward zero, moved by one where it lies on the wrong side of f (a true vector compare is -1) */
+inline int16 raster_ceil_int16(const float16 f)
+{
+    const int16 t = convert_int16(f);
+    return t - (convert_float16(t) < f);
+}
+inline int16 raster_floor_int16(const float16 f)
+{
+    const int16 t = convert_int16(f);
+    return t + (convert_float16(t) > f);
+}
+
 inline void raster_paint_span(__local uint *lmask, int slot, int r0, int r1)
 {
     int w0 = r0 >> 5, w1 = r1 >> 5;
@@ -488,8 +502,8 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                 float16 hi = fma(vload16(13, ltrap), xv - vload16(11, ltrap), vload16(12, ltrap));
                 hi = fmin(hi, fma(vload16(16, ltrap), xv - vload16(14, ltrap), vload16(15, ltrap)));
                 hi = fmin(hi, fma(vload16(19, ltrap), xv - vload16(17, ltrap), vload16(18, ltrap)));
-                const int16 r0 = max(convert_int16(ceil(clamp(lo, -1.0f, (float)ch))), by0);
-                int16 r1 = min(convert_int16(floor(clamp(hi, -1.0f, (float)ch))), by1);
+                const int16 r0 = max(raster_ceil_int16(clamp(lo, -1.0f, (float)ch)), by0);
+                int16 r1 = min(raster_floor_int16(clamp(hi, -1.0f, (float)ch)), by1);
                 r1 = select(r0 - 1, r1, inr);  /* lanes out of their column range: empty */
                 /* each word is the OR of the bits of all spans, computed for all lanes at once (the union,
                  * which any painting order gives) */
