@@ -123,7 +123,7 @@ def main(argv=None) -> int:
                     help="also the runs with the observations on the device (clpfpso.observe_device), serial and "
                          "pipelined (their estimates differ from the OpenCV observations' within IoU 0.99)")
     ap.add_argument("--no-serial", action="store_true", help="skip the serial track run")
-    ap.add_argument("--tag", default="", help="suffix of the result files' names")
+    ap.add_argument("--tag", default="", help="prefix of the result files' names (pipeline-TAG-DEVICE)")
     args = ap.parse_args(argv)
     base = sequence("walk", frames=max(40, args.frames), width=1920, height=1080, seed=0, video=True)
     cores = len(os.sched_getaffinity(0))
@@ -174,7 +174,7 @@ def main(argv=None) -> int:
                           f"{1e3 * row['cpu_seconds_per_frame']:.0f} | "
                           f"{fmt_stages(row['seconds_per_frame_by_stage'])} | {row['same_estimates_as_first_run']} |")
             md.append("")
-        name = f"pipeline-{device_slug(dev)}{args.tag}"
+        name = f"pipeline-{args.tag + '-' if args.tag else ''}{device_slug(dev)}"
         save_json(name + ".json", out)
         (RESULTS / (name + ".md")).write_text("\n".join(md) + "\n")
         print(f"wrote bench/results/{name}.json and .md")
