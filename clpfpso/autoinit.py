@@ -1,8 +1,9 @@
 """Automatic initial pose: find the subject in one frame's silhouettes, with no hand-made pose (issue 12).
 
 ``auto_initial_pose(cameras, observations, *, device=None, size=None, height_mm=None, body=None, seed=0,
-fps=25.0, headings=36, keep=4, rounds=8, particles=600, radius_scales=(1.0, 1.3, 1.6, 1.9), finalists=3)
--> AutoInit``  (``observations``: the start frame's observation, or a list of it and the frames that follow)
+fps=25.0, headings=36, keep=4, rounds=8, particles=600, radius_scales=(1.0, 1.3, 1.6, 1.9), finalists=3,
+limb_restarts=2, restart_rounds=3, restart_passes=2) -> AutoInit``  (``observations``: the start frame's
+observation, or a list of it and the frames that follow)
 
 1. **Where and how tall**: the visual hull of the silhouettes (:mod:`clpfpso.hull`) gives the pelvis position
    (the hull's centroid on the floor plane), the stature (the hull's top; ``height_mm`` overrides it) and the
@@ -26,13 +27,25 @@ fps=25.0, headings=36, keep=4, rounds=8, particles=600, radius_scales=(1.0, 1.3,
    scaled to span the hull (lower sole at the hull's bottom, highest point at its top; not when the stature
    is given), the root is placed so, and the second round refines trunk and limbs with the root held.  The
    round that fits better is kept (the hull's bottom is a guess: placed on it, the held root was often worse).
-6. **Front or back**: a person seen from the front and from the back casts nearly the same silhouettes, so the
+6. **Limb restarts**: the global search's 17 start poses hold few limb positions, and the PSO moves a limb
+   only locally, so an arm held against the body while it was raised, or a leg on the wrong side, stays
+   wrong.  Per finalist, each limb in turn is set to every configuration of :func:`limb_grid` (504 over its
+   range of motion) with the rest of the pose held and scored, and each of its ``limb_restarts`` best is a
+   start refined by the PSO (``restart_rounds`` runs, the hierarchical partition) with everything free:
+   with the trunk a little off, the right arm alone does not fit better than a wrong one, but the arm and the
+   trunk moved together do.  A refined start that fits better replaces the finalist; ``restart_passes``
+   passes while one does.  (A limb replaced on its own, the trunk held, was tried first: on the punch's start
+   30 no grid configuration fit better than the wrong arm.)
+7. **Front or back**: a person seen from the front and from the back casts nearly the same silhouettes, so the
    best finalist and the best one facing the other way (more than 90 degrees off) compete over the following
    observations, when given.  When the subject moves (the visual hull's centroid, 0.3 m/s or more), the one
    facing the way it moves wins (people walk and run forwards); otherwise both are tracked through those
    frames and the one whose track fits better (mean fitness) wins (knees and elbows bend one way only).
 
-Cost (bench/autoinit.py): about 10-20 s per start on 2 CPU cores (PoCL); a start runs once per sequence.
+Cost (bench/autoinit.py): about 15-20 s per start on 2 CPU cores (PoCL), half of it the limb restarts; a start
+runs once per sequence.  The limb restarts (bench/results/autoinit-*s15*): without model mismatch 16 of 27
+starts within 60 mm instead of 11, mean 85 mm instead of 116; with clothes the mismatch misleads them (7 of 27
+within 100 mm instead of 8, mean 192 instead of 184).
 ``particles`` (600) is the PSO refinement's swarm: with the body given and no clothes (where the truth always
 fits better than what was found) 200 found 6 of 27 starts within 60 mm, 600 11 and 1200 11 (more heading flips);
 on the clothed test set 3 of 14 at both 200 and 600 (bench/results/autoinit-*s9*).
@@ -40,7 +53,7 @@ on the clothed test set 3 of 14 at both 200 and 600 (bench/results/autoinit-*s9*
 The answer is an estimate, not a measurement: a standing person seen by few cameras can still be turned by
 180 degrees, and arms held against the body are often placed wrong; ``info["runner_up"]`` says how close the
 best other heading came (fitness difference at the start frame, and over the followed frames), and
-``info["finalists"]`` the finalists' fitness after each round and stature.
+``info["finalists"]`` the finalists' fitness after each round (and each pass of limb restarts) and stature.
 """
 from __future__ import annotations
 
@@ -218,6 +231,39 @@ def reacquire(body: BodyModel, cameras, observation, evaluate, state, *, seed: i
     return float(np.asarray(evaluate(st[None]))[0]), st
 
 
+# the four limbs' DOF blocks (abduction, flexion, rotation, elbow or knee), body.py's order
+_LIMB_BLOCKS = tuple(tuple(range(i, i + 4)) for i in (10, 14, 18, 22))
+
+
+def limb_grid() -> np.ndarray:
+    """``(K, 4)`` limb configurations spread over each limb's range of motion (body.py LOWER / UPPER of the
+    left arm; the other limbs use the same fractions of their own ranges): 6 abductions x 7 flexions x 3
+    rotations x 4 bends, at the centres of equal cells of each range, so nothing is drawn at random and the
+    same grid serves every start."""
+    frac = [(np.arange(k) + 0.5) / k for k in (6, 7, 3, 4)]
+    return np.stack(np.meshgrid(*frac, indexing="ij"), axis=-1).reshape(-1, 4)
+
+
+def limb_restarts_from(body: BodyModel, score, state, *, per_limb: int = 2, grid=None) -> list:
+    """Starts for a refinement: ``state`` with one limb set to each of its ``per_limb`` best :func:`limb_grid`
+    configurations (scored with the rest held), the limbs in turn."""
+    from .body import LOWER, UPPER
+    g = limb_grid() if grid is None else np.asarray(grid, np.float64)
+    base = np.asarray(state, np.float64)
+    cands = []
+    for blk in _LIMB_BLOCKS:
+        lo, hi = LOWER[list(blk)], UPPER[list(blk)]
+        c = np.repeat(base[None], len(g), axis=0)
+        c[:, list(blk)] = lo + g * (hi - lo)
+        cands.append(body.clip(c))
+    f = np.asarray(score(np.concatenate(cands)), np.float64).reshape(len(_LIMB_BLOCKS), len(g))
+    out = []
+    for li in range(len(_LIMB_BLOCKS)):
+        for j in np.argsort(f[li], kind="stable")[:max(0, int(per_limb))]:
+            out.append(cands[li][j])
+    return out
+
+
 def _refine(body, cams, observation, start, *, seed, rounds, particles, device, fps, size, partition="none",
             noise_scale=3.0, swap=0.0, **fitness_kw):
     """The PSO tracker run ``rounds`` times on this one frame from ``start``: ``(fitness, state)``."""
@@ -239,7 +285,8 @@ def _refine(body, cams, observation, start, *, seed, rounds, particles, device, 
 def auto_initial_pose(cameras, observations, *, device=None, size=None, height_mm: float | None = None,
                       body: BodyModel | None = None, seed: int = 0, fps: float = 25.0, headings: int = 36,
                       keep: int = 4, rounds: int = 8, particles: int = 600, radius_scales=(1.0, 1.3, 1.6, 1.9),
-                      finalists: int = 3, frame: int | None = None, path=None) -> AutoInit:
+                      finalists: int = 3, limb_restarts: int = 2, restart_rounds: int = 3, restart_passes: int = 2,
+                      frame: int | None = None, path=None) -> AutoInit:
     """See the module docstring.  ``cameras`` at the observation's working size; ``observations`` a
     :class:`clpfpso.observe.Observation` of the start frame or a list of it and the following frames;
     ``frame``/``path`` only name the frame and sequence in errors."""
@@ -356,6 +403,21 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
             # wider than the person moves): it is kept only when it fits better than the first round
             if kept is None or fit < kept[0]:
                 kept = (fit, st, b)
+        # ---- limb restarts (docstring, 6.): each limb's best configurations over its whole range, the rest
+        # held, each refined with the rest free (a limb found on the wrong side often needs the trunk to move)
+        kb = kept[2]
+        for ps in range(int(restart_passes) if int(limb_restarts) > 0 else 0):
+            before = kept[0]
+            for k, st0 in enumerate(limb_restarts_from(kb, lambda c: score(kb, c), kept[1],
+                                                       per_limb=int(limb_restarts))):
+                fit3, st3 = _refine(kb, cams, observation, st0, seed=int(seed) + 200 + 100 * ps + 10 * i + k,
+                                    rounds=restart_rounds, particles=particles, partition="hierarchical",
+                                    noise_scale=2.0, swap=0.1, **common)
+                if fit3 < kept[0]:
+                    kept = (fit3, st3, kb)
+            steps.append(round(kept[0], 5))
+            if not kept[0] < before:
+                break
         refined.append((kept[0], yaw, kept[1], kept[2], steps))
     refined.sort(key=lambda r: r[0])
     fit, yaw0, state, body = refined[0][:4]

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import clpfpso
-from clpfpso.autoinit import auto_initial_pose, model_top, scaled_body, start_poses, with_lengths, with_radii
+from clpfpso.autoinit import (auto_initial_pose, limb_grid, limb_restarts_from, model_top, scaled_body, start_poses,
+                              with_lengths, with_radii)
 from clpfpso.body import BodyModel
 from clpfpso.errors import InputError
 from clpfpso.output import joint_error
@@ -16,7 +17,8 @@ from clpfpso.trackers.run import make_observer, observe_frame, track
 
 WORK = 240
 # a small search, so the test stays fast on 2 cores; the bench-sized defaults search ~7x more
-SMALL = dict(headings=12, keep=2, rounds=3, particles=64, finalists=1, radius_scales=(1.0, 1.5))
+SMALL = dict(headings=12, keep=2, rounds=3, particles=64, finalists=1, radius_scales=(1.0, 1.5), limb_restarts=1,
+             restart_rounds=3, restart_passes=1)
 
 
 @pytest.fixture(scope="module")
@@ -60,6 +62,59 @@ def test_start_poses_and_scaled_body():
     up = x.copy()
     up[[10, 11, 14, 15]] = [0.0, 2.7, 0.0, 2.7]   # both shoulders flexed overhead
     assert model_top(b, up) > b.stature + 100.0
+
+
+def test_limb_grid_covers_each_range():
+    g = limb_grid()
+    assert g.shape == (6 * 7 * 3 * 4, 4)
+    assert np.all((g > 0) & (g < 1)) and len(np.unique(g, axis=0)) == len(g)
+    # cell centres: every DOF's values are evenly spaced, a half step in from either end of its range
+    for d, k in enumerate((6, 7, 3, 4)):
+        assert np.allclose(np.unique(g[:, d]), (np.arange(k) + 0.5) / k)
+
+
+def test_limb_restarts_are_each_limbs_best_configurations():
+    """With a score that is the distance of each limb to a target configuration, the starts are, limb by limb,
+    the base pose with that limb set to the grid's nearest configurations, and nothing else changed."""
+    from clpfpso.autoinit import _LIMB_BLOCKS
+    from clpfpso.body import LOWER, UPPER
+    b = BodyModel()
+    rng = np.random.default_rng(3)
+    base = b.clip(b.neutral_state() + rng.normal(0, 0.2, 26))
+    target = LOWER + rng.uniform(0.1, 0.9, 26) * (UPPER - LOWER)
+    span = UPPER - LOWER
+
+    def score(states):
+        d = 0.0
+        for blk in _LIMB_BLOCKS:
+            d = d + np.sum(((states[:, list(blk)] - target[list(blk)]) / span[list(blk)]) ** 2, axis=1)
+        return d
+
+    starts = limb_restarts_from(b, score, base, per_limb=3)
+    assert len(starts) == 3 * len(_LIMB_BLOCKS)
+    g = limb_grid()
+    for li, blk in enumerate(_LIMB_BLOCKS):
+        lo, hi = LOWER[list(blk)], UPPER[list(blk)]
+        want = np.argsort(np.sum((g - (target[list(blk)] - lo) / (hi - lo)) ** 2, axis=1), kind="stable")[:3]
+        for j, st in zip(want, starts[3 * li:3 * li + 3]):
+            others = np.setdiff1d(np.arange(26), blk)
+            assert np.array_equal(st[others], base[others])
+            assert np.allclose(st[list(blk)], lo + g[j] * (hi - lo))
+    assert limb_restarts_from(b, score, base, per_limb=0) == []
+
+
+def test_limb_restarts_never_make_the_start_worse(dev, walk):
+    """A refined restart replaces a finalist only when it fits better: with one finalist (no front / back
+    decision) the start found with restarts fits at least as well as the one found without."""
+    d, _ = walk
+    seq = clpfpso.load_sequence(d, require_init=False)
+    obs = make_observer(seq, WORK)
+    o = observe_frame(seq, obs, 0)
+    kw = dict(SMALL, headings=6, keep=1, rounds=1, particles=32, radius_scales=(1.0,))
+    off = auto_initial_pose(obs.cameras, o, device=dev, size=obs.working_size, **dict(kw, limb_restarts=0))
+    on = auto_initial_pose(obs.cameras, o, device=dev, size=obs.working_size, **kw)
+    assert len(on.info["finalists"][0]["fitness"]) == len(off.info["finalists"][0]["fitness"]) + 1
+    assert on.fitness <= off.fitness
 
 
 def test_finds_the_subject_without_a_pose(dev, walk):
