@@ -823,3 +823,47 @@ def test_no_skirt_panel_is_the_body_without_it(dev):
     again = ev.evaluate(st)
     np.testing.assert_array_equal(again, fresh.evaluate(st))
     assert not np.array_equal(with_panel, again)
+
+
+def test_truncation_ceil_floor_match_the_builtins(dev):
+    """fitness_project.cl's fit_ceil_int / fit_floor_int and raster.cl's raster_ceil_int16 / raster_floor_int16
+    (the column ranges' and the spans' conversions without PoCL's library calls) give the builtins' bits on the
+    values the kernels pass them (clamped to [-1, image size]): integers, halves, ulps either side of both,
+    -0.0, and random floats."""
+    import pyopencl as cl
+    from clpfpso import layout
+    from clpfpso.device import _define_options, load_source, with_requirements
+    src = "\n".join(load_source(f) for f in with_requirements(["fitness_project.cl", "raster.cl"])) + r"""
+    __kernel void conv(__global const float *x, __global int *out)
+    {
+        const uint g = get_global_id(0);
+        const float16 v = vload16(g, x);
+        vstore16(raster_ceil_int16(v), 4 * g, out);
+        vstore16(convert_int16(ceil(v)), 4 * g + 1, out);
+        vstore16(raster_floor_int16(v), 4 * g + 2, out);
+        vstore16(convert_int16(floor(v)), 4 * g + 3, out);
+        for (int i = 0; i < 16; ++i) {
+            const float f = x[16 * g + i];
+            if (fit_ceil_int(f) != (int)ceil(f) || fit_floor_int(f) != (int)floor(f)) out[64 * g + i] = 0x7fffffff;
+        }
+    }
+    """
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # pyopencl warns on non-empty build logs (as dev.program does)
+        prg = cl.Program(dev.ctx, src).build(options=list(_define_options(dict(layout.DEFINES))))
+    rng = np.random.default_rng(SEED)
+    k = np.arange(-1, 541, dtype=np.float32)
+    vals = np.concatenate([k, k + 0.5, np.nextafter(k, -np.inf), np.nextafter(k, np.inf), [-0.0, -1e-30, 1e-30],
+                           rng.uniform(-1, 540, 4096).astype(np.float32)]).astype(np.float32)
+    vals = np.clip(vals, -1.0, 540.0).astype(np.float32)
+    vals = np.concatenate([vals, np.zeros((-len(vals)) % 16, np.float32)])
+    n = len(vals) // 16
+    out = np.zeros(64 * n, np.int32)
+    d_x = dev.to_device(vals)
+    d_o = dev.to_device(out)
+    prg.conv(dev.queue, (n,), None, d_x, d_o)
+    got = dev.from_device(d_o, (n, 4, 16), np.int32)
+    assert np.array_equal(got[:, 0], got[:, 1]) and np.array_equal(got[:, 2], got[:, 3])
+    assert np.array_equal(got[:, 1].ravel(), np.ceil(vals).astype(np.int32))
+    assert np.array_equal(got[:, 3].ravel(), np.floor(vals).astype(np.int32))

@@ -164,10 +164,10 @@
 #error "FIT_WG must be at least 3 (two halo columns + one owner)"
 #endif
 
-/* Rows [r0, r1] (0 <= r0 <= r1 < 32 * NWORDS) of the column at local slot `slot`, painted where not painted. */
 /* convert_int16(ceil(f)) and convert_int16(floor(f)) for |f| < 2^31, the same bits without the library
- * calls (PoCL 3.1 does not inline the vector ceil / floor: ~2x the span arithmetic's time on CPUs): the
- * truncation toward zero, moved by one where it lies on the wrong side of f (a true vector compare is -1) */
+ * calls (PoCL 3.1 calls a function for the vector ceil / floor; this raster ran ~9 % faster without them on a
+ * 2-core AMD EPYC): the truncation toward zero, moved by one where it lies on the wrong side of f (a true
+ * vector compare is -1) */
 inline int16 raster_ceil_int16(const float16 f)
 {
     const int16 t = convert_int16(f);
@@ -179,6 +179,7 @@ inline int16 raster_floor_int16(const float16 f)
     return t + (convert_float16(t) > f);
 }
 
+/* Rows [r0, r1] (0 <= r0 <= r1 < 32 * NWORDS) of the column at local slot `slot`, painted where not painted. */
 inline void raster_paint_span(__local uint *lmask, int slot, int r0, int r1)
 {
     int w0 = r0 >> 5, w1 = r1 >> 5;
