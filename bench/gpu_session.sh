@@ -19,6 +19,11 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 OUT="${OUT:-/tmp/gpu-out}"; mkdir -p "$OUT"
 stage="${1:-variants}"; shift || true
+# refuse an unknown stage before any set-up: a lent machine's time is scarce (a session once named its own number)
+case "$stage" in
+variants|gpu|full|checks|batch|refine|s12|pocl5) ;;
+*) echo "unknown stage '$stage': one of variants gpu full checks batch refine s12 pocl5" >&2; exit 2 ;;
+esac
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .gpuwheels/*.whl >/dev/null 2>&1 || true
 export PYTHONPATH="/tmp/site:$PWD${PYTHONPATH:+:$PYTHONPATH}" OCL_ICD_FILENAMES=/usr/lib/libnvidia-opencl.so.1
 unset OCL_ICD_VENDORS
