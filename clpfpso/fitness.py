@@ -421,10 +421,14 @@ class FitnessEvaluator:
     def _launch_raster(self, launch: Launch, n: int, wait_for):
         return launch(wait_for, gsize=n * self.ncam * self.work_group_size)
 
+    def _project_items(self, n: int) -> int:
+        """The global size of a projection launch for ``n`` particles: one item per (particle, camera) or per
+        particle (:attr:`project_per_camera`), in whole groups of ``_project_ls``."""
+        return cover(n * self.ncam if self.project_per_camera else n, self._project_ls or 64)
+
     def _launch_project(self, n: int, wait_for):
         self._project.set("n", n)
-        return self._project(wait_for, gsize=cover(n * self.ncam if self.project_per_camera else n,
-                                                    self._project_ls or 64))
+        return self._project(wait_for, gsize=self._project_items(n))
 
     def _launch_combine(self, n: int, wait_for):
         self._combine.set("n", n)
@@ -602,9 +606,8 @@ class FitnessEvaluator:
         as :attr:`project_per_camera` (the raster of :meth:`fused_raster_launch` reads the same records)."""
         n = self._check_n(n)
         k = self.fused_kernel(files, name, defines)
-        ls = self._project_ls
-        return Launch(self.dev, k, name, *self._grid(cover(n * self.ncam if self.project_per_camera else n, ls or 64),
-                                                     ls), *args, self._d_body, self._d_cams, np.uint32(self.ncam), self._d_rec,
+        return Launch(self.dev, k, name, *self._grid(self._project_items(n), self._project_ls),
+                      *args, self._d_body, self._d_cams, np.uint32(self.ncam), self._d_rec,
                       names=tuple(names) + ("body", "cams", "ncam", "rec"))
 
     def fused_raster_launch(self, epilogue: str, n: int, *, counts, f_out, xs=None, pbest=None, pbest_f=None,
