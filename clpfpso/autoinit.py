@@ -244,11 +244,11 @@ def limb_grid() -> np.ndarray:
     return np.stack(np.meshgrid(*frac, indexing="ij"), axis=-1).reshape(-1, 4)
 
 
-def limb_restarts_from(body: BodyModel, score, state, *, per_limb: int = 2, grid=None) -> list:
+def limb_restarts_from(body: BodyModel, score, state, *, per_limb: int = 2) -> list:
     """Starts for a refinement: ``state`` with one limb set to each of its ``per_limb`` best :func:`limb_grid`
     configurations (scored with the rest held), the limbs in turn."""
     from .body import LOWER, UPPER
-    g = limb_grid() if grid is None else np.asarray(grid, np.float64)
+    g = limb_grid()
     base = np.asarray(state, np.float64)
     cands = []
     for blk in _LIMB_BLOCKS:
