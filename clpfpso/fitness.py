@@ -232,7 +232,7 @@ class FitnessEvaluator:
 
     ``FitnessEvaluator(dev, body, cameras, size=None, w1=DEFAULT_W1, w2=DEFAULT_W2, max_particles=4096,
     work_group_size=None, mean_over=None, camera_index=None, project_per_camera=None, vector_spans=None,
-    balance=DEFAULT_BALANCE, contours=DEFAULT_CONTOURS, batch=1, group_argmin=None)``
+    balance=DEFAULT_BALANCE, contours=DEFAULT_CONTOURS, batch=1, group_argmin=None, serial=None)``
 
     * ``cameras``: :class:`clpfpso.camera.Camera` objects at their working resolutions, which may differ; ``size
       = (W, H)`` is the canvas holding them all (default: the largest width x the largest height), the size of
@@ -243,7 +243,10 @@ class FitnessEvaluator:
     * ``project_per_camera``: projection work-items per (particle, camera) (default on GPUs) or per particle
       (default elsewhere); the records are the same.  ``vector_spans``: compute every trapezoid's column span
       at once in float16 arithmetic (default on CPUs) or only the overlapping ones, one by one (default on
-      GPUs); the results are the same.
+      GPUs); the results are the same.  ``serial``: one raster work-item per record walking its columns in
+      one pass (raster.cl FIT_SERIAL; default on CPUs, where PoCL runs a group's items as a loop on one core
+      anyway; needs the vector spans and the outer or exposed outline) or a work-group per record; the same
+      bits for the same ``work_group_size``.
     * ``mean_over``: the fitness is ``sum over these cameras of f_cam / mean_over`` (default: the number of
       cameras, i.e. the mean); ``camera_index``: which cameras of the observation these are (default: all of
       them, in order).  See the module docstring for splitting cameras over devices.
@@ -266,7 +269,7 @@ class FitnessEvaluator:
                  mean_over: int | None = None, camera_index: Sequence[int] | None = None,
                  project_per_camera: bool | None = None, vector_spans: bool | None = None,
                  balance: float = DEFAULT_BALANCE, contours: str = DEFAULT_CONTOURS, batch: int = 1,
-                 group_argmin: bool | None = None):
+                 group_argmin: bool | None = None, serial: bool | None = None):
         from clpfpso.device import open_device
 
         self.dev = open_device(dev)
@@ -328,7 +331,17 @@ class FitnessEvaluator:
         # float16 span arithmetic for all trapezoids at once on CPUs, scalar per overlapping trapezoid on
         # GPUs (raster.cl FIT_VECTOR_SPANS; identical results)
         self.vector_spans = (not dev_.is_gpu) if vector_spans is None else bool(vector_spans)
-        self._raster_defines = dict(self._size_defines, FIT_WG=wg, FIT_VECTOR_SPANS=int(self.vector_spans))
+        # one work-item per record on CPUs (raster.cl FIT_SERIAL: no halo columns, chunk barriers or group
+        # reduction; the bits of the group of FIT_WG items); it is written for the vector spans and an outline
+        # without internal contours, which the other cases keep as work-groups
+        serial_ok = self.vector_spans and not CONTOURS[contours]
+        if serial and not serial_ok:
+            raise InputError("the serial raster needs vector_spans and the 'outer' or 'exposed' outline",
+                             field="serial")
+        self.serial = serial_ok and (not dev_.is_gpu if serial is None else bool(serial))
+        self._raster_items = 1 if self.serial else wg  # work-items per record
+        self._raster_defines = dict(self._size_defines, FIT_WG=wg, FIT_VECTOR_SPANS=int(self.vector_spans),
+                                    FIT_SERIAL=int(self.serial))
         if CONTOURS[contours]:  # the outer outline's program keeps its defines (and its cached binary)
             self._raster_defines["FIT_CONTOURS"] = CONTOURS[contours]
         if contours == "exposed":
@@ -343,7 +356,7 @@ class FitnessEvaluator:
         self._k_raster_pc = dev_.kernel(RASTER_FILES, "fitness_raster", self._raster_defines)
         self._k_combine_ext = dev_.kernel(RASTER_FILES, "fitness_combine", self._raster_defines)
         kwg = self._k_raster.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, dev_.cl_device)
-        if wg > kwg:
+        if self._raster_items > kwg:
             raise InputError(f"the raster kernel runs at most {kwg} work-items per group on '{dev_.name}', "
                              f"{wg} requested", field="work_group_size")
 
@@ -387,8 +400,9 @@ class FitnessEvaluator:
                        np.float32(self.w1), np.float32(self.w2), np.float32(self.balance), self._d_fcam)
         raster_names = ("rec", "silbits", "edp", "silarea", "ncam", "w1", "w2", "balance", "fcam")
         assert raster_names.index("fcam") == RASTER_OUT_ARG
-        self._raster = Launch(dev_, self._k_raster, "fitness_raster", wg, wg, *raster_args, names=raster_names)
-        self._raster_pc = Launch(dev_, self._k_raster_pc, "fitness_raster", wg, wg, *raster_args,
+        ri = self._raster_items
+        self._raster = Launch(dev_, self._k_raster, "fitness_raster", ri, ri, *raster_args, names=raster_names)
+        self._raster_pc = Launch(dev_, self._k_raster_pc, "fitness_raster", ri, ri, *raster_args,
                                  names=raster_names)
         self._combine_ls = 64 if dev_.max_work_group_size >= 64 else 1
         self._combine = Launch(dev_, self._k_combine_ext, "fitness_combine", self._combine_ls, self._combine_ls,
@@ -419,7 +433,7 @@ class FitnessEvaluator:
             raise RuntimeError("FitnessEvaluator: call set_observation() before evaluating")
 
     def _launch_raster(self, launch: Launch, n: int, wait_for):
-        return launch(wait_for, gsize=n * self.ncam * self.work_group_size)
+        return launch(wait_for, gsize=n * self.ncam * self._raster_items)
 
     def _project_items(self, n: int) -> int:
         """The global size of a projection launch for ``n`` particles: one item per (particle, camera) or per
@@ -634,8 +648,8 @@ class FitnessEvaluator:
                                  **self._batch_defines))
         def buf(b):
             return self._d_dummy if b is None else b
-        return Launch(self.dev, k, "fitness_raster", *self._grid(n * self.ncam * self.work_group_size,
-                                                                 self.work_group_size),
+        return Launch(self.dev, k, "fitness_raster", *self._grid(n * self.ncam * self._raster_items,
+                                                                 self._raster_items),
                       self._d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(self.ncam),
                       np.float32(self.w1), np.float32(self.w2), np.float32(self.balance), self._d_fcam,
                       self._d_camw, np.float32(1.0 / self.mean_over), counts, f_out, buf(xs), buf(pbest),
@@ -645,6 +659,8 @@ class FitnessEvaluator:
                       label=label or f"fitness_raster+{epilogue}")
 
     def _group_argmin(self, group_argmin) -> bool:
+        if self.serial:  # a serial raster's group is its one work-item
+            return False
         if group_argmin is not None:
             return bool(group_argmin)
         return self.dev.is_gpu if self.group_argmin is None else bool(self.group_argmin)
@@ -737,7 +753,7 @@ class FitnessEvaluator:
                 d_r = dev.empty(RANK_BITS * words * 4)
                 cl.enqueue_fill_buffer(q, d_r, zero, 0, RANK_BITS * words * 4)
                 extra = (d_r,)
-            launch = Launch(dev, k, "fitness_raster", m * C * self.work_group_size, self.work_group_size, d_rec,
+            launch = Launch(dev, k, "fitness_raster", m * C * self._raster_items, self._raster_items, d_rec,
                             self._d_sil, self._d_edt, self._d_silarea, np.uint32(C), np.float32(self.w1),
                             np.float32(self.w2), np.float32(self.balance), d_f, d_t, d_m, d_o, *extra,
                             label="fitness_raster_debug")

@@ -267,6 +267,45 @@ def test_work_group_sizes_and_widths(dev, W, H, variants):
     assert (rec[:, :, 2] - rec[:, :, 1] + 1).max() > 16 - 2, "a box wider than the small groups (chunk loop)"
 
 
+@pytest.mark.parametrize("W,H,wg,contours", [(63, 31, 3, "outer"), (64, 32, 32, "exposed"), (65, 33, 5, "outer"),
+                                             (33, 64, 16, "exposed"), (31, 65, 4, "outer")])
+def test_serial_raster_gives_the_group_bits(dev, W, H, wg, contours):
+    """The serial raster (raster.cl FIT_SERIAL: one work-item walks a record's columns) gives the work-group
+    raster's masks, outlines, terms and fitness bit for bit for the same FIT_WG: boxes wider than the group
+    (its chunk loop), models cut by the image border, widths and heights around powers of two."""
+    rng = np.random.default_rng(SEED + 70 + W + wg)
+    cams = cameras(W, H, n=2, radius=2200.0 * max(1.0, 48.0 / H))
+    obs = observation(cams, W, H, rng)
+    st = poses(rng, 7, spread=250.0)
+    st[:3, 1] += np.array([-1.0, 1.0, -1.0]) * 2000.0  # three models cut by the image's left or right border
+    got = {}
+    for serial in (False, True):
+        ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=wg, vector_spans=True, contours=contours,
+                              serial=serial)
+        assert ev.serial is serial
+        ev.set_observation(obs)
+        got[serial] = ev._debug(st), ev.evaluate(st)
+    (dg, fg), (ds, fs) = got[False], got[True]
+    assert dg["masks"].any() and dg["outlines"].any()
+    for key in ("masks", "outlines", "terms", "fcam"):
+        assert ds[key].tobytes() == dg[key].tobytes(), key
+    assert fs.tobytes() == fg.tobytes()
+    rec = ev.records(st)
+    if wg <= 16:
+        assert (rec[:, :, 2] - rec[:, :, 1] + 1).max() > wg - 2, "a box wider than the group (chunk loop)"
+    assert (rec[:, :, 1] == 0).any() or (rec[:, :, 2] == W - 1).any(), "a model at the image border"
+
+
+def test_serial_raster_needs_its_path(dev):
+    cams = cameras(32, 24, n=1)
+    with pytest.raises(InputError, match="serial"):
+        FitnessEvaluator(dev, BODY, cams, (32, 24), vector_spans=False, serial=True)
+    with pytest.raises(InputError, match="serial"):
+        FitnessEvaluator(dev, BODY, cams, (32, 24), contours="internal", serial=True)
+    assert FitnessEvaluator(dev, BODY, cams, (32, 24), contours="internal").serial is False
+    assert FitnessEvaluator(dev, BODY, cams, (32, 24)).serial is (not dev.is_gpu)
+
+
 def test_partly_outside_behind_and_nonfinite(dev):
     W, H = 64, 48
     rng = np.random.default_rng(SEED + 6)

@@ -80,6 +80,25 @@ def test_fused_and_unfused_give_the_same_bits(dev, case):
     assert np.ptp(a[:, 0]) > 0
 
 
+@pytest.mark.parametrize("case", ["pf", "pfpso-odd", "apf", "pso-swarms"])
+def test_serial_raster_gives_the_group_bits_in_every_epilogue(dev, case, monkeypatch):
+    """The serial raster (one work-item per record, raster.cl FIT_SERIAL, the default on CPUs) and the
+    work-group raster give the same estimates bit for bit through the fused epilogues (combine, p_best and
+    g_best, log-weights) and the limb refinement's rasters, for the same FIT_WG."""
+    algorithm = case.split("-")[0]
+    init = FitnessEvaluator.__init__
+    out = {}
+    for serial in (False, True):
+        def forced(self, *a, _serial=serial, **kw):
+            kw["serial"] = _serial
+            init(self, *a, **kw)
+        monkeypatch.setattr(FitnessEvaluator, "__init__", forced)
+        out[serial], t = _run(dev, algorithm, True, **CASES[case])
+        assert t.fitness.serial is serial
+    assert np.all(np.isfinite(out[True])) and np.ptp(out[True][:, 0]) > 0
+    assert out[True].tobytes() == out[False].tobytes(), np.abs(out[True] - out[False]).max()
+
+
 @pytest.mark.parametrize("algorithm,kw", [("pso", dict(partition="hierarchical", iterations=6)),
                                           ("pfpso", dict(prior_weight=0.05, iterations=3))])
 def test_fused_falls_back_where_it_cannot_apply(dev, algorithm, kw):

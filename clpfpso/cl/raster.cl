@@ -1,5 +1,6 @@
 // clpfpso-requires: reduce.cl batch.cl
-/* raster.cl -- column rasteriser + fitness terms, one work-group per (particle, camera).
+/* raster.cl -- column rasteriser + fitness terms, one work-group (or, FIT_SERIAL, one work-item) per (particle,
+ * camera).
  *
  * Input: the per-(particle, camera) records written by fitness_project.cl (layout below), the silhouettes as
  * per-column bitmasks, the edge distance maps, and the silhouette area of each camera.
@@ -9,6 +10,16 @@
  * columns [bx0, bx1]; when the box is wider than the group, the group loops over chunks of FIT_WG - 2 columns.
  * In every chunk all FIT_WG work-items paint a column (the first and last are the chunk's halo columns, needed
  * only for the horizontal neighbours of the outline test), then the FIT_WG - 2 owners count.
+ *
+ * Serial raster (FIT_SERIAL = 1, the default on CPUs): one work-item per record walks the box's columns from
+ * bx0 - 1 to bx1 + 1 and paints each one once into a ring of the last three columns' words (private memory);
+ * a column is counted as soon as its right neighbour is painted.  On a CPU, where PoCL runs a group's
+ * work-items as a loop on one core anyway, this drops the two halo columns painted again per chunk, the
+ * barriers between chunks and the group reduction (the raster launch of PF-PSO 300x10 ~22 % faster on a
+ * 2-core AMD EPYC, PoCL 3.1).  It gives the group path's bits for the same FIT_WG: the counts are integers,
+ * exact in any order, and the edge sum of each column goes to the accumulator of the work-item that owns the
+ * column in the chunked loop (lane (x - bx0) % (FIT_WG - 2) + 1), in the same order, the lanes then summed by
+ * CLPFPSO_WG_REDUCE's tree step for step.  Written for the vector spans and the outer or exposed outline.
  *
  * Painting: the column's model mask lives in local memory as FIT_NWORDS 32-bit words (bit b of word w = row
  * 32 w + b); only the words of the model's bounding-box rows [by0, by1] are touched, the others are empty.
@@ -68,7 +79,8 @@
  *                    [, masks (n*ncam, NWORDS, W), outlines (n*ncam, NWORDS, W)]     (FIT_TERMS / FIT_RENDER)
  *   fitness_combine  fcam (n, ncam), camw (ncam) -> fitness (n) = scale * sum over cameras of camw * fcam
  *
- * Macros: FIT_IMG_W, FIT_IMG_H (working image size), FIT_WG (work-group size, >= 3; the kernel requires it),
+ * Macros: FIT_IMG_W, FIT_IMG_H (working image size), FIT_WG (work-group size, >= 3; the kernel requires it,
+ * or with FIT_SERIAL 1 groups of one work-item whose results are those of FIT_WG), FIT_SERIAL (above),
  * FIT_TERMS (also write the 4 raw terms), FIT_RENDER (also write the painted and outline masks),
  * FIT_VECTOR_SPANS (1: all spans of a column in one float16 computation, for CPUs; 0: one overlapping
  * trapezoid at a time, for GPUs; the same results), FIT_CONTOURS (0: outer outline only; 1: also the internal
@@ -96,6 +108,11 @@
 #endif
 #ifndef FIT_VECTOR_SPANS
 #define FIT_VECTOR_SPANS 0
+#endif
+/* FIT_SERIAL 1 (CPUs): one work-item per record, which walks the model's columns in one pass (see "Serial
+ * raster" below); FIT_WG is then the group size whose results it reproduces bit for bit, not its own size. */
+#ifndef FIT_SERIAL
+#define FIT_SERIAL 0
 #endif
 /* fused epilogue (issue 11 item 4; clpfpso.fitness.FitnessEvaluator.fused_raster_launch): what the last camera
  * group of a particle does after writing its f_cam.  0: nothing (the plain fitness_raster). */
@@ -127,6 +144,12 @@
 #endif
 #if FIT_EXPOSED && FIT_CONTOURS
 #error "FIT_EXPOSED is an outer-outline mode (FIT_CONTOURS 0)"
+#endif
+#if FIT_SERIAL && (!FIT_VECTOR_SPANS || FIT_CONTOURS)
+#error "FIT_SERIAL is written for FIT_VECTOR_SPANS 1 and the outer outline (FIT_CONTOURS 0)"
+#endif
+#if FIT_SERIAL && FIT_EPILOGUE == FIT_EPILOGUE_PBEST && FIT_GROUP_ARGMIN
+#error "a serial raster's group is its one work-item: FIT_GROUP_ARGMIN 0"
 #endif
 /* bit planes of the front-most trapezoid's rank per pixel (FIT_CONTOURS 1): ranks < 2^4 = 16 >= FIT_NTRAP */
 #define FIT_RANK_BITS 4
@@ -297,6 +320,93 @@ inline float2 raster_column_span(__local const float *e, float xc)
     return (float2)(lo, hi);
 }
 
+#if FIT_VECTOR_SPANS
+/* Rows [r0, r1] of every lane's span at column xc (the trapezoids' transposed constraints ltrap), clipped to the
+ * box rows [by0, by1]; r1 < r0 where a lane's span is empty or the column lies outside its column range. */
+inline void raster_vector_spans(__local const float *ltrap, const float xc, const int ch, const int by0,
+                                const int by1, int16 *r0o, int16 *r1o)
+{
+    const float16 xv = (float16)(xc);
+    const int16 inr = (vload16(0, ltrap) <= xv) & (xv <= vload16(1, ltrap));
+    float16 lo = fma(vload16(4, ltrap), xv - vload16(2, ltrap), vload16(3, ltrap));
+    lo = fmax(lo, fma(vload16(7, ltrap), xv - vload16(5, ltrap), vload16(6, ltrap)));
+    lo = fmax(lo, fma(vload16(10, ltrap), xv - vload16(8, ltrap), vload16(9, ltrap)));
+    float16 hi = fma(vload16(13, ltrap), xv - vload16(11, ltrap), vload16(12, ltrap));
+    hi = fmin(hi, fma(vload16(16, ltrap), xv - vload16(14, ltrap), vload16(15, ltrap)));
+    hi = fmin(hi, fma(vload16(19, ltrap), xv - vload16(17, ltrap), vload16(18, ltrap)));
+    const int16 r0 = max(raster_ceil_int16(clamp(lo, -1.0f, (float)ch)), by0);
+    const int16 r1 = min(raster_floor_int16(clamp(hi, -1.0f, (float)ch)), by1);
+    *r0o = r0;
+    *r1o = select(r0 - 1, r1, inr);  /* lanes out of their column range: empty */
+}
+
+/* Each lane's bits of mask word w (rows 32 w .. 32 w + 31) from its span [r0, r1]. */
+inline uint16 raster_lane_bits(const int16 r0, const int16 r1, const int w)
+{
+    const int16 b0 = clamp(r0 - 32 * w, 0, 32);
+    const int16 len = clamp(r1 - 32 * w + 1, 0, 32) - b0;
+    return select((uint16)(0u), ((uint16)(0xffffffffu) >> convert_uint16(32 - len)) << convert_uint16(b0),
+                  len > 0);
+}
+
+/* The OR of the 16 lanes: the union of the spans, which any painting order gives. */
+inline uint raster_or_lanes(const uint16 bits)
+{
+    const uint8 o8 = bits.lo | bits.hi;
+    const uint4 o4 = o8.lo | o8.hi;
+    const uint2 o2 = o4.lo | o4.hi;
+    return o2.x | o2.y;
+}
+#endif
+
+/* The outline bits of model word m, word w of column x: its pixels with a 4-neighbour off the model (left, right:
+ * the neighbour columns' words; prev, next: this column's words above and below; below: this word's rows at or
+ * past the camera's height, which count as model).  FIT_EXPOSED: only those where that neighbour is off the
+ * silhouette too (sw, sprev: the column's silhouette words w and w - 1; a neighbour outside the image is model,
+ * so its silhouette bit does not matter: the column is clamped to the buffer). */
+inline uint raster_outline_word(const uint m, const uint left, const uint right, const uint prev, const uint next,
+                                const uint below, __global const uint *sil, const int w, const int x,
+                                const uint sw, const uint sprev)
+{
+    const uint up = (m << 1) | (prev >> 31);               /* row - 1 */
+    const uint down = ((m | below) >> 1) | (next << 31);   /* row + 1 */
+#if FIT_EXPOSED
+    const uint sl = sil[w * FIT_IMG_W + max(x - 1, 0)];
+    const uint sr = sil[w * FIT_IMG_W + min(x + 1, FIT_IMG_W - 1)];
+    const uint snext = (w + 1 < FIT_NWORDS) ? sil[(w + 1) * FIT_IMG_W + x] : 0u;
+    const uint su = (sw << 1) | (sprev >> 31), sd = (sw >> 1) | (snext << 31);
+    return m & ((~left & ~sl) | (~right & ~sr) | (~up & ~su) | (~down & ~sd));
+#else
+    return m & ~(left & right & up & down);
+#endif
+}
+
+/* acc plus the edge distances of the outline bits o of one word, one run of consecutive rows at a time from the
+ * word's prefix sums ep (sum of rows b0..b1 = P[b1] - P[b0 - 1]), lowest run first: one addition per run, in
+ * the same order on every path (the bits of the sum depend on it). */
+inline float raster_add_edge_runs(float acc, __global const float *ep, uint o)
+{
+    while (o) {
+        const uint low = o & (0u - o);
+        const uint run = o & ~(o + low);  /* the lowest run of set bits */
+        const int b0 = (int)popcount(low - 1u);
+        const int b1 = b0 + (int)popcount(run) - 1;
+        acc += ep[b1] - ((b0 > 0) ? ep[b0 - 1] : 0.0f);
+        o &= ~run;
+    }
+    return acc;
+}
+
+/* Adds one model word m (outline bits outl, silhouette word sw, edge prefix sums ep) to the record's sums. */
+inline void raster_count_word(const uint m, const uint outl, const uint sw, __global const float *ep, uint *area,
+                              uint *ov, uint *out, float *edge)
+{
+    *area += popcount(m);
+    *ov += popcount(m & sw);
+    *out += popcount(outl);
+    *edge = raster_add_edge_runs(*edge, ep, outl);
+}
+
 inline float raster_pow01(float x, float w)
 {
     /* x in [0, 1], w >= 0; x^0 = 1 for every x (OpenCL powr(0, 0) is NaN). */
@@ -374,7 +484,14 @@ inline uint fit_epilogue_particle(const uint g, const uint ncam, __global float 
 }
 #endif
 
-__kernel __attribute__((reqd_work_group_size(FIT_WG, 1, 1)))
+/* work-items per record: FIT_WG, or 1 for the serial raster */
+#if FIT_SERIAL
+#define FIT_ITEMS 1
+#else
+#define FIT_ITEMS FIT_WG
+#endif
+
+__kernel __attribute__((reqd_work_group_size(FIT_ITEMS, 1, 1)))
 void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS) */
                     __global const uint *silbits,   /* (ncam, FIT_NWORDS, W): bit b of [c, w, x] = S[c, 32w+b, x] */
                     __global const float *edp,      /* (ncam, W, NWORDS, 32): edge distance prefix sums per word */
@@ -406,15 +523,19 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #else
     __local float ltrap[FIT_NTRAP * FIT_EDGE_FLOATS];
 #endif
+#if !FIT_SERIAL
     __local uint lmask[FIT_NWORDS * FIT_WG];
+#endif
 #if FIT_CONTOURS
     __local uint lrank[FIT_RANK_BITS * FIT_NWORDS * FIT_WG];  /* [(k * NWORDS + w) * WG + slot] */
 #endif
 #if FIT_CONTOURS == 2
     __local int lpair[2 * FIT_NPAIRS];  /* (nearer rank, farther rank) of each joint; -1 when not both drawn */
 #endif
+#if !FIT_SERIAL
     __local uint lred_u[3 * FIT_WG];
     __local float lred_f[FIT_WG];
+#endif
 #if FIT_EPILOGUE
     __local uint l_done;
 #endif
@@ -448,7 +569,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     const int wlo = by0 >> 5, whi = by1 >> 5;
 
 #if FIT_VECTOR_SPANS
-    for (int t = lid; t < FIT_VLANES; t += FIT_WG)
+    for (int t = lid; t < FIT_VLANES; t += FIT_ITEMS)
         raster_setup_trapezoid(t < nvalid ? r + FIT_HDR_FLOATS + t * FIT_TRAP_FLOATS : 0, ltrap + t, FIT_VLANES);
 #else
     for (int t = lid; t < nvalid; t += FIT_WG)
@@ -476,6 +597,69 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     __global const uint *sil = silbits + (size_t)c * FIT_NWORDS * FIT_IMG_W;
     __global const float *ed = edp + (size_t)c * FIT_IMG_W * FIT_NWORDS * 32;
 
+#if FIT_SERIAL
+    /* ---- serial raster (FIT_SERIAL; header comment "Serial raster") ---- */
+    uint ring[3 * FIT_NWORDS];  /* the mask words of the last three columns painted: column bx0 + i in slot (i + 1) % 3 */
+    float lane_edge[FIT_WG];    /* the edge sums of the group path's work-items */
+    for (int l = 0; l < FIT_WG; ++l) lane_edge[l] = 0.0f;
+    const int nx = (nvalid > 0 && bx0 <= bx1) ? bx1 - bx0 + 1 : 0;
+    int lane = 1;               /* the group path's owner of column bx0 + j: (j % (FIT_WG - 2)) + 1 */
+    for (int i = -1; nx > 0 && i <= nx; ++i) {
+        const int x = bx0 + i;  /* painted now: bx0 - 1 .. bx1 + 1 (the halo columns too) */
+        uint *col = ring + ((i + 1) % 3) * FIT_NWORDS;
+        if (x < 0 || x >= cw) {
+            for (int w = wlo; w <= whi; ++w) col[w] = 0xffffffffu;  /* outside = model */
+        } else {
+            int16 r0, r1;
+            raster_vector_spans(ltrap, (float)x, ch, by0, by1, &r0, &r1);
+            for (int w = wlo; w <= whi; ++w) col[w] = raster_or_lanes(raster_lane_bits(r0, r1, w));
+        }
+        if (i < 1) continue;
+        /* ---- count column xo = x - 1, now that both its neighbours are painted ---- */
+        const int xo = x - 1;
+        const uint *cleft = ring + ((i + 2) % 3) * FIT_NWORDS, *cmid = ring + (i % 3) * FIT_NWORDS;
+        float edge = lane_edge[lane];
+        uint prev = (wlo == 0) ? 0xffffffffu : 0u;
+#if FIT_EXPOSED
+        uint sprev = (wlo > 0) ? sil[(wlo - 1) * FIT_IMG_W + xo] : 0u;
+#endif
+        for (int w = wlo; w <= whi; ++w) {
+            const uint m = cmid[w];
+            const uint sw = sil[w * FIT_IMG_W + xo];
+            const uint next = (w < whi) ? cmid[w + 1] : ((32 * (w + 1) >= ch) ? 0xffffffffu : 0u);
+            const uint below = (32 * (w + 1) <= ch) ? 0u : (0xffffffffu << (ch - 32 * w));
+            uint outl = 0u;
+            if (m) {
+#if FIT_EXPOSED
+                outl = raster_outline_word(m, cleft[w], col[w], prev, next, below, sil, w, xo, sw, sprev);
+#else
+                outl = raster_outline_word(m, cleft[w], col[w], prev, next, below, sil, w, xo, 0u, 0u);
+#endif
+                raster_count_word(m, outl, sw, ed + ((size_t)xo * FIT_NWORDS + w) * 32, &acc_area, &acc_ov,
+                                  &acc_out, &edge);
+            }
+#if FIT_RENDER
+            masks[((size_t)g * FIT_NWORDS + w) * FIT_IMG_W + xo] = m;
+            outlines[((size_t)g * FIT_NWORDS + w) * FIT_IMG_W + xo] = outl;
+#endif
+            prev = m;
+#if FIT_EXPOSED
+            sprev = sw;
+#endif
+        }
+        lane_edge[lane] = edge;
+        lane = (lane == FIT_WG - 2) ? 1 : lane + 1;
+    }
+    /* CLPFPSO_WG_REDUCE's tree over the FIT_WG lanes, step for step */
+    {
+        uint p2 = 1u;
+        while (p2 < (uint)FIT_WG) p2 <<= 1;
+        for (uint st = p2 >> 1; st > 0u; st >>= 1)
+            for (uint l = 0u; l < st && l + st < (uint)FIT_WG; ++l) lane_edge[l] += lane_edge[l + st];
+    }
+    const uint t_area = acc_area, t_ov = acc_ov, t_out = acc_out;
+    const float t_edge = lane_edge[0];
+#else
     /* The chunk loop carries barriers, so its trip count must be uniform over the group: it is (nvalid and the
      * box come from the record).  It is written as one loop with no enclosing if: a barrier inside a
      * conditional region around a loop is what PoCL 5.0's work-group compiler was seen aborting on. */
@@ -495,25 +679,11 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
             } else {
                 const float xc = (float)x;
 #if FIT_VECTOR_SPANS
-                const float16 xv = (float16)(xc);
-                const int16 inr = (vload16(0, ltrap) <= xv) & (xv <= vload16(1, ltrap));
-                float16 lo = fma(vload16(4, ltrap), xv - vload16(2, ltrap), vload16(3, ltrap));
-                lo = fmax(lo, fma(vload16(7, ltrap), xv - vload16(5, ltrap), vload16(6, ltrap)));
-                lo = fmax(lo, fma(vload16(10, ltrap), xv - vload16(8, ltrap), vload16(9, ltrap)));
-                float16 hi = fma(vload16(13, ltrap), xv - vload16(11, ltrap), vload16(12, ltrap));
-                hi = fmin(hi, fma(vload16(16, ltrap), xv - vload16(14, ltrap), vload16(15, ltrap)));
-                hi = fmin(hi, fma(vload16(19, ltrap), xv - vload16(17, ltrap), vload16(18, ltrap)));
-                const int16 r0 = max(raster_ceil_int16(clamp(lo, -1.0f, (float)ch)), by0);
-                int16 r1 = min(raster_floor_int16(clamp(hi, -1.0f, (float)ch)), by1);
-                r1 = select(r0 - 1, r1, inr);  /* lanes out of their column range: empty */
-                /* each word is the OR of the bits of all spans, computed for all lanes at once (the union,
-                 * which any painting order gives) */
+                int16 r0, r1;
+                raster_vector_spans(ltrap, xc, ch, by0, by1, &r0, &r1);
+                /* each word is the OR of the bits of all spans, computed for all lanes at once */
                 for (int w = wlo; w <= whi; ++w) {
-                    const int16 b0 = clamp(r0 - 32 * w, 0, 32);
-                    const int16 len = clamp(r1 - 32 * w + 1, 0, 32) - b0;
-                    const uint16 bits = select((uint16)(0u),
-                                               ((uint16)(0xffffffffu) >> convert_uint16(32 - len)) << convert_uint16(b0),
-                                               len > 0);
+                    const uint16 bits = raster_lane_bits(r0, r1, w);
 #if FIT_CONTOURS
                     /* front to back over the lanes: each pixel gets the rank of the first span holding it */
                     uint bl[FIT_VLANES];
@@ -527,10 +697,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                     lmask[w * FIT_WG + lid] = painted;  /* = the OR of all lanes (lanes >= nvalid are empty) */
                     for (int k = 0; k < FIT_RANK_BITS; ++k) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = pl[k];
 #else
-                    const uint8 o8 = bits.lo | bits.hi;
-                    const uint4 o4 = o8.lo | o8.hi;
-                    const uint2 o2 = o4.lo | o4.hi;
-                    lmask[w * FIT_WG + lid] = o2.x | o2.y;
+                    lmask[w * FIT_WG + lid] = raster_or_lanes(bits);
 #endif
                 }
 #else
@@ -585,21 +752,12 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                     const uint below = (32 * (w + 1) <= ch) ? 0u : (0xffffffffu << (ch - 32 * w));
                     uint outl = 0u;
                     if (m) {
-                        const uint left = lmask[w * FIT_WG + lid - 1], right = lmask[w * FIT_WG + lid + 1];
-                        const uint up = (m << 1) | (prev >> 31);               /* row - 1 */
-                        const uint down = ((m | below) >> 1) | (next << 31);   /* row + 1 */
 #if FIT_EXPOSED
-                        {
-                            /* the neighbours' silhouette bits (a neighbour outside the image is model, so its
-                             * silhouette bit does not matter: clamp the column to stay in the buffer) */
-                            const uint sl = sil[w * FIT_IMG_W + max(x - 1, 0)];
-                            const uint sr = sil[w * FIT_IMG_W + min(x + 1, FIT_IMG_W - 1)];
-                            const uint snext = (w + 1 < FIT_NWORDS) ? sil[(w + 1) * FIT_IMG_W + x] : 0u;
-                            const uint su = (sw << 1) | (sprev >> 31), sd = (sw >> 1) | (snext << 31);
-                            outl = m & ((~left & ~sl) | (~right & ~sr) | (~up & ~su) | (~down & ~sd));
-                        }
+                        outl = raster_outline_word(m, lmask[w * FIT_WG + lid - 1], lmask[w * FIT_WG + lid + 1],
+                                                   prev, next, below, sil, w, x, sw, sprev);
 #else
-                        outl = m & ~(left & right & up & down);
+                        outl = raster_outline_word(m, lmask[w * FIT_WG + lid - 1], lmask[w * FIT_WG + lid + 1],
+                                                   prev, next, below, sil, w, x, 0u, 0u);
 #endif
 #if FIT_CONTOURS
                         /* internal contours: a 4-neighbour whose front-most trapezoid is farther in the order */
@@ -636,21 +794,8 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                                      | raster_rank_gt(rd, rk));
 #endif
 #endif
-                        acc_area += popcount(m);
-                        acc_ov += popcount(m & sil[w * FIT_IMG_W + x]);
-                        acc_out += popcount(outl);
-                        /* edge sum over the outline bits, one run of consecutive rows at a time, from the
-                         * word's prefix sums: sum of rows b0..b1 = P[b1] - P[b0 - 1] */
-                        __global const float *ep = ed + ((size_t)x * FIT_NWORDS + w) * 32;
-                        uint o = outl;
-                        while (o) {
-                            const uint low = o & (0u - o);
-                            const uint run = o & ~(o + low);  /* the lowest run of set bits */
-                            const int b0 = (int)popcount(low - 1u);
-                            const int b1 = b0 + (int)popcount(run) - 1;
-                            acc_edge += ep[b1] - ((b0 > 0) ? ep[b0 - 1] : 0.0f);
-                            o &= ~run;
-                        }
+                        raster_count_word(m, outl, sil[w * FIT_IMG_W + x], ed + ((size_t)x * FIT_NWORDS + w) * 32,
+                                          &acc_area, &acc_ov, &acc_out, &acc_edge);
                     }
 #if FIT_RENDER
                     masks[((size_t)g * FIT_NWORDS + w) * FIT_IMG_W + x] = m;
@@ -686,15 +831,16 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     }
     CLPFPSO_WG_REDUCE(lid, FIT_WG, RASTER_SUM_STEP);
 #undef RASTER_SUM_STEP
+    const uint t_area = lred_u[0], t_ov = lred_u[FIT_WG], t_out = lred_u[2 * FIT_WG];
+    const float t_edge = lred_f[0];
+#endif
     if (lid == 0) {
-        const uint area = lred_u[0], ov = lred_u[FIT_WG], outl = lred_u[2 * FIT_WG];
-        const float edge = lred_f[0];
-        fcam[g] = raster_camera_fitness(area, ov, outl, edge, silarea[c], w1, w2, balance);
+        fcam[g] = raster_camera_fitness(t_area, t_ov, t_out, t_edge, silarea[c], w1, w2, balance);
 #if FIT_TERMS
-        terms[4 * (size_t)g + 0] = (float)area;
-        terms[4 * (size_t)g + 1] = (float)ov;
-        terms[4 * (size_t)g + 2] = (float)outl;
-        terms[4 * (size_t)g + 3] = edge;
+        terms[4 * (size_t)g + 0] = (float)t_area;
+        terms[4 * (size_t)g + 1] = (float)t_ov;
+        terms[4 * (size_t)g + 2] = (float)t_out;
+        terms[4 * (size_t)g + 3] = t_edge;
 #endif
 #if FIT_EPILOGUE
         l_done = fit_epilogue_particle(g, ncam, fcam, camw, scale, counts, f_out, xs, pbest, pbest_f, gbest_idx,
