@@ -94,6 +94,33 @@ def test_project_kernel_matches_reference(dev, cam):
     assert compared > 1000
 
 
+@pytest.mark.parametrize("cam", CAMERAS, ids=[c.name for c in CAMERAS])
+def test_four_point_projection_is_the_scalar_one(dev, cam):
+    """camera_project4 (4 points in vector lanes; the fitness projects a trapezoid's corners with it) gives
+    camera_project's validity everywhere and its bits on PoCL, whose float3 dot does not fuse (another
+    driver's may: there within the oracle's tolerance), for counts that do and do not fill the last lanes."""
+    rng = np.random.default_rng(SEED + 70 + CAMERAS.index(cam))
+    block = cam.packed()
+    k4 = dev.kernel("project.cl", "project_points4_kernel")
+    for n in (1, 5, 1023, 1024, 1025):
+        pts = _points(rng, cam, n)
+        uv1, valid1 = _run(dev, pts, block, local=8)
+        d_pts, d_cam = dev.to_device(pts, read_only=True), dev.to_device(block, read_only=True)
+        d_uv, d_valid = dev.empty(8 * n), dev.empty(4 * n)
+        k4.set_args(d_pts, d_cam, d_uv, d_valid, np.uint32(n))
+        items = -(-n // 4)
+        cl.enqueue_nd_range_kernel(dev.queue, k4, (-(-items // 4) * 4,), (4,))
+        uv4 = dev.from_device(d_uv, (n, 2), np.float32)
+        valid4 = dev.from_device(d_valid, n, np.int32)
+        np.testing.assert_array_equal(valid4, valid1)
+        if dev.info.is_pocl:
+            assert uv4.tobytes() == uv1.tobytes()
+        else:
+            ref_uv, ref_valid = reference.project_points(block, pts)
+            _check(uv4, valid4, ref_uv, ref_valid, cam)
+    assert valid1.sum() > n // 2 and (~valid1.astype(bool)).sum() >= 5  # both branches were exercised
+
+
 def test_points_behind_and_non_finite_are_flagged(dev):
     cam = CAMERAS[2]
     fwd = cam.R[2]

@@ -7,7 +7,8 @@
  * Geometry (paper sec. 3): cone s has base centre A, top centre B, radii r1 (at A) and r2 (at B).  With the
  * camera centre C, n = normalize(AB x AC) is normal to the plane through A, B and C; the trapezoid
  *     P0 = A + r1 n,  P1 = A - r1 n,  P2 = B - r2 n,  P3 = B + r2 n
- * (corners in this cyclic order) is projected corner by corner with the camera model and drawn as its two
+ * (corners in this cyclic order) is projected with the camera model (the 4 corners at once, camera_project4:
+ * camera_project's bits on PoCL) and drawn as its two
  * triangles (P0 P1 P2) and (P0 P2 P3); raster.cl fills the pair as one convex quad.  When AB is (nearly)
  * parallel to AC (the cone points at the camera, |AB x AC| <= 1e-6 |AB| |AC|) n is taken perpendicular to AC
  * instead, along AC x e with e the world axis least aligned with AC; the trapezoid then degenerates to a
@@ -182,10 +183,9 @@ void fit_project_camera(const float3 *A, const float3 *B, __constant const float
             nn = cross(ac, e);
         }
         const float3 n = nn * rsqrt(dot(nn, nn));  /* non-finite only for non-finite input: then dropped */
-        int ok = camera_project(&k, a + r1 * n, &q[s][0]);
-        ok &= camera_project(&k, a - r1 * n, &q[s][1]);
-        ok &= camera_project(&k, b - r2 * n, &q[s][2]);
-        ok &= camera_project(&k, b + r2 * n, &q[s][3]);
+        const float3 P0 = a + r1 * n, P1 = a - r1 * n, P2 = b - r2 * n, P3 = b + r2 * n;
+        const int ok = all(camera_project4(&k, (float4)(P0.x, P1.x, P2.x, P3.x), (float4)(P0.y, P1.y, P2.y, P3.y),
+                                           (float4)(P0.z, P1.z, P2.z, P3.z), q[s]));
         const float3 mid = 0.5f * (a + b);
         float d = dot(k.r2, mid) + k.t.z;
         depth[s] = isfinite(d) ? d : 0.0f;
@@ -209,10 +209,9 @@ void fit_project_camera(const float3 *A, const float3 *B, __constant const float
         if (h > 0.0f) {
             const float3 hip_l = A[7], hip_r = A[9];  /* the thighs' bases (segments luleg, ruleg) */
             const float3 hem_r = fit_hem_point(A[9], B[9], B[10], h), hem_l = fit_hem_point(A[7], B[7], B[8], h);
-            int ok = camera_project(&k, hip_l, &q[s][0]);
-            ok &= camera_project(&k, hip_r, &q[s][1]);
-            ok &= camera_project(&k, hem_r, &q[s][2]);
-            ok &= camera_project(&k, hem_l, &q[s][3]);
+            const int ok = all(camera_project4(&k, (float4)(hip_l.x, hip_r.x, hem_r.x, hem_l.x),
+                                               (float4)(hip_l.y, hip_r.y, hem_r.y, hem_l.y),
+                                               (float4)(hip_l.z, hip_r.z, hem_r.z, hem_l.z), q[s]));
             const float d = dot(k.r2, 0.25f * (hip_l + hip_r + hem_r + hem_l)) + k.t.z;
             depth[s] = isfinite(d) ? d : 0.0f;
             if (ok) {

@@ -122,6 +122,56 @@ int camera_project(const clpfpso_camera *k, float3 Xw, float2 *uv) {
     return ok;
 }
 
+// dot(r, (X, Y, Z)) per lane, rounded as PoCL's builtin float3 dot is (no fused multiply-add; other drivers may
+// fuse theirs, and then camera_project4 is within an ulp of camera_project there instead of bit-identical)
+inline float4 camera_dot4(const float3 r, const float4 X, const float4 Y, const float4 Z) {
+#pragma OPENCL FP_CONTRACT OFF
+    return r.x * X + r.y * Y + r.z * Z;
+}
+
+// camera_project for 4 points at once (their x, y, z in the lanes of X, Y, Z): the same operations lane by lane,
+// so the same bits on PoCL (tests/test_project.py), in 4-wide vector arithmetic that a CPU's SIMD units take
+// (the fitness projects a trapezoid's 4 corners together: its projection ran ~35 % faster on PoCL 3.1).
+// uv[j] = point j's pixel or the sentinel; returns each lane's validity (-1 valid, 0 not; all(): all 4 valid).
+int4 camera_project4(const clpfpso_camera *k, const float4 X, const float4 Y, const float4 Z, float2 *uv) {
+    const float4 cx = camera_dot4(k->r0, X, Y, Z) + k->t.x;
+    const float4 cy = camera_dot4(k->r1, X, Y, Z) + k->t.y;
+    const float4 cz = camera_dot4(k->r2, X, Y, Z) + k->t.z;
+    int4 ok = isfinite(cx) & isfinite(cy) & isfinite(cz) & (cz > (float4)(k->near_z));
+    const float4 zs = select((float4)(1.0f), cz, ok);  // keep the arithmetic below finite for rejected points
+    const float4 x = select((float4)(0.0f), cx / zs, ok);
+    const float4 y = select((float4)(0.0f), cy / zs, ok);
+    float4 u, v;
+    if (k->model == CLPFPSO_MODEL_TSAI) {
+        const float4 xu = k->p[0] * x, yu = k->p[0] * y;
+        const float4 ru2 = xu * xu + yu * yu;
+        ok &= (ru2 <= (float4)(k->r2max));
+        const float4 s = select((float4)(0.0f), k->p[1] * ru2, ok);
+        // one lane at a time: the Newton start's cbrt is a library call whose vector form may round otherwise
+        const float4 w = (float4)(tsai_distort_factor(s.x), tsai_distort_factor(s.y), tsai_distort_factor(s.z),
+                                  tsai_distort_factor(s.w));
+        u = k->p[7] * (w * xu) + k->p[2];
+        v = k->p[8] * (w * yu) + k->p[3];
+    } else {
+        float4 r2 = x * x + y * y;
+        ok &= (r2 <= (float4)(k->r2max));
+        r2 = select((float4)(0.0f), r2, ok);
+        const float k1 = k->p[5], k2 = k->p[6], p1 = k->p[7], p2 = k->p[8], k3 = k->p[9];
+        const float4 radial = 1.0f + r2 * (k1 + r2 * (k2 + r2 * k3));
+        const float4 xd = x * radial + 2.0f * p1 * x * y + p2 * (r2 + 2.0f * x * x);
+        const float4 yd = y * radial + p1 * (r2 + 2.0f * y * y) + 2.0f * p2 * x * y;
+        u = k->p[0] * xd + k->p[4] * yd + k->p[2];
+        v = k->p[1] * yd + k->p[3];
+    }
+    ok &= isfinite(u) & isfinite(v);
+    const float2 bad = (float2)(CLPFPSO_UV_INVALID, CLPFPSO_UV_INVALID);
+    uv[0] = ok.x ? (float2)(u.x, v.x) : bad;
+    uv[1] = ok.y ? (float2)(u.y, v.y) : bad;
+    uv[2] = ok.z ? (float2)(u.z, v.z) : bad;
+    uv[3] = ok.w ? (float2)(u.w, v.w) : bad;
+    return ok;
+}
+
 int project_point(__constant const float *cam, float3 Xw, float2 *uv) {
     clpfpso_camera k = camera_load_constant(cam);
     return camera_project(&k, Xw, uv);
@@ -143,6 +193,28 @@ __kernel void project_points_kernel(__global const float *pts, __constant const 
     uv[2 * i] = q.x;
     uv[2 * i + 1] = q.y;
     valid[i] = ok;
+}
+
+// Test kernel: camera_project4 on pts (n, 3), 4 points per work-item (the last group's missing points are
+// (0, 0, 0), not written); the outputs as project_points_kernel's.
+__kernel void project_points4_kernel(__global const float *pts, __constant const float *cam,
+                                     __global float *uv, __global int *valid, const uint n) {
+    const uint i = 4 * get_global_id(0);
+    if (i >= n) return;
+    float4 X = (float4)(0.0f), Y = (float4)(0.0f), Z = (float4)(0.0f);
+    for (uint j = 0; j < 4 && i + j < n; ++j) {
+        X[j] = pts[3 * (i + j)];
+        Y[j] = pts[3 * (i + j) + 1];
+        Z[j] = pts[3 * (i + j) + 2];
+    }
+    clpfpso_camera k = camera_load_constant(cam);
+    float2 q[4];
+    const int4 ok = camera_project4(&k, X, Y, Z, q);
+    for (uint j = 0; j < 4 && i + j < n; ++j) {
+        uv[2 * (i + j)] = q[j].x;
+        uv[2 * (i + j) + 1] = q[j].y;
+        valid[i + j] = ok[j] != 0;
+    }
 }
 
 #endif  // CLPFPSO_PROJECT_CL
