@@ -42,6 +42,15 @@ observation, or a list of it and the frames that follow)
    facing the way it moves wins (people walk and run forwards); otherwise both are tracked through those
    frames and the one whose track fits better (mean fitness) wins (knees and elbows bend one way only).
 
+8. **Settle** (:func:`settle_start`, run by ``clpfpso.track`` with the run's own tracker, ``settle_frames``):
+   the found pose is tracked through the start frame and the frames after it and back again; the pose it comes
+   back with replaces the found one when it fits the start frame better than the first frame tracked from the
+   found one.  A limb found wrong often comes right once it moves: without model mismatch 17 of 27 starts
+   within 60 mm instead of 16, 22 within 100 mm instead of 20, mean 78 mm instead of 85 (the spin's start 60
+   169 -> 52 mm, the turn's 0 and 30 42 -> 17 and 44 -> 26; the walk's 0 and 30 21 -> 30 and 28 -> 41); with
+   clothes the same (mean 192.5 against 192.3; bench/results/autoinit-*s16settle*).  It costs 2 x 8 tracked
+   frames, ~0.6 s on 2 CPU cores.
+
 Cost (bench/autoinit.py): about 15-20 s per start on 2 CPU cores (PoCL), half of it the limb restarts; a start
 runs once per sequence.  The limb restarts (bench/results/autoinit-*s15*): without model mismatch 16 of 27
 starts within 60 mm instead of 11, mean 85 mm instead of 116; with clothes the mismatch misleads them (7 of 27
@@ -459,3 +468,36 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
                                                            "fitness_gap": round(runner[0] - fit, 5)},
                  "followed": followed})
     return AutoInit(body, state, body.joints(state)[0], fit, info)
+
+
+SETTLE_FRAMES = 8  # clpfpso.track's default settle_frames (bench/results/autoinit-*s16*)
+
+
+def settle_start(body: BodyModel, cameras, observations, joints, *, device, tracker_kw: dict):
+    """The settle pass of a found start: the run's own tracker (``tracker_kw``: its Tracker keywords besides
+    body, cameras and device) follows the found ``joints`` through ``observations`` (the start frame and the
+    ones after it) and a second tracker with the same settings goes back from the last frame's estimate to the
+    start frame.  A limb the search placed wrong is often found once it moves; a few frames tracked there and
+    back bring that to the start frame.  The pose it comes back with is kept only when it fits the start frame
+    better than the first frame tracked from the found pose (which is what the run gives without the pass).
+
+    Returns ``(state, info)``: the settled 26-D state, or None to keep ``joints``, and what was compared
+    (``info["kept"]`` is ``"settled"`` or ``"found"``; the two start-frame fitnesses; the frames used)."""
+    from .trackers import Tracker
+    obs = list(observations)
+    if len(obs) < 2:
+        return None, {"frames": len(obs), "kept": "found"}
+    ahead = Tracker(body, cameras, device=device, **tracker_kw)
+    ahead.initialize(joints=joints)
+    found = last = None
+    for o in obs:
+        last = ahead.step(o)
+        found = found or last
+    back = Tracker(body, cameras, device=device, **tracker_kw)
+    back.initialize(state=last.state)
+    for o in reversed(obs[:-1]):
+        settled = back.step(o)
+    keep = bool(settled.fitness < found.fitness)
+    info = {"frames": len(obs), "kept": "settled" if keep else "found",
+            "fitness_found": round(float(found.fitness), 6), "fitness_settled": round(float(settled.fitness), 6)}
+    return (np.asarray(settled.state, float) if keep else None), info

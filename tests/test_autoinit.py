@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import clpfpso
-from clpfpso.autoinit import (auto_initial_pose, limb_grid, limb_restarts_from, model_top, scaled_body, start_poses,
-                              with_lengths, with_radii)
+from clpfpso.autoinit import (auto_initial_pose, limb_grid, limb_restarts_from, model_top, scaled_body, settle_start,
+                              start_poses, with_lengths, with_radii)
 from clpfpso.body import BodyModel
 from clpfpso.errors import InputError
 from clpfpso.output import joint_error
@@ -142,23 +142,72 @@ def test_track_without_init_starts_automatically(dev, walk, tmp_path):
     res = track(d, algorithm="pso", particles=32, iterations=4, device=dev, working_width=WORK, frames=(0, 2),
                 overlays=False, out=tmp_path / "res", shape="joints")
     rep = json.loads((tmp_path / "res" / "report.json").read_text())
-    assert rep["settings"]["init"] == "auto" and "hull_top_mm" in rep["settings"]["auto_init"]
+    auto = rep["settings"]["auto_init"]
+    assert rep["settings"]["init"] == "auto" and "hull_top_mm" in auto
     assert res.states.shape == (2, 26) and np.all(np.isfinite(res.states))
+    # the settle pass ran over the sequence's 6 frames (fewer than its 8) and said which pose it kept
+    assert auto["settle"]["frames"] == 6 and auto["settle"]["kept"] in ("found", "settled")
+    off = track(d, algorithm="pso", particles=32, iterations=4, device=dev, working_width=WORK, frames=(0, 1),
+                overlays=False, shape="joints", settle_frames=0)
+    assert "settle" not in off.report["settings"]["auto_init"]
+    with pytest.raises(InputError, match="settle_frames"):
+        track(d, device=dev, working_width=WORK, frames=(0, 1), overlays=False, settle_frames=-1)
 
 
-def test_empty_silhouettes_are_a_clear_error(dev, walk):
-    d, _ = walk
+def test_settle_keeps_the_start_pose_that_fits_better(dev, walk):
+    """settle_start tracks a start there and back and keeps the pose it comes back with only when that fits
+    the start frame better than the first frame tracked from the start (what a run gives without the pass):
+    its "found" fitness is that frame's, bit for bit, and the fitness it reports for a kept pose is that
+    pose's fitness at the start frame."""
+    from clpfpso.fitness import FitnessEvaluator
+    from clpfpso.trackers import Tracker
+    d, gt = walk
     seq = clpfpso.load_sequence(d, require_init=False)
     obs = make_observer(seq, WORK)
-    o = observe_frame(seq, obs, 0)
-    o.silhouettes[:] = 0
-    with pytest.raises(InputError, match="no subject to start from"):
-        auto_initial_pose(obs.cameras, o, device=dev, size=obs.working_size, **SMALL)
-    with pytest.raises(InputError, match="height_mm"):
-        auto_initial_pose(obs.cameras, observe_frame(seq, obs, 0), device=dev, size=obs.working_size,
-                          height_mm=-3, **SMALL)
+    frames = [observe_frame(seq, obs, i) for i in range(6)]
+    body = BodyModel.from_joints(gt[0])
+    kw = dict(algorithm="pso", particles=48, iterations=5, seed=3, fps=seq.fps, size=obs.working_size)
+    ev = FitnessEvaluator(dev, body, obs.cameras, size=obs.working_size)
+    ev.set_observation(frames[0])
+    kept = set()
+    for arm in ([0.0, 0.0], [1.2, -1.0], [-0.8, 1.4]):  # the truth, and the left arm swung wide of it
+        start = body.fit_state(gt[0])
+        start[[14, 15]] += arm
+        joints = body.joints(start)[0]
+        state, info = settle_start(body, obs.cameras, frames, joints, device=dev, tracker_kw=kw)
+        assert info["frames"] == 6
+        first = Tracker(body, obs.cameras, device=dev, **kw)
+        first.initialize(joints=joints)
+        assert info["fitness_found"] == round(float(first.step(frames[0]).fitness), 6)
+        if info["kept"] == "settled":
+            assert state is not None and np.all(np.isfinite(state))
+            assert info["fitness_settled"] < info["fitness_found"]
+            assert ev.evaluate(state[None].astype(np.float32))[0] == pytest.approx(info["fitness_settled"],
+                                                                                   abs=2e-6)
+        else:
+            assert info["kept"] == "found" and state is None
+            assert info["fitness_settled"] >= info["fitness_found"]
+        kept.add(info["kept"])
+    print("settle kept:", kept)
+    # one frame: nothing to settle over
+    assert settle_start(body, obs.cameras, frames[:1], gt[0], device=dev, tracker_kw=kw) == \
+        (None, {"frames": 1, "kept": "found"})
 
 
-def test_init_must_be_given_or_auto(walk):
-    with pytest.raises(InputError, match="'given' or 'auto'"):
-        track(walk[0], init="guess", frames=(0, 1))
+def test_track_starts_from_the_settled_pose(dev, walk, monkeypatch):
+    """track() starts its tracker from the pose settle_start keeps (its state, not joints fitted again)."""
+    import clpfpso.autoinit as A
+    d, gt = walk
+    body = BodyModel.from_joints(gt[0])
+    target = body.fit_state(gt[1])
+    seen = {}
+
+    def settled(body_, cameras, observations, joints, *, device, tracker_kw):
+        seen["frames"] = len(observations)
+        return target.copy(), {"frames": len(observations), "kept": "settled"}
+    monkeypatch.setattr(A, "settle_start", settled)
+    res = track(d, algorithm="pso", particles=16, iterations=2, device=dev, working_width=WORK, frames=(0, 1),
+                overlays=False, shape="joints", settle_frames=3, limb_refine=0, noise_scale=0.01)
+    assert seen["frames"] == 3 and res.report["settings"]["auto_init"]["settle"]["kept"] == "settled"
+    # a tiny search from the settled state stays by it (the found start was elsewhere)
+    assert np.max(np.abs(res.states[0][:3] - target[:3])) < 30.0

@@ -163,6 +163,9 @@ def add_arguments(p) -> None:
     C.add_allow_outside(p)
     p.add_argument("--height-mm", type=float, default=None, metavar="MM",
                    help="the subject's stature, a hint for the automatic start (default: from the visual hull)")
+    p.add_argument("--settle-frames", type=int, default=None, metavar="N",
+                   help="the automatic start's settle pass: track N frames from the found pose and back, and keep "
+                        "the pose it comes back with when it fits the start frame better (default 8; 0: off)")
 
 
 def prepare_sequence(args, command: str = "track"):
@@ -191,6 +194,7 @@ def run(args) -> int:
     C.check_positive("--snapshot-every", args.snapshot_every)
     C.check_int("--queue-depth", args.queue_depth, 1, 64)
     C.check_int("--helper-nice", args.helper_nice, 0, 19)
+    C.check_int("--settle-frames", args.settle_frames, 0, 64)
     if args.decoder == "pyav":
         from clpfpso.sequence import _pyav
         _pyav()  # not installed: say so before any work
@@ -207,7 +211,8 @@ def run(args) -> int:
                         progress=progress, shape=args.shape, smooth=args.smooth, init=args.init,
                         height_mm=args.height_mm, resume=args.resume, snapshot_every=args.snapshot_every,
                         observe_on_device=args.observe_on_device, prefetch=not args.serial,
-                        queue_depth=args.queue_depth, decoder=args.decoder, helper_nice=args.helper_nice, **kw)
+                        queue_depth=args.queue_depth, decoder=args.decoder, helper_nice=args.helper_nice,
+                        settle_frames=args.settle_frames, **kw)
     finally:
         progress.end_line()
     rep = res.report

@@ -197,7 +197,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
           shape: str = "auto", smooth: float | None = None, init: str = "given", height_mm: float | None = None,
           resume: bool = False, snapshot_every: int = 10, observe_on_device: bool = False,
           allow_outside: bool = False, queue_depth: int | None = None, decoder: str | None = None,
-          helper_nice: int | None = None, **tuning) -> TrackResult:
+          helper_nice: int | None = None, settle_frames: int | None = None, **tuning) -> TrackResult:
     """Track ``sequence`` (a folder or a loaded Sequence) and return a TrackResult (and write ``out``).
 
     The start pose: ``init="given"`` takes the sequence's ``init`` joints at the start frame, else its ground
@@ -206,6 +206,9 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
     automatic start (default: the visual hull's height).  ``shape="auto"`` fits the body's radii to the start
     frame's silhouettes when the sequence has no body.json; ``shape="skirt"`` also fits a skirt panel
     (clpfpso/body.py "Skirt panel": for a subject in a skirt, a dress or a long coat) when one explains them.
+    ``settle_frames`` (default clpfpso.autoinit.SETTLE_FRAMES, 8; 0: off): a found start pose is tracked
+    through that many frames from the start and back, and the pose it comes back with is kept when it fits the
+    start frame better (clpfpso.autoinit.settle_start; the report's ``auto_init.settle``).
 
     ``resume=True`` continues an interrupted run in ``out`` (same sequence and settings; ``clpfpso track
     --resume``): the tracker is restored from the last snapshot (``resume.npz``, written every
@@ -222,7 +225,7 @@ def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: 
                     overlays=overlays, observer_kw=observer_kw, prefetch=prefetch, shape=shape, smooth=smooth,
                     init=init, height_mm=height_mm, resume=resume, snapshot_every=snapshot_every,
                     observe_on_device=observe_on_device, allow_outside=allow_outside, queue_depth=queue_depth,
-                    decoder=decoder, helper_nice=helper_nice, tuning=tuning)
+                    decoder=decoder, helper_nice=helper_nice, settle_frames=settle_frames, tuning=tuning)
     return _run_one(run, progress)
 
 
@@ -234,7 +237,7 @@ def _run_one(run: "_TrialRun", progress=None, extra: dict | None = None) -> Trac
     particles = run.tracker_kwargs()["particles"]
     with device_faults(run.device, particles, run.size[0]):  # a failed build or allocation: one line
         tracker = Tracker(run.body, run.cameras, **run.tracker_kwargs())
-        tracker.initialize(joints=run.init_joints, frame=run.start)
+        tracker.initialize(state=run.init_state, joints=run.init_joints, frame=run.start)
     run.open(tracker.settings(), tracker.dev.describe(), restore=lambda snap: restore(tracker, snap),
              render=lambda state, obs: tracker.fitness.render(state[None].astype(np.float32))[0],
              snapshot=lambda: _snapshot(tracker), extra=extra)
@@ -350,7 +353,11 @@ def _batch_tracker(runs):
                               seeds=[seed] * len(runs), **kw)
     except InputError as e:
         return None, str(e)
-    bt.initialize(joints=[r.init_joints for r in runs], frame=runs[0].start)
+    if any(r.init_state is not None for r in runs):  # a settled start (clpfpso.autoinit.settle_start)
+        bt.initialize(states=[r.init_state if r.init_state is not None else r.body.fit_state(r.init_joints)
+                              for r in runs], frame=runs[0].start)
+    else:
+        bt.initialize(joints=[r.init_joints for r in runs], frame=runs[0].start)
     return bt, None
 
 
@@ -462,7 +469,8 @@ class _TrialRun:
 
     def __init__(self, sequence, *, algorithm, particles, iterations, swarms, seed, device, frames, out,
                  working_width, overlays, observer_kw, prefetch, shape, smooth, init, height_mm, resume,
-                 snapshot_every, observe_on_device, allow_outside, queue_depth, decoder, helper_nice, tuning):
+                 snapshot_every, observe_on_device, allow_outside, queue_depth, decoder, helper_nice, tuning,
+                 settle_frames=None):
         from ..body import BodyModel
         from ..sequence import Sequence, load_sequence
 
@@ -515,13 +523,30 @@ class _TrialRun:
                 body, observer.cameras, observe_frame(seq, observer, start), init_joints, device=device,
                 size=size, w1=tuning.get("w1"), w2=tuning.get("w2"), balance=tuning.get("balance"),
                 skirt=shape == "skirt")
+        tracker_kw = dict(algorithm=algorithm, particles=particles, iterations=iterations, swarms=swarms,
+                          seed=seed, fps=seq.fps, size=size, **tuning)
+        # a found start, checked by tracking there and back (clpfpso.autoinit.settle_start)
+        init_state = None
+        if init_source == "auto" and saved is None:
+            from ..autoinit import SETTLE_FRAMES, settle_start
+            k = SETTLE_FRAMES if settle_frames is None else settle_frames
+            if isinstance(k, bool) or int(k) != k or k < 0:
+                raise InputError(f"must be a non-negative integer, got {settle_frames!r}", field="settle_frames")
+            if k >= 2:
+                from ..device import DeviceSet, open_device
+                device = device if isinstance(device, DeviceSet) else open_device(device)
+                init_state, settle = settle_start(body, observer.cameras, first[:int(k)], init_joints,
+                                                  device=device, tracker_kw=tracker_kw)
+                auto_info = {**auto_info, "settle": settle}
+                if init_state is not None:
+                    init_joints = body.joints(init_state)[0]
+        self.init_state = init_state  # the start state when settled (else None: from init_joints)
         self.seq, self.start, self.stop, self.plan, self.saved = seq, start, stop, plan, saved
         self.observer, self.size, self.cameras, self.device = observer, size, observer.cameras, device
         self.init_joints, self.init_source, self.auto_info = init_joints, init_source, auto_info
         self.body, self.body_shape = body, body_shape
         self.out, self.overlays, self.smooth, self.snapshot_every = out, overlays, smooth, int(snapshot_every)
-        self._tracker_kw = dict(algorithm=algorithm, particles=particles, iterations=iterations, swarms=swarms,
-                                seed=seed, fps=seq.fps, size=size, **tuning)
+        self._tracker_kw = tracker_kw
         self.result = None
 
     def tracker_kwargs(self) -> dict:
