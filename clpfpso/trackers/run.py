@@ -485,6 +485,11 @@ class _TrialRun:
                              path=seq.path)
         if init not in ("given", "auto"):
             raise InputError(f"must be 'given' or 'auto', got {init!r}", field="init")
+        from ..autoinit import SETTLE_FRAMES
+        settle_k = SETTLE_FRAMES if settle_frames is None else settle_frames
+        if isinstance(settle_k, bool) or not isinstance(settle_k, (int, np.integer)) or settle_k < 0:
+            raise InputError(f"must be a non-negative integer, got {settle_frames!r}", field="settle_frames")
+        settle_k = int(settle_k)
         if isinstance(snapshot_every, bool) or int(snapshot_every) != snapshot_every or snapshot_every < 1:
             raise InputError(f"must be a positive integer, got {snapshot_every!r}", field="snapshot_every")
         plan = pipeline_plan(prefetch, queue_depth, decoder, helper_nice, observe_on_device)
@@ -527,19 +532,15 @@ class _TrialRun:
                           seed=seed, fps=seq.fps, size=size, **tuning)
         # a found start, checked by tracking there and back (clpfpso.autoinit.settle_start)
         init_state = None
-        if init_source == "auto" and saved is None:
-            from ..autoinit import SETTLE_FRAMES, settle_start
-            k = SETTLE_FRAMES if settle_frames is None else settle_frames
-            if isinstance(k, bool) or int(k) != k or k < 0:
-                raise InputError(f"must be a non-negative integer, got {settle_frames!r}", field="settle_frames")
-            if k >= 2:
-                from ..device import DeviceSet, open_device
-                device = device if isinstance(device, DeviceSet) else open_device(device)
-                init_state, settle = settle_start(body, observer.cameras, first[:int(k)], init_joints,
-                                                  device=device, tracker_kw=tracker_kw)
-                auto_info = {**auto_info, "settle": settle}
-                if init_state is not None:
-                    init_joints = body.joints(init_state)[0]
+        if init_source == "auto" and saved is None and settle_k >= 2:
+            from ..autoinit import settle_start
+            from ..device import DeviceSet, open_device
+            device = device if isinstance(device, DeviceSet) else open_device(device)
+            init_state, settle = settle_start(body, observer.cameras, first[:settle_k], init_joints,
+                                              device=device, tracker_kw=tracker_kw)
+            auto_info = {**auto_info, "settle": settle}
+            if init_state is not None:
+                init_joints = body.joints(init_state)[0]
         self.init_state = init_state  # the start state when settled (else None: from init_joints)
         self.seq, self.start, self.stop, self.plan, self.saved = seq, start, stop, plan, saved
         self.observer, self.size, self.cameras, self.device = observer, size, observer.cameras, device
