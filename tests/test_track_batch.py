@@ -141,3 +141,26 @@ def test_a_trial_whose_folder_cannot_be_written_stops_alone(dev, trials, tmp_pat
     assert got[0].report["batch"] == {"sequences": 2, "index": 0} and got[0].report["complete"]
     ref = clpfpso.track(trials / "a", device=dev, overlays=False, **TRACK)
     assert np.array_equal(got[0].states, ref.states)
+
+
+def test_automatic_starts_batched_are_track_s_too(dev, trials, tmp_path, monkeypatch):
+    """Trials without a start pose (init="auto"): each finds its own, and a batch starts each trial where its
+    own track() run does, a settled start (its state) beside a found one (its joints): the same estimates."""
+    import clpfpso.autoinit as A
+    plain = A.settle_start
+
+    def settle_c_only(body, cameras, observations, joints, *, device, tracker_kw):
+        if len(observations) != LENGTHS["c"]:  # trial a: the real pass, which may keep the found pose
+            return plain(body, cameras, observations, joints, device=device, tracker_kw=tracker_kw)
+        state = body.fit_state(joints)
+        state[[14, 15]] += [0.3, -0.2]  # a start the tracker must begin from exactly
+        return state, {"frames": len(observations), "kept": "settled"}
+    monkeypatch.setattr(A, "settle_start", settle_c_only)
+    kw = dict(TRACK, init="auto", frames=(0, 3), overlays=False)
+    got = track_batch([trials / "a", trials / "c"], device=dev, **kw)
+    assert [r.report["batch"]["sequences"] for r in got] == [2, 2]
+    assert got[1].report["settings"]["auto_init"]["settle"]["kept"] == "settled"
+    for n, res in zip("ac", got):
+        ref = clpfpso.track(trials / n, device=dev, **kw)
+        assert np.array_equal(res.states, ref.states), n
+        assert res.report["settings"]["auto_init"] == ref.report["settings"]["auto_init"], n

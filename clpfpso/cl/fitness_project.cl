@@ -183,9 +183,10 @@ void fit_project_camera(const float3 *A, const float3 *B, __constant const float
             nn = cross(ac, e);
         }
         const float3 n = nn * rsqrt(dot(nn, nn));  /* non-finite only for non-finite input: then dropped */
-        const float3 P0 = a + r1 * n, P1 = a - r1 * n, P2 = b - r2 * n, P3 = b + r2 * n;
-        const int ok = all(camera_project4(&k, (float4)(P0.x, P1.x, P2.x, P3.x), (float4)(P0.y, P1.y, P2.y, P3.y),
-                                           (float4)(P0.z, P1.z, P2.z, P3.z), q[s]));
+        /* the corners P0..P3 in the world */
+        const float3 w0 = a + r1 * n, w1 = a - r1 * n, w2 = b - r2 * n, w3 = b + r2 * n;
+        const int ok = all(camera_project4(&k, (float4)(w0.x, w1.x, w2.x, w3.x), (float4)(w0.y, w1.y, w2.y, w3.y),
+                                           (float4)(w0.z, w1.z, w2.z, w3.z), q[s]));
         const float3 mid = 0.5f * (a + b);
         float d = dot(k.r2, mid) + k.t.z;
         depth[s] = isfinite(d) ? d : 0.0f;
