@@ -9,7 +9,8 @@ status.  Cases:
   skips a loop of varying trip count and rejoins before the next barrier, the chunk loop of raster.cl with
   barriers in it, the same with the loops' trip counts made constant), checked against numpy;
 * ``fitness-*``: the real fitness (fitness_project.cl + raster.cl through FitnessEvaluator) with each work-group
-  size, span mode and contour mode, checked against the numpy oracle.
+  size, span mode and contour mode, on the work-group raster (``ser0``) and, where it applies, the serial one
+  (``ser1``, raster.cl FIT_SERIAL, the CPUs' default since 2026-12-18), checked against the numpy oracle.
 
 ``--source raster.cl=PATH`` runs the fitness cases on another copy of a kernel file, and ``--rewrite
 constant-trip`` on the rewrite of raster.cl tried against the abort (to compare it with the landed code in one
@@ -205,7 +206,7 @@ def run_shape(dev, name: str) -> str:
     return "ok" if not bad else "MISMATCH " + "; ".join(bad)
 
 
-def run_fitness(dev, wg: int, vector_spans: bool, contours: str) -> str:
+def run_fitness(dev, wg: int, vector_spans: bool, contours: str, serial: bool = False) -> str:
     from clpfpso import reference as ref
     from clpfpso.body import BodyModel
     from clpfpso.camera import Camera
@@ -230,7 +231,7 @@ def run_fitness(dev, wg: int, vector_spans: bool, contours: str) -> str:
     obs.silhouettes = (rng.random((2, H, W)) < 0.4).astype(np.uint8)
     obs.edge_dist = rng.random((2, H, W)).astype(np.float32)
     ev = FitnessEvaluator(dev, body, cams, (W, H), max_particles=n, work_group_size=wg, vector_spans=vector_spans,
-                          contours=contours)
+                          contours=contours, serial=serial)
     ev.set_observation(obs)
     got = ev.evaluate(x)
     want = ref.fitness_reference(body, cams, x, obs.silhouettes, obs.edge_dist, w1=ev.w1, w2=ev.w2,
@@ -268,10 +269,10 @@ _CONSTANT_TRIP = [
                 const float xc = (float)x;
                 const int draw = paint && !outside;"""),
     ("""                for (int w = wlo; w <= whi; ++w) {
-                    const int16 b0 = clamp(r0 - 32 * w, 0, 32);""",
+                    const uint16 bits = raster_lane_bits(r0, r1, w);""",
      """                for (int w = 0; w < FIT_NWORDS; ++w) {
                     if (!draw || w < wlo || w > whi) continue;
-                    const int16 b0 = clamp(r0 - 32 * w, 0, 32);"""),
+                    const uint16 bits = raster_lane_bits(r0, r1, w);"""),
     ("""                    for (int t = 0; t < nvalid; ++t) {
                         const uint nw = bl[t] & ~painted;""",
      """                    for (int t = 0; t < FIT_NTRAP; ++t) {
@@ -311,7 +312,9 @@ def cases() -> list[str]:
     for wg in (16, 64):
         for vs in (0, 1):
             for ct in ("outer", "internal", "internal_nonadjacent"):
-                out.append(f"fitness-wg{wg}-vs{vs}-{ct}")
+                out.append(f"fitness-wg{wg}-vs{vs}-{ct}-ser0")
+                if vs and ct == "outer":  # the serial raster (raster.cl FIT_SERIAL, the CPUs' default)
+                    out.append(f"fitness-wg{wg}-vs{vs}-{ct}-ser1")
     return out
 
 
@@ -324,8 +327,9 @@ def child(case: str, spec: str, sources: dict[str, str]) -> int:
     if case.startswith("shape-"):
         msg = run_shape(dev, case[len("shape-"):])
     else:
-        _, wg, vs, ct = case.split("-", 3)
-        msg = run_fitness(dev, int(wg[2:]), bool(int(vs[2:])), ct)
+        _, wg, vs, rest = case.split("-", 3)
+        ct, _, ser = rest.rpartition("-")
+        msg = run_fitness(dev, int(wg[2:]), bool(int(vs[2:])), ct, serial=ser == "ser1")
     print(msg)
     return 0 if msg == "ok" else 1
 

@@ -296,6 +296,31 @@ def test_serial_raster_gives_the_group_bits(dev, W, H, wg, contours):
     assert (rec[:, :, 1] == 0).any() or (rec[:, :, 2] == W - 1).any(), "a model at the image border"
 
 
+@pytest.mark.parametrize("vec", [True, False])
+def test_the_probe_s_constant_trip_rewrite_still_applies(dev, vec):
+    """bench/pocl_probe.py --rewrite constant-trip (run on the GPU machine's PoCL 5.0 by bench/gpu_session.sh)
+    edits raster.cl by exact snippets: they still match it, and the rewritten work-group raster gives the
+    same fitness bits."""
+    import sys
+    from pathlib import Path
+    from clpfpso.device import load_source, open_device
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    import pocl_probe
+    alt = open_device(dev.info.spec)
+    alt.source_overrides["raster.cl"] = pocl_probe.constant_trip_raster(load_source("raster.cl"))
+    W, H = 64, 48
+    rng = np.random.default_rng(SEED + 90)
+    cams = cameras(W, H, n=2, radius=2200.0)
+    obs = observation(cams, W, H, rng)
+    st = poses(rng, 9, spread=250.0)
+    got = []
+    for d in (dev, alt):
+        ev = FitnessEvaluator(d, BODY, cams, (W, H), work_group_size=8, vector_spans=vec, serial=False)
+        ev.set_observation(obs)
+        got.append(ev.evaluate_per_camera(st))
+    assert got[0].tobytes() == got[1].tobytes()
+
+
 def test_serial_raster_needs_its_path(dev):
     cams = cameras(32, 24, n=1)
     with pytest.raises(InputError, match="serial"):
