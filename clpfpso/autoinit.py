@@ -48,8 +48,8 @@ observation, or a list of it and the frames that follow)
    found one.  A limb found wrong often comes right once it moves: without model mismatch 17 of 27 starts
    within 60 mm instead of 16, 22 within 100 mm instead of 20, mean 78 mm instead of 85 (the spin's start 60
    169 -> 52 mm, the turn's 0 and 30 42 -> 17 and 44 -> 26; the walk's 0 and 30 21 -> 30 and 28 -> 41); with
-   clothes the same (mean 192.5 against 192.3; bench/results/autoinit-*s16settle*).  It costs 2 x 8 tracked
-   frames, ~0.6 s on 2 CPU cores.
+   clothes the same (mean 192.5 against 192.3; bench/results/autoinit-*s16settle*).  It costs 15 tracked
+   frames (8 ahead, 7 back), ~0.6 s on 2 CPU cores.
 
 Cost (bench/autoinit.py): about 15-20 s per start on 2 CPU cores (PoCL), half of it the limb restarts; a start
 runs once per sequence.  The limb restarts (bench/results/autoinit-*s15*): without model mismatch 16 of 27
@@ -492,7 +492,8 @@ def settle_start(body: BodyModel, cameras, observations, joints, *, device, trac
     found = last = None
     for o in obs:
         last = ahead.step(o)
-        found = found or last
+        if found is None:
+            found = last  # the start frame, tracked from the found pose
     back = Tracker(body, cameras, device=device, **tracker_kw)
     back.initialize(state=last.state)
     for o in reversed(obs[:-1]):
