@@ -211,3 +211,21 @@ def test_track_starts_from_the_settled_pose(dev, walk, monkeypatch):
     assert seen["frames"] == 3 and res.report["settings"]["auto_init"]["settle"]["kept"] == "settled"
     # a tiny search from the settled state stays by it (the found start was elsewhere)
     assert np.max(np.abs(res.states[0][:3] - target[:3])) < 30.0
+
+
+def test_empty_silhouettes_are_a_clear_error(dev, walk):
+    d, _ = walk
+    seq = clpfpso.load_sequence(d, require_init=False)
+    obs = make_observer(seq, WORK)
+    o = observe_frame(seq, obs, 0)
+    o.silhouettes[:] = 0
+    with pytest.raises(InputError, match="no subject to start from"):
+        auto_initial_pose(obs.cameras, o, device=dev, size=obs.working_size, **SMALL)
+    with pytest.raises(InputError, match="height_mm"):
+        auto_initial_pose(obs.cameras, observe_frame(seq, obs, 0), device=dev, size=obs.working_size,
+                          height_mm=-3, **SMALL)
+
+
+def test_init_must_be_given_or_auto(walk):
+    with pytest.raises(InputError, match="'given' or 'auto'"):
+        track(walk[0], init="guess", frames=(0, 1))
