@@ -432,8 +432,12 @@ class FitnessEvaluator:
         if not self._has_obs:
             raise RuntimeError("FitnessEvaluator: call set_observation() before evaluating")
 
+    def _raster_global(self, n: int) -> int:
+        """The global size of a raster launch for ``n`` particles: ``_raster_items`` per (particle, camera)."""
+        return n * self.ncam * self._raster_items
+
     def _launch_raster(self, launch: Launch, n: int, wait_for):
-        return launch(wait_for, gsize=n * self.ncam * self._raster_items)
+        return launch(wait_for, gsize=self._raster_global(n))
 
     def _project_items(self, n: int) -> int:
         """The global size of a projection launch for ``n`` particles: one item per (particle, camera) or per
@@ -648,8 +652,7 @@ class FitnessEvaluator:
                                  **self._batch_defines))
         def buf(b):
             return self._d_dummy if b is None else b
-        return Launch(self.dev, k, "fitness_raster", *self._grid(n * self.ncam * self._raster_items,
-                                                                 self._raster_items),
+        return Launch(self.dev, k, "fitness_raster", *self._grid(self._raster_global(n), self._raster_items),
                       self._d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(self.ncam),
                       np.float32(self.w1), np.float32(self.w2), np.float32(self.balance), self._d_fcam,
                       self._d_camw, np.float32(1.0 / self.mean_over), counts, f_out, buf(xs), buf(pbest),
@@ -753,7 +756,7 @@ class FitnessEvaluator:
                 d_r = dev.empty(RANK_BITS * words * 4)
                 cl.enqueue_fill_buffer(q, d_r, zero, 0, RANK_BITS * words * 4)
                 extra = (d_r,)
-            launch = Launch(dev, k, "fitness_raster", m * C * self._raster_items, self._raster_items, d_rec,
+            launch = Launch(dev, k, "fitness_raster", self._raster_global(m), self._raster_items, d_rec,
                             self._d_sil, self._d_edt, self._d_silarea, np.uint32(C), np.float32(self.w1),
                             np.float32(self.w2), np.float32(self.balance), d_f, d_t, d_m, d_o, *extra,
                             label="fitness_raster_debug")

@@ -362,8 +362,8 @@ inline uint raster_or_lanes(const uint16 bits)
 /* The outline bits of model word m, word w of column x: its pixels with a 4-neighbour off the model (left, right:
  * the neighbour columns' words; prev, next: this column's words above and below; below: this word's rows at or
  * past the camera's height, which count as model).  FIT_EXPOSED: only those where that neighbour is off the
- * silhouette too (sw, sprev: the column's silhouette words w and w - 1; a neighbour outside the image is model,
- * so its silhouette bit does not matter: the column is clamped to the buffer). */
+ * silhouette too (sw, sprev: the column's silhouette words w and w - 1, read only then; a neighbour outside the
+ * image is model, so its silhouette bit does not matter: the column is clamped to the buffer). */
 inline uint raster_outline_word(const uint m, const uint left, const uint right, const uint prev, const uint next,
                                 const uint below, __global const uint *sil, const int w, const int x,
                                 const uint sw, const uint sprev)
@@ -625,16 +625,17 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #endif
         for (int w = wlo; w <= whi; ++w) {
             const uint m = cmid[w];
-            const uint sw = sil[w * FIT_IMG_W + xo];
+#if FIT_EXPOSED
+            const uint sw = sil[w * FIT_IMG_W + xo];  /* also the next word's "up" */
+#endif
             const uint next = (w < whi) ? cmid[w + 1] : ((32 * (w + 1) >= ch) ? 0xffffffffu : 0u);
             const uint below = (32 * (w + 1) <= ch) ? 0u : (0xffffffffu << (ch - 32 * w));
             uint outl = 0u;
             if (m) {
-#if FIT_EXPOSED
-                outl = raster_outline_word(m, cleft[w], col[w], prev, next, below, sil, w, xo, sw, sprev);
-#else
-                outl = raster_outline_word(m, cleft[w], col[w], prev, next, below, sil, w, xo, 0u, 0u);
+#if !FIT_EXPOSED
+                const uint sw = sil[w * FIT_IMG_W + xo], sprev = 0u;  /* loaded only under the model */
 #endif
+                outl = raster_outline_word(m, cleft[w], col[w], prev, next, below, sil, w, xo, sw, sprev);
                 raster_count_word(m, outl, sw, ed + ((size_t)xo * FIT_NWORDS + w) * 32, &acc_area, &acc_ov,
                                   &acc_out, &edge);
             }
@@ -752,13 +753,11 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                     const uint below = (32 * (w + 1) <= ch) ? 0u : (0xffffffffu << (ch - 32 * w));
                     uint outl = 0u;
                     if (m) {
-#if FIT_EXPOSED
+#if !FIT_EXPOSED
+                        const uint sw = sil[w * FIT_IMG_W + x], sprev = 0u;  /* loaded only under the model */
+#endif
                         outl = raster_outline_word(m, lmask[w * FIT_WG + lid - 1], lmask[w * FIT_WG + lid + 1],
                                                    prev, next, below, sil, w, x, sw, sprev);
-#else
-                        outl = raster_outline_word(m, lmask[w * FIT_WG + lid - 1], lmask[w * FIT_WG + lid + 1],
-                                                   prev, next, below, sil, w, x, 0u, 0u);
-#endif
 #if FIT_CONTOURS
                         /* internal contours: a 4-neighbour whose front-most trapezoid is farther in the order */
                         uint rl[FIT_RANK_BITS], rr[FIT_RANK_BITS], ru[FIT_RANK_BITS], rd[FIT_RANK_BITS];
@@ -794,8 +793,8 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                                      | raster_rank_gt(rd, rk));
 #endif
 #endif
-                        raster_count_word(m, outl, sil[w * FIT_IMG_W + x], ed + ((size_t)x * FIT_NWORDS + w) * 32,
-                                          &acc_area, &acc_ov, &acc_out, &acc_edge);
+                        raster_count_word(m, outl, sw, ed + ((size_t)x * FIT_NWORDS + w) * 32, &acc_area, &acc_ov,
+                                          &acc_out, &acc_edge);
                     }
 #if FIT_RENDER
                     masks[((size_t)g * FIT_NWORDS + w) * FIT_IMG_W + x] = m;
