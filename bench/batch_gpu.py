@@ -17,7 +17,7 @@ import argparse
 import time
 
 import common  # noqa: F401  (sys.path for a checkout)
-from common import RESULTS, device_slug, environment, median, observations, save_json, sequence
+from common import RESULTS, device_slug, environment, median, observations, save_json, sequence, start_pose
 
 
 def subjects(body, B):
@@ -58,7 +58,6 @@ def run_B(dev, body, cams, obs, init, B, args):
 
 
 def main(argv=None) -> int:
-    import clpfpso
     from clpfpso.device import open_device
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default=None)
@@ -79,8 +78,7 @@ def main(argv=None) -> int:
     seq, observer, obs = observations(sequence("walk", frames=12, width=1920, height=1080, seed=0),
                                       working_width=args.working_width, frames=(0, n_obs))
     cams = observer.cameras
-    init = seq.init_joints if seq.init_joints is not None else seq.ground_truth[0]
-    body = seq.body if seq.body is not None else clpfpso.BodyModel.from_joints(init)
+    init, body = start_pose(seq)
     rows = []
     for B in (int(b) for b in args.B.split(",")):
         r = run_B(dev, body, cams, obs, init, B, args)

@@ -56,6 +56,25 @@ def observations(seq_dir, working_width: int = 480, frames=None):
     return seq, obs, [observe_frame(seq, obs, i) for i in idx]
 
 
+def start_pose(seq):
+    """``(joints, body)`` to start a benchmark's tracker from: the sequence's init joints (else its ground truth
+    at the first frame) and its body.json (else the body sized from those joints)."""
+    import clpfpso
+    init = seq.init_joints if seq.init_joints is not None else seq.ground_truth[0]
+    return init, (seq.body if seq.body is not None else clpfpso.BodyModel.from_joints(init))
+
+
+def add_tracker_arguments(ap, frames: int) -> None:
+    """The tracker and timing options the frame-time scripts share (bench/fused.py, bench/kernel_ab.py)."""
+    ap.add_argument("--device", default=None)
+    ap.add_argument("--algorithm", default="pfpso")
+    ap.add_argument("--particles", type=int, default=300)
+    ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--frames", type=int, default=frames)
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3)
+
+
 def environment() -> dict:
     import pyopencl as cl
     return {"date": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "python": platform.python_version(),

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import common  # noqa: F401  (sys.path for a checkout)
-from common import environment, observations, save_json, sequence
+from common import add_tracker_arguments, environment, observations, save_json, sequence, start_pose
 
 # path -> tracker settings (the defaults otherwise: fused launches, the limb refinement on the device)
 PATHS = {"unfused": {"fused": False}, "fused": {"fused": True}, "norefine": {"limb_refine": 0},
@@ -25,19 +25,12 @@ PATHS = {"unfused": {"fused": False}, "fused": {"fused": True}, "norefine": {"li
 
 
 def main(argv=None) -> int:
-    import clpfpso
     from clpfpso import launch
     from clpfpso.benchmark import time_config
     from clpfpso.device import open_device
     from clpfpso.trackers import Tracker
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", default=None)
-    ap.add_argument("--algorithm", default="pfpso")
-    ap.add_argument("--particles", type=int, default=300)
-    ap.add_argument("--iterations", type=int, default=10)
-    ap.add_argument("--frames", type=int, default=10)
-    ap.add_argument("--warmup", type=int, default=2)
-    ap.add_argument("--rounds", type=int, default=3)
+    add_tracker_arguments(ap, frames=10)
     ap.add_argument("--paths", default="unfused,fused", help=f"comma list of {', '.join(PATHS)} (old code: unfused)")
     ap.add_argument("--json", default=None, help="also write bench/results/NAME.json")
     ap.add_argument("--source", action="append", default=[], metavar="FILE.cl=PATH",
@@ -55,8 +48,7 @@ def main(argv=None) -> int:
     seq, observer, obs = observations(sequence("walk", frames=max(12, args.frames), width=1920, height=1080, seed=0),
                                       frames=(0, args.frames))
     cams = observer.cameras
-    init = seq.init_joints if seq.init_joints is not None else seq.ground_truth[0]
-    body = seq.body if seq.body is not None else clpfpso.BodyModel.from_joints(init)
+    init, body = start_pose(seq)
     # label -> (tuning, device): "unfused" alone is the old code's default (it has no "fused" setting)
     paths = {p + d: ({} if p == "unfused" and args.paths == "unfused" else dict(PATHS[p]), pdev)
              for p in args.paths.split(",") for d, pdev in devs.items()}

@@ -23,24 +23,17 @@ import time
 import numpy as np
 
 import common  # noqa: F401  (sys.path for a checkout)
-from common import ROOT, environment, observations, save_json, sequence
+from common import ROOT, add_tracker_arguments, environment, observations, save_json, sequence, start_pose
 
 
 def main(argv=None) -> int:
-    import clpfpso
     from clpfpso import launch
     from clpfpso.device import open_device
     from clpfpso.fitness import FitnessEvaluator
     from clpfpso.trackers import Tracker
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", default=None)
-    ap.add_argument("--algorithm", default="pfpso")
-    ap.add_argument("--particles", type=int, default=300)
-    ap.add_argument("--iterations", type=int, default=10)
+    add_tracker_arguments(ap, frames=22)
     ap.add_argument("--limb-refine", type=int, default=0, help="limb refinement candidates (0: Table 1's algorithms)")
-    ap.add_argument("--frames", type=int, default=22)
-    ap.add_argument("--warmup", type=int, default=2)
-    ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--rev", default=None, help="git revision of the 'rev' variant's kernel sources")
     ap.add_argument("--files", default="project.cl,fitness_project.cl", help="the .cl files taken from --rev")
     ap.add_argument("--json", default=None, help="also write bench/results/NAME.json")
@@ -54,8 +47,7 @@ def main(argv=None) -> int:
     seq, observer, obs = observations(sequence("walk", frames=max(12, args.frames), width=1920, height=1080, seed=0),
                                       frames=(0, args.frames))
     cams = observer.cameras
-    init = seq.init_joints if seq.init_joints is not None else seq.ground_truth[0]
-    body = seq.body if seq.body is not None else clpfpso.BodyModel.from_joints(init)
+    init, body = start_pose(seq)
     events = []
     plain_call, plain_init = launch.Launch.__call__, FitnessEvaluator.__init__
 
