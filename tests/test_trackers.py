@@ -9,6 +9,7 @@ import pytest
 import clpfpso
 from clpfpso import reference as R
 from clpfpso.trackers import Tracker
+from clpfpso.trackers.model import DOF_GROUPS
 from clpfpso.trackers.run import make_observer, observe_frame, track
 
 FRAMES = 10
@@ -73,25 +74,31 @@ def _tracker(dev, seq, algorithm, **kw):
 
 def _assert_swarm_fitness(t, states, pf):
     """Each p_best fitness is what the swarm compared for it: the fitness plus the motion prior of the last
-    frame (reference twin) when it came from an iteration, the bare fitness when PF-PSO's prediction (which
-    has no prior term) is still the best."""
+    frame and the joint-limit prior (reference twins) when it came from an iteration; when PF-PSO's prediction
+    is still the best, the fitness plus the joint-limit prior only (the prediction has no motion prior term)."""
     from clpfpso.trackers.model import dof_mask
     f = t.fitness.evaluate(states)
     sw = t.swarm
+
+    def limit(g):   # centred on the middle of each held DOF's range (by default every DOF but the root's)
+        if not sw.limit_prior > 0:
+            return g
+        lo, hi = t.lower.astype(np.float64), t.upper.astype(np.float64)
+        held = np.zeros(26, np.float32)
+        for name in sw.limit_dofs.split("+"):
+            held[list(DOF_GROUPS[name]) if name in DOF_GROUPS else [clpfpso.body.DOF_NAMES.index(name)]] = 1.0
+        return R.trk_motion_prior(states, g, ((lo + hi) / 2).astype(np.float32), ((hi - lo) / 2).astype(np.float32),
+                                  sw.limit_prior, sw.limit_free, held)
     with_prior = f
     if sw.prior_weight > 0:
         center = t.dev.from_device(t.d_center, 26, np.float32)
         spread = t.dev.from_device(t.d_spread, 26, np.float32)
         with_prior = R.trk_motion_prior(states, f, center, spread, sw.prior_weight, sw.prior_free,
                                         dof_mask(sw.prior_dofs, "prior_dofs"))
-    if sw.limit_prior > 0:   # centred on the middle of each body DOF's range, not the root's
-        lo, hi = t.lower.astype(np.float64), t.upper.astype(np.float64)
-        body = np.r_[np.zeros(6), np.ones(20)].astype(np.float32)
-        with_prior = R.trk_motion_prior(states, with_prior, ((lo + hi) / 2).astype(np.float32),
-                                        ((hi - lo) / 2).astype(np.float32), sw.limit_prior, sw.limit_free, body)
+    with_prior = limit(with_prior)
     ok = np.isclose(pf, with_prior, atol=1e-6, rtol=0)
     if t.algorithm == "pfpso":
-        ok |= np.isclose(pf, f, atol=1e-6, rtol=0)
+        ok |= np.isclose(pf, limit(f), atol=1e-6, rtol=0)
     assert ok.all(), (pf[~ok], f[~ok], with_prior[~ok])
 
 
@@ -169,6 +176,13 @@ def test_bad_arguments_are_clear_errors(dev, tiny_sequence):
         Tracker(body, cams, algorithm="pso", particles=8, device=dev, limit_prior=0.5, limit_free=0)
     with pytest.raises(InputError, match="unknown DOF group 'wings' in prior_dofs"):
         Tracker(body, cams, algorithm="pso", particles=8, device=dev, prior_dofs="trunk+wings")
+    with pytest.raises(InputError, match="unknown DOF group 'torso_twist' in prior_dofs"):   # groups only there
+        Tracker(body, cams, algorithm="pso", particles=8, device=dev, prior_dofs="torso_twist")
+    with pytest.raises(InputError, match="unknown DOF group 'torso_twirl' in limit_dofs .* or DOF names"):
+        Tracker(body, cams, algorithm="pso", particles=8, device=dev, limit_prior=0.1, limit_dofs="torso_twirl")
+    with pytest.raises(InputError, match="names a root DOF"):
+        Tracker(body, cams, algorithm="pso", particles=8, device=dev, limit_prior=0.1,
+                limit_dofs="torso_twist+pelvis_yaw")
     t = Tracker(body, cams, algorithm="pso", particles=8, iterations=2, device=dev)
     with pytest.raises(InputError, match="initialize"):
         t.step(None)
@@ -224,6 +238,16 @@ def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, 
     for i in range(2):
         a.step(observe_frame(tiny_sequence, obs, i)), b.step(observe_frame(tiny_sequence, obs, i))
     assert not np.array_equal(dev.from_device(a.d_pbest_f, a.n, np.float32), dev.from_device(b.d_pbest_f, b.n, np.float32))
+    # and so do the joint-limit prior's DOFs, named by group or one by one; p_best keeps the fitness it was
+    # compared with (the oracle holds only the named DOFs)
+    lim = dict(limit_prior=0.5, limit_free=0.3)
+    a, _ = _tracker(dev, tiny_sequence, algorithm, **kw, **lim)
+    b, _ = _tracker(dev, tiny_sequence, algorithm, **kw, **lim, limit_dofs="torso_twist+rarm")
+    for i in range(2):
+        a.step(observe_frame(tiny_sequence, obs, i)), b.step(observe_frame(tiny_sequence, obs, i))
+    pa, pb = (dev.from_device(x.d_pbest_f, x.n, np.float32) for x in (a, b))
+    assert not np.array_equal(pa, pb)
+    _assert_swarm_fitness(b, dev.from_device(b.d_pbest, (b.n, 26), np.float32), pb)
 
 
 @pytest.mark.parametrize("algorithm", ["pso", "pfpso"])

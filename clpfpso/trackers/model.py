@@ -45,20 +45,25 @@ DOF_GROUPS: dict[str, tuple[int, ...]] = {
 }
 
 
-def _group_mask(expr: str, spec: str, field: str = "partition") -> np.ndarray:
+def _group_mask(expr: str, spec: str, field: str = "partition", dof_names: bool = False) -> np.ndarray:
     mask = np.zeros(NDOF, np.float32)
     for name in expr.split("+"):
         name = name.strip().lower()
+        if dof_names and name in DOF_NAMES:
+            mask[DOF_NAMES.index(name)] = 1.0
+            continue
         if name not in DOF_GROUPS:
+            also = " or DOF names (clpfpso.body.DOF_NAMES)" if dof_names else ""
             raise InputError(f"unknown DOF group {name!r} in {field} {spec!r}; groups: "
-                             f"{', '.join(DOF_GROUPS)}", field=field)
+                             f"{', '.join(DOF_GROUPS)}{also}", field=field)
         mask[list(DOF_GROUPS[name])] = 1.0
     return mask
 
 
-def dof_mask(expr: str, field: str) -> np.ndarray:
-    """``(26,)`` float32 1/0 mask of a '+'-joined list of :data:`DOF_GROUPS` names (e.g. ``"root+torso"``)."""
-    return _group_mask(str(expr), str(expr), field)
+def dof_mask(expr: str, field: str, dof_names: bool = False) -> np.ndarray:
+    """``(26,)`` float32 1/0 mask of a '+'-joined list of :data:`DOF_GROUPS` names (e.g. ``"root+torso"``);
+    with ``dof_names`` single DOFs by their clpfpso.body.DOF_NAMES name too (``"torso_twist+torso_lateral"``)."""
+    return _group_mask(str(expr), str(expr), field, dof_names)
 
 
 def partition_preset(name: str, iterations: int) -> str:

@@ -54,6 +54,9 @@ class PFPSOTracker(SwarmTracker):
         self._c_init = self._propagate_call(self.d_x2, self.d_pbest, None, self.n, self.init_scale, 0,
                                             P.STREAM_PF_NOISE, drift=True)
         self._c_swap = self._swap_call(self.d_x2, self.swap)
+        # the joint-limit prior on the predictions as on the iterations (SwarmStage.prior_call); a prior turns
+        # the fused launches off, so only this path needs it
+        self._c_limit = self.swarm.limit_call(self.d_x2, self.d_f)
         self._c_lw = self._log_weights_call(self.d_f, 1.0 / self.sigma_l ** 2, 0, False)
         self._c_gather = self._gather_call(self.d_x, self.d_x2, self.d_f2, self.d_f, self.d_idx)
         self._c_start = self.swarm.start_call(self.d_f2, self.div_scale, P.STREAM_DIVERSIFY)
@@ -74,6 +77,8 @@ class PFPSOTracker(SwarmTracker):
         if self._c_swap is not None:
             self._c_swap()
         self._evaluate(self.d_x2, self.d_f)
+        if self._c_limit is not None:
+            self._c_limit()
         self._c_lw()
         self.resampler.enqueue(self.d_lw, self.d_idx, self.seed)
         self._c_gather()

@@ -15,7 +15,7 @@ import pyopencl as cl
 from .. import launch as L
 from .. import primitives as P
 from ..errors import InputError
-from .model import NDOF, dof_mask, iteration_masks, parse_partition
+from .model import DOF_GROUPS, NDOF, dof_mask, iteration_masks, parse_partition
 
 
 class SwarmStage:
@@ -29,7 +29,8 @@ class SwarmStage:
     trackers.cl ``motion_prior``: zero within ``prior_free`` spreads of the predicted pose, then quadratic
     with weight ``prior_weight``; 0 switches it off; ``prior_dofs``: the DOF groups it holds, default ``"all"``),
     ``limit_prior`` / ``limit_free`` (the joint-limit prior, the same kernel centred on the middle of each body
-    DOF's range with the half-range as its spread: zero within ``limit_free`` of the half-range; 0: off).
+    DOF's range with the half-range as its spread: zero within ``limit_free`` of the half-range; 0: off;
+    ``limit_dofs``: DOF groups or DOF names it holds, default ``"torso+limbs"``, never the root).
 
     Use: ``start_call(f_buf, vscale, stream)`` makes the launch that sets p_best = x (with fitness ``f_buf``) and
     fresh velocities; after it ``begin()`` finds each swarm's g_best, ``iterate()`` runs iterations 2..K and
@@ -69,6 +70,13 @@ class SwarmStage:
         # its limit against a pelvis yaw that drifted); 0 switches it off.
         self.limit_prior = float(t.setdefault("limit_prior", 0.0))
         self.limit_free = float(t.setdefault("limit_free", 0.8))
+        # which DOFs it holds: DOF groups or single DOF names; not the root (its position is unbounded, its roll
+        # free, its yaw a turn counter)
+        self.limit_dofs = str(t.setdefault("limit_dofs", "torso+limbs"))
+        limit_w = dof_mask(self.limit_dofs, "limit_dofs", dof_names=True)   # checked even while the prior is off
+        if limit_w[list(DOF_GROUPS["root"])].any():
+            raise InputError(f"limit_dofs {self.limit_dofs!r} names a root DOF; the joint-limit prior holds the "
+                             f"torso, head and limbs only", field="limit_dofs")
         if not (math.isfinite(self.limit_prior) and self.limit_prior >= 0):
             raise InputError(f"limit_prior must be >= 0, got {self.limit_prior}", field="limit_prior")
         if not (math.isfinite(self.limit_free) and 0 < self.limit_free <= 1):
@@ -76,11 +84,9 @@ class SwarmStage:
                              field="limit_free")
         if self.limit_prior > 0:
             lo, hi = trk.lower.astype(np.float64), trk.upper.astype(np.float64)
-            # not the root: its position is unbounded, its roll free, its yaw a turn counter
-            body_dofs = dof_mask("torso+limbs", "limit_prior")
             self.d_limit_mid = trk.dev.to_device(np.tile(((lo + hi) / 2).astype(np.float32), trk.B))
             self.d_limit_half = trk.dev.to_device(np.tile(((hi - lo) / 2).astype(np.float32), trk.B))
-            self.d_limit_w = trk.dev.to_device(np.tile(body_dofs, trk.B))
+            self.d_limit_w = trk.dev.to_device(np.tile(limit_w, trk.B))
         self.stages = parse_partition(self.partition, trk.iterations)
         masks, self.stage_start = iteration_masks(self.stages)
         dev, n, swarms, B = trk.dev, trk.n, trk.swarms, trk.B
@@ -157,22 +163,32 @@ class SwarmStage:
     def prior_call(self, x_buf, f_buf):
         """The prior launches adding to ``f_buf`` for the states in ``x_buf``: the motion prior, then the
         joint-limit prior (None when both are off).
-        Only the swarm iterations use them: PF-PSO's prediction is drawn from the motion model already, and its
-        particles come from every swarm's mode, so a prior centred on the best swarm's estimate there would
-        weigh the other modes out (measured: turn seed 3 192 mm with it, 66 without)."""
+        Only the swarm iterations use the motion prior: PF-PSO's prediction is drawn from the motion model
+        already, and its particles come from every swarm's mode, so a prior centred on the best swarm's
+        estimate there would weigh the other modes out (measured: turn seed 3 192 mm with it, 66 without).
+        The joint-limit prior is centred on no estimate; PF-PSO adds it to its predictions too
+        (:meth:`limit_call`), else an iteration's pose, which pays it, could never displace a prediction's p_best,
+        which did not."""
         trk = self.trk
         f32, launches = np.float32, []
         if self.prior_weight > 0:
             launches.append(trk._call("motion_prior", trk.n, x_buf, f_buf, trk.d_center, trk.d_spread,
                                       self.d_prior_w, f32(self.prior_weight), f32(self.prior_free),
                                       np.uint32(trk.n)))
-        if self.limit_prior > 0:
-            launches.append(trk._call("motion_prior", trk.n, x_buf, f_buf, self.d_limit_mid, self.d_limit_half,
-                                      self.d_limit_w, f32(self.limit_prior), f32(self.limit_free),
-                                      np.uint32(trk.n)))
+        limit = self.limit_call(x_buf, f_buf)
+        if limit is not None:
+            launches.append(limit)
         if not launches:
             return None
         return launches[0] if len(launches) == 1 else (lambda: [c() for c in launches])
+
+    def limit_call(self, x_buf, f_buf):
+        """The joint-limit prior's launch adding to ``f_buf`` for the states in ``x_buf`` (None when off)."""
+        if not self.limit_prior > 0:
+            return None
+        f32 = np.float32
+        return self.trk._call("motion_prior", self.trk.n, x_buf, f_buf, self.d_limit_mid, self.d_limit_half,
+                              self.d_limit_w, f32(self.limit_prior), f32(self.limit_free), np.uint32(self.trk.n))
 
     def evaluate(self) -> None:
         """Fitness of the swarm particles ``trk.d_x`` into ``trk.d_f``, with the priors that are on."""
