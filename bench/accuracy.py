@@ -89,12 +89,15 @@ TIME_LIMITS_MS = (2.0, 5.0, 10.0)
 
 # ----- configuration ---------------------------------------------------------------------------------------
 def budget_config(algo: str, budget: int) -> tuple[int, int]:
-    """(particles, iterations or layers) of ``algo`` at ``budget`` evaluations per frame (the paper's split)."""
+    """(particles, iterations or layers) of ``algo`` at ``budget`` evaluations per frame: the trackers' default
+    iterations (clpfpso.trackers.base.SWARM_SPLIT: PF-PSO 30, PSO the paper's 10), APF's 5 layers."""
+    from clpfpso.trackers.base import SWARM_SPLIT
     algo = base(algo)
     if algo == "pf":
         return budget, 1
     if algo in ("pso", "pfpso"):
-        return max(1, budget // 10), 10
+        k = SWARM_SPLIT[algo][1]
+        return max(1, budget // k), k
     if algo == "apf":
         return max(1, budget // 5), 5
     raise SystemExit(f"unknown algorithm {algo!r}; choose from {', '.join(ALGORITHMS)}")
@@ -360,12 +363,15 @@ def markdown(out: dict) -> str:
     st, motions = out["settings"], out["motions"]
     names = [m for m in motions if motions[m].get("runs")]
     algos = [a for a in st["algorithms"] if any(a in motions[m]["runs"] for m in names)]
+    # what the runs spent (a --set iterations splits the budget otherwise than budget_config)
+    evals = " / ".join(str(e) for e in sorted({motions[m]["runs"][a]["evaluations_per_frame"] for m in names
+                                               for a in motions[m]["runs"]})) or str(st["budget"])
     lines = [f"Accuracy per motion (`bench/accuracy.py`): mean 15-joint error [mm] +- std over {st['seeds']} "
              f"seeds of the per-seed mean; {st['frames']} frames at {st['fps']:g} fps, 4 cameras, "
              f"{st['width']}x{st['height']} rendered {'with' if st['mismatch'] else 'without'} model mismatch"
              f"{' (' + ', '.join(f'{k}={v}' for k, v in st['synth_extra'].items()) + ')' if st['synth_extra'] else ''}"
              f"{'; each motion its own subject (synth seed + motion index)' if st.get('vary_subject') else ''}"
-             f", tracked at {st['working_width'] or st['width']} px wide; {st['budget']} evaluations per frame; tracker settings "
+             f", tracked at {st['working_width'] or st['width']} px wide; {evals} evaluations per frame; tracker settings "
              f"{st['tracker_settings'] or 'default'}; device {out['device'].get('name', out['device'])}; {out['environment']['date']}"
              f"{'' if out.get('complete') else ' (PARTIAL)'}.", ""]
     subj = {m: motions[m].get("subject") for m in names if motions[m].get("subject")}
@@ -375,7 +381,8 @@ def markdown(out: dict) -> str:
     lines += ["| algorithm | particles x it. | " + " | ".join(names) + " | everyday mean |",
               "|" + "---|" * (3 + len(names))]
     for a in algos:
-        n, k = budget_config(a, st["budget"])
+        ran = [motions[m]["runs"][a] for m in names if a in motions[m]["runs"]]
+        n, k = (ran[0]["particles"], ran[0]["iterations"]) if ran else budget_config(a, st["budget"])
         cfg = str(n) if base(a) == "pf" else (f"{n} x {k} layers" if base(a) == "apf" else f"{n} x {k}")
         lev = max((motions[m]["runs"][a].get("limb_evaluations_per_frame", 0) for m in names
                    if a in motions[m]["runs"]), default=0)
@@ -647,6 +654,8 @@ def main(argv=None) -> int:
         states = {}
         for a in algorithms:
             n, k = budget_config(a, args.budget)
+            if base(a) in ("pso", "pfpso"):   # --set ALGO.iterations=K splits the budget otherwise: name what ran
+                k = int(sets[a].get("iterations", k))
             t0 = time.perf_counter()
             per_seed = []
             for s in range(seeds):

@@ -121,6 +121,26 @@ def test_other_commands_check_their_values_first(tmp_path, capsys, no_expensive_
     _one_line_error(capsys, *names)
 
 
+def test_default_budget_and_split_are_the_trackers():
+    """Without -n / -k every algorithm spends the paper's 3000 evaluations a frame, PF-PSO as SWARM_SPLIT's 100 x 30,
+    PSO as 300 x 10; -k alone makes PF and APF follow a 300 x k swarm (the paper's tables); the demo's help and
+    the trackers' own default name the same split."""
+    import argparse
+    from clpfpso.commands import demo
+    from clpfpso.commands.track import default_particles
+    from clpfpso.trackers.base import SWARM_SPLIT, default_split
+    n, k = SWARM_SPLIT["pfpso"]
+    assert n * k == 3000 and SWARM_SPLIT["pso"] == (300, 10)
+    assert [default_particles(a) for a in ("pfpso", "pso", "pf", "apf")] == [n, 300, 3000, 600]
+    assert default_particles("pf", 20) == 6000 and default_particles("apf", 20, 4) == 1500
+    assert default_particles("pfpso", 10) == n       # -k alone keeps the default particles (as Tracker does)
+    assert default_split("PF-PSO") == (n, k) and default_split("pfpso", particles=8) == (8, k)
+    assert default_split("pso", iterations=3) == (300, 3) and default_split("pf") == (300, 1)
+    p = argparse.ArgumentParser()
+    demo.add_arguments(p)
+    assert f"(default {n})" in p.format_help() and f"(default {k})" in p.format_help()
+
+
 def test_parse_frames():
     assert C.parse_frames(None) is None and C.parse_frames("") is None
     assert C.parse_frames("3:") == (3, None) and C.parse_frames(":3") == (0, 3) and C.parse_frames("2:4") == (2, 4)

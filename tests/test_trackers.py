@@ -206,6 +206,24 @@ def test_cameras_spread_over_two_contexts_match_one_device(dev, tiny_sequence):
     np.testing.assert_allclose(e2.state, e1.state, atol=1e-3)
 
 
+@pytest.mark.parametrize("algorithm", ["pso", "pfpso", "pf"])
+def test_tracker_and_track_take_the_default_split(dev, tiny_sequence, algorithm):
+    """Particles x iterations not given: SWARM_SPLIT's for the swarms (PF-PSO 100 x 30), 300 particles for PF;
+    track() reports the numbers it ran with."""
+    from clpfpso.trackers.base import SWARM_SPLIT
+    n, k = SWARM_SPLIT.get(algorithm, (300, 1))
+    obs = make_observer(tiny_sequence, WORK)
+    body = clpfpso.BodyModel.from_joints(tiny_sequence.ground_truth[0])
+    t = Tracker(body, obs.cameras, algorithm=algorithm, device=dev, size=obs.working_size)
+    assert (t.n, t.iterations) == (n, k)
+    if algorithm == "pfpso":
+        assert Tracker(body, obs.cameras, algorithm="PF-PSO", particles=8, device=dev,
+                       size=obs.working_size).iterations == k
+        res = track(tiny_sequence, algorithm=algorithm, particles=8, device=dev, frames=(0, 2),
+                    working_width=WORK, overlays=False)
+        assert (res.report["settings"]["particles"], res.report["settings"]["iterations"]) == (8, k)
+
+
 @pytest.mark.parametrize("algorithm", ["pso", "pfpso"])
 def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, tiny_sequence, algorithm):
     """Hierarchical stages (all, arms, legs) and left/right swaps: p_best fitness stays the fitness of p_best, the

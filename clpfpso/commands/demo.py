@@ -15,8 +15,9 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="demo-out", help="folder for the sequence and the results (default demo-out)")
     p.add_argument("--frames", type=int, default=30,
                    help=f"frames to synthesise and track, 1..{MAX_FRAMES} (default 30)")
-    p.add_argument("--particles", type=int, default=300, help=f"4..{C.MAX_PARTICLES} (default 300)")
-    p.add_argument("--iterations", type=int, default=10, help=f"1..{C.MAX_ITERATIONS} (default 10)")
+    # defaults: PF-PSO's (clpfpso.trackers.base.SWARM_SPLIT), resolved in run() so that --help imports no tracker
+    p.add_argument("--particles", type=int, default=None, help=f"4..{C.MAX_PARTICLES} (default 100)")
+    p.add_argument("--iterations", type=int, default=None, help=f"1..{C.MAX_ITERATIONS} (default 30)")
     p.add_argument("--device", default=None)
     p.add_argument("--seed", type=int, default=0, help="0..2^64-1 (default 0)")
     p.add_argument("--width", type=int, default=480,
@@ -27,7 +28,9 @@ def run(args) -> int:
     from clpfpso.commands.track import Progress
     from clpfpso.device import open_device
     from clpfpso.synth import make_sequence
+    from clpfpso.trackers.base import default_split
     from clpfpso.trackers.run import track
+    args.particles, args.iterations = default_split("pfpso", args.particles, args.iterations)
     C.check_int("--frames", args.frames, 1, MAX_FRAMES)
     C.check_int("--particles", args.particles, 4, C.MAX_PARTICLES)  # PF-PSO's 4 swarms
     C.check_int("--iterations", args.iterations, 1, C.MAX_ITERATIONS)

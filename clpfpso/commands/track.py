@@ -10,10 +10,11 @@ from clpfpso.commands import checks as C
 def add_tracking_arguments(p, particles_default=300) -> None:
     p.add_argument("--algorithm", "-a", default="pfpso", choices=["pf", "pso", "pfpso", "apf"])
     p.add_argument("--particles", "-n", type=int, default=None,
-                   help=f"particles, 1..{C.MAX_PARTICLES} (default: 300 for pso/pfpso, 3000 for pf, 600 for apf = "
-                        "equal budget)")
-    p.add_argument("--iterations", "-k", type=int, default=10,
-                   help=f"PSO iterations per frame (pso, pfpso), 1..{C.MAX_ITERATIONS} (default 10)")
+                   help=f"particles, 1..{C.MAX_PARTICLES} (default: 100 for pfpso, 300 for pso, 3000 for pf, 600 "
+                        "for apf = equal budget; the paper's PF-PSO is -n 300 -k 10)")
+    p.add_argument("--iterations", "-k", type=int, default=None,
+                   help=f"PSO iterations per frame (pso, pfpso), 1..{C.MAX_ITERATIONS} (default: 30 for pfpso, 10 "
+                        "for pso)")
     p.add_argument("--swarms", type=int, default=None, help="swarms, 1..particles (pfpso default 4, pso 1)")
     p.add_argument("--layers", type=int, default=5, help=f"annealing layers (apf), 1..{C.MAX_LAYERS} (default 5)")
     p.add_argument("--seed", type=int, default=0, help="random seed, 0..2^64-1 (default 0)")
@@ -32,9 +33,15 @@ def add_tracking_arguments(p, particles_default=300) -> None:
                         "algorithm's docstring); repeat for several")
 
 
-def default_particles(algorithm: str, iterations: int = 10, layers: int = 5) -> int:
-    """Equal budgets as in the paper: PSO/PF-PSO 300 x 10 = PF 3000 = APF 600 x 5."""
-    return {"pf": 300 * iterations, "apf": 300 * iterations // layers}.get(algorithm, 300)
+def default_particles(algorithm: str, iterations: int | None = None, layers: int = 5) -> int:
+    """Equal budgets as in the paper: PSO 300 x 10 = PF-PSO 100 x 30 (clpfpso.trackers.base.SWARM_SPLIT) = PF
+    3000 = APF 600 x 5; with ``iterations`` given PF and APF follow a swarm of 300 x ``iterations``, as the
+    paper's tables do; PSO and PF-PSO keep their default particles."""
+    from clpfpso.trackers.base import SWARM_SPLIT
+    if algorithm in SWARM_SPLIT:
+        return SWARM_SPLIT[algorithm][0]
+    k = 10 if iterations is None else iterations
+    return {"pf": 300 * k, "apf": 300 * k // layers}.get(algorithm, 300)
 
 
 def check_tracking_arguments(args) -> None:

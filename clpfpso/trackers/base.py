@@ -87,11 +87,27 @@ REACQUIRE_GAP = 5
 # evaluations a frame, 13 % of PF-PSO 300x10).  PF-PSO 300x10, 2-core PoCL, nine subjects, 2 seeds (README,
 # Accuracy): without loose clothes 139.8 -> 82.3 mm, dressed 194.9 -> 196.7 mm (within the runs' spread).
 LIMB_REFINE = 32
+# particles x iterations of the swarm trackers when neither is given, both at the paper's budget of 3000
+# evaluations a frame (the limb refinement's ~390 besides).  PF-PSO spends it on fewer particles and more
+# iterations: without loose clothes (nine motions, 6 seeds, 2-core PoCL, 2026-12-18; README, Accuracy) 600x5
+# 92.3 mm, 300x10 83.5, 150x20 79.2, 100x30 74.9, 60x50 73.0, every motion better at 100x30 than at 300x10;
+# dressed (4 seeds) 300x10 196.1, 100x30 194.1.  PSO keeps the paper's 300x10.  Either value given alone keeps
+# the other's default (no budget arithmetic: Tracker(particles=300) is 300 x SWARM_SPLIT's iterations).
+SWARM_SPLIT = {"pso": (300, 10), "pfpso": (100, 30)}
+# PF and APF particles when not given (the CLI gives them the swarms' budget instead: clpfpso.commands.track)
+PARTICLES = 300
 
 
 def algorithm_key(name) -> str:
     """An algorithm's name as the trackers key it: lower case, no hyphen ("PF-PSO" -> "pfpso")."""
     return str(name).lower().replace("-", "")
+
+
+def default_split(algorithm, particles=None, iterations=None) -> tuple:
+    """``(particles, iterations)`` of ``algorithm`` with the ones not given (None) from :data:`SWARM_SPLIT`
+    (PF and APF: :data:`PARTICLES` and 1 iteration)."""
+    n0, k0 = SWARM_SPLIT.get(algorithm_key(algorithm), (PARTICLES, 1))
+    return (n0 if particles is None else particles), (k0 if iterations is None else iterations)
 
 
 def limb_refine_default(swarm: bool, ncam: int, prior: bool) -> int:

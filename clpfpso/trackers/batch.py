@@ -2,7 +2,7 @@
 same launches, so one GPU's work per launch grows B-fold while the launches per frame stay those of one
 sequence.
 
-``BatchTracker(body, cameras, B, seeds=[...], algorithm="pfpso", particles=300, iterations=10, swarms=None,
+``BatchTracker(body, cameras, B, seeds=[...], algorithm="pfpso", particles=None, iterations=None, swarms=None,
 device=None, **tuning)``; ``initialize([state_1..state_B])`` (or ``joints=[...]``), then ``step([obs_1..obs_B])
 -> [Estimate_1..Estimate_B]`` per frame.  ``body`` is one BodyModel or B of them (each trial its own subject);
 ``cameras`` one rig (a list of cameras) or B rigs with the same number of cameras (each trial its own
@@ -72,8 +72,8 @@ def _per_sequence(body, cameras, B: int):
 class BatchTracker:
     """B sequences of one algorithm (PSO or PF-PSO) in the same launches; see the module docstring."""
 
-    def __init__(self, body, cameras, B: int, seeds, algorithm: str = "pfpso", particles: int = 300,
-                 iterations: int = 10, swarms: int | None = None, device=None, **tuning):
+    def __init__(self, body, cameras, B: int, seeds, algorithm: str = "pfpso", particles: int | None = None,
+                 iterations: int | None = None, swarms: int | None = None, device=None, **tuning):
         from . import Tracker
         algo = algorithm_key(algorithm)
         if algo not in BATCH_ALGORITHMS:

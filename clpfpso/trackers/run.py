@@ -1,6 +1,6 @@
 """A whole sequence, end to end: sequence folder -> observations -> tracker -> results on disk.
 
-``track(sequence, algorithm="pfpso", particles=300, iterations=10, swarms=None, seed=0, device=None,
+``track(sequence, algorithm="pfpso", particles=None, iterations=None, swarms=None, seed=0, device=None,
 frames=None, out=None, working_width=480, overlays=True, progress=None, **tuning) -> TrackResult``
 
 * ``sequence``: a folder path or a loaded :class:`clpfpso.sequence.Sequence`.
@@ -191,7 +191,7 @@ class FrameFeed:
             self.thread.join(timeout=10.0)
 
 
-def track(sequence, algorithm: str = "pfpso", particles: int = 300, iterations: int = 10, swarms=None,
+def track(sequence, algorithm: str = "pfpso", particles: int | None = None, iterations: int | None = None, swarms=None,
           seed: int = 0, device=None, frames=None, out=None, working_width: int | None = 480,
           overlays: bool = True, progress=None, observer_kw: dict | None = None, prefetch: bool = True,
           shape: str = "auto", smooth: float | None = None, init: str = "given", height_mm: float | None = None,
@@ -473,7 +473,10 @@ class _TrialRun:
                  settle_frames=None):
         from ..body import BodyModel
         from ..sequence import Sequence, load_sequence
+        from .base import default_split
 
+        # the split not given, as the Tracker would take it, so that the report and every check see the numbers
+        particles, iterations = default_split(algorithm, particles, iterations)
         # a sequence without init or ground truth is tracked too: the start pose is then found (clpfpso.autoinit)
         seq = sequence if isinstance(sequence, Sequence) else load_sequence(sequence, require_init=False,
                                                                              allow_outside=allow_outside)
