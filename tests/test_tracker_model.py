@@ -6,7 +6,7 @@ import pytest
 
 from clpfpso.errors import InputError
 from clpfpso.body import DOF_NAMES, BodyModel
-from clpfpso.trackers.model import (DOF_GROUPS, LostTrackDetector, MotionModel, iteration_masks, motion_rates,
+from clpfpso.trackers.model import (DOF_GROUPS, LostTrackDetector, MotionModel, dof_mask, iteration_masks, motion_rates,
                                     parse_partition, partition_preset)
 
 
@@ -36,6 +36,16 @@ def test_presets_add_up_to_the_iterations(k):
 def test_bad_partitions_are_clear_errors(spec, match):
     with pytest.raises(InputError, match=match):
         parse_partition(spec, 10)
+
+
+def test_dof_masks_name_groups_and_with_dof_names_single_dofs():
+    """dof_mask: '+'-joined DOF groups; with dof_names also single DOFs by name (the joint-limit prior's
+    limit_dofs), which the group-only masks (partition, prior_dofs) refuse."""
+    assert np.nonzero(dof_mask("torso_twist+rarm", "limit_dofs", dof_names=True))[0].tolist() == \
+        [DOF_NAMES.index("torso_twist")] + list(DOF_GROUPS["rarm"])
+    assert np.array_equal(dof_mask("root+legs", "x", dof_names=True), dof_mask("root+legs", "x"))
+    with pytest.raises(InputError, match="unknown DOF group 'torso_twist' in prior_dofs"):
+        dof_mask("torso_twist", "prior_dofs")
 
 
 def test_motion_model_validates_its_settings():

@@ -9,7 +9,6 @@ import pytest
 import clpfpso
 from clpfpso import reference as R
 from clpfpso.trackers import Tracker
-from clpfpso.trackers.model import DOF_GROUPS
 from clpfpso.trackers.run import make_observer, observe_frame, track
 
 FRAMES = 10
@@ -84,11 +83,8 @@ def _assert_swarm_fitness(t, states, pf):
         if not sw.limit_prior > 0:
             return g
         lo, hi = t.lower.astype(np.float64), t.upper.astype(np.float64)
-        held = np.zeros(26, np.float32)
-        for name in sw.limit_dofs.split("+"):
-            held[list(DOF_GROUPS[name]) if name in DOF_GROUPS else [clpfpso.body.DOF_NAMES.index(name)]] = 1.0
         return R.trk_motion_prior(states, g, ((lo + hi) / 2).astype(np.float32), ((hi - lo) / 2).astype(np.float32),
-                                  sw.limit_prior, sw.limit_free, held)
+                                  sw.limit_prior, sw.limit_free, dof_mask(sw.limit_dofs, "limit_dofs", dof_names=True))
     with_prior = f
     if sw.prior_weight > 0:
         center = t.dev.from_device(t.d_center, 26, np.float32)
