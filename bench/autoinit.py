@@ -8,7 +8,9 @@ default: a body, clothes, prop and rig the tracker's model does not match) and e
 subject is found from the start frame and the 8 after it with no pose given, exactly as ``clpfpso track``
 does without ``init``; reported: the mean 15-joint error of the found pose at the start frame, the pelvis
 error, whether the heading is within 45 degrees, the time, and the share of starts within 60 mm (the issue's
-target: >= 95 %) and within 100 mm.  Writes bench/results/autoinit[-TAG]-<device>.json and .md.
+target: >= 95 %) and within 100 mm, and per start whether a miss is the search's or the fitness's (the truth,
+fitted with the body the start was tracked with, scored against the found pose at the start frame, as
+clpfpso.attribution does for the trackers).  Writes bench/results/autoinit[-TAG]-<device>.json and .md.
 """
 from __future__ import annotations
 
@@ -26,6 +28,23 @@ from common import RESULTS, device_slug, environment, save_json
 def heading(J) -> float:
     across = J[12] - J[9]  # right hip - left hip; facing = up x across
     return math.atan2(across[0], -across[1])
+
+
+def start_cause(seq, observer, dev, body, state, s: int) -> dict:
+    """Is a found start wrong because of the search or the fitness?  The truth fitted with the body the start
+    was tracked with (clpfpso.attribution, the same evaluator as the tracker's) against the found state, at
+    the start frame: ``truth_fitness``, ``found_fitness``, ``truth_fit_mm`` (the fit's joint RMS) and
+    ``cause`` ("search": the truth fits better, so more search could find it; "fitness": the found pose fits
+    at least as well; None without ground truth there)."""
+    from clpfpso.attribution import attribute
+    runs = np.zeros((s + 1, len(state)))
+    runs[s] = state
+    att = attribute(seq, body, observer, {"found": runs}, [s], device=dev, n_neighbours=1)
+    if not att["frames"]:
+        return {"truth_fitness": None, "found_fitness": None, "truth_fit_mm": None, "cause": None}
+    ft, fe = att["truth"]["f"][0], att["runs"]["found"][0]["f_est"][0]
+    return {"truth_fitness": ft, "found_fitness": fe, "truth_fit_mm": att["truth"]["fit_rms_mm"][0],
+            "cause": "search" if ft < fe else "fitness"}
 
 
 def main(argv=None) -> int:
@@ -66,9 +85,12 @@ def main(argv=None) -> int:
                 r = auto_initial_pose(obs.cameras, first, device=dev, size=obs.working_size, fps=seq.fps, frame=s)
             dt = time.perf_counter() - t0
             err = joint_error(r.joints, gt[s])
+            cause = start_cause(seq, obs, dev, res.body if args.via_track else r.body,
+                                res.states[0] if args.via_track else r.state, s)
             turn = abs((heading(r.joints) - heading(gt[s]) + math.pi) % (2 * math.pi) - math.pi)
             row = {"motion": m, "start": s, "error_mm": err, "pelvis_mm": float(np.linalg.norm(r.joints[0] - gt[s][0])),
-                   "heading_off_deg": math.degrees(turn), "fitness": r.fitness, "seconds": dt, "info": r.info}
+                   "heading_off_deg": math.degrees(turn), "fitness": r.fitness, "seconds": dt, **cause,
+                   "info": r.info}
             rows.append(row)
             print(f"{m:8s} start {s:3d}: {err:6.1f} mm, pelvis {row['pelvis_mm']:5.0f} mm, heading off "
                   f"{row['heading_off_deg']:5.1f} deg, {dt:5.1f} s", file=sys.stderr)
@@ -77,6 +99,8 @@ def main(argv=None) -> int:
                "mean_error_mm": float(e.mean()), "median_error_mm": float(np.median(e)),
                "heading_within_45_deg": float(np.mean([r["heading_off_deg"] <= 45 for r in rows])),
                "seconds_median": float(np.median([r["seconds"] for r in rows]))}
+    missed = [r for r in rows if r["error_mm"] > 60]
+    summary["missed_by_cause"] = {c: sum(1 for r in missed if r["cause"] == c) for c in ("search", "fitness", None)}
     name = (f"autoinit{'-nomismatch' if args.no_mismatch else ''}{'-track' if args.via_track else ''}"
             f"{'-' + args.tag if args.tag else ''}-{device_slug(dev)}")
     out = {"environment": environment(), "device": dev.describe(), "mismatch": not args.no_mismatch,
@@ -89,9 +113,17 @@ def main(argv=None) -> int:
           f"{100 * summary['within_100_mm']:.0f} %, heading within 45 deg {100 * summary['heading_within_45_deg']:.0f} %, "
           f"mean {summary['mean_error_mm']:.1f} mm, median {summary['median_error_mm']:.1f} mm, "
           f"{summary['seconds_median']:.1f} s per start (median).", "",
-          "| motion | start | error [mm] | pelvis [mm] | heading off [deg] |", "|---|---|---|---|---|"]
-    md += [f"| {r['motion']} | {r['start']} | {r['error_mm']:.1f} | {r['pelvis_mm']:.0f} | {r['heading_off_deg']:.0f} |"
-           for r in rows]
+          f"Of the {len(missed)} starts more than 60 mm off, the fitted truth scores the better fitness at "
+          f"{summary['missed_by_cause']['search']} (search: more search could find it) and at most as good at "
+          f"{summary['missed_by_cause']['fitness']} (fitness: the found pose fits the frame at least as well); "
+          f"f = fitness at the start frame with the body the start was tracked with (0 best), fit = the truth's "
+          f"joint RMS after fitting it to that body.", "",
+          "| motion | start | error [mm] | pelvis [mm] | heading off [deg] | f found / truth | truth fit [mm] | cause |",
+          "|---|---|---|---|---|---|---|---|"]
+    fmt = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
+    md += [f"| {r['motion']} | {r['start']} | {r['error_mm']:.1f} | {r['pelvis_mm']:.0f} | {r['heading_off_deg']:.0f} | "
+           f"{fmt(r['found_fitness'], '.4f')} / {fmt(r['truth_fitness'], '.4f')} | {fmt(r['truth_fit_mm'], '.1f')} | "
+           f"{r['cause'] or '-'} |" for r in rows]
     (RESULTS / f"{name}.md").write_text("\n".join(md) + "\n")
     print("\n".join(md[:1]))
     return 0
