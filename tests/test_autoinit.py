@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import clpfpso
-from clpfpso.autoinit import (auto_initial_pose, limb_grid, limb_restarts_from, model_top, scaled_body, settle_start,
-                              start_poses, with_lengths, with_radii)
+from clpfpso.autoinit import (WALK_CONE_DEG, auto_initial_pose, limb_grid, limb_restarts_from, model_top, scaled_body,
+                              settle_start, start_poses, walking_pick, with_lengths, with_radii)
 from clpfpso.body import BodyModel
 from clpfpso.errors import InputError
 from clpfpso.output import joint_error
@@ -62,6 +62,34 @@ def test_start_poses_and_scaled_body():
     up = x.copy()
     up[[10, 11, 14, 15]] = [0.0, 2.7, 0.0, 2.7]   # both shoulders flexed overhead
     assert model_top(b, up) > b.stature + 100.0
+
+
+def test_walking_pick_takes_the_start_facing_a_walkers_movement():
+    """Front or back by the walking direction: only for a subject moving along one start's heading (within
+    WALK_CONE_DEG) and against the other's at 0.3 m/s or more; sideways, slow or unseen movement leaves the
+    choice to the fitness (None)."""
+    body = BodyModel()
+    for yaw in (0.3, 2.0, -2.5):
+        x = np.array(body.neutral_state(), float)
+        x[3] = yaw  # pelvis_yaw, the DOF the rule reads
+        facing = _heading(body.joints(x)[0])  # the way the body's hips say it faces, the rule's convention
+        assert abs((facing - yaw + math.pi) % (2 * math.pi) - math.pi) < 1e-6
+    fps, frames = 25.0, 8
+    step = 1000.0 * frames / fps  # mm moved over the followed frames at 1 m/s
+    yaws = (0.0, math.pi)
+    assert walking_pick([step, 0.0], frames, fps, yaws) == 0
+    assert walking_pick([-step, 0.0], frames, fps, yaws) == 1
+    assert walking_pick([-step, 0.0], frames, fps, yaws[::-1]) == 0
+    assert walking_pick([0.0, step], frames, fps, yaws) is None                 # sideways
+    assert walking_pick([0.29 * step, 0.0], frames, fps, yaws) is None          # 0.29 m/s: in place
+    assert walking_pick([0.31 * step, 0.0], frames, fps, yaws) == 0
+    assert walking_pick(None, frames, fps, yaws) is None                        # no hull at the last frame
+    for off, want in ((WALK_CONE_DEG - 1.0, 0), (WALK_CONE_DEG + 1.0, None)):  # the cone's edge
+        a = math.radians(off)
+        assert walking_pick([step * math.cos(a), step * math.sin(a)], frames, fps, yaws) == want
+    # two starts less than 180 degrees apart: the one the movement runs against must face away from it
+    assert walking_pick([step, 0.0], frames, fps, (0.0, math.radians(80))) is None
+    assert walking_pick([step, 0.0], frames, fps, (0.0, math.radians(100))) == 0
 
 
 def test_limb_grid_covers_each_range():

@@ -94,8 +94,8 @@ LIMB_REFINE = 32
 # dressed (4 seeds) 300x10 196.1, 100x30 194.1.  PSO keeps the paper's 300x10.  Either value given alone keeps
 # the other's default (no budget arithmetic: Tracker(particles=300) is 300 x SWARM_SPLIT's iterations).
 # Moving PF-PSO evaluations from the swarm into the limb refinement (87 x 30 with limb_refine 64, 74 x 30 with
-# 96, the same ~3390 in all) gained 3-5 mm without loose clothes, within the seeds' spread, and lost 12 mm
-# dressed (README, Accuracy, eighteenth session), so both stay.
+# 96, the same ~3390 in all) gained 2.7 and 3.7 mm without loose clothes, within the seeds' spread, and the
+# second lost 12 mm dressed (README, Accuracy, eighteenth session), so both stay.
 SWARM_SPLIT = {"pso": (300, 10), "pfpso": (100, 30)}
 # PF and APF particles when not given (the CLI gives them the swarms' budget instead: clpfpso.commands.track)
 PARTICLES = 300
