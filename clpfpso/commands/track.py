@@ -7,7 +7,7 @@ import time
 from clpfpso.commands import checks as C
 
 
-def add_tracking_arguments(p, particles_default=300) -> None:
+def add_tracking_arguments(p) -> None:
     p.add_argument("--algorithm", "-a", default="pfpso", choices=["pf", "pso", "pfpso", "apf"])
     p.add_argument("--particles", "-n", type=int, default=None,
                    help=f"particles, 1..{C.MAX_PARTICLES} (default: 100 for pfpso, 300 for pso, 3000 for pf, 600 "
@@ -37,11 +37,12 @@ def default_particles(algorithm: str, iterations: int | None = None, layers: int
     """Equal budgets as in the paper: PSO 300 x 10 = PF-PSO 100 x 30 (clpfpso.trackers.base.SWARM_SPLIT) = PF
     3000 = APF 600 x 5; with ``iterations`` given PF and APF follow a swarm of 300 x ``iterations``, as the
     paper's tables do; PSO and PF-PSO keep their default particles."""
-    from clpfpso.trackers.base import SWARM_SPLIT
+    from clpfpso.trackers.base import PARTICLES, SWARM_SPLIT
     if algorithm in SWARM_SPLIT:
         return SWARM_SPLIT[algorithm][0]
-    k = 10 if iterations is None else iterations
-    return {"pf": 300 * k, "apf": 300 * k // layers}.get(algorithm, 300)
+    n, k = SWARM_SPLIT["pso"]  # the paper's swarm, 300 x 10, that PF and APF match
+    k = k if iterations is None else iterations
+    return {"pf": n * k, "apf": n * k // layers}.get(algorithm, PARTICLES)
 
 
 def check_tracking_arguments(args) -> None:
