@@ -683,8 +683,16 @@ def main(argv=None) -> int:
             if len(setups) > 1:
                 raise SystemExit(f"--attribute {','.join(states)}: these algorithms track with different bodies "
                                  f"(--set shape/w1/w2/balance differ); attribute them in separate runs")
-            body, _, body_shape, t = mo.setup(dev, sets[next(iter(states))])
+            body, init, body_shape, t = mo.setup(dev, sets[next(iter(states))])
             entry["body"] = {"dims": body.dims, "shape": body_shape}
+            if len({sets[a].get("w3") for a in states}) > 1:
+                raise SystemExit(f"--attribute {','.join(states)}: these algorithms' colour terms differ (--set "
+                                 f"w3); attribute them in separate runs")
+            colour_model = None
+            if t.get("w3"):  # the tracker's colour model: its initial state at frame 0 (TrackerBase.step)
+                from clpfpso.appearance import learn
+                x0 = np.clip(body.fit_state(init), body.lower, body.upper)
+                colour_model = learn(body, mo.observer.cameras, x0, mo.obs[0], mo.observer.working_size)
             # the same body, but the fitness's outline may differ (--set ALGO.contours=internal): each algorithm
             # is attributed with its own fitness (the truth's summary then per algorithm), and with several
             # outlines every run's estimates are also scored with every outline ("scored_by": does the truth
@@ -698,7 +706,8 @@ def main(argv=None) -> int:
                 r = attribute(mo.seq, body, mo.observer, {a: [x for x, _ in states[a]] for a in scored},
                               att_frames, device=dev, seed=args.synth_seed, n_neighbours=args.neighbours,
                               distance_mm=args.distance_mm, far_mm=args.far_mm, observations=mo.obs,
-                              w1=t.get("w1"), w2=t.get("w2"), balance=t.get("balance"), contours=contours)
+                              w1=t.get("w1"), w2=t.get("w2"), balance=t.get("balance"), contours=contours,
+                              w3=t.get("w3"), colour_model=colour_model)
                 if len(groups) == 1:
                     rec = r
                     break

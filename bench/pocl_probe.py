@@ -251,7 +251,7 @@ _CONSTANT_TRIP = [
                 /* past the box and its right halo column: nobody reads this slot */
             } else if (x < 0 || x >= cw) {
                 for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0xffffffffu;  /* outside = model */
-#if FIT_CONTOURS
+#if FIT_RANKS
                 for (int k = 0; k < FIT_RANK_BITS; ++k)
                     for (int w = wlo; w <= whi; ++w) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
 #endif
@@ -261,7 +261,7 @@ _CONSTANT_TRIP = [
             for (int w = 0; w < FIT_NWORDS; ++w) {
                 if (!paint || w < wlo || w > whi) continue;
                 lmask[w * FIT_WG + lid] = outside ? 0xffffffffu : 0u;
-#if FIT_CONTOURS
+#if FIT_RANKS
                 for (int k = 0; k < FIT_RANK_BITS; ++k) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
 #endif
             }
@@ -278,7 +278,7 @@ _CONSTANT_TRIP = [
      """                    for (int t = 0; t < FIT_NTRAP; ++t) {
                         const uint nw = (t < nvalid) ? bl[t] & ~painted : 0u;"""),
     ("""                for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0u;
-#if FIT_CONTOURS
+#if FIT_RANKS
                 for (int k = 0; k < FIT_RANK_BITS; ++k)
                     for (int w = wlo; w <= whi; ++w) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
 #endif

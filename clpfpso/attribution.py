@@ -15,8 +15,8 @@ compared with random poses about ``distance_mm`` (mean joint displacement) away 
 init_joints, body_shape)``: the body and initial joints clpfpso.track uses.
 ``neighbours(body, state, n=16, distance_mm=50.0, rng=None, fps=25.0) -> (states (n, 26), distances_mm (n,))``.
 ``attribute(seq, body, observer, runs, frames, device=None, seed=0, n_neighbours=16, distance_mm=50.0,
-far_mm=50.0, w1=None, w2=None, observations=None, balance=None, contours=None) -> dict`` (per-frame records and a
-summary per run label).
+far_mm=50.0, w1=None, w2=None, observations=None, balance=None, contours=None, w3=None, colour_model=None) -> dict``
+(per-frame records and a summary per run label).
 ``summarize(records, far_mm=50.0) -> dict``.
 """
 from __future__ import annotations
@@ -102,7 +102,7 @@ def _as_runs(runs) -> dict:
 
 def attribute(seq, body, observer, runs, frames, device=None, seed: int = 0, n_neighbours: int = 16,
               distance_mm: float = 50.0, far_mm: float = 50.0, w1=None, w2=None, observations=None,
-              balance=None, contours=None) -> dict:
+              balance=None, contours=None, w3=None, colour_model=None) -> dict:
     """Fitness of the fitted truth, of each run's estimate and of ``n_neighbours`` poses ``distance_mm`` from
     the truth, at each of ``frames`` (sequence frame indices).
 
@@ -111,7 +111,9 @@ def attribute(seq, body, observer, runs, frames, device=None, seed: int = 0, n_n
       (``clpfpso.trackers.run.make_observer(seq, working_width)``): each frame's observation is
       ``observe_frame(seq, observer, i)`` and the evaluator is ``FitnessEvaluator(dev, body,
       observer.cameras, size=observer.working_size)`` (``w1``/``w2``/``balance``/``contours`` as given to the
-      tracker, if any);
+      tracker, if any); ``w3 > 0``: with the colour term of ``colour_model`` (the tracker's: the one
+      clpfpso.appearance.learn made from the initial pose and the start frame; None: learned so from the
+      fitted truth of the first of ``frames``);
       ``observations``: those observations already made (a list indexed by frame), to save the host work.
     * ``runs``: ``{label: states}`` with ``states`` ``(F, 26)`` (row i = sequence frame i, i.e. tracked from
       frame 0) or a list of such arrays (one per seed).
@@ -139,11 +141,13 @@ def attribute(seq, body, observer, runs, frames, device=None, seed: int = 0, n_n
                                  field=f"runs.{label}")
     dev = device if isinstance(device, DeviceSet) else open_device(device)
     dev = dev[0] if isinstance(dev, DeviceSet) else dev
-    kw = {k: v for k, v in (("w1", w1), ("w2", w2), ("balance", balance), ("contours", contours))
+    kw = {k: v for k, v in (("w1", w1), ("w2", w2), ("balance", balance), ("contours", contours), ("w3", w3))
           if v is not None}
     n_runs = sum(len(a) for a in R.values())
     ev = FitnessEvaluator(dev, body, observer.cameras, size=observer.working_size,
                           max_particles=max(64, 1 + n_neighbours + n_runs), **kw)
+    if ev.colour and colour_model is not None:
+        ev.set_colour_model(colour_model)
     fps = float(getattr(seq, "fps", 25.0) or 25.0)
     truth = {"fit_rms_mm": [], "fit_max_mm": [], "f": [], "f_neighbours": [], "neighbour_mm": []}
     out_runs = {label: [{"f_est": [], "error_mm": []} for _ in arrs] for label, arrs in R.items()}
@@ -155,7 +159,11 @@ def attribute(seq, body, observer, runs, frames, device=None, seed: int = 0, n_n
         prev = x
         nb, nd = neighbours(body, x, n_neighbours, distance_mm, np.random.default_rng([int(seed), i, 0xA77]), fps)
         est = [a[i] for arrs in R.values() for a in arrs]
-        ev.set_observation(observe_frame(seq, observer, i) if observations is None else observations[i])
+        obs = observe_frame(seq, observer, i) if observations is None else observations[i]
+        if ev.colour and ev.colour_models[0] is None:
+            from .appearance import learn
+            ev.set_colour_model(learn(body, observer.cameras, x, obs, observer.working_size))
+        ev.set_observation(obs)
         f = ev.evaluate(np.vstack([x[None], nb] + [e[None] for e in est])).astype(np.float64)
         kept.append(i)
         truth["fit_rms_mm"].append(info["rms"])

@@ -56,7 +56,12 @@ Definitions (the oracle is :func:`clpfpso.reference.fitness_reference`, section 
   model), in [0, 1]; ``b = balance`` in [0, 1] weighs the model side (0.5: the paper's symmetric form).
 * ``f2 = 1 - mean(edge_dist over O)``: edge_dist is the normalised distance to the nearest image edge, in
   [0, 1]; 1 when every outline pixel lies on an image edge.
-* ``f_cam = 1 - f1^w1 * f2^w2`` (paper sec. 4.1), in [0, 1], lower is better; ``x^0 = 1``.
+* ``f3``, the colour term (``w3 > 0``; clpfpso/appearance.py): over the model pixels inside the silhouette, each
+  labelled with its front-most part, the mean of the part group's colour level of the pixel's colour class,
+  divided by ``LEVELS``: in [0, 1], 1 when every visible part shows only its own colours (the colours the
+  start pose's parts showed at the start frame); 0 when ``|M & S| = 0``.  Off (``w3 = 0``) by default.
+* ``f_cam = 1 - f1^w1 * f2^w2 * f3^w3`` (paper sec. 4.1 with the colour term added), in [0, 1], lower is
+  better; ``x^0 = 1``.
 * ``f(x) = mean over cameras of f_cam`` (``sum / mean_over``, see below), or with camera weights
   (:meth:`FitnessEvaluator.set_camera_weights`, default all 1) ``sum w_c f_cam / mean_over``; weights that add
   up to ``mean_over`` keep f a weighted mean in [0, 1].
@@ -89,17 +94,22 @@ from typing import Sequence
 import numpy as np
 import pyopencl as cl
 
+from clpfpso.appearance import LEVELS as COLOUR_LEVELS
+from clpfpso.appearance import NGROUPS as COLOUR_GROUPS
 from clpfpso.errors import InputError
 from clpfpso.launch import Launch, batched, cover
 
 __all__ = [
-    "FitnessEvaluator", "DEFAULT_W1", "DEFAULT_W2", "DEFAULT_BALANCE", "DEFAULT_CONTOURS", "CONTOURS", "NSEG",
+    "FitnessEvaluator", "DEFAULT_W1", "DEFAULT_W2", "DEFAULT_W3", "DEFAULT_BALANCE", "DEFAULT_CONTOURS", "CONTOURS",
+    "NSEG",
     "HDR_FLOATS", "TRAP_FLOATS", "REC_FLOATS",
     "words_per_column", "pack_columns", "unpack_columns", "edge_prefix", "default_work_group_size",
 ]
 
 DEFAULT_W1 = 1.0
 DEFAULT_W2 = 1.0
+#: weight of the colour term f3 (clpfpso/appearance.py; 0: off, the paper's two-cue fitness)
+DEFAULT_W3 = 0.0
 DEFAULT_BALANCE = 0.5
 #: outline of the edge term: "outer" (the model's outer outline only), "internal" (also the contours between
 #: visible parts) or "internal_nonadjacent" (not those at joints); module docstring, "Outline".  Measured
@@ -125,8 +135,10 @@ DEFAULT_CONTOURS = "outer"
 #: edge is to be expected, and the overlap terms already count that area.
 CONTOURS = {"outer": 0, "internal": 1, "internal_nonadjacent": 2, "exposed": 0}  # raster.cl FIT_CONTOURS
 RANK_BITS = 4  # raster.cl FIT_RANK_BITS: bit planes of the front-most trapezoid's rank
-# fitness_raster's argument list: rec, silbits, edp, silarea, ncam, w1, w2, balance, fcam, ...
-RASTER_OUT_ARG = 8
+# fitness_raster's argument list: rec, silbits, edp, silarea, ncam, w1, w2, balance, w3, fcam, ...
+RASTER_OUT_ARG = 9
+#: raw terms per (particle, camera) of the debug raster: area, overlap, outline, edge, colour
+N_TERMS = 5
 
 # record layout of fitness_project.cl / raster.cl: one source, clpfpso/layout.py (also their -D defines)
 from clpfpso.layout import CAMERA_FLOATS  # noqa: E402
@@ -206,14 +218,16 @@ def edge_prefix(edge_dist: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(p.transpose(0, 3, 1, 2), dtype=np.float32)
 
 
-def _local_bytes(wg: int, height: int, contours: str = DEFAULT_CONTOURS) -> int:
+def _local_bytes(wg: int, height: int, contours: str = DEFAULT_CONTOURS, colour: bool = False) -> int:
     """Local memory of one raster work-group: trapezoid constraints (at most 20 x 16 floats), the column
-    masks (and with internal contours RANK_BITS rank planes of the same size) and the 4 reduction arrays."""
-    planes = 1 + (RANK_BITS if CONTOURS[contours] else 0)
-    return 4 * (20 * 16 + planes * words_per_column(height) * wg + 4 * wg)
+    masks (and with internal contours or the colour term RANK_BITS rank planes of the same size) and the 5
+    reduction arrays."""
+    planes = 1 + (RANK_BITS if CONTOURS[contours] or colour else 0)
+    return 4 * (20 * 16 + planes * words_per_column(height) * wg + 5 * wg)
 
 
-def default_work_group_size(dev, width: int, height: int, contours: str = DEFAULT_CONTOURS) -> int:
+def default_work_group_size(dev, width: int, height: int, contours: str = DEFAULT_CONTOURS,
+                            colour: bool = False) -> int:
     """The raster work-group size used when none is forced.
 
     GPUs: 64 (two warps / one wavefront; bounding boxes of a person at 480 px are ~50-200 columns, so wider
@@ -222,7 +236,7 @@ def default_work_group_size(dev, width: int, height: int, contours: str = DEFAUL
     local memory fits the device."""
     wg = 64 if dev.is_gpu else 32
     wg = min(wg, max(3, int(dev.max_work_group_size)))
-    while wg > 3 and _local_bytes(wg, height, contours) > dev.local_mem_size:
+    while wg > 3 and _local_bytes(wg, height, contours, colour) > dev.local_mem_size:
         wg //= 2
     return max(wg, 3)
 
@@ -232,7 +246,8 @@ class FitnessEvaluator:
 
     ``FitnessEvaluator(dev, body, cameras, size=None, w1=DEFAULT_W1, w2=DEFAULT_W2, max_particles=4096,
     work_group_size=None, mean_over=None, camera_index=None, project_per_camera=None, vector_spans=None,
-    balance=DEFAULT_BALANCE, contours=DEFAULT_CONTOURS, batch=1, group_argmin=None, serial=None)``
+    balance=DEFAULT_BALANCE, contours=DEFAULT_CONTOURS, batch=1, group_argmin=None, serial=None,
+    w3=DEFAULT_W3)``
 
     * ``cameras``: :class:`clpfpso.camera.Camera` objects at their working resolutions, which may differ; ``size
       = (W, H)`` is the canvas holding them all (default: the largest width x the largest height), the size of
@@ -253,6 +268,9 @@ class FitnessEvaluator:
     * ``contours``: the outline of the edge term, ``"outer"``, ``"internal"``, ``"internal_nonadjacent"`` or
       ``"exposed"``
       (module docstring, "Outline").
+    * ``w3``: weight of the colour term (clpfpso/appearance.py; 0, the default: off).  With ``w3 > 0`` the
+      evaluator needs a colour model (:meth:`set_colour_model`; until then the term is 1 for every pose) and
+      observations with ``colour_bins``.
     * ``batch``: B sequences' observations (``set_observation(obs, seq)``), bodies (``set_body(body, seq)``),
       rigs (``set_cameras(cameras, seq)``) and records for a batched tracker's fused launches
       (clpfpso/cl/batch.cl, clpfpso.trackers.batch); ``group_argmin``: the default of
@@ -269,7 +287,7 @@ class FitnessEvaluator:
                  mean_over: int | None = None, camera_index: Sequence[int] | None = None,
                  project_per_camera: bool | None = None, vector_spans: bool | None = None,
                  balance: float = DEFAULT_BALANCE, contours: str = DEFAULT_CONTOURS, batch: int = 1,
-                 group_argmin: bool | None = None, serial: bool | None = None):
+                 group_argmin: bool | None = None, serial: bool | None = None, w3: float = DEFAULT_W3):
         from clpfpso.device import open_device
 
         self.dev = open_device(dev)
@@ -291,6 +309,8 @@ class FitnessEvaluator:
         self.ncam = len(cams)
         self.nwords = words_per_column(H)
         self.w1, self.w2 = self._weight(w1, "w1"), self._weight(w2, "w2")
+        self.w3 = self._weight(w3, "w3")
+        self.colour = self.w3 > 0.0  # raster.cl FIT_COLOUR
         self.balance = self._weight(balance, "balance")
         if self.balance > 1.0:
             raise InputError(f"must be in [0, 1], got {balance!r}", field="balance")
@@ -316,12 +336,12 @@ class FitnessEvaluator:
 
         dev_ = self.dev
         if work_group_size is None:
-            wg = default_work_group_size(dev_, W, H, contours)
+            wg = default_work_group_size(dev_, W, H, contours, self.colour)
         else:
             if isinstance(work_group_size, bool) or int(work_group_size) != work_group_size or work_group_size < 3:
                 raise InputError(f"must be an integer >= 3, got {work_group_size!r}", field="work_group_size")
             wg = int(work_group_size)
-            need = _local_bytes(wg, H, contours)
+            need = _local_bytes(wg, H, contours, self.colour)
             if wg > dev_.max_work_group_size or need > dev_.local_mem_size:
                 raise InputError(f"{wg} does not fit device '{dev_.name}' (max work-group "
                                  f"{dev_.max_work_group_size}, local memory {dev_.local_mem_size} B, needed "
@@ -346,6 +366,10 @@ class FitnessEvaluator:
             self._raster_defines["FIT_CONTOURS"] = CONTOURS[contours]
         if contours == "exposed":
             self._raster_defines["FIT_EXPOSED"] = 1
+        if self.colour:
+            self._raster_defines["FIT_COLOUR"] = COLOUR_LEVELS
+        # silhouette planes per camera: the silhouette, then the colour term's level planes (FIT_SIL_PLANES)
+        self.sil_planes = 1 + (COLOUR_GROUPS * COLOUR_LEVELS if self.colour else 0)
 
         # one projection work-item per (particle, camera) on GPUs (parallelism), per particle elsewhere
         # (kinematics once for all cameras); both write the same records
@@ -378,7 +402,8 @@ class FitnessEvaluator:
         self._d_rec = dev_.empty(Bt * mp * self.ncam * REC_FLOATS * 4)
         self._d_fcam = dev_.empty(Bt * mp * self.ncam * 4)
         self._d_fit = dev_.empty(mp * 4)
-        self._d_sil = dev_.empty(Bt * self.ncam * self.nwords * W * 4)
+        self._d_sil = dev_.empty(Bt * self.ncam * self.sil_planes * self.nwords * W * 4)
+        self.colour_models = [None] * Bt  # set_colour_model
         self._d_edt = dev_.empty(Bt * self.ncam * W * self.nwords * 32 * 4)
         self._d_silarea = dev_.empty(Bt * self.ncam * 4)
         self.camera_weights = np.ones(self.ncam, np.float32)
@@ -397,8 +422,9 @@ class FitnessEvaluator:
                                np.uint32(0), self._d_body, self._d_cams, np.uint32(self.ncam), self._d_rec,
                                names=("states", "n", "body", "cams", "ncam", "rec"))
         raster_args = (self._d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(self.ncam),
-                       np.float32(self.w1), np.float32(self.w2), np.float32(self.balance), self._d_fcam)
-        raster_names = ("rec", "silbits", "edp", "silarea", "ncam", "w1", "w2", "balance", "fcam")
+                       np.float32(self.w1), np.float32(self.w2), np.float32(self.balance), np.float32(self.w3),
+                       self._d_fcam)
+        raster_names = ("rec", "silbits", "edp", "silarea", "ncam", "w1", "w2", "balance", "w3", "fcam")
         assert raster_names.index("fcam") == RASTER_OUT_ARG
         ri = self._raster_items
         self._raster = Launch(dev_, self._k_raster, "fitness_raster", ri, ri, *raster_args, names=raster_names)
@@ -533,6 +559,8 @@ class FitnessEvaluator:
         if not np.all(np.isfinite(edt)) or edt.min() < 0.0 or edt.max() > 1.0:
             raise InputError("must be finite and within [0, 1] (normalised edge distance)", field="edge_dist")
         bits = pack_columns(sil)
+        if self.colour:
+            bits = np.concatenate([bits[:, None], self._colour_planes(obs, sil, int(seq))], axis=1)
         self.silhouette_area = np.count_nonzero(sil.reshape(self.ncam, -1), axis=1).astype(np.int64)
         q = self.dev.queue
         if not 0 <= int(seq) < self.batch:
@@ -544,6 +572,39 @@ class FitnessEvaluator:
         cl.enqueue_copy(q, self._d_edt, edp, dst_offset=s * edp.nbytes)
         cl.enqueue_copy(q, self._d_silarea, area, dst_offset=s * area.nbytes)
         self._has_obs = True
+
+    def set_colour_model(self, model, seq: int | None = None) -> None:
+        """The colour model (:class:`clpfpso.appearance.ColourModel`) of the colour term, read by the next
+        :meth:`set_observation` on (of sequence ``seq``'s block; None: every block).  None: no model, the term
+        is 1 for every pose."""
+        from clpfpso.appearance import ColourModel
+        if not self.colour:
+            raise InputError("this evaluator has no colour term (w3 = 0)", field="w3")
+        if model is not None and not isinstance(model, ColourModel):
+            raise InputError(f"expected a clpfpso.appearance.ColourModel, got {type(model).__name__}",
+                             field="colour_model")
+        seqs = range(self.batch) if seq is None else [int(seq)]
+        for s in seqs:
+            if not 0 <= s < self.batch:
+                raise InputError(f"seq must be in 0..{self.batch - 1}, got {s}", field="seq")
+            self.colour_models[s] = model
+
+    def _colour_planes(self, obs, sil: np.ndarray, seq: int) -> np.ndarray:
+        """The colour planes ``(ncam, sil_planes - 1, nwords, W)`` of this evaluator's cameras of ``obs``: the
+        model's (:meth:`clpfpso.appearance.ColourModel.planes`), or without a model the silhouette in every
+        plane (every pixel at the top level: f3 = 1)."""
+        model = self.colour_models[seq] if 0 <= seq < self.batch else None
+        if model is None:
+            return np.repeat(pack_columns(sil)[:, None], COLOUR_GROUPS * COLOUR_LEVELS, axis=1)
+        bins = None if isinstance(obs, tuple) else getattr(obs, "colour_bins", None)
+        if bins is None:
+            raise InputError("the colour term (w3 > 0) needs observations with colour_bins (colour frames); "
+                             "this one has none", field="colour_bins")
+        bins = np.asarray(bins)
+        if bins.ndim != 3 or bins.shape[1:] != (self.height, self.width) or bins.shape[0] <= max(self.camera_index):
+            raise InputError(f"expected shape (>= {max(self.camera_index) + 1}, {self.height}, {self.width}), got "
+                             f"{bins.shape}", field="colour_bins")
+        return model.planes(bins[self.camera_index], sil)
 
     # ----- device API --------------------------------------------------------------------------------------
     def enqueue(self, states_buf, n: int, out_fitness_buf, wait_for=None):
@@ -654,8 +715,8 @@ class FitnessEvaluator:
             return self._d_dummy if b is None else b
         return Launch(self.dev, k, "fitness_raster", *self._grid(self._raster_global(n), self._raster_items),
                       self._d_rec, self._d_sil, self._d_edt, self._d_silarea, np.uint32(self.ncam),
-                      np.float32(self.w1), np.float32(self.w2), np.float32(self.balance), self._d_fcam,
-                      self._d_camw, np.float32(1.0 / self.mean_over), counts, f_out, buf(xs), buf(pbest),
+                      np.float32(self.w1), np.float32(self.w2), np.float32(self.balance), np.float32(self.w3),
+                      self._d_fcam, self._d_camw, np.float32(1.0 / self.mean_over), counts, f_out, buf(xs), buf(pbest),
                       buf(pbest_f), buf(gbest_idx), buf(gbest_f), np.uint32(swarm_size), np.uint32(n), buf(lw),
                       np.float32(beta), np.int32(lw_mode), np.int32(bool(accumulate)),
                       np.uint32(select[0] if select else 0), buf(select[1] if select else None),
@@ -737,8 +798,8 @@ class FitnessEvaluator:
         n = rec.shape[0]
         defines = dict(self._raster_defines, FIT_TERMS=1, FIT_RENDER=1)
         k = dev.kernel(RASTER_FILES, "fitness_raster", defines)
-        ranked = bool(CONTOURS[self.contours])
-        out = {"fcam": np.empty((n, C), np.float32), "terms": np.empty((n, C, 4), np.float32),
+        ranked = bool(CONTOURS[self.contours]) or self.colour
+        out = {"fcam": np.empty((n, C), np.float32), "terms": np.empty((n, C, N_TERMS), np.float32),
                "masks": np.empty((n, C, H, W), np.uint8), "outlines": np.empty((n, C, H, W), np.uint8)}
         if ranked:
             out["ranks"] = np.empty((n, C, H, W), np.int8)
@@ -746,7 +807,7 @@ class FitnessEvaluator:
             m = min(batch, n - i)
             words = m * C * self.nwords * W
             d_rec = dev.to_device(rec[i:i + m], read_only=True)
-            d_f, d_t = dev.empty(m * C * 4), dev.empty(m * C * 16)
+            d_f, d_t = dev.empty(m * C * 4), dev.empty(m * C * N_TERMS * 4)
             d_m, d_o = dev.empty(words * 4), dev.empty(words * 4)
             zero = np.zeros(1, np.uint32)
             cl.enqueue_fill_buffer(q, d_m, zero, 0, words * 4)
@@ -758,11 +819,12 @@ class FitnessEvaluator:
                 extra = (d_r,)
             launch = Launch(dev, k, "fitness_raster", self._raster_global(m), self._raster_items, d_rec,
                             self._d_sil, self._d_edt, self._d_silarea, np.uint32(C), np.float32(self.w1),
-                            np.float32(self.w2), np.float32(self.balance), d_f, d_t, d_m, d_o, *extra,
+                            np.float32(self.w2), np.float32(self.balance), np.float32(self.w3), d_f, d_t, d_m,
+                            d_o, *extra,
                             label="fitness_raster_debug")
             e = launch()
             out["fcam"][i:i + m] = dev.from_device(d_f, (m, C), np.float32, wait_for=[e])
-            out["terms"][i:i + m] = dev.from_device(d_t, (m, C, 4), np.float32)
+            out["terms"][i:i + m] = dev.from_device(d_t, (m, C, N_TERMS), np.float32)
             out["masks"][i:i + m] = unpack_columns(dev.from_device(d_m, (m, C, self.nwords, W), np.uint32), H)
             out["outlines"][i:i + m] = unpack_columns(dev.from_device(d_o, (m, C, self.nwords, W), np.uint32), H)
             if ranked:  # rank of the front-most trapezoid per pixel, -1 off the model
@@ -780,15 +842,19 @@ class FitnessEvaluator:
 
     def ranks(self, states) -> np.ndarray:
         """Rank (0 = nearest, in the record's front-to-back order) of each pixel's front-most trapezoid ``(n,
-        ncam, H, W)`` int8, -1 off the model, as the raster kernel labels them (internal contours only)."""
-        if not CONTOURS[self.contours]:
-            raise RuntimeError("FitnessEvaluator.ranks: only with contours='internal' or 'internal_nonadjacent'")
+        ncam, H, W)`` int8, -1 off the model, as the raster kernel labels them (internal contours or the colour
+        term only)."""
+        if not CONTOURS[self.contours] and not self.colour:
+            raise RuntimeError("FitnessEvaluator.ranks: only with contours='internal' or 'internal_nonadjacent' "
+                               "or the colour term (w3 > 0)")
         return self._debug(states)["ranks"]
 
     def terms(self, states) -> dict:
         """The raw per-camera terms ``(n, ncam)``: ``area`` |M|, ``overlap`` |M & S|, ``outline`` |O| (int64),
-        ``edge`` (sum of edge_dist over O, float64) and ``fcam`` (float32)."""
+        ``edge`` (sum of edge_dist over O, float64), ``colour`` (the colour term's level sum over M & S, int64;
+        0 without it) and ``fcam`` (float32)."""
         d = self._debug(states)
         t = d["terms"].astype(np.float64)
         return {"area": t[..., 0].astype(np.int64), "overlap": t[..., 1].astype(np.int64),
-                "outline": t[..., 2].astype(np.int64), "edge": t[..., 3], "fcam": d["fcam"]}
+                "outline": t[..., 2].astype(np.int64), "edge": t[..., 3], "colour": t[..., 4].astype(np.int64),
+                "fcam": d["fcam"]}

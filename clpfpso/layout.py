@@ -11,6 +11,7 @@ from __future__ import annotations
 __all__ = [
     "NDOF", "NSEG", "ITER_STRIDE", "STREAMS", "RESAMPLE_SCHEMES", "FLAG_NAN", "FLAG_POSINF", "FLAG_ALL_NEGINF",
     "FIT_NSEG", "FIT_NTRAP", "FIT_HDR_FLOATS", "FIT_TRAP_FLOATS", "FIT_REC_FLOATS", "CAMERA_FLOATS",
+    "FIT_COLOUR_GROUPS",
     "BODY_PACKED_FLOATS",
     "DEFINES",
 ]
@@ -47,6 +48,7 @@ FIT_HDR_FLOATS = 8        # nvalid, bx0, bx1, ndropped, by0, by1, camera width, 
 FIT_TRAP_FLOATS = 12      # u0 v0 u1 v1 u2 v2 u3 v3, x0, x1 (column range), depth, segment
 FIT_REC_FLOATS = FIT_HDR_FLOATS + FIT_NTRAP * FIT_TRAP_FLOATS
 CAMERA_FLOATS = 32        # Camera.packed()
+FIT_COLOUR_GROUPS = 8     # part groups of the colour term (clpfpso/appearance.py GROUPS; raster.cl FIT_SEG_GROUP)
 
 #: the -D defines of every program build (name -> value; the kernels' macro names)
 DEFINES = {
@@ -66,4 +68,5 @@ DEFINES = {
     "FIT_TRAP_FLOATS": FIT_TRAP_FLOATS,
     "FIT_REC_FLOATS": FIT_REC_FLOATS,
     "CAMERA_FLOATS": CAMERA_FLOATS,
+    "FIT_COLOUR_GROUPS": FIT_COLOUR_GROUPS,
 }

@@ -85,9 +85,11 @@ class Observation:
 
     ``silhouettes`` (C, H, W) uint8 in {0, 1}; ``edges`` (C, H, W) uint8 in {0, 1}; ``edge_dist`` (C, H, W)
     float32 in [0, 1] (normalised distance to the nearest edge pixel); ``images`` (C, H, W) uint8 grey
-    working-resolution frames when frames were observed (for overlays), else None; ``sizes``: each camera's
+    working-resolution frames when frames were observed (for overlays), else None; ``colour_bins`` (C, H, W)
+    uint16 colour classes of the working-resolution frames (clpfpso.appearance.colour_bins; the fitness's
+    colour term reads them) when frames were observed, else None; ``sizes``: each camera's
     ``(width, height)`` when a rig mixes sizes (its image is the top left of the canvas, the rest padding:
-    silhouette and edges 0, edge distance 1), else None.
+    silhouette and edges 0, edge distance 1, colour class 0), else None.
     """
 
     silhouettes: np.ndarray
@@ -96,6 +98,7 @@ class Observation:
     images: np.ndarray | None = field(default=None, repr=False)
     # each camera's (width, height) on the canvas when a rig mixes sizes (None: every camera fills it)
     sizes: tuple | None = None
+    colour_bins: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self):
         s, d, e = self.silhouettes, self.edge_dist, self.edges
@@ -108,6 +111,9 @@ class Observation:
         if self.images is not None and (self.images.shape != s.shape or self.images.dtype != np.uint8):
             raise InputError(f"images must be {s.shape} uint8, got {self.images.shape} {self.images.dtype}",
                              field="images")
+        cb = self.colour_bins
+        if cb is not None and (cb.shape != s.shape or cb.dtype != np.uint16):
+            raise InputError(f"colour_bins must be {s.shape} uint16, got {cb.shape} {cb.dtype}", field="colour_bins")
 
     @property
     def n_cameras(self) -> int:
@@ -428,16 +434,17 @@ class Observer:
                 fg = self._difference_mask(small, self._backgrounds[i])
             sils.append(self.clean(fg))
             greys.append(grey)
-        return self._finish(sils, greys)
+        return self._finish(sils, greys, smalls)
 
     def observe_masks(self, masks, frames=None) -> Observation:
         """An :class:`Observation` from ready-made foreground masks (any nonzero pixel is foreground), at full
         or working resolution; with ``frames`` the Canny edges of the frames are used too, else the
         silhouette contours alone.  Masks get the same clean-up as computed ones."""
         masks = self._per_camera(masks, "masks")
-        greys = None
+        greys = smalls = None
         if frames is not None:
-            greys = [f if f.ndim == 2 else cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in self._frames(frames)]
+            smalls = self._frames(frames)
+            greys = [f if f.ndim == 2 else cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in smalls]
         sils = []
         for i, m in enumerate(masks):
             cam = self.full_cameras[i]
@@ -459,7 +466,7 @@ class Observer:
             # area averaging then majority: a working pixel is foreground when most of its area is
             fg = (self._resize(fg, i) >= 128).astype(np.uint8)
             sils.append(self.clean(fg))
-        return self._finish(sils, greys)
+        return self._finish(sils, greys, smalls)
 
     # ----- steps (public so callers and tests can run them alone) -----------------------------------------
     def _difference_mask(self, small: np.ndarray, bg: np.ndarray) -> np.ndarray:
@@ -686,14 +693,17 @@ class Observer:
         out[y0:y1, x0:x1] = np.minimum(d, self.d_max) / self.d_max
         return out
 
-    def _finish(self, sils: list[np.ndarray], greys: list[np.ndarray] | None) -> Observation:
+    def _finish(self, sils: list[np.ndarray], greys: list[np.ndarray] | None,
+                smalls: list[np.ndarray] | None = None) -> Observation:
+        from .appearance import colour_bins
         edges = [self.edges_for(s, None if greys is None else greys[i]) for i, s in enumerate(sils)]
         dist = [self.edge_distance(e) for e in edges]
         pad = self.pad
         mixed = len(set(self.sizes)) > 1
+        bins = None if smalls is None else pad([colour_bins(f) for f in smalls], 0, np.uint16)
         return Observation(silhouettes=pad(sils, 0, np.uint8), edge_dist=pad(dist, 1.0, np.float32),
                            edges=pad(edges, 0, np.uint8), images=None if greys is None else pad(greys, 0, np.uint8),
-                           sizes=tuple(self.sizes) if mixed else None)
+                           sizes=tuple(self.sizes) if mixed else None, colour_bins=bins)
 
     def pad(self, images, value, dtype) -> np.ndarray:
         """``(C, H, W)`` on the canvas (:attr:`working_size`): camera i's image at the top left, ``value``

@@ -592,10 +592,28 @@ def fitness_terms(masks, silhouettes, edge_dist, sizes=None, ranks=None, rank_se
             "outline": o.sum((-2, -1)).astype(np.int64), "edge": (o * e[None]).sum((-2, -1))}
 
 
+def fitness_colour(segments, silhouettes, colour_bins, levels) -> np.ndarray:
+    """The colour term's level sum ``(n, C)`` int64 (raster.cl FIT_COLOUR, clpfpso/appearance.py): over the
+    model pixels inside the silhouette, ``levels[group, class]`` of the group of the pixel's front-most slot
+    (``segments`` ``(n, C, H, W)``, -1 off the model; :data:`clpfpso.appearance.SEGMENT_GROUP`) and the pixel's
+    colour class (``colour_bins`` ``(C, H, W)``)."""
+    from .appearance import SEGMENT_GROUP
+    seg = np.asarray(segments, dtype=np.int64)
+    sil = np.asarray(silhouettes) != 0
+    bins = np.asarray(colour_bins, dtype=np.int64)
+    lv = np.asarray(levels, dtype=np.int64)
+    grp = np.append(np.asarray(SEGMENT_GROUP, np.int64), -1)[seg]  # -1 off the model
+    on = (grp >= 0) & sil[None]
+    val = lv[np.where(on, grp, 0), np.broadcast_to(bins[None], seg.shape)]
+    return np.where(on, val, 0).sum((-2, -1)).astype(np.int64)
+
+
 def fitness_from_terms(area, overlap, outline, edge, silhouette_area, w1: float = 1.0, w2: float = 1.0,
-                       balance: float = 0.5):
-    """f_cam = 1 - f1^w1 f2^w2 (float64), f1 = balance |M&S|/|M| + (1 - balance) |M&S|/|S|, with the edge cases
-    of clpfpso/fitness.py: |M| = 0 -> 1; |S| = 0 -> f1 = 0; |O| = 0 -> f2 = 0; x^0 = 1."""
+                       balance: float = 0.5, colour=None, w3: float = 0.0, n_levels: int = 1):
+    """f_cam = 1 - f1^w1 f2^w2 f3^w3 (float64), f1 = balance |M&S|/|M| + (1 - balance) |M&S|/|S|, with the edge
+    cases of clpfpso/fitness.py: |M| = 0 -> 1; |S| = 0 -> f1 = 0; |O| = 0 -> f2 = 0; x^0 = 1.  ``colour``: the
+    colour term's level sum (:func:`fitness_colour`; None: no colour term), f3 = colour / (n_levels |M&S|),
+    0 when |M&S| = 0."""
     area, overlap, outline = (np.asarray(a, dtype=np.float64) for a in (area, overlap, outline))
     edge = np.asarray(edge, dtype=np.float64)
     S = np.asarray(silhouette_area, dtype=np.float64)
@@ -605,18 +623,26 @@ def fitness_from_terms(area, overlap, outline, edge, silhouette_area, w1: float 
         f2 = np.where(outline > 0, np.clip(1.0 - edge / np.maximum(outline, 1), 0.0, 1.0), 0.0)
     p1 = np.ones_like(f1) if w1 == 0 else f1 ** w1
     p2 = np.ones_like(f2) if w2 == 0 else f2 ** w2
-    return np.where(area > 0, 1.0 - p1 * p2, 1.0)
+    p3 = np.ones_like(f1)
+    if colour is not None and w3 != 0:
+        col = np.asarray(colour, dtype=np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f3 = np.where(overlap > 0, np.clip(col / (n_levels * np.maximum(overlap, 1)), 0.0, 1.0), 0.0)
+        p3 = f3 ** w3
+    return np.where(area > 0, 1.0 - p1 * p2 * p3, 1.0)
 
 
 def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float = 1.0, w2: float = 1.0,
                       mean_over: int | None = None, camera_weights=None, balance: float = 0.5,
-                      contours: str = "outer") -> dict:
+                      contours: str = "outer", w3: float = 0.0, colour_levels=None, colour_bins=None) -> dict:
     """The whole fitness in numpy: trapezoids (Camera.project), per-pixel rasterisation, terms, f_cam, f.
 
     Returns ``fitness`` (n,), ``fcam`` (n, C), ``masks`` (n, C, H, W) bool, ``ranks`` (n, C, H, W) (the
     front-most drawable trapezoid's rank in the front-to-back order, -1 off the model), the ``terms`` and the
     ``trapezoids`` of :func:`fitness_trapezoids`.  ``mean_over`` defaults to the number of cameras;
-    ``contours``: ``"outer"``, ``"internal"``, ``"internal_nonadjacent"`` or ``"exposed"`` (clpfpso/fitness.py)."""
+    ``contours``: ``"outer"``, ``"internal"``, ``"internal_nonadjacent"`` or ``"exposed"`` (clpfpso/fitness.py).
+    ``w3 > 0``: with the colour term of ``colour_levels`` (a ColourModel's ``levels``; None: every level at the
+    top, f3 = 1) and ``colour_bins`` ``(C, H, W)`` (:func:`fitness_colour`; the terms then hold ``colour``)."""
     if contours not in ("outer", "internal", "internal_nonadjacent", "exposed"):
         raise ValueError("contours must be 'outer', 'internal', 'internal_nonadjacent' or 'exposed', "
                          f"got {contours!r}")
@@ -638,7 +664,15 @@ def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float =
                       None if contours in ("outer", "exposed") else ranks,
                       rank_segments if contours == "internal_nonadjacent" else None, exposed=contours == "exposed")
     S = (sil != 0).reshape(C, -1).sum(1)
-    fcam = fitness_from_terms(t["area"], t["overlap"], t["outline"], t["edge"], S[None, :], w1, w2, balance)
+    colour, nlev = None, 1
+    if w3 > 0:
+        from .appearance import LEVELS, NBINS, NGROUPS
+        nlev = LEVELS
+        lv = np.full((NGROUPS, NBINS), LEVELS) if colour_levels is None else colour_levels
+        bins = np.zeros(sil.shape, np.int64) if colour_bins is None else colour_bins
+        colour = t["colour"] = fitness_colour(_segments_of(ranks, rank_segments), sil, bins, lv)
+    fcam = fitness_from_terms(t["area"], t["overlap"], t["outline"], t["edge"], S[None, :], w1, w2, balance,
+                              colour, w3, nlev)
     cw = np.ones(C) if camera_weights is None else np.asarray(camera_weights, np.float64)
     fit = (fcam * cw[None, :]).sum(1) / (C if mean_over is None else mean_over)
     return {"fitness": fit, "fcam": fcam, "masks": masks, "ranks": ranks, "terms": t, "trapezoids": tz}

@@ -11,7 +11,8 @@ from clpfpso.camera import Camera
 from clpfpso.errors import InputError
 from clpfpso.fitness import (HDR_FLOATS, REC_FLOATS, TRAP_FLOATS, FitnessEvaluator, pack_columns,
                              unpack_columns)
-from tolerances import (FITNESS_CV2_MIN_IOU, FITNESS_CV2_SUPERSAMPLE, FITNESS_MASK_MISMATCH_PX,
+from tolerances import (FITNESS_COLOUR_NEUTRAL_ATOL, FITNESS_CV2_MIN_IOU, FITNESS_CV2_SUPERSAMPLE,
+                        FITNESS_MASK_MISMATCH_PX,
                         FITNESS_PIPELINE_ATOL, FITNESS_RANK_MISMATCH_PX, FITNESS_SAME_MASK_ATOL,
                         FITNESS_UV_ATOL_PX)
 
@@ -719,6 +720,18 @@ def test_internal_contours_full_pipeline_matches_the_oracle(dev, contours):
     np.testing.assert_allclose(ev.evaluate(st), got.mean(1), rtol=1e-6, atol=1e-7)
 
 
+def _two_camera_case(rng, W, H):
+    """Two cameras (at W == 47 the second smaller than the canvas: a mixed rig) and their observation, the
+    silhouettes cut to each camera's own size."""
+    cams = cameras(W, H, n=2, radius=2200.0 * max(1.0, 48.0 / H))
+    if W == 47:
+        cams[1] = Camera.look_at("small", 40, 50, eye=(2600.0, -900.0, 1400.0), target=(0, 0, 900), focal_px=36.0)
+    obs = observation(cams, W, H, rng)
+    for c, cam in enumerate(cams):
+        obs.silhouettes[c, cam.height:], obs.silhouettes[c, :, cam.width:] = 0, 0
+    return cams, obs
+
+
 # ---- the exposed outline (contours="exposed") ---------------------------------------------------------------
 @pytest.mark.parametrize("W,H,wg,vec", [(63, 31, 3, True), (64, 32, 5, False), (65, 33, 16, True),
                                         (47, 63, 7, False)])
@@ -729,12 +742,7 @@ def test_exposed_outline_matches_the_oracle_on_the_kernels_masks(dev, W, H, wg, 
     camera smaller than the canvas; the exposed outline is a strict subset of the outer one where a silhouette
     lies next to the model."""
     rng = np.random.default_rng(SEED + 50 + W + wg)
-    cams = cameras(W, H, n=2, radius=2200.0 * max(1.0, 48.0 / H))
-    if W == 47:  # a mixed rig: the second camera is smaller than the canvas
-        cams[1] = Camera.look_at("small", 40, 50, eye=(2600.0, -900.0, 1400.0), target=(0, 0, 900), focal_px=36.0)
-    obs = observation(cams, W, H, rng)
-    for c, cam in enumerate(cams):
-        obs.silhouettes[c, cam.height:], obs.silhouettes[c, :, cam.width:] = 0, 0
+    cams, obs = _two_camera_case(rng, W, H)
     st = poses(rng, 6, spread=150.0)
     ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=wg, vector_spans=vec, contours="exposed")
     ev.set_observation(obs)
@@ -931,3 +939,105 @@ def test_truncation_ceil_floor_match_the_builtins(dev):
     assert np.array_equal(got[:, 0], got[:, 1]) and np.array_equal(got[:, 2], got[:, 3])
     assert np.array_equal(got[:, 1].ravel(), np.ceil(vals).astype(np.int32))
     assert np.array_equal(got[:, 3].ravel(), np.floor(vals).astype(np.int32))
+
+
+# ---- the colour term (w3 > 0, raster.cl FIT_COLOUR; clpfpso/appearance.py) -----------------------------------
+def _colour_case(rng, C, H, W):
+    from clpfpso import appearance as ap
+    levels = rng.integers(0, ap.LEVELS + 1, (ap.NGROUPS, ap.NBINS))
+    bins = rng.integers(0, ap.NBINS, (C, H, W)).astype(np.uint16)
+    return ap.ColourModel(levels), bins
+
+
+def _kernel_segments(ev, st, ranks):
+    """Slot per pixel from the kernel's own ranks and records (-1 off the model)."""
+    rec = ev.records(st)
+    seg = np.full(ranks.shape, -1, np.int64)
+    for p in range(rec.shape[0]):
+        for c in range(rec.shape[1]):
+            nv = int(rec[p, c, 0])
+            slots = rec[p, c, HDR_FLOATS:HDR_FLOATS + nv * TRAP_FLOATS].reshape(nv, TRAP_FLOATS)[:, 11].astype(int)
+            r = ranks[p, c].astype(np.int64)
+            seg[p, c] = np.where(r >= 0, np.append(slots, -1)[np.where(r >= 0, r, nv)], -1)
+    return seg
+
+
+@pytest.mark.parametrize("W,H,wg,vec,serial", [(63, 31, 3, True, False), (64, 32, 5, False, False),
+                                               (65, 33, 16, True, True), (47, 63, 7, True, None),
+                                               (33, 17, 4, False, False)])
+def test_colour_term_matches_the_oracle_on_the_kernels_ranks(dev, W, H, wg, vec, serial):
+    """The colour sum (raster.cl FIT_COLOUR) equals clpfpso.reference.fitness_colour on the kernel's own ranks
+    bit for bit, on the group path (both span paths) and the serial one, small groups, sizes around powers
+    of two and a camera smaller than the canvas; its f_cam is the oracle's formula of those terms; the other
+    four terms are those of the evaluator without it; the fitness path gives the debug path's bits."""
+    from clpfpso import appearance as ap
+    rng = np.random.default_rng(SEED + 70 + W + wg)
+    cams, obs = _two_camera_case(rng, W, H)
+    model, obs.colour_bins = _colour_case(rng, 2, H, W)
+    st = poses(rng, 6, spread=150.0)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=wg, vector_spans=vec, serial=serial, w3=0.7)
+    assert ev.serial is (bool(serial) if serial is not None else not dev.is_gpu)
+    ev.set_colour_model(model)
+    ev.set_observation(obs)
+    d = ev._debug(st)
+    seg = _kernel_segments(ev, st, d["ranks"])
+    want = ref.fitness_colour(seg, obs.silhouettes, obs.colour_bins, model.levels)
+    assert want.sum() > 0
+    np.testing.assert_array_equal(d["terms"][..., 4], want)
+    t = d["terms"].astype(np.float64)
+    S = (obs.silhouettes != 0).reshape(2, -1).sum(1)
+    fc = ref.fitness_from_terms(t[..., 0], t[..., 1], t[..., 2], t[..., 3], S[None], 1.0, 1.0, 0.5, t[..., 4], 0.7,
+                                ap.LEVELS)
+    np.testing.assert_allclose(d["fcam"], fc, atol=1e-6)
+    plain = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=wg, vector_spans=vec, serial=serial)
+    plain.set_observation(obs)
+    dp = plain._debug(st)
+    np.testing.assert_array_equal(dp["terms"][..., :4], d["terms"][..., :4])
+    assert np.all(dp["terms"][..., 4] == 0)
+    np.testing.assert_array_equal(dp["masks"], d["masks"])
+    assert np.any(dp["fcam"] != d["fcam"])
+    np.testing.assert_array_equal(ev.evaluate_per_camera(st), d["fcam"])
+
+
+def test_colour_term_full_pipeline_matches_the_oracle(dev):
+    """fitness_reference(w3=...) against the whole device pipeline, where the masks agree; without a model the
+    term is 1 (the fitness of w3 = 0)."""
+    W, H = 64, 48
+    rng = np.random.default_rng(SEED + 80)
+    cams = cameras(W, H, n=3)
+    obs = observation(cams, W, H, rng)
+    model, obs.colour_bins = _colour_case(rng, 3, H, W)
+    st = poses(rng, 8)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=8, w3=1.5)
+    ev.set_colour_model(model)
+    ev.set_observation(obs)
+    got = ev.evaluate_per_camera(st)
+    want = ref.fitness_reference(BODY, cams, st, obs.silhouettes, obs.edge_dist, w3=1.5, colour_levels=model.levels,
+                                 colour_bins=obs.colour_bins)
+    same = np.all(ev.render(st) == want["masks"], axis=(2, 3))
+    assert same.mean() > 0.8
+    np.testing.assert_allclose(got[same], want["fcam"][same], atol=FITNESS_SAME_MASK_ATOL)
+    plain = ref.fitness_reference(BODY, cams, st, obs.silhouettes, obs.edge_dist)
+    assert np.all(want["fcam"] >= plain["fcam"] - 1e-12)  # f3 <= 1 only ever worsens a camera's fitness
+    ev.set_colour_model(None)
+    ev.set_observation(obs)
+    plain_ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=8)
+    plain_ev.set_observation(obs)
+    np.testing.assert_allclose(ev.evaluate_per_camera(st), plain_ev.evaluate_per_camera(st), rtol=0,
+                               atol=FITNESS_COLOUR_NEUTRAL_ATOL)
+
+
+def test_colour_term_needs_colour_bins(dev):
+    from clpfpso import appearance as ap
+    W, H = 32, 24
+    cams = cameras(W, H, n=1)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), w3=1.0)
+    ev.set_colour_model(ap.ColourModel(np.zeros((ap.NGROUPS, ap.NBINS), np.uint8)))
+    obs = Obs(np.zeros((1, H, W), np.uint8), np.ones((1, H, W), np.float32))
+    with pytest.raises(InputError, match="colour_bins"):
+        ev.set_observation(obs)
+    obs.colour_bins = np.zeros((1, H, W - 1), np.uint16)
+    with pytest.raises(InputError, match="colour_bins"):
+        ev.set_observation(obs)
+    with pytest.raises(InputError, match="ColourModel"):
+        ev.set_colour_model(np.zeros((8, 576)))

@@ -45,6 +45,13 @@ def _run(dev, algorithm, fused, frames=4, **kw):
     body = BodyModel()
     cams = _cameras()
     init, obs = _observations(dev, body, cams, frames)
+    if kw.get("w3"):  # the colour term: random colour classes and a random colour model
+        from types import SimpleNamespace
+        from clpfpso import appearance as ap
+        rng = np.random.default_rng(11)
+        kw["colour_model"] = ap.ColourModel(rng.integers(0, ap.LEVELS + 1, (ap.NGROUPS, ap.NBINS)))
+        obs = [SimpleNamespace(silhouettes=s, edge_dist=e,
+                               colour_bins=rng.integers(0, ap.NBINS, s.shape).astype(np.uint16)) for s, e in obs]
     t = Tracker(body, cams, algorithm=algorithm, device=dev, size=(W, H), seed=5, fused=fused, **kw)
     assert t.fused == fused
     t.initialize(state=init)
@@ -66,6 +73,8 @@ CASES = {
     "pfpso-odd": dict(particles=33, iterations=4, swarms=5, swap_legs=0.25, resample="stratified", limb_jump=0.2),
     "apf": dict(particles=65, layers=3),
     "pfpso-contours": dict(particles=24, iterations=3, swarms=2, contours="internal"),  # the rank planes too
+    "pfpso-colour": dict(particles=24, iterations=3, swarms=2, w3=0.8),  # the colour planes and rank planes
+    "pf-colour": dict(particles=64, w3=1.0),
 }
 
 
@@ -80,7 +89,7 @@ def test_fused_and_unfused_give_the_same_bits(dev, case):
     assert np.ptp(a[:, 0]) > 0
 
 
-@pytest.mark.parametrize("case", ["pf", "pfpso-odd", "apf", "pso-swarms"])
+@pytest.mark.parametrize("case", ["pf", "pfpso-odd", "apf", "pso-swarms", "pfpso-colour"])
 def test_serial_raster_gives_the_group_bits_in_every_epilogue(dev, case, monkeypatch):
     """The serial raster (one work-item per record, raster.cl FIT_SERIAL, the default on CPUs) and the
     work-group raster give the same estimates bit for bit through the fused epilogues (combine, p_best and

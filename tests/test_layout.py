@@ -25,7 +25,7 @@ def test_every_kernel_file_builds_with_the_layout_defines(dev):
     ("project.cl", "CAMERA_FLOATS", 31), ("fitness_project.cl", "CAMERA_FLOATS", 33),
     ("kinematics.cl", "BODY_PACKED_FLOATS", 41), ("kinematics.cl", "BODY_NSEG", 10),
     ("raster.cl", "FIT_NSEG", 12), ("raster.cl", "FIT_REC_FLOATS", 100), ("fitness_project.cl", "FIT_TRAP_FLOATS", 11),
-    ("raster.cl", "FIT_NTRAP", 11), ("fitness_project.cl", "FIT_NTRAP", 13),
+    ("raster.cl", "FIT_NTRAP", 11), ("fitness_project.cl", "FIT_NTRAP", 13), ("raster.cl", "FIT_COLOUR_GROUPS", 7),
     ("search.cl", "RESAMPLE_SYSTEMATIC", 3), ("reduce.cl", "REDUCE_FLAG_ALL_NEGINF", 8),
 ])
 def test_a_disagreeing_define_stops_the_build(dev, f, name, wrong):

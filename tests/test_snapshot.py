@@ -74,3 +74,33 @@ def test_snapshot_cannot_add_or_reach_other_attributes(dev, tiny_sequence, key):
     with pytest.raises(InputError, match="does not fit this tracker"):
         restore(c, snap)
     assert not hasattr(c, "brand_new_field")
+
+
+def test_snapshot_keeps_the_colour_model(dev, tiny_sequence):
+    """A tracker with the colour term (w3 > 0) learned its colour model at its first frame: the snapshot keeps
+    it, so the resumed tracker continues bit for bit instead of learning another from the frame it resumes at;
+    a tracker without the colour term refuses such a snapshot."""
+    seq = tiny_sequence
+    obs = make_observer(seq, WORK)
+    frames = [observe_frame(seq, obs, i) for i in range(5)]
+    body = seq.body if seq.body is not None else BodyModel.from_joints(seq.ground_truth[0])
+
+    def make(w3=1.0):
+        return Tracker(body, obs.cameras, algorithm="pfpso", seed=4, device=dev, fps=seq.fps,
+                       size=obs.working_size, w3=w3, **SMALL["pfpso"])
+    a = make()
+    a.initialize(joints=seq.ground_truth[0])
+    ref = [a.step(o).state for o in frames]
+    b = make()
+    b.initialize(joints=seq.ground_truth[0])
+    for o in frames[:2]:
+        b.step(o)
+    snap = snapshot(b)
+    np.testing.assert_array_equal(snap["colour_levels"], b.colour_model.levels)
+    c = make()
+    restore(c, snap)
+    np.testing.assert_array_equal(c.colour_model.levels, b.colour_model.levels)
+    got = [c.step(o).state for o in frames[2:]]
+    np.testing.assert_array_equal(np.array(got), np.array(ref[2:]))
+    with pytest.raises(InputError, match="colour"):
+        restore(make(w3=0.0), snap)

@@ -542,3 +542,44 @@ def test_internal_contours_reach_the_trackers_fitness(dev, tiny_sequence):
     assert "contours" not in _tracker(dev, tiny_sequence, "pf", particles=8)[0].settings()
     with pytest.raises(InputError, match="contours"):
         _tracker(dev, tiny_sequence, "pf", particles=8, contours="inner")
+
+
+def test_colour_term_learns_its_model_at_the_first_frame_and_reaches_the_fitness(dev, tiny_sequence):
+    """Tracker(w3=...) learns the colour model from the initial pose and the first frame it steps
+    (clpfpso.appearance.learn on the same inputs gives the same levels), keeps it over the sequence, a new
+    initialize() forgets it; the estimate's fitness is the colour evaluator's; the settings name w3; a given
+    model is used as it is; observations without colour classes are a clear error."""
+    from types import SimpleNamespace
+    from clpfpso import appearance as ap
+    from clpfpso.errors import InputError
+    from clpfpso.fitness import FitnessEvaluator
+    seq = tiny_sequence
+    t, obs = _tracker(dev, seq, "pfpso", w3=1.0, seed=2, **SMALL["pfpso"])
+    assert t.colour and t.colour_model is None and t.settings()["fitness_weights"]["w3"] == 1.0
+    o0, o1 = observe_frame(seq, obs, 0), observe_frame(seq, obs, 1)
+    assert o0.colour_bins is not None and o0.colour_bins.shape == o0.silhouettes.shape
+    x0 = t.state.copy()
+    t.step(o0)
+    want = ap.learn(t.body, obs.cameras, x0, o0, obs.working_size)
+    np.testing.assert_array_equal(t.colour_model.levels, want.levels)
+    model = t.colour_model
+    est = t.step(o1)
+    assert t.colour_model is model  # kept, not re-learned
+    ev = FitnessEvaluator(dev, t.body, obs.cameras, size=obs.working_size, w3=1.0)
+    ev.set_colour_model(model)
+    ev.set_observation(o1)
+    assert abs(ev.evaluate(est.state[None])[0] - est.fitness) < 1e-6
+    plain = FitnessEvaluator(dev, t.body, obs.cameras, size=obs.working_size)
+    plain.set_observation(o1)
+    assert plain.evaluate(est.state[None])[0] < est.fitness, "f3 < 1 worsens the fitness of the same pose"
+    t.initialize(joints=seq.ground_truth[0])
+    assert t.colour_model is None
+    given, _ = _tracker(dev, seq, "pso", w3=0.5, colour_model=model, **SMALL["pso"])
+    given.step(o1)
+    assert given.colour_model is model
+    given.initialize(joints=seq.ground_truth[0])
+    assert given.colour_model is model  # a given model stays
+    assert "w3" not in _tracker(dev, seq, "pf", particles=8)[0].settings()["fitness_weights"]
+    bare, _ = _tracker(dev, seq, "pf", particles=8, w3=1.0)
+    with pytest.raises(InputError, match="colour_bins"):
+        bare.step(SimpleNamespace(silhouettes=o0.silhouettes, edge_dist=o0.edge_dist))

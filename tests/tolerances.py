@@ -82,6 +82,10 @@ FITNESS_SAME_MASK_ATOL = 1e-5
 # Whole pipeline vs oracle (masks may differ by FITNESS_MASK_MISMATCH_PX): one pixel moves f1 by at most
 # ~1/|M| and f2 by ~1/|O|; the test models have |M| >= ~100 and |O| >= ~80 pixels, so 2 pixels -> < 0.03.
 # Most cases are identical masks and agree to FITNESS_SAME_MASK_ATOL; this bound is for the rare others.
+# The colour term without a model (every level at the top: f3 = 1 exactly) against the fitness of w3 = 0:
+# f_cam = 1 - f1^w1 f2^w2 f3^w3 is one more product, which the compiler may contract into a different fused
+# multiply-add than 1 - f1^w1 f2^w2: one rounding of a value in [0, 1], at most 2^-24 apart.
+FITNESS_COLOUR_NEUTRAL_ATOL = 2.0 ** -23
 FITNESS_PIPELINE_ATOL = 0.03
 # Front-most trapezoid per pixel (contours="internal"): besides the mask's mismatches, a pixel whose centre
 # lies within the corner error of the edge of a nearer trapezoid *inside* a farther one may take either rank

@@ -61,6 +61,10 @@
  *            person ends here" and the silhouette agrees or the model spills out.  An outline pixel whose
  *            non-model neighbours are all silhouette (a garment, hair or a prop the cones do not describe, next
  *            to the model) is left to the overlap terms: an image edge is not to be expected there.
+ *   colour   (FIT_COLOUR = L levels > 0) sum over M & S of the pixel's colour level of its front-most part's
+ *            group (0..L; clpfpso/appearance.py): the planes after the silhouette in silbits hold, per group g
+ *            and level j < L, the silhouette pixels whose colour class has level > j, so the sum is one popcount
+ *            per (group, level) of the pixels of each rank (the rank planes, as for the internal contours)
  *   edge     sum of edge_dist over O (edge_dist in [0, 1], distance to the nearest image edge, normalised),
  *            summed one run of consecutive outline rows at a time from per-word inclusive prefix sums of the
  *            map, P[c, x, w, b] = sum of edge_dist[c, 32 w .. 32 w + b, x] (made on the host once per frame;
@@ -72,21 +76,24 @@
  *   f1 = |S| > 0 ? b |M&S|/|M| + (1 - b) |M&S|/|S| : 0                    (empty silhouette: f1 = 0 -> f_cam = 1)
  *        b = balance in [0, 1], the weight of the model side (0.5: the paper's symmetric two-way overlap)
  *   f2 = |O| > 0 ? clamp(1 - edge / |O|, 0, 1) : 0
- *   f_cam = 1 - f1^w1 f2^w2,  with x^0 = 1 (also for x = 0)
+ *   f3 = |M&S| > 0 ? colour / (L |M&S|) : 0                                (FIT_COLOUR only; else f3^w3 = 1)
+ *   f_cam = 1 - f1^w1 f2^w2 f3^w3,  with x^0 = 1 (also for x = 0)
  *
  * Kernels
- *   fitness_raster   rec, silbits, edp, silarea, ncam, w1, w2, balance -> fcam (n*ncam) [, terms (n*ncam, 4)]
+ *   fitness_raster   rec, silbits, edp, silarea, ncam, w1, w2, balance, w3 -> fcam (n*ncam) [, terms (n*ncam, 5)]
  *                    [, masks (n*ncam, NWORDS, W), outlines (n*ncam, NWORDS, W)]     (FIT_TERMS / FIT_RENDER)
  *   fitness_combine  fcam (n, ncam), camw (ncam) -> fitness (n) = scale * sum over cameras of camw * fcam
  *
  * Macros: FIT_IMG_W, FIT_IMG_H (working image size), FIT_WG (work-group size, >= 3; the kernel requires it,
  * or with FIT_SERIAL 1 groups of one work-item whose results are those of FIT_WG), FIT_SERIAL (above),
- * FIT_TERMS (also write the 4 raw terms), FIT_RENDER (also write the painted and outline masks),
+ * FIT_TERMS (also write the 5 raw terms), FIT_RENDER (also write the painted and outline masks),
  * FIT_VECTOR_SPANS (1: all spans of a column in one float16 computation, for CPUs; 0: one overlapping
  * trapezoid at a time, for GPUs; the same results), FIT_CONTOURS (0: outer outline only; 1: also the internal
  * contours between visible parts, see "outline" above; with FIT_RENDER it also writes the rank planes,
  * ranks (n*ncam, FIT_RANK_BITS, NWORDS, W), as the last argument), FIT_EXPOSED (1: the outer outline's
- * exposed pixels only, see "outline").
+ * exposed pixels only, see "outline"), FIT_COLOUR (0: no colour term; L > 0: the colour term with L levels,
+ * see "colour"; silbits then holds 1 + FIT_COLOUR_GROUPS * L planes per camera, and with FIT_RENDER the rank
+ * planes are written as for FIT_CONTOURS).
  */
 #ifndef CLPFPSO_RASTER_CL
 #define CLPFPSO_RASTER_CL
@@ -151,7 +158,23 @@
 #if FIT_SERIAL && FIT_EPILOGUE == FIT_EPILOGUE_PBEST && FIT_GROUP_ARGMIN
 #error "a serial raster's group is its one work-item: FIT_GROUP_ARGMIN 0"
 #endif
-/* bit planes of the front-most trapezoid's rank per pixel (FIT_CONTOURS 1): ranks < 2^4 = 16 >= FIT_NTRAP */
+#ifndef FIT_COLOUR
+#define FIT_COLOUR 0
+#endif
+/* part groups of the colour term (clpfpso/appearance.py GROUPS) and the group of each trapezoid slot: the 11
+ * segments and the skirt panel (appearance.SEGMENT_GROUP; tests/test_appearance.py checks) */
+#ifndef FIT_COLOUR_GROUPS
+#define FIT_COLOUR_GROUPS 8
+#endif
+#define FIT_SEG_GROUP {0, 1, 2, 3, 4, 3, 4, 5, 6, 5, 6, 7}
+#if FIT_COLOUR_GROUPS != 8
+#error "raster.cl's FIT_SEG_GROUP is written for 8 colour groups (clpfpso/layout.py disagrees)"
+#endif
+/* planes per camera in silbits: the silhouette, then (FIT_COLOUR) the colour planes of each group and level */
+#define FIT_SIL_PLANES (1 + FIT_COLOUR_GROUPS * FIT_COLOUR)
+/* the front-most trapezoid's rank per pixel is kept for the internal contours and for the colour term */
+#define FIT_RANKS (FIT_CONTOURS || FIT_COLOUR)
+/* bit planes of the front-most trapezoid's rank per pixel (FIT_RANKS): ranks < 2^4 = 16 >= FIT_NTRAP */
 #define FIT_RANK_BITS 4
 /* parent segment of each trapezoid slot (-1: the root), clpfpso.body.SEGMENT_PARENT, and the skirt panel (slot
  * 11) hangs from the pelvis (tests/test_fitness.py checks) */
@@ -214,7 +237,7 @@ inline void raster_paint_span(__local uint *lmask, int slot, int r0, int r1)
     }
 }
 
-#if FIT_CONTOURS
+#if FIT_RANKS
 /* As raster_paint_span, and the newly painted rows get rank t in the bit planes lrank. */
 inline void raster_paint_span_ranked(__local uint *lmask, __local uint *lrank, int slot, int r0, int r1, int t)
 {
@@ -247,6 +270,25 @@ inline uint raster_rank_gt(const uint *a, const uint *b)
         eq &= ~(a[k] ^ b[k]);
     }
     return gt;
+}
+#endif
+
+#if FIT_COLOUR
+/* The colour sum of model word m (rank planes rk) of column x, word w: each rank's pixels (grp: the rank's
+ * colour group) against that group's level planes (cpl: the camera's colour planes, [(g L + j) NWORDS + w] W
+ * + x, already and-ed with the silhouette), lowest rank first, until every model pixel was labelled. */
+inline uint raster_colour_word(const uint m, const uint *rk, const int *grp, const int nvalid,
+                               __global const uint *cpl, const int w, const int x)
+{
+    uint acc = 0u, left = m;
+    for (int t = 0; t < nvalid && left; ++t) {
+        const uint e = left & raster_rank_eq(rk, t);
+        if (!e) continue;
+        left &= ~e;
+        __global const uint *gp = cpl + ((size_t)grp[t] * FIT_COLOUR * FIT_NWORDS + w) * FIT_IMG_W + x;
+        for (int j = 0; j < FIT_COLOUR; ++j) acc += popcount(e & gp[(size_t)j * FIT_NWORDS * FIT_IMG_W]);
+    }
+    return acc;
 }
 #endif
 
@@ -415,14 +457,20 @@ inline float raster_pow01(float x, float w)
 
 /* Fitness of one camera from its terms (the formula of the header comment). */
 inline float raster_camera_fitness(uint area, uint overlap, uint outline, float edge, float silarea,
-                                   float w1, float w2, float balance)
+                                   float w1, float w2, float balance, uint colour, float w3)
 {
     if (area == 0u) return 1.0f;
     /* balance 0.5 gives the same bits as 0.5 (a + b): halving is exact */
     float f1 = (silarea > 0.0f) ? balance * ((float)overlap / (float)area)
                                   + (1.0f - balance) * ((float)overlap / silarea) : 0.0f;
     float f2 = (outline > 0u) ? clamp(1.0f - edge / (float)outline, 0.0f, 1.0f) : 0.0f;
+#if FIT_COLOUR
+    const float f3 = (overlap > 0u) ? clamp((float)colour / ((float)FIT_COLOUR * (float)overlap), 0.0f, 1.0f)
+                                    : 0.0f;
+    return 1.0f - raster_pow01(f1, w1) * raster_pow01(f2, w2) * raster_pow01(f3, w3);
+#else
     return 1.0f - raster_pow01(f1, w1) * raster_pow01(f2, w2);
+#endif
 }
 
 /* fitness of particle p from its cameras' f_cam, in camera order (fitness_combine and the fused epilogue) */
@@ -497,14 +545,15 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                     __global const float *edp,      /* (ncam, W, NWORDS, 32): edge distance prefix sums per word */
                     __global const float *silarea,  /* (ncam) silhouette pixel counts */
                     const uint ncam, const float w1, const float w2, const float balance,
+                    const float w3,                 /* the colour term's weight (read with FIT_COLOUR only) */
                     __global float *fcam            /* (n * ncam) */
 #if FIT_TERMS
-                    , __global float *terms         /* (n * ncam, 4): area, overlap, outline, edge */
+                    , __global float *terms         /* (n * ncam, 5): area, overlap, outline, edge, colour */
 #endif
 #if FIT_RENDER
                     , __global uint *masks          /* (n * ncam, FIT_NWORDS, W) painted model masks */
                     , __global uint *outlines       /* (n * ncam, FIT_NWORDS, W) outline masks */
-#if FIT_CONTOURS
+#if FIT_RANKS
                     , __global uint *ranks          /* (n * ncam, FIT_RANK_BITS, FIT_NWORDS, W) rank planes */
 #endif
 #endif
@@ -526,14 +575,14 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #if !FIT_SERIAL
     __local uint lmask[FIT_NWORDS * FIT_WG];
 #endif
-#if FIT_CONTOURS
+#if FIT_RANKS && !FIT_SERIAL
     __local uint lrank[FIT_RANK_BITS * FIT_NWORDS * FIT_WG];  /* [(k * NWORDS + w) * WG + slot] */
 #endif
 #if FIT_CONTOURS == 2
     __local int lpair[2 * FIT_NPAIRS];  /* (nearer rank, farther rank) of each joint; -1 when not both drawn */
 #endif
 #if !FIT_SERIAL
-    __local uint lred_u[3 * FIT_WG];
+    __local uint lred_u[4 * FIT_WG];
     __local float lred_f[FIT_WG];
 #endif
 #if FIT_EPILOGUE
@@ -544,7 +593,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     const uint g = get_group_id(0);
     const uint c = g % ncam;
 #if FIT_EPILOGUE  /* batch.cl: the sequence's blocks (its observation, records, particles, swarms, estimate) */
-    BATCH_SHIFT(rec, n * ncam * FIT_REC_FLOATS); BATCH_SHIFT(silbits, ncam * FIT_NWORDS * FIT_IMG_W);
+    BATCH_SHIFT(rec, n * ncam * FIT_REC_FLOATS); BATCH_SHIFT(silbits, ncam * FIT_SIL_PLANES * FIT_NWORDS * FIT_IMG_W);
     BATCH_SHIFT(edp, ncam * FIT_IMG_W * FIT_NWORDS * 32); BATCH_SHIFT(silarea, ncam); BATCH_SHIFT(fcam, n * ncam);
     BATCH_SHIFT(counts, 2 * n + 1); BATCH_SHIFT(f_out, n); BATCH_SHIFT(xs, n * NDOF); BATCH_SHIFT(pbest, n * NDOF);
     BATCH_SHIFT(pbest_f, n); BATCH_SHIFT(gbest_idx, n); BATCH_SHIFT(gbest_f, n); BATCH_SHIFT(lw, n);
@@ -592,14 +641,26 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #endif
     barrier(CLK_LOCAL_MEM_FENCE);
 
-    uint acc_area = 0u, acc_ov = 0u, acc_out = 0u;
+    uint acc_area = 0u, acc_ov = 0u, acc_out = 0u, acc_col = 0u;
     float acc_edge = 0.0f;
-    __global const uint *sil = silbits + (size_t)c * FIT_NWORDS * FIT_IMG_W;
+    __global const uint *sil = silbits + (size_t)c * FIT_SIL_PLANES * FIT_NWORDS * FIT_IMG_W;
+#if FIT_COLOUR
+    __global const uint *cpl = sil + FIT_NWORDS * FIT_IMG_W;  /* the colour planes after the silhouette */
+    int grp[FIT_NTRAP];  /* colour group of each rank (the record's trapezoids, front to back) */
+    {
+        const int seg_group[FIT_NTRAP] = FIT_SEG_GROUP;
+        for (int t = 0; t < FIT_NTRAP; ++t)
+            grp[t] = seg_group[(int)clamp(r[FIT_HDR_FLOATS + t * FIT_TRAP_FLOATS + 11], 0.0f, (float)(FIT_NTRAP - 1))];
+    }
+#endif
     __global const float *ed = edp + (size_t)c * FIT_IMG_W * FIT_NWORDS * 32;
 
 #if FIT_SERIAL
     /* ---- serial raster (FIT_SERIAL; header comment "Serial raster") ---- */
     uint ring[3 * FIT_NWORDS];  /* the mask words of the last three columns painted: column bx0 + i in slot (i + 1) % 3 */
+#if FIT_RANKS
+    uint rring[3 * FIT_RANK_BITS * FIT_NWORDS];  /* their rank planes, [(slot * RANK_BITS + k) * NWORDS + w] */
+#endif
     float lane_edge[FIT_WG];    /* the edge sums of the group path's work-items */
     for (int l = 0; l < FIT_WG; ++l) lane_edge[l] = 0.0f;
     const int nx = (nvalid > 0 && bx0 <= bx1) ? bx1 - bx0 + 1 : 0;
@@ -607,17 +668,43 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     for (int i = -1; nx > 0 && i <= nx; ++i) {
         const int x = bx0 + i;  /* painted now: bx0 - 1 .. bx1 + 1 (the halo columns too) */
         uint *col = ring + ((i + 1) % 3) * FIT_NWORDS;
+#if FIT_RANKS
+        uint *rcol = rring + ((i + 1) % 3) * FIT_RANK_BITS * FIT_NWORDS;
+#endif
         if (x < 0 || x >= cw) {
             for (int w = wlo; w <= whi; ++w) col[w] = 0xffffffffu;  /* outside = model */
+#if FIT_RANKS
+            for (int k = 0; k < FIT_RANK_BITS; ++k)
+                for (int w = wlo; w <= whi; ++w) rcol[k * FIT_NWORDS + w] = 0u;
+#endif
         } else {
             int16 r0, r1;
             raster_vector_spans(ltrap, (float)x, ch, by0, by1, &r0, &r1);
+#if FIT_RANKS
+            /* front to back over the lanes: each pixel gets the rank of the first span holding it */
+            for (int w = wlo; w <= whi; ++w) {
+                uint bl[FIT_VLANES];
+                vstore16(raster_lane_bits(r0, r1, w), 0, bl);
+                uint painted = 0u, pl[FIT_RANK_BITS] = {0u, 0u, 0u, 0u};
+                for (int t = 0; t < nvalid; ++t) {
+                    const uint nw = bl[t] & ~painted;
+                    painted |= nw;
+                    for (int k = 0; k < FIT_RANK_BITS; ++k) pl[k] |= ((t >> k) & 1) ? nw : 0u;
+                }
+                col[w] = painted;  /* = the OR of all lanes (lanes >= nvalid are empty) */
+                for (int k = 0; k < FIT_RANK_BITS; ++k) rcol[k * FIT_NWORDS + w] = pl[k];
+            }
+#else
             for (int w = wlo; w <= whi; ++w) col[w] = raster_or_lanes(raster_lane_bits(r0, r1, w));
+#endif
         }
         if (i < 1) continue;
         /* ---- count column xo = x - 1, now that both its neighbours are painted ---- */
         const int xo = x - 1;
         const uint *cleft = ring + ((i + 2) % 3) * FIT_NWORDS, *cmid = ring + (i % 3) * FIT_NWORDS;
+#if FIT_RANKS
+        const uint *rmid = rring + (i % 3) * FIT_RANK_BITS * FIT_NWORDS;
+#endif
         float edge = lane_edge[lane];
         uint prev = (wlo == 0) ? 0xffffffffu : 0u;
 #if FIT_EXPOSED
@@ -631,6 +718,10 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
             const uint next = (w < whi) ? cmid[w + 1] : ((32 * (w + 1) >= ch) ? 0xffffffffu : 0u);
             const uint below = (32 * (w + 1) <= ch) ? 0u : (0xffffffffu << (ch - 32 * w));
             uint outl = 0u;
+#if FIT_RANKS
+            uint rk[FIT_RANK_BITS];
+            for (int k = 0; k < FIT_RANK_BITS; ++k) rk[k] = rmid[k * FIT_NWORDS + w];
+#endif
             if (m) {
 #if !FIT_EXPOSED
                 const uint sw = sil[w * FIT_IMG_W + xo], sprev = 0u;  /* loaded only under the model */
@@ -638,10 +729,17 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                 outl = raster_outline_word(m, cleft[w], col[w], prev, next, below, sil, w, xo, sw, sprev);
                 raster_count_word(m, outl, sw, ed + ((size_t)xo * FIT_NWORDS + w) * 32, &acc_area, &acc_ov,
                                   &acc_out, &edge);
+#if FIT_COLOUR
+                acc_col += raster_colour_word(m, rk, grp, nvalid, cpl, w, xo);
+#endif
             }
 #if FIT_RENDER
             masks[((size_t)g * FIT_NWORDS + w) * FIT_IMG_W + xo] = m;
             outlines[((size_t)g * FIT_NWORDS + w) * FIT_IMG_W + xo] = outl;
+#if FIT_RANKS
+            for (int k = 0; k < FIT_RANK_BITS; ++k)
+                ranks[(((size_t)g * FIT_RANK_BITS + k) * FIT_NWORDS + w) * FIT_IMG_W + xo] = rk[k];
+#endif
 #endif
             prev = m;
 #if FIT_EXPOSED
@@ -658,7 +756,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
         for (uint st = p2 >> 1; st > 0u; st >>= 1)
             for (uint l = 0u; l < st && l + st < (uint)FIT_WG; ++l) lane_edge[l] += lane_edge[l + st];
     }
-    const uint t_area = acc_area, t_ov = acc_ov, t_out = acc_out;
+    const uint t_area = acc_area, t_ov = acc_ov, t_out = acc_out, t_col = acc_col;
     const float t_edge = lane_edge[0];
 #else
     /* The chunk loop carries barriers, so its trip count must be uniform over the group: it is (nvalid and the
@@ -673,7 +771,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                 /* past the box and its right halo column: nobody reads this slot */
             } else if (x < 0 || x >= cw) {
                 for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0xffffffffu;  /* outside = model */
-#if FIT_CONTOURS
+#if FIT_RANKS
                 for (int k = 0; k < FIT_RANK_BITS; ++k)
                     for (int w = wlo; w <= whi; ++w) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
 #endif
@@ -685,7 +783,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                 /* each word is the OR of the bits of all spans, computed for all lanes at once */
                 for (int w = wlo; w <= whi; ++w) {
                     const uint16 bits = raster_lane_bits(r0, r1, w);
-#if FIT_CONTOURS
+#if FIT_RANKS
                     /* front to back over the lanes: each pixel gets the rank of the first span holding it */
                     uint bl[FIT_VLANES];
                     vstore16(bits, 0, bl);
@@ -703,7 +801,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                 }
 #else
                 for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0u;
-#if FIT_CONTOURS
+#if FIT_RANKS
                 for (int k = 0; k < FIT_RANK_BITS; ++k)
                     for (int w = wlo; w <= whi; ++w) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = 0u;
 #endif
@@ -716,7 +814,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                     int r1 = (int)floor(clamp(span.y, -1.0f, (float)ch));
                     r0 = max(r0, by0);  /* = max(r0, 0) up to float rounding at a corner */
                     r1 = min(r1, by1);
-#if FIT_CONTOURS
+#if FIT_RANKS
                     if (r0 <= r1) raster_paint_span_ranked(lmask, lrank, lid, r0, r1, t);
 #else
                     if (r0 <= r1) raster_paint_span(lmask, lid, r0, r1);
@@ -733,7 +831,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                 /* silhouette word above the first one (its top bit is the row above the box) */
                 uint sprev = (wlo > 0) ? sil[(wlo - 1) * FIT_IMG_W + x] : 0u;
 #endif
-#if FIT_CONTOURS
+#if FIT_RANKS
                 /* rank planes of this word, of the previous one (0 above the box / the image: never greater) */
                 uint rk[FIT_RANK_BITS], rprev[FIT_RANK_BITS] = {0u, 0u, 0u, 0u};
 #endif
@@ -742,7 +840,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #if FIT_EXPOSED
                     const uint sw = sil[w * FIT_IMG_W + x];  /* this word's silhouette (also the next word's "up") */
 #endif
-#if FIT_CONTOURS
+#if FIT_RANKS
                     for (int k = 0; k < FIT_RANK_BITS; ++k) rk[k] = lrank[(k * FIT_NWORDS + w) * FIT_WG + lid];
 #endif
                     /* the word after the box's last: outside the image (= model) when it starts at or past
@@ -795,11 +893,14 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #endif
                         raster_count_word(m, outl, sw, ed + ((size_t)x * FIT_NWORDS + w) * 32, &acc_area, &acc_ov,
                                           &acc_out, &acc_edge);
+#if FIT_COLOUR
+                        acc_col += raster_colour_word(m, rk, grp, nvalid, cpl, w, x);
+#endif
                     }
 #if FIT_RENDER
                     masks[((size_t)g * FIT_NWORDS + w) * FIT_IMG_W + x] = m;
                     outlines[((size_t)g * FIT_NWORDS + w) * FIT_IMG_W + x] = outl;
-#if FIT_CONTOURS
+#if FIT_RANKS
                     for (int k = 0; k < FIT_RANK_BITS; ++k)
                         ranks[(((size_t)g * FIT_RANK_BITS + k) * FIT_NWORDS + w) * FIT_IMG_W + x] = rk[k];
 #endif
@@ -808,7 +909,7 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
 #if FIT_EXPOSED
                     sprev = sw;
 #endif
-#if FIT_CONTOURS
+#if FIT_RANKS
                     for (int k = 0; k < FIT_RANK_BITS; ++k) rprev[k] = rk[k];
 #endif
                 }
@@ -821,25 +922,28 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
     lred_u[lid] = acc_area;
     lred_u[FIT_WG + lid] = acc_ov;
     lred_u[2 * FIT_WG + lid] = acc_out;
+    lred_u[3 * FIT_WG + lid] = acc_col;
     lred_f[lid] = acc_edge;
 #define RASTER_SUM_STEP(a, b) {                                                                  \
         lred_u[a] += lred_u[b];                                                                 \
         lred_u[FIT_WG + (a)] += lred_u[FIT_WG + (b)];                                           \
         lred_u[2 * FIT_WG + (a)] += lred_u[2 * FIT_WG + (b)];                                   \
+        lred_u[3 * FIT_WG + (a)] += lred_u[3 * FIT_WG + (b)];                                   \
         lred_f[a] += lred_f[b];                                                                 \
     }
     CLPFPSO_WG_REDUCE(lid, FIT_WG, RASTER_SUM_STEP);
 #undef RASTER_SUM_STEP
-    const uint t_area = lred_u[0], t_ov = lred_u[FIT_WG], t_out = lred_u[2 * FIT_WG];
+    const uint t_area = lred_u[0], t_ov = lred_u[FIT_WG], t_out = lred_u[2 * FIT_WG], t_col = lred_u[3 * FIT_WG];
     const float t_edge = lred_f[0];
 #endif
     if (lid == 0) {
-        fcam[g] = raster_camera_fitness(t_area, t_ov, t_out, t_edge, silarea[c], w1, w2, balance);
+        fcam[g] = raster_camera_fitness(t_area, t_ov, t_out, t_edge, silarea[c], w1, w2, balance, t_col, w3);
 #if FIT_TERMS
-        terms[4 * (size_t)g + 0] = (float)t_area;
-        terms[4 * (size_t)g + 1] = (float)t_ov;
-        terms[4 * (size_t)g + 2] = (float)t_out;
-        terms[4 * (size_t)g + 3] = t_edge;
+        terms[5 * (size_t)g + 0] = (float)t_area;
+        terms[5 * (size_t)g + 1] = (float)t_ov;
+        terms[5 * (size_t)g + 2] = (float)t_out;
+        terms[5 * (size_t)g + 3] = t_edge;
+        terms[5 * (size_t)g + 4] = (float)t_col;
 #endif
 #if FIT_EPILOGUE
         l_done = fit_epilogue_particle(g, ncam, fcam, camw, scale, counts, f_out, xs, pbest, pbest_f, gbest_idx,

@@ -133,7 +133,8 @@ class TrackerBase:
     def __init__(self, body, cameras, *, particles: int, iterations: int = 1, swarms: int = 1, seed: int = 0,
                  device=None, fps: float = 25.0, size=None, noise_scale: float = 1.0, fitness=None,
                  w1: float | None = None, w2: float | None = None, balance: float | None = None,
-                 contours: str | None = None, batch: int = 1, **tuning):
+                 contours: str | None = None, batch: int = 1, w3: float | None = None, colour_model=None,
+                 **tuning):
         """Common settings (all algorithms): ``noise_scale`` (at-rest spread of the motion model),
         ``motion_gain`` (velocity term, default 0; one number, or ``{DOF or group name: gain}`` with the others
         at 0), ``motion_smooth`` (velocity smoothing, 0.5),
@@ -176,7 +177,9 @@ class TrackerBase:
         the very view that showed an error, mismatched walk 94 vs 79 mm, jump 69 vs 68, 2 seeds, PoCL,
         bench/results/accuracy-camw-*);
         ``w1``, ``w2``, ``balance``, ``contours``: the fitness's settings (clpfpso.fitness; None: its
-        defaults).
+        defaults).  ``w3``: the weight of the colour term (clpfpso.appearance; None or 0: off); with it the
+        colour model is ``colour_model`` when given, else learned at the first :meth:`step` from the initial
+        pose and that frame's observation (it needs ``colour_bins``: colour frames), and kept for the sequence.
 
         ``batch`` (B, default 1; clpfpso.trackers.batch.BatchTracker sets it): every per-sequence buffer holds B
         blocks and every launch runs over (items, B) with batch.cl's define, B independent sequences in the
@@ -212,11 +215,19 @@ class TrackerBase:
             rows = round_rows(max(lr, LIMB_REFINE))
             fitness = make_fitness(self.dev if self.devices is None else self.devices, body, self.cameras,
                                    size=size, max_particles=max(self.n, rows), w1=w1, w2=w2,
-                                   balance=balance, contours=contours, batch=self.B)
+                                   balance=balance, contours=contours, batch=self.B, w3=w3)
         if getattr(fitness, "batch", 1) != self.B:
             raise InputError(f"the fitness evaluator holds {getattr(fitness, 'batch', 1)} sequences, the tracker "
                              f"{self.B}", field="fitness")
         self.fitness = fitness
+        self.colour = bool(getattr(self._evaluator(), "colour", False))  # the colour term (w3 > 0)
+        if self.colour and self.B > 1:
+            raise InputError("the colour term (w3 > 0) is not batched: track the sequences one by one",
+                             field="w3")
+        self.colour_model = None
+        self._colour_given = colour_model is not None  # else learned at the first step after initialize()
+        if colour_model is not None:
+            self.set_colour_model(colour_model)
         self.lower = np.asarray(body.lower, np.float32)
         self.upper = np.asarray(body.upper, np.float32)
         t = self.tuning
@@ -409,6 +420,8 @@ class TrackerBase:
         """Start tracking from a known pose: a 26-D ``state`` or 15 3D ``joints`` (mm), at ``frame``."""
         self._one_sequence()
         state = self._initial_state(state, joints)
+        if self.colour and not self._colour_given:
+            self.colour_model = None  # a new start: its first frame's colours (step)
         self.frame = int(frame)
         self.state = state
         s32 = state.astype(np.float32)
@@ -448,6 +461,11 @@ class TrackerBase:
         """Track one frame: upload ``observation``, run the algorithm, return the estimate."""
         if not self.initialized:
             raise InputError("call initialize() before step()")
+        if self.colour and self.colour_model is None:
+            # the initial pose is this frame's: its parts' colours are the sequence's colour model
+            from ..appearance import learn
+            ev = self._evaluator()
+            self.set_colour_model(learn(self.body, self.cameras, self.state, observation, (ev.width, ev.height)))
         self.fitness.set_observation(observation)
         if self.camera_weighting and len(self.cameras) >= 3:
             # the previous estimate's fit in each view of the new frame (one small host round trip)
@@ -490,7 +508,7 @@ class TrackerBase:
             moved = np.clip(moved, self.body.lower, self.body.upper)
             f = fitness_reference(self.body, self.cameras, np.stack([self.state, moved]).astype(np.float32),
                                   np.asarray(sil) != 0, np.asarray(edt, np.float32), **self.fitness_weights(),
-                                  contours=self._contours())["fitness"]
+                                  contours=self._contours(), **self._reference_colour(observation))["fitness"]
             if not float(f[1]) < float(f[0]):
                 return (0.0, 0.0)
         return (float(d[0]), float(d[1]))
@@ -606,7 +624,9 @@ class TrackerBase:
         ev = self._evaluator()
         found = reacquire(self.body, self.cameras, self._observation, self.fitness.evaluate, rec[:NDOF],
                           seed=(self.seed + 7919 * self.frame) % (2**64 - 64), device=self.dev, fps=self._fps,
-                          size=(ev.width, ev.height), fitness_kw={**self.fitness_weights(), "contours": self._contours()})
+                          size=(ev.width, ev.height),
+                          fitness_kw={**self.fitness_weights(), "contours": self._contours(),
+                                      **({"colour_model": self.colour_model} if self.colour else {})})
         if found is None or not found[0] < float(rec[NDOF]) - self.reacquire_margin:
             return None
         return self._adopt(rec, found[1], found[0], rows=self.n)
@@ -677,9 +697,28 @@ class TrackerBase:
         return self.fitness.parts[0][1] if hasattr(self.fitness, "parts") else self.fitness
 
     def fitness_weights(self) -> dict:
-        """``{"w1", "w2", "balance"}`` of the fitness this tracker evaluates (clpfpso.fitness)."""
+        """``{"w1", "w2", "balance"}`` of the fitness this tracker evaluates (clpfpso.fitness), and ``"w3"``
+        with the colour term (the settings of runs without it stay as they were)."""
         ev = self._evaluator()
-        return {k: float(getattr(ev, k)) for k in ("w1", "w2", "balance") if hasattr(ev, k)}
+        out = {k: float(getattr(ev, k)) for k in ("w1", "w2", "balance") if hasattr(ev, k)}
+        if self.colour:
+            out["w3"] = float(ev.w3)
+        return out
+
+    def set_colour_model(self, model) -> None:
+        """The colour model (clpfpso.appearance.ColourModel) of the colour term from the next frame on."""
+        if not self.colour:
+            raise InputError("this tracker's fitness has no colour term (w3 = 0)", field="w3")
+        self.fitness.set_colour_model(model)
+        self.colour_model = model
+
+    def _reference_colour(self, observation) -> dict:
+        """clpfpso.reference.fitness_reference's colour arguments for this tracker's fitness on ``observation``
+        ({} without the colour term; ``w3`` itself comes with :meth:`fitness_weights`)."""
+        if not self.colour:
+            return {}
+        return {"colour_levels": None if self.colour_model is None else self.colour_model.levels,
+                "colour_bins": getattr(observation, "colour_bins", None)}
 
     def _contours(self) -> str:
         """The outline the fitness uses (clpfpso.fitness ``contours``)."""
@@ -713,11 +752,11 @@ class TrackerBase:
 
 
 def make_fitness(device, body, cameras, *, size=None, max_particles: int, w1=None, w2=None, balance=None,
-                 contours=None, batch: int = 1):
+                 contours=None, batch: int = 1, w3=None):
     """A fitness evaluator on one device, or spread over a DeviceSet (cameras split between devices);
-    ``w1``, ``w2``, ``balance``, ``contours``: FitnessEvaluator's settings (None: its defaults)."""
+    ``w1``, ``w2``, ``balance``, ``contours``, ``w3``: FitnessEvaluator's settings (None: its defaults)."""
     from ..fitness import FitnessEvaluator
-    kw = {k: v for k, v in (("w1", w1), ("w2", w2), ("balance", balance), ("contours", contours))
+    kw = {k: v for k, v in (("w1", w1), ("w2", w2), ("balance", balance), ("contours", contours), ("w3", w3))
           if v is not None}
     if size is None:
         size = (cameras[0].width, cameras[0].height)

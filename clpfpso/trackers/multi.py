@@ -56,6 +56,11 @@ class MultiDeviceFitness:
         for _, ev, _, _, _ in self.parts:
             ev.set_observation(obs)
 
+    def set_colour_model(self, model) -> None:
+        """The colour term's model for every device's evaluator (each computes its own cameras' planes)."""
+        for _, ev, _, _, _ in self.parts:
+            ev.set_colour_model(model)
+
     def set_camera_weights(self, weights) -> None:
         """Weights of all cameras (observation order); each device's evaluator takes its own cameras'."""
         w = np.asarray(weights, np.float32).reshape(-1)

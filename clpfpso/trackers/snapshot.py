@@ -28,7 +28,8 @@ from ..errors import InputError
 # objects not walked into: the fitness (its buffers are the frame's observation), the device, the body and
 # cameras (immutable configuration)
 _SKIP_ATTRS = {"fitness", "dev", "devices", "body", "cameras", "queue", "ctx",
-               "_bound"}  # _bound: which buffers a primitive last bound (a cache, filled lazily)
+               "_bound",  # _bound: which buffers a primitive last bound (a cache, filled lazily)
+               "colour_model"}  # the colour term's model: saved whole as "colour_levels" (below)
 _SKIP_TYPES = ("FitnessEvaluator", "MultiDeviceFitness", "Device", "DeviceSet", "BodyModel", "Camera")
 FORMAT = 1
 
@@ -110,6 +111,9 @@ def snapshot(tracker) -> dict:
         out[f"buf:{p}"] = a
     for p, v in host.items():
         out[f"host:{p}"] = np.array(v, copy=True)
+    model = getattr(tracker, "colour_model", None)
+    if model is not None:  # learned at the first frame: a resumed run must not learn another
+        out["colour_levels"] = np.array(model.levels, copy=True)
     return out
 
 
@@ -182,5 +186,10 @@ def restore(tracker, snap) -> None:
             except (ValueError, SyntaxError, KeyError, IndexError, AttributeError, TypeError) as e:
                 raise InputError(f"the snapshot's host value {key[5:]!r} does not fit this tracker ({e})",
                                  field=key) from None
+    if "colour_levels" in snap:
+        from ..appearance import ColourModel
+        if not getattr(tracker, "colour", False):
+            raise InputError("the snapshot has a colour model, this tracker no colour term (w3 = 0)", field="w3")
+        tracker.set_colour_model(ColourModel(np.asarray(snap["colour_levels"])))
     q.finish()
     tracker.initialized = True
