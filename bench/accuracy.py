@@ -689,7 +689,9 @@ def main(argv=None) -> int:
                 raise SystemExit(f"--attribute {','.join(states)}: these algorithms' colour terms differ (--set "
                                  f"w3); attribute them in separate runs")
             colour_model = None
-            if t.get("w3"):  # the tracker's colour model: its initial state at frame 0 (TrackerBase.step)
+            from clpfpso.trackers.base import COLOUR_WEIGHT
+            w3 = t.get("w3", COLOUR_WEIGHT)  # the tracker's own (the default unless --set)
+            if w3:  # the tracker's colour model: its initial state at frame 0 (TrackerBase.step)
                 from clpfpso.appearance import learn
                 x0 = np.clip(body.fit_state(init), body.lower, body.upper)
                 colour_model = learn(body, mo.observer.cameras, x0, mo.obs[0], mo.observer.working_size)
@@ -707,7 +709,7 @@ def main(argv=None) -> int:
                               att_frames, device=dev, seed=args.synth_seed, n_neighbours=args.neighbours,
                               distance_mm=args.distance_mm, far_mm=args.far_mm, observations=mo.obs,
                               w1=t.get("w1"), w2=t.get("w2"), balance=t.get("balance"), contours=contours,
-                              w3=t.get("w3"), colour_model=colour_model)
+                              w3=w3 or None, colour_model=colour_model)
                 if len(groups) == 1:
                     rec = r
                     break

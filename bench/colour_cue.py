@@ -4,14 +4,14 @@
                              [--tag NAME]
 
 Per everyday motion (bench/accuracy.py's sequences: --vary-subject subjects, 100 frames at 960x540, tracked
-at 480), PF-PSO with the default fitness (no colour term) tracks seed 0; then every 5th frame the truth (fitted
+at 480), PF-PSO without the colour term (w3 = 0, the default before it) tracks seed 0; then every 5th frame the truth (fitted
 with the tracker's body), the estimate and 16 poses 50 mm from the truth are scored by the fitness with the
 colour term at each ``--w3`` (clpfpso.attribution.attribute on the tracker's evaluator; the colour model is
 learned as the tracker learns it: from the initial pose at frame 0, clpfpso.appearance.learn).  Reported per
 motion and weight: at how many of the frames where the estimate is > 50 mm off the truth scores better (the
 issue's target is >= 95 %), and at how many frames the truth beats all 16 neighbours (a local optimum).
 
-This scores the *default* tracker's estimates, so it asks whether the colour term would have rejected them;
+This scores the estimates of a tracker without the term, so it asks whether the term would have rejected them;
 bench/accuracy.py --set pfpso.w3=... measures the tracker that uses it.
 
 Writes bench/results/colour-cue[-nomismatch][-TAG]-<device>.json and .md.
@@ -51,13 +51,13 @@ def main(argv=None) -> int:
                     + [device_slug(dev)])
     out = {"device": dev.describe(), "environment": environment(), "settings": {
         "motions": motions, "w3": weights, "seed": args.seed, "every": args.every, "mismatch": args.mismatch,
-        "tracker": f"pfpso {n}x{k}, default fitness", "synth_code": A.synth_code_hash()}, "motions": {}}
+        "tracker": f"pfpso {n}x{k}, w3 = 0", "synth_code": A.synth_code_hash()}, "motions": {}}
     for m in motions:
         t0 = time.perf_counter()
         d = A.build_sequence(m, 100, 960, 540, A.subject_index(m, A.EVERYDAY), synth_kw)
         mo = A.Motion(m, d, 480)
-        res = A.track_direct(mo, "pfpso", n, k, args.seed, dev, {})
-        body, init, _, _ = mo.setup(dev, {})
+        res = A.track_direct(mo, "pfpso", n, k, args.seed, dev, {"w3": 0.0})  # the fitness without the term
+        body, init, _, _ = mo.setup(dev, {"w3": 0.0})
         x0 = np.clip(body.fit_state(init), body.lower, body.upper)
         model = learn(body, mo.observer.cameras, x0, mo.obs[0], mo.observer.working_size)
         frames = list(range(0, mo.seq.n_frames, args.every))
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     out["total"] = {str(w): dict(zip(("truth_better_far", "far_frames", "truth_local_optimum", "frames"), v))
                     for w, v in tot.items()}
     save_json(f"{stem}.json", out)
-    lines = [f"Colour term on the default PF-PSO {n}x{k}'s estimates ({'dressed' if args.mismatch else 'no mismatch'}"
+    lines = [f"Colour term on the estimates of PF-PSO {n}x{k} without it ({'dressed' if args.mismatch else 'no mismatch'}"
              f", seed {args.seed}, {out['device']['name'] if isinstance(out['device'], dict) else out['device']}):"
              " frames > 50 mm off where the truth scores better / local optimum of 16 neighbours", "",
              "| motion | mean mm | " + " | ".join(f"w3={w}" for w in weights) + " |",

@@ -100,6 +100,12 @@ class ColourModel:
         self.levels = lv.astype(np.uint8)
         self.counts = None if counts is None else np.asarray(counts, np.float64)
         self.pooled = tuple(pooled)
+        self.neutral_levels = bool(np.all(self.levels == LEVELS))  # f3 = 1 for every pose
+
+    @classmethod
+    def neutral(cls) -> "ColourModel":
+        """Every level at the top: f3 = 1 for every pose (no colour evidence)."""
+        return cls(np.full((NGROUPS, NBINS), LEVELS, np.uint8), None, tuple(range(NGROUPS)))
 
     @classmethod
     def from_counts(cls, counts) -> "ColourModel":
@@ -113,7 +119,7 @@ class ColourModel:
         n = h.sum(1)
         pooled = [g for g in range(NGROUPS) if n[g] < MIN_PIXELS]
         if len(pooled) == NGROUPS:  # nothing seen (the subject out of view or tiny): a term of 1 for every pose
-            return cls(np.full((NGROUPS, NBINS), LEVELS, np.uint8), counts, pooled)
+            return cls(cls.neutral().levels, counts, pooled)
         seen = [g for g in range(NGROUPS) if g not in pooled]
         lik = (h[seen] + PRIOR_COUNT) / (n[seen, None] + PRIOR_COUNT * NBINS)
         levels = np.zeros((NGROUPS, NBINS), np.uint8)

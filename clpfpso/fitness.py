@@ -591,10 +591,10 @@ class FitnessEvaluator:
 
     def _colour_planes(self, obs, sil: np.ndarray, seq: int) -> np.ndarray:
         """The colour planes ``(ncam, sil_planes - 1, nwords, W)`` of this evaluator's cameras of ``obs``: the
-        model's (:meth:`clpfpso.appearance.ColourModel.planes`), or without a model the silhouette in every
-        plane (every pixel at the top level: f3 = 1)."""
+        model's (:meth:`clpfpso.appearance.ColourModel.planes`), or without a model (or with a neutral one)
+        the silhouette in every plane (every pixel at the top level: f3 = 1)."""
         model = self.colour_models[seq] if 0 <= seq < self.batch else None
-        if model is None:
+        if model is None or model.neutral_levels:  # every level at the top: no colour classes needed
             return np.repeat(pack_columns(sil)[:, None], COLOUR_GROUPS * COLOUR_LEVELS, axis=1)
         bins = None if isinstance(obs, tuple) else getattr(obs, "colour_bins", None)
         if bins is None:

@@ -227,3 +227,43 @@ def test_evaluator_per_sequence_blocks(dev):
         ev.set_cameras(ring_cameras(3, W + 1, H, 40.0), seq=0)
     with pytest.raises(InputError, match="seq"):
         ev.set_body(body, seq=3)
+
+
+def test_batch_learns_each_sequences_colour_model_as_its_own_tracker_does(dev):
+    """The colour term batched: each sequence learns its colour model from its own start pose and first frame
+    (colour classes of its own), so sequence s has the bits of a separate tracker; a model given for one
+    sequence is refused by a batch."""
+    from types import SimpleNamespace
+    from clpfpso import appearance as ap
+    B, case = 2, CASES["pfpso-default"]
+    body, cams = BodyModel(), _cameras()
+    seqs = []
+    for s, (init, obs) in enumerate(_sequences(dev, body, cams, B)):
+        rng = np.random.default_rng(40 + s)
+        # colour classes: the first frame's model pixels one class per part, the rest noise
+        seg = ap.segment_maps(body, cams, init, W, H)
+        grp = np.append(np.asarray(ap.SEGMENT_GROUP), -1)[seg]
+        frames = []
+        for sil, edt in obs:
+            bins = rng.integers(0, ap.NBINS, sil.shape).astype(np.uint16)
+            bins[grp >= 0] = (7 * grp[grp >= 0] + 3 * s).astype(np.uint16)
+            frames.append(SimpleNamespace(silhouettes=sil, edge_dist=edt, colour_bins=bins))
+        seqs.append((init, frames))
+    bt = BatchTracker(body, cams, B, seeds=SEEDS[:B], device=dev, size=(W, H), w3=1.0, **case)
+    bt.initialize(states=[init for init, _ in seqs])
+    steps = [bt.step([obs[k] for _, obs in seqs]) for k in range(FRAMES)]
+    assert all(e.info["colour_model"] == "learned at frame 0" for e in steps[0])
+    got = np.array([[_record(e) for e in row] for row in steps])
+    models = [q.colour_model for q in bt._seqs]
+    assert not np.array_equal(models[0].levels, models[1].levels)
+    for s, (init, obs) in enumerate(seqs):
+        t = Tracker(body, cams, device=dev, size=(W, H), seed=SEEDS[s], w3=1.0, **case)
+        t.initialize(state=init)
+        want = np.array([_record(t.step(o)) for o in obs])
+        np.testing.assert_array_equal(t.colour_model.levels, models[s].levels)
+        assert got[:, s].tobytes() == want.tobytes(), (s, np.abs(got[:, s] - want).max())
+    plain = BatchTracker(body, cams, B, seeds=SEEDS[:B], device=dev, size=(W, H), w3=0.0, **case)
+    plain.initialize(states=[init for init, _ in seqs])
+    assert np.array([_record(e) for e in plain.step([obs[0] for _, obs in seqs])]).tobytes() != got[0].tobytes()
+    with pytest.raises(InputError, match="colour_model"):
+        BatchTracker(body, cams, B, seeds=SEEDS[:B], device=dev, size=(W, H), colour_model=models[0], **case)

@@ -559,7 +559,7 @@ def test_colour_term_learns_its_model_at_the_first_frame_and_reaches_the_fitness
     o0, o1 = observe_frame(seq, obs, 0), observe_frame(seq, obs, 1)
     assert o0.colour_bins is not None and o0.colour_bins.shape == o0.silhouettes.shape
     x0 = t.state.copy()
-    t.step(o0)
+    assert t.step(o0).info["colour_model"] == "learned at frame 0"
     want = ap.learn(t.body, obs.cameras, x0, o0, obs.working_size)
     np.testing.assert_array_equal(t.colour_model.levels, want.levels)
     model = t.colour_model
@@ -579,7 +579,14 @@ def test_colour_term_learns_its_model_at_the_first_frame_and_reaches_the_fitness
     assert given.colour_model is model
     given.initialize(joints=seq.ground_truth[0])
     assert given.colour_model is model  # a given model stays
-    assert "w3" not in _tracker(dev, seq, "pf", particles=8)[0].settings()["fitness_weights"]
+    from clpfpso.trackers.base import COLOUR_WEIGHT
+    default, _ = _tracker(dev, seq, "pf", particles=8)
+    assert COLOUR_WEIGHT > 0 and default.settings()["fitness_weights"]["w3"] == COLOUR_WEIGHT
+    assert "w3" not in _tracker(dev, seq, "pf", particles=8, w3=0.0)[0].settings()["fitness_weights"]
+    grey = SimpleNamespace(silhouettes=o0.silhouettes, edge_dist=o0.edge_dist)  # masks without frames
+    est = default.step(grey)  # the default term without colour frames: neutral, and said so
+    assert est.info["colour_model"].startswith("none") and np.all(default.colour_model.levels == ap.LEVELS)
+    assert "colour_model" not in default.step(grey).info
     bare, _ = _tracker(dev, seq, "pf", particles=8, w3=1.0)
-    with pytest.raises(InputError, match="colour_bins"):
-        bare.step(SimpleNamespace(silhouettes=o0.silhouettes, edge_dist=o0.edge_dist))
+    with pytest.raises(InputError, match="colour_bins"):  # asked for: an error
+        bare.step(grey)

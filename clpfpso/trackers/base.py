@@ -99,6 +99,12 @@ LIMB_REFINE = 32
 SWARM_SPLIT = {"pso": (300, 10), "pfpso": (100, 30)}
 # PF and APF particles when not given (the CLI gives them the swarms' budget instead: clpfpso.commands.track)
 PARTICLES = 300
+# the trackers' default weight of the colour term (w3; clpfpso.appearance).  PF-PSO 100x30, nine subjects,
+# 2-core PoCL (README, Accuracy, nineteenth session): without loose clothes (6 seeds) 74.9 -> 57.5 mm, every
+# motion better; dressed (4 seeds) 194.1 -> 154.6 mm; w3 = 2 dressed 186.2 (the colours then outweigh the
+# shape).  Without colour frames (masks alone, the device observer) the default term is neutral (f3 = 1); a
+# w3 given > 0 is then an error.
+COLOUR_WEIGHT = 1.0
 
 
 def algorithm_key(name) -> str:
@@ -177,9 +183,12 @@ class TrackerBase:
         the very view that showed an error, mismatched walk 94 vs 79 mm, jump 69 vs 68, 2 seeds, PoCL,
         bench/results/accuracy-camw-*);
         ``w1``, ``w2``, ``balance``, ``contours``: the fitness's settings (clpfpso.fitness; None: its
-        defaults).  ``w3``: the weight of the colour term (clpfpso.appearance; None or 0: off); with it the
-        colour model is ``colour_model`` when given, else learned at the first :meth:`step` from the initial
-        pose and that frame's observation (it needs ``colour_bins``: colour frames), and kept for the sequence.
+        defaults).  ``w3``: the weight of the colour term (clpfpso.appearance; None: :data:`COLOUR_WEIGHT`; 0:
+        off); with it the colour model is ``colour_model`` when given, else learned at the first :meth:`step`
+        from the initial pose and that frame's observation (a batch: each sequence's at its first step), and
+        kept for the sequence.  That needs the observation's ``colour_bins`` (colour frames): without them a default
+        ``w3`` leaves the term neutral (every pose's f3 = 1, ``colour_source`` says so), a given one is an
+        error.
 
         ``batch`` (B, default 1; clpfpso.trackers.batch.BatchTracker sets it): every per-sequence buffer holds B
         blocks and every launch runs over (items, B) with batch.cl's define, B independent sequences in the
@@ -208,6 +217,9 @@ class TrackerBase:
         else:
             self.dev = open_device(device)
             self.devices = None
+        self._colour_explicit = w3 is not None
+        if w3 is None:
+            w3 = COLOUR_WEIGHT
         if fitness is None:
             # room for a limb refinement's rows on the device (clpfpso.trackers.refine), whatever it is set to
             lr = tuning.get("limb_refine")
@@ -221,11 +233,13 @@ class TrackerBase:
                              f"{self.B}", field="fitness")
         self.fitness = fitness
         self.colour = bool(getattr(self._evaluator(), "colour", False))  # the colour term (w3 > 0)
-        if self.colour and self.B > 1:
-            raise InputError("the colour term (w3 > 0) is not batched: track the sequences one by one",
-                             field="w3")
+        if self.colour and self.B > 1 and colour_model is not None:
+            raise InputError("a batch learns each sequence's colour model: colour_model is for one sequence",
+                             field="colour_model")
         self.colour_model = None
         self._colour_given = colour_model is not None  # else learned at the first step after initialize()
+        self.colour_source = "given" if colour_model is not None else None
+        self._colour_note = None
         if colour_model is not None:
             self.set_colour_model(colour_model)
         self.lower = np.asarray(body.lower, np.float32)
@@ -421,7 +435,7 @@ class TrackerBase:
         self._one_sequence()
         state = self._initial_state(state, joints)
         if self.colour and not self._colour_given:
-            self.colour_model = None  # a new start: its first frame's colours (step)
+            self.colour_model, self.colour_source = None, None  # a new start: its first frame's colours (step)
         self.frame = int(frame)
         self.state = state
         s32 = state.astype(np.float32)
@@ -462,10 +476,9 @@ class TrackerBase:
         if not self.initialized:
             raise InputError("call initialize() before step()")
         if self.colour and self.colour_model is None:
-            # the initial pose is this frame's: its parts' colours are the sequence's colour model
-            from ..appearance import learn
-            ev = self._evaluator()
-            self.set_colour_model(learn(self.body, self.cameras, self.state, observation, (ev.width, ev.height)))
+            model, self.colour_source = self._learn_colour(observation)
+            self.set_colour_model(model)
+            self._colour_note = self.colour_source  # reported in this frame's info
         self.fitness.set_observation(observation)
         if self.camera_weighting and len(self.cameras) >= 3:
             # the previous estimate's fit in each view of the new frame (one small host round trip)
@@ -478,6 +491,17 @@ class TrackerBase:
             return self.track_frame()
         finally:
             self._observation = None
+
+    def _learn_colour(self, observation):
+        """``(colour model, source)`` of the sequence at its first frame ``observation``: its initial pose
+        (``self.state``) is this frame's, so its parts' colours are the model (clpfpso.appearance.learn);
+        without colour frames a neutral model, unless ``w3`` was given (then an error)."""
+        from ..appearance import ColourModel, learn
+        if getattr(observation, "colour_bins", None) is None and not self._colour_explicit:
+            return ColourModel.neutral(), "none: no colour frames (the term is 1 for every pose)"
+        ev = self._evaluator()
+        model = learn(self.body, self.cameras, self.state, observation, (ev.width, ev.height))
+        return model, f"learned at frame {self.frame}"
 
     def _hull_correction(self, observation) -> tuple[float, float]:
         """After a lost frame: the horizontal move that puts the estimated pelvis on the centroid of the
@@ -661,6 +685,9 @@ class TrackerBase:
         if self._limb_gain is not None:
             info["limb_gain"] = self._limb_gain
             self._limb_gain = None
+        if self._colour_note is not None:  # the frame whose colours became the colour model (or why none did)
+            info["colour_model"] = self._colour_note
+            self._colour_note = None
         est = Estimate(frame=self.frame, state=state, joints=self.body.joints(state)[0],
                        fitness=float(rec[NDOF]), info=info)
         self.frame += 1

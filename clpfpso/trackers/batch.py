@@ -50,6 +50,8 @@ class _SeqState:
     camw: object = None
     body: object = None
     cameras: object = None
+    colour_model: object = None   # the colour term's, learned at the sequence's first step (TrackerBase.step)
+    colour_note: object = None
 
 
 def _per_sequence(body, cameras, B: int):
@@ -112,10 +114,12 @@ class BatchTracker:
         q, t = self._seqs[s], self.trk
         t.state, t.lost, t.frame, t._boost, t._corr, t._camw = q.state, q.lost, q.frame, q.boost, q.corr, q.camw
         t.body, t.cameras = q.body, q.cameras
+        t.colour_model, t._colour_note = q.colour_model, q.colour_note
 
     def _swap_out(self, s: int) -> None:
         q, t = self._seqs[s], self.trk
         q.state, q.lost, q.frame, q.boost, q.corr, q.camw = t.state, t.lost, t.frame, t._boost, t._corr, t._camw
+        q.colour_model, q.colour_note = t.colour_model, t._colour_note
 
     def _write_frames(self):
         block = np.zeros((self.B, self.trk.frame_words), np.uint32)
@@ -163,8 +167,13 @@ class BatchTracker:
             raise InputError(f"{len(observations)} observations for {self.B} sequences", field="observations")
         t = self.trk
         for s, obs in enumerate(observations):
-            t.fitness.set_observation(obs, seq=s)
             q = self._seqs[s]
+            if t.colour and q.colour_model is None:  # each sequence's own colours, as its own tracker learns them
+                self._swap_in(s)
+                model, q.colour_note = t._learn_colour(obs)
+                t.fitness.set_colour_model(model, seq=s)
+                q.colour_model = model
+            t.fitness.set_observation(obs, seq=s)
             if q.boost > 1.0 and t.recover_mm > 0:
                 self._swap_in(s)
                 q.corr = t._hull_correction(obs)
