@@ -32,8 +32,10 @@ def heading(J) -> float:
 
 def start_cause(seq, observer, dev, body, state, s: int) -> dict:
     """Is a found start wrong because of the search or the fitness?  The truth fitted with the body the start
-    was tracked with (clpfpso.attribution, the same evaluator as the tracker's) against the found state, at
-    the start frame: ``truth_fitness``, ``found_fitness``, ``truth_fit_mm`` (the fit's joint RMS) and
+    was tracked with (clpfpso.attribution) against the found state, at the start frame, scored with the
+    fitness the automatic start searches with (the two cues, w3 = 0: the colour term's model is learned from
+    the start found, so it cannot judge it): ``truth_fitness``, ``found_fitness``, ``truth_fit_mm`` (the fit's
+    joint RMS) and
     ``cause`` ("search": the truth fits better, so more search could find it; "fitness": the found pose fits
     at least as well; None without ground truth there)."""
     from clpfpso.attribution import attribute

@@ -147,14 +147,24 @@ class ColourModel:
             raise InputError(f"colour classes must be < {NBINS}, got {int(b.max())}", field="colour_bins")
         C, H, W = s.shape
         nw = (H + 31) // 32
-        # every pixel's 32 plane bits in one word (bit g * LEVELS + j: level of group g > j), 0 off the
-        # silhouette; then each 32-row block of a column is a 32 x 32 bit matrix whose transpose holds the
-        # planes' words (clpfpso.fitness.pack_columns' layout) -- ~30x faster than packing 32 boolean planes
-        v = np.zeros((C, nw * 32, W), np.uint32)
-        v[:, :H] = np.where(s, np.take(self.plane_bits, b), np.uint32(0))
-        blocks = v.reshape(C, nw, 32, W).transpose(0, 1, 3, 2).reshape(-1, 32)  # [(c, w, x), row bit]
-        t = transpose32(blocks)                                                  # [(c, w, x), plane]
-        return np.ascontiguousarray(t.reshape(C, nw, W, 32).transpose(0, 3, 1, 2))
+        out = np.zeros((C, NGROUPS * LEVELS, nw, W), np.uint32)
+        table = self.plane_bits
+        for c in range(C):
+            rows, cols = np.flatnonzero(s[c].any(axis=1)), np.flatnonzero(s[c].any(axis=0))
+            if not rows.size:
+                continue
+            # only the silhouette's bounding box (the planes are 0 off the silhouette): its words and columns
+            w0, w1, x0, x1 = rows[0] // 32, rows[-1] // 32 + 1, cols[0], cols[-1] + 1
+            y0, y1 = 32 * w0, min(32 * w1, H)
+            # every pixel's 32 plane bits in one word (bit g * LEVELS + j: level of group g > j), 0 off the
+            # silhouette; each 32-row block of a column is then a 32 x 32 bit matrix whose transpose holds the
+            # planes' words (clpfpso.fitness.pack_columns' layout): ~30x faster than packing 32 boolean planes
+            v = np.zeros((w1 - w0, 32, x1 - x0), np.uint32)
+            v.reshape(-1, x1 - x0)[:y1 - y0] = np.where(s[c, y0:y1, x0:x1], np.take(table, b[c, y0:y1, x0:x1]),
+                                                         np.uint32(0))
+            t = transpose32(v.transpose(0, 2, 1).reshape(-1, 32))  # [(w, x), plane]
+            out[c, :, w0:w1, x0:x1] = t.reshape(w1 - w0, x1 - x0, 32).transpose(2, 0, 1)
+        return out
 
     @property
     def plane_bits(self) -> np.ndarray:
@@ -167,13 +177,14 @@ class ColourModel:
 def transpose32(a: np.ndarray) -> np.ndarray:
     """Bit-matrix transpose of ``(N, 32)`` uint32 rows: bit r of ``out[:, c]`` is bit c of ``a[:, r]`` (the
     recursive block swap of Hacker's Delight 7-3, on all N matrices at once)."""
-    a = np.array(a, dtype=np.uint32)
+    a = np.array(a, dtype=np.uint32).reshape(-1, 32)
     for j, m in ((16, 0x0000FFFF), (8, 0x00FF00FF), (4, 0x0F0F0F0F), (2, 0x33333333), (1, 0x55555555)):
-        lo_i = np.array([k for k in range(32) if not k & j])
-        lo, hi = a[:, lo_i], a[:, lo_i + j]
+        # rows k and k + j for every k with bit j clear: the two halves of each block of 2j rows (views)
+        blocks = a.reshape(a.shape[0], 32 // (2 * j), 2, j)
+        lo, hi = blocks[:, :, 0], blocks[:, :, 1]
         t = ((lo >> np.uint32(j)) ^ hi) & np.uint32(m)
-        a[:, lo_i + j] = hi ^ t
-        a[:, lo_i] = lo ^ (t << np.uint32(j))
+        hi ^= t
+        lo ^= t << np.uint32(j)
     return a
 
 

@@ -526,7 +526,11 @@ def settle_start(body: BodyModel, cameras, observations, joints, *, device, trac
         last = ahead.step(o)
         if found is None:
             found = last  # the start frame, tracked from the found pose
-    back = Tracker(body, cameras, device=device, **tracker_kw)
+    # the colour term (the trackers' default): the way back scores with the colour model learned at the start
+    # frame, so its fitness there is comparable with the found pose's (one it learned at the last frame from
+    # an estimate would score another fitness)
+    kw = dict(tracker_kw, colour_model=ahead.colour_model) if getattr(ahead, "colour", False) else tracker_kw
+    back = Tracker(body, cameras, device=device, **kw)
     back.initialize(state=last.state)
     for o in reversed(obs[:-1]):
         settled = back.step(o)

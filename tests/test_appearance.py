@@ -70,12 +70,16 @@ def test_planes_are_the_packed_level_masks(H, W):
     m = ap.ColourModel(rng.integers(0, ap.LEVELS + 1, (ap.NGROUPS, ap.NBINS)))
     bins = rng.integers(0, ap.NBINS, (2, H, W)).astype(np.uint16)
     sil = (rng.random((2, H, W)) < 0.6).astype(np.uint8)
-    got = m.planes(bins, sil)
-    assert got.shape == (2, ap.NGROUPS * ap.LEVELS, (H + 31) // 32, W) and got.dtype == np.uint32
-    for c in range(2):
-        lv = m.levels[:, bins[c]]
-        want = np.stack([(lv[g] > j) & (sil[c] != 0) for g in range(ap.NGROUPS) for j in range(ap.LEVELS)])
-        np.testing.assert_array_equal(got[c], pack_columns(want))
+    boxed = np.zeros_like(sil)  # a silhouette in a corner box (the planes are built over its box only), none
+    boxed[0, H // 3:H - 1, W // 2:] = sil[0, H // 3:H - 1, W // 2:]
+    for sl in (sil, boxed):
+        got = m.planes(bins, sl)
+        assert got.shape == (2, ap.NGROUPS * ap.LEVELS, (H + 31) // 32, W) and got.dtype == np.uint32
+        for c in range(2):
+            lv = m.levels[:, bins[c]]
+            want = np.stack([(lv[g] > j) & (sl[c] != 0) for g in range(ap.NGROUPS) for j in range(ap.LEVELS)])
+            np.testing.assert_array_equal(got[c], pack_columns(want))
+    assert not got[1].any() and got[0].any()
     with pytest.raises(InputError, match="colour_bins"):
         m.planes(bins[:, :-1], sil)
     with pytest.raises(InputError, match="colour classes"):

@@ -195,8 +195,6 @@ def test_settle_keeps_the_start_pose_that_fits_better(dev, walk):
     frames = [observe_frame(seq, obs, i) for i in range(6)]
     body = BodyModel.from_joints(gt[0])
     kw = dict(algorithm="pso", particles=48, iterations=5, seed=3, fps=seq.fps, size=obs.working_size)
-    ev = FitnessEvaluator(dev, body, obs.cameras, size=obs.working_size)
-    ev.set_observation(frames[0])
     kept = set()
     for arm in ([0.0, 0.0], [1.2, -1.0], [-0.8, 1.4]):  # the truth, and the left arm swung wide of it
         start = body.fit_state(gt[0])
@@ -207,6 +205,12 @@ def test_settle_keeps_the_start_pose_that_fits_better(dev, walk):
         first = Tracker(body, obs.cameras, device=dev, **kw)
         first.initialize(joints=joints)
         assert info["fitness_found"] == round(float(first.step(frames[0]).fitness), 6)
+        # the trackers' fitness, with the colour term's model learned at the start frame from the found pose:
+        # the way back scores with it too (a model of its own would give another fitness)
+        assert first.colour
+        ev = FitnessEvaluator(dev, body, obs.cameras, size=obs.working_size, w3=first.fitness.w3)
+        ev.set_colour_model(first.colour_model)
+        ev.set_observation(frames[0])
         if info["kept"] == "settled":
             assert state is not None and np.all(np.isfinite(state))
             assert info["fitness_settled"] < info["fitness_found"]

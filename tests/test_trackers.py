@@ -10,6 +10,7 @@ import clpfpso
 from clpfpso import reference as R
 from clpfpso.trackers import Tracker
 from clpfpso.trackers.run import make_observer, observe_frame, track
+from tolerances import TRACKER_PRIOR_RTOL
 
 FRAMES = 10
 WORK = 160
@@ -92,9 +93,9 @@ def _assert_swarm_fitness(t, states, pf):
         with_prior = R.trk_motion_prior(states, f, center, spread, sw.prior_weight, sw.prior_free,
                                         dof_mask(sw.prior_dofs, "prior_dofs"))
     with_prior = limit(with_prior)
-    ok = np.isclose(pf, with_prior, atol=1e-6, rtol=0)
+    ok = np.isclose(pf, with_prior, atol=1e-6, rtol=TRACKER_PRIOR_RTOL)
     if t.algorithm == "pfpso":
-        ok |= np.isclose(pf, limit(f), atol=1e-6, rtol=0)
+        ok |= np.isclose(pf, limit(f), atol=1e-6, rtol=TRACKER_PRIOR_RTOL)
     assert ok.all(), (pf[~ok], f[~ok], with_prior[~ok])
 
 
@@ -238,13 +239,17 @@ def test_partitioned_search_and_limb_swaps_keep_the_swarm_state_consistent(dev, 
     assert est.fitness == pytest.approx(float(pf.min()), abs=1e-7)
     base, _ = _tracker(dev, tiny_sequence, algorithm, **kw)
     o = observe_frame(tiny_sequence, obs, 0)
-    ref = base.step(o).state
+    base.step(o)
+    # the swarms' personal bests after the frame (the estimate alone can come out the same: the limb refinement
+    # may reach one pose from different swarm bests)
+    ref = dev.from_device(base.d_pbest, (base.n, 26), np.float32)
     for extra in (dict(partition="hierarchical"), dict(swap_legs=0.5), dict(init_scale=3.0),
                   dict(prior_weight=1.0, prior_free=0.25), dict(limb_jump=0.5), dict(pelvis_tilt=0.5),
                   dict(limit_prior=2.0, limit_free=0.1),
                   dict(motion_adapt=0.0, motion_gain=0.0, noise_scale=2.0)):
         other, _ = _tracker(dev, tiny_sequence, algorithm, **kw, **extra)
-        assert not np.array_equal(other.step(o).state, ref), extra
+        other.step(o)
+        assert not np.array_equal(dev.from_device(other.d_pbest, (other.n, 26), np.float32), ref), extra
     # the prior's DOF groups change the search too
     prior = dict(prior_weight=0.05, prior_free=0.5)
     a, _ = _tracker(dev, tiny_sequence, algorithm, **kw, **prior)
@@ -528,7 +533,7 @@ def test_internal_contours_reach_the_trackers_fitness(dev, tiny_sequence):
     evaluator with the same outline gives, the settings name it, and a wrong name is an error naming it."""
     from clpfpso.errors import InputError
     from clpfpso.fitness import FitnessEvaluator
-    t, obs = _tracker(dev, tiny_sequence, "pfpso", contours="internal", seed=2, **SMALL["pfpso"])
+    t, obs = _tracker(dev, tiny_sequence, "pfpso", contours="internal", seed=2, w3=0.0, **SMALL["pfpso"])
     assert t.fitness.contours == "internal" and t.settings()["contours"] == "internal"
     o = observe_frame(tiny_sequence, obs, 1)
     est = t.step(o)

@@ -119,3 +119,8 @@ OBS_FAST_EDT_PX = 1e-4
 # mismatch of +-1 per coefficient between conforming decoders, and the yuv420p -> BGR conversion may round
 # differently between swscale versions: a couple of levels per pixel.
 PYAV_VS_OPENCV_MAX_LEVELS = 3
+# ---- trackers --------------------------------------------------------------------------------------------
+# A p_best's fitness against the oracle's fitness plus motion / joint-limit prior terms: the device adds them in
+# float32, the sum reaching ~12 where a prior bites hard, so a few ulp of the sum (2^-20 relative) on top of the
+# 1e-6 absolute of the fitness itself.
+TRACKER_PRIOR_RTOL = 2.0 ** -20

@@ -172,8 +172,11 @@
 #endif
 /* planes per camera in silbits: the silhouette, then (FIT_COLOUR) the colour planes of each group and level */
 #define FIT_SIL_PLANES (1 + FIT_COLOUR_GROUPS * FIT_COLOUR)
-/* the front-most trapezoid's rank per pixel is kept for the internal contours and for the colour term */
+/* the front-most trapezoid's rank per pixel is kept for the internal contours and for the colour term (derived:
+ * the host never passes it) */
+#ifndef FIT_RANKS
 #define FIT_RANKS (FIT_CONTOURS || FIT_COLOUR)
+#endif
 /* bit planes of the front-most trapezoid's rank per pixel (FIT_RANKS): ranks < 2^4 = 16 >= FIT_NTRAP */
 #define FIT_RANK_BITS 4
 /* parent segment of each trapezoid slot (-1: the root), clpfpso.body.SEGMENT_PARENT, and the skirt panel (slot
