@@ -1,15 +1,16 @@
 """Does the colour term make the fitness rank the truth above the tracker's wrong estimates? (issue 10 item 3)
 
-  python bench/colour_cue.py [--device pocl] [--motions walk,kick] [--no-mismatch] [--w3 0,0.5,1,2] [--seed 0]
-                             [--tag NAME]
+  python bench/colour_cue.py [--device pocl] [--motions walk,kick] [--no-mismatch] [--w3 0,0.5,1,2]
+                             [--seed 0] [--tag NAME]
 
 Per everyday motion (bench/accuracy.py's sequences: --vary-subject subjects, 100 frames at 960x540, tracked
-at 480), PF-PSO without the colour term (w3 = 0, the default before it) tracks seed 0; then every 5th frame the truth (fitted
-with the tracker's body), the estimate and 16 poses 50 mm from the truth are scored by the fitness with the
-colour term at each ``--w3`` (clpfpso.attribution.attribute on the tracker's evaluator; the colour model is
-learned as the tracker learns it: from the initial pose at frame 0, clpfpso.appearance.learn).  Reported per
-motion and weight: at how many of the frames where the estimate is > 50 mm off the truth scores better (the
-issue's target is >= 95 %), and at how many frames the truth beats all 16 neighbours (a local optimum).
+at 480), PF-PSO without the colour term (w3 = 0, the default before it) tracks seed 0; then every 5th frame the
+truth (fitted with the tracker's body), the estimate and 16 poses 50 mm from the truth are scored by the
+fitness with the colour term at each ``--w3`` (clpfpso.attribution.attribute on the tracker's evaluator; the
+colour model is learned as the tracker learns it: from the initial pose at frame 0, clpfpso.appearance.learn).
+Reported per motion and weight: at how many of the frames where the estimate is > 50 mm off the truth scores
+better (the issue's target is >= 95 %), and at how many frames the truth beats all 16 neighbours (a local
+optimum).
 
 This scores the estimates of a tracker without the term, so it asks whether the term would have rejected them;
 bench/accuracy.py --set pfpso.w3=... measures the tracker that uses it.
@@ -84,7 +85,8 @@ def main(argv=None) -> int:
     out["total"] = {str(w): dict(zip(("truth_better_far", "far_frames", "truth_local_optimum", "frames"), v))
                     for w, v in tot.items()}
     save_json(f"{stem}.json", out)
-    lines = [f"Colour term on the estimates of PF-PSO {n}x{k} without it ({'dressed' if args.mismatch else 'no mismatch'}"
+    kind = "dressed" if args.mismatch else "no mismatch"
+    lines = [f"Colour term on the estimates of PF-PSO {n}x{k} without it ({kind}"
              f", seed {args.seed}, {out['device']['name'] if isinstance(out['device'], dict) else out['device']}):"
              " frames > 50 mm off where the truth scores better / local optimum of 16 neighbours", "",
              "| motion | mean mm | " + " | ".join(f"w3={w}" for w in weights) + " |",

@@ -16,14 +16,15 @@ trousers, bare forearms and a face, a skirt over tights), and they stay the same
   group's likelihood ``P(class | group)`` relative to the likeliest group's for that class, quantised to
   ``LEVELS`` levels (``levels``, ``(8, NBINS)`` uint8 in 0..LEVELS): ``LEVELS`` where the group shows that
   colour as much as any group does, 0 where it never showed a colour that other parts did; a class no part
-  showed is at the top level for every group (no evidence).  A group with fewer than :data:`MIN_PIXELS` pixels at the start (hidden, or
-  the skirt panel of a body without one) is left out and takes the top level for every class: "some part
-  of this person", neither favoured nor excluded.
+  showed is at the top level for every group (no evidence).  A group with fewer than :data:`MIN_PIXELS`
+  pixels at the start (hidden, or the skirt panel of a body without one) is left out and takes the top level
+  for every class: "some part of this person", neither favoured nor excluded.
 * **Term** (raster.cl ``FIT_COLOUR``; oracle :func:`clpfpso.reference.fitness_colour`): over the model pixels
   inside the silhouette, each labelled with its front-most part, the mean of ``levels[group, class] /
-  LEVELS``: ``f3`` in [0, 1], 1 when every visible part shows only colours it showed at the start.  ``f_cam = 1 - f1^w1
-  f2^w2 f3^w3``.  On the device the levels arrive as bit planes ``levels[g, class] > j`` for ``j < LEVELS``,
-  already and-ed with the silhouette (:meth:`ColourModel.planes`), so the kernel sums popcounts.
+  LEVELS``: ``f3`` in [0, 1], 1 when every visible part shows only colours it showed at the start.
+  ``f_cam = 1 - f1^w1 f2^w2 f3^w3``.  On the device the levels arrive as bit planes ``levels[g, class] > j``
+  for ``j < LEVELS``, already and-ed with the silhouette (:meth:`ColourModel.planes`), so the kernel sums
+  popcounts.
 
 The model is learned from the start pose and never updated: a model that followed the estimates would learn
 the tracker's mistakes.  Measured (bench/colour_cue.py, the default PF-PSO's estimates on the dressed test
@@ -111,8 +112,8 @@ class ColourModel:
     def from_counts(cls, counts) -> "ColourModel":
         """The model of per-group class counts ``(NGROUPS, NBINS)``: smoothed likelihoods of the groups with
         :data:`MIN_PIXELS` pixels or more, each relative to the likeliest group's for that class, rounded to
-        ``LEVELS`` levels; the other groups take each class's highest level.  With no group seen, every level is the top one (f3 = 1 for
-        every pose: the term is neutral)."""
+        ``LEVELS`` levels; the other groups take each class's highest level.  With no group seen, every level
+        is the top one (f3 = 1 for every pose: the term is neutral)."""
         h = np.asarray(counts, np.float64)
         if h.shape != (NGROUPS, NBINS) or not np.all(np.isfinite(h)) or h.min() < 0:
             raise InputError(f"counts must be ({NGROUPS}, {NBINS}) finite and >= 0", field="counts")

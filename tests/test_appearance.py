@@ -185,7 +185,8 @@ def test_learned_model_gives_each_part_its_colour(dev):
     img = np.full((3, H // 4, W // 4, 3), 235, np.uint8)
     for g, bgr in enumerate(GROUP_BGR):
         img[grp == g] = bgr
-    tiny = SimpleNamespace(silhouettes=(seg >= 0).astype(np.uint8), colour_bins=np.stack([ap.colour_bins(i) for i in img]))
+    tiny = SimpleNamespace(silhouettes=(seg >= 0).astype(np.uint8),
+                           colour_bins=np.stack([ap.colour_bins(i) for i in img]))
     mt = ap.learn(body, small, x, tiny, (W // 4, H // 4))
     k = int(ap.colour_bins(np.array([[GROUP_BGR[1]]], np.uint8))[0, 0])
     # the torso's colour is the torso's (fewer pixels: the prior keeps it a little less sure)

@@ -186,9 +186,9 @@ class TrackerBase:
         defaults).  ``w3``: the weight of the colour term (clpfpso.appearance; None: :data:`COLOUR_WEIGHT`; 0:
         off); with it the colour model is ``colour_model`` when given, else learned at the first :meth:`step`
         from the initial pose and that frame's observation (a batch: each sequence's at its first step), and
-        kept for the sequence.  That needs the observation's ``colour_bins`` (colour frames): without them a default
-        ``w3`` leaves the term neutral (every pose's f3 = 1, ``colour_source`` says so), a given one is an
-        error.
+        kept for the sequence.  That needs the observation's ``colour_bins`` (colour frames): without them a
+        default ``w3`` leaves the term neutral (every pose's f3 = 1, ``colour_source`` says so), a given one is
+        an error.
 
         ``batch`` (B, default 1; clpfpso.trackers.batch.BatchTracker sets it): every per-sequence buffer holds B
         blocks and every launch runs over (items, B) with batch.cl's define, B independent sequences in the
