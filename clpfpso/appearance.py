@@ -27,10 +27,10 @@ trousers, bare forearms and a face, a skirt over tights), and they stay the same
   popcounts.
 
 The model is learned from the start pose and never updated: a model that followed the estimates would learn
-the tracker's mistakes.  Measured (bench/colour_cue.py, the default PF-PSO's estimates on the dressed test
-set, seed 0, bench/results/colour-cue-s19probe-*): at the frames where they are over 50 mm off, the truth
-scores better at 4 of 74 frames of the walk, run, jump and punch without the term, at 29 with ``w3 = 1`` and
-35 with ``w3 = 2`` (none of the run's: a dress, long sleeves and long hair leave every part one colour).
+the tracker's mistakes.  Measured (bench/colour_cue.py, the estimates of PF-PSO without the term on the
+dressed test set, seed 0, bench/results/colour-cue-s19-*): at the frames where they are over 50 mm off, the
+truth scores better at 16 of 172 frames without the term, at 99 with ``w3 = 1`` and 118 with ``w3 = 2``
+(none of the run's: a dress, long sleeves and long hair leave every part one colour).
 """
 from __future__ import annotations
 
