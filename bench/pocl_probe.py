@@ -273,10 +273,10 @@ _CONSTANT_TRIP = [
      """                for (int w = 0; w < FIT_NWORDS; ++w) {
                     if (!draw || w < wlo || w > whi) continue;
                     const uint16 bits = raster_lane_bits(r0, r1, w);"""),
-    ("""                    for (int t = 0; t < nvalid; ++t) {
-                        const uint nw = bl[t] & ~painted;""",
-     """                    for (int t = 0; t < FIT_NTRAP; ++t) {
-                        const uint nw = (t < nvalid) ? bl[t] & ~painted : 0u;"""),
+    ("""    for (int t = 0; t < nvalid; ++t) {
+        const uint nw = bl[t] & ~painted;""",
+     """    for (int t = 0; t < FIT_NTRAP; ++t) {
+        const uint nw = (t < nvalid) ? bl[t] & ~painted : 0u;"""),
     ("""                for (int w = wlo; w <= whi; ++w) lmask[w * FIT_WG + lid] = 0u;
 #if FIT_RANKS
                 for (int k = 0; k < FIT_RANK_BITS; ++k)

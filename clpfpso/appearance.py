@@ -191,19 +191,9 @@ def transpose32(a: np.ndarray) -> np.ndarray:
 
 def segment_maps(body, cameras, state, width: int, height: int) -> np.ndarray:
     """Front-most trapezoid slot per pixel ``(C, H, W)`` int64 (-1 off the model) of one ``state``, as the raster
-    kernel labels its pixels (clpfpso.reference's rasteriser)."""
-    from .reference import fitness_trapezoids, fitness_rasterize_ranks
-    x = np.asarray(state, np.float64).reshape(1, -1)
-    tz = fitness_trapezoids(body, cameras, x, width, height)
-    out = np.full((len(cameras), height, width), -1, np.int64)
-    for c, cam in enumerate(cameras):
-        order = tz["order"][0, c]
-        d = order[tz["drawable"][0, c][order]]
-        cw, ch = min(cam.width, width), min(cam.height, height)
-        r = fitness_rasterize_ranks(tz["corners"][0, c][d], cw, ch)
-        lut = np.append(d, -1)
-        out[c, :ch, :cw] = lut[np.where(r >= 0, r, len(d))]
-    return out
+    kernel labels its pixels (clpfpso.reference.fitness_segments)."""
+    from .reference import fitness_segments
+    return fitness_segments(body, cameras, np.asarray(state, np.float64).reshape(1, -1), width, height)[0]
 
 
 def learn(body, cameras, state, observation, size=None) -> ColourModel:

@@ -558,13 +558,13 @@ class FitnessEvaluator:
         edt = np.asarray(edt[self.camera_index], dtype=np.float32)
         if not np.all(np.isfinite(edt)) or edt.min() < 0.0 or edt.max() > 1.0:
             raise InputError("must be finite and within [0, 1] (normalised edge distance)", field="edge_dist")
-        bits = pack_columns(sil)
-        if self.colour:
-            bits = np.concatenate([bits[:, None], self._colour_planes(obs, sil, int(seq))], axis=1)
-        self.silhouette_area = np.count_nonzero(sil.reshape(self.ncam, -1), axis=1).astype(np.int64)
-        q = self.dev.queue
         if not 0 <= int(seq) < self.batch:
             raise InputError(f"seq must be in 0..{self.batch - 1}, got {seq}", field="seq")
+        bits = pack_columns(sil)
+        if self.colour:
+            bits = np.concatenate([bits[:, None], self._colour_planes(obs, sil, bits, int(seq))], axis=1)
+        self.silhouette_area = np.count_nonzero(sil.reshape(self.ncam, -1), axis=1).astype(np.int64)
+        q = self.dev.queue
         bits, edp = np.ascontiguousarray(bits), edge_prefix(edt)
         area = self.silhouette_area.astype(np.float32)
         s = int(seq)
@@ -589,13 +589,14 @@ class FitnessEvaluator:
                 raise InputError(f"seq must be in 0..{self.batch - 1}, got {s}", field="seq")
             self.colour_models[s] = model
 
-    def _colour_planes(self, obs, sil: np.ndarray, seq: int) -> np.ndarray:
-        """The colour planes ``(ncam, sil_planes - 1, nwords, W)`` of this evaluator's cameras of ``obs``: the
-        model's (:meth:`clpfpso.appearance.ColourModel.planes`), or without a model (or with a neutral one)
-        the silhouette in every plane (every pixel at the top level: f3 = 1)."""
-        model = self.colour_models[seq] if 0 <= seq < self.batch else None
+    def _colour_planes(self, obs, sil: np.ndarray, sil_bits: np.ndarray, seq: int) -> np.ndarray:
+        """The colour planes ``(ncam, sil_planes - 1, nwords, W)`` of this evaluator's cameras of ``obs``
+        (``sil`` their silhouettes, ``sil_bits`` those packed): the model's
+        (:meth:`clpfpso.appearance.ColourModel.planes`), or without a model (or with a neutral one) the
+        silhouette in every plane (every pixel at the top level: f3 = 1)."""
+        model = self.colour_models[seq]
         if model is None or model.neutral_levels:  # every level at the top: no colour classes needed
-            return np.repeat(pack_columns(sil)[:, None], COLOUR_GROUPS * COLOUR_LEVELS, axis=1)
+            return np.repeat(sil_bits[:, None], COLOUR_GROUPS * COLOUR_LEVELS, axis=1)
         bins = None if isinstance(obs, tuple) else getattr(obs, "colour_bins", None)
         if bins is None:
             raise InputError("the colour term (w3 > 0) needs observations with colour_bins (colour frames); "

@@ -632,6 +632,32 @@ def fitness_from_terms(area, overlap, outline, edge, silhouette_area, w1: float 
     return np.where(area > 0, 1.0 - p1 * p2 * p3, 1.0)
 
 
+def fitness_ranks(tz: dict, cameras, width: int, height: int):
+    """``(ranks, rank_segments)`` of the trapezoids ``tz`` (:func:`fitness_trapezoids`) on a ``width`` x
+    ``height`` canvas: ``ranks`` ``(n, C, H, W)`` int64, the rank of each pixel's front-most drawable trapezoid
+    in the front-to-back order (-1 off the model; each camera's image at its own size), and ``rank_segments``
+    ``(n, C, FITNESS_NTRAP)``, the slot of each rank (-1 padding)."""
+    n, C = tz["corners"].shape[:2]
+    ranks = np.full((n, C, height, width), -1, dtype=np.int64)
+    rank_segments = np.full((n, C, FITNESS_NTRAP), -1, dtype=np.int64)
+    for p in range(n):
+        for c in range(C):
+            order = tz["order"][p, c]
+            d = order[tz["drawable"][p, c][order]]  # drawable segments, front to back
+            rank_segments[p, c, :len(d)] = d
+            cw, ch = min(cameras[c].width, width), min(cameras[c].height, height)  # the camera's own size
+            ranks[p, c, :ch, :cw] = fitness_rasterize_ranks(tz["corners"][p, c][d], cw, ch)
+    return ranks, rank_segments
+
+
+def fitness_segments(body, cameras, states, width: int, height: int) -> np.ndarray:
+    """Front-most trapezoid slot per pixel ``(n, C, H, W)`` int64 (-1 off the model) of ``states``, as the
+    raster kernel labels its pixels (the colour term's labels)."""
+    ranks, rank_segments = fitness_ranks(fitness_trapezoids(body, cameras, states, width, height), cameras,
+                                         width, height)
+    return _segments_of(ranks, rank_segments)
+
+
 def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float = 1.0, w2: float = 1.0,
                       mean_over: int | None = None, camera_weights=None, balance: float = 0.5,
                       contours: str = "outer", w3: float = 0.0, colour_levels=None, colour_bins=None) -> dict:
@@ -649,16 +675,7 @@ def fitness_reference(body, cameras, states, silhouettes, edge_dist, w1: float =
     sil = np.asarray(silhouettes)
     C, H, W = sil.shape
     tz = fitness_trapezoids(body, cameras, states, W, H)
-    n = tz["corners"].shape[0]
-    ranks = np.full((n, C, H, W), -1, dtype=np.int64)
-    rank_segments = np.full((n, C, FITNESS_NTRAP), -1, dtype=np.int64)
-    for p in range(n):
-        for c in range(C):
-            order = tz["order"][p, c]
-            d = order[tz["drawable"][p, c][order]]  # drawable segments, front to back
-            rank_segments[p, c, :len(d)] = d
-            cw, ch = min(cameras[c].width, W), min(cameras[c].height, H)  # the camera's own size on the canvas
-            ranks[p, c, :ch, :cw] = fitness_rasterize_ranks(tz["corners"][p, c][d], cw, ch)
+    ranks, rank_segments = fitness_ranks(tz, cameras, W, H)
     masks = ranks >= 0
     t = fitness_terms(masks, sil, edge_dist, [(min(c.width, W), min(c.height, H)) for c in cameras],
                       None if contours in ("outer", "exposed") else ranks,

@@ -402,6 +402,25 @@ inline uint raster_or_lanes(const uint16 bits)
     const uint2 o2 = o4.lo | o4.hi;
     return o2.x | o2.y;
 }
+
+#if FIT_RANKS
+/* The union of the 16 lanes' bits (as raster_or_lanes), painted front to back: each pixel gets the rank of the
+ * first lane (the record's front-to-back trapezoid order) holding it, in the bit planes pl; lanes >= nvalid are
+ * empty.  The serial and the group path paint with it. */
+inline uint raster_rank_lanes(const uint16 bits, const int nvalid, uint *pl)
+{
+    uint bl[FIT_VLANES];
+    vstore16(bits, 0, bl);
+    uint painted = 0u;
+    for (int k = 0; k < FIT_RANK_BITS; ++k) pl[k] = 0u;
+    for (int t = 0; t < nvalid; ++t) {
+        const uint nw = bl[t] & ~painted;
+        painted |= nw;
+        for (int k = 0; k < FIT_RANK_BITS; ++k) pl[k] |= ((t >> k) & 1) ? nw : 0u;
+    }
+    return painted;
+}
+#endif
 #endif
 
 /* The outline bits of model word m, word w of column x: its pixels with a 4-neighbour off the model (left, right:
@@ -684,17 +703,9 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
             int16 r0, r1;
             raster_vector_spans(ltrap, (float)x, ch, by0, by1, &r0, &r1);
 #if FIT_RANKS
-            /* front to back over the lanes: each pixel gets the rank of the first span holding it */
             for (int w = wlo; w <= whi; ++w) {
-                uint bl[FIT_VLANES];
-                vstore16(raster_lane_bits(r0, r1, w), 0, bl);
-                uint painted = 0u, pl[FIT_RANK_BITS] = {0u, 0u, 0u, 0u};
-                for (int t = 0; t < nvalid; ++t) {
-                    const uint nw = bl[t] & ~painted;
-                    painted |= nw;
-                    for (int k = 0; k < FIT_RANK_BITS; ++k) pl[k] |= ((t >> k) & 1) ? nw : 0u;
-                }
-                col[w] = painted;  /* = the OR of all lanes (lanes >= nvalid are empty) */
+                uint pl[FIT_RANK_BITS];
+                col[w] = raster_rank_lanes(raster_lane_bits(r0, r1, w), nvalid, pl);
                 for (int k = 0; k < FIT_RANK_BITS; ++k) rcol[k * FIT_NWORDS + w] = pl[k];
             }
 #else
@@ -787,16 +798,8 @@ void fitness_raster(__global const float *rec,      /* (n * ncam, FIT_REC_FLOATS
                 for (int w = wlo; w <= whi; ++w) {
                     const uint16 bits = raster_lane_bits(r0, r1, w);
 #if FIT_RANKS
-                    /* front to back over the lanes: each pixel gets the rank of the first span holding it */
-                    uint bl[FIT_VLANES];
-                    vstore16(bits, 0, bl);
-                    uint painted = 0u, pl[FIT_RANK_BITS] = {0u, 0u, 0u, 0u};
-                    for (int t = 0; t < nvalid; ++t) {
-                        const uint nw = bl[t] & ~painted;
-                        painted |= nw;
-                        for (int k = 0; k < FIT_RANK_BITS; ++k) pl[k] |= ((t >> k) & 1) ? nw : 0u;
-                    }
-                    lmask[w * FIT_WG + lid] = painted;  /* = the OR of all lanes (lanes >= nvalid are empty) */
+                    uint pl[FIT_RANK_BITS];
+                    lmask[w * FIT_WG + lid] = raster_rank_lanes(bits, nvalid, pl);
                     for (int k = 0; k < FIT_RANK_BITS; ++k) lrank[(k * FIT_NWORDS + w) * FIT_WG + lid] = pl[k];
 #else
                     lmask[w * FIT_WG + lid] = raster_or_lanes(bits);
