@@ -73,10 +73,16 @@ def colour_bins(image: np.ndarray) -> np.ndarray:
         a = a[..., 0]
     if a.ndim == 2:
         a = cv2.cvtColor(a, cv2.COLOR_GRAY2BGR)
-    L, ca, cb = cv2.split(cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_BGR2LAB))
-    out = np.take(_L_CLASS, L)  # table lookups: ~3x faster than the integer arithmetic on the planes
-    out += np.take(_A_CLASS, ca)
-    out += np.take(_B_CLASS, cb)
+    return lab_classes(*cv2.split(cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_BGR2LAB)))
+
+
+def lab_classes(L, a, b) -> np.ndarray:
+    """Colour classes (uint16) of 8-bit Lab planes (OpenCV's scaling: L * 255/100, a + 128, b + 128; integers
+    0..255): ``(L L_BINS // 256 * AB_BINS + a AB_BINS // 256) * AB_BINS + b AB_BINS // 256`` (observe.cl
+    obs_colour_bins computes the same on the device)."""
+    out = np.take(_L_CLASS, np.asarray(L, np.uint8))  # table lookups: ~3x faster than the integer arithmetic
+    out += np.take(_A_CLASS, np.asarray(a, np.uint8))
+    out += np.take(_B_CLASS, np.asarray(b, np.uint8))
     return out
 
 

@@ -20,7 +20,9 @@ frame in one launch per step:
    OpenCV's integer sector test, hysteresis by repeated monotone in-place sweeps until nothing changes)
    inside the dilated silhouette;
 6. exact Euclidean distance transform (Felzenszwalb-Huttenlocher, two passes), normalised ``min(d, d_max) /
-   d_max``; all ones for a camera without a silhouette.
+   d_max``; all ones for a camera without a silhouette;
+7. with frames, the colour classes of the resized frames (``colour_bins``, the fitness's colour term; the float
+   Lab above, so a pixel whose cv2 Lab lies within a unit of a class border may land in the neighbouring class).
 
 Device buffers of the last observation stay on the device (:attr:`DeviceObserver.d_silhouettes` uint32,
 :attr:`DeviceObserver.d_edge_dist` float32, both (C, H, W)) for a fitness that reads them without a round trip.
@@ -36,13 +38,20 @@ from clpfpso.errors import InputError
 from clpfpso.launch import Launch, copy, cover
 from clpfpso.observe import Observation, Observer, _ellipse
 
-__all__ = ["DeviceObserver", "srgb_table", "blur_weights", "hist_median", "RATIO_BINS", "DIFF_BINS",
+__all__ = ["DeviceObserver", "program_defines", "srgb_table", "blur_weights", "hist_median", "RATIO_BINS", "DIFF_BINS",
            "DIFF_BIN_SCALE"]
 
 RATIO_BINS = 1024        # observe.cl defaults (passed as -D so they cannot drift)
 DIFF_BINS = 1024
 DIFF_BIN_SCALE = 16.0
 _FILES = ("observe.cl",)
+
+
+def program_defines() -> dict:
+    """The -D macros of observe.cl (from the Python constants, so the two cannot drift)."""
+    from clpfpso.appearance import AB_BINS, L_BINS
+    return {"RATIO_BINS": RATIO_BINS, "DIFF_BINS": DIFF_BINS, "DIFF_BIN_SCALE": f"{DIFF_BIN_SCALE}f",
+            "COLOUR_L_BINS": L_BINS, "COLOUR_AB_BINS": AB_BINS}
 
 
 def srgb_table() -> np.ndarray:
@@ -111,8 +120,7 @@ class DeviceObserver:
         if self.w > self.fw or self.h > self.fh:
             raise InputError(f"the device observer only down-samples: working {self.w}x{self.h} is larger than "
                              f"the frames' {self.fw}x{self.fh}", field="working_width")
-        self.prg = dev.program(_FILES, {"RATIO_BINS": RATIO_BINS, "DIFF_BINS": DIFF_BINS,
-                                        "DIFF_BIN_SCALE": f"{DIFF_BIN_SCALE}f"})
+        self.prg = dev.program(_FILES, program_defines())
         C, w, h = self.C, self.w, self.h
         n = C * w * h
         f4 = 4
@@ -130,6 +138,7 @@ class DeviceObserver:
         self.d_edges = dev.empty(n * f4)
         self.d_g2, self.d_v, self.d_z = dev.empty(n * f4), dev.empty(n * f4), dev.empty(C * h * (w + 1) * f4)
         self.d_edge_dist = dev.empty(n * f4)
+        self.d_bins = dev.empty(n * 2)              # ushort colour classes (clpfpso.appearance)
         self.d_rhist, self.d_dhist = dev.empty(C * RATIO_BINS * 4), dev.empty(C * DIFF_BINS * 4)
         self.d_gain, self.d_thr = dev.to_device(np.ones(C, np.float32)), dev.to_device(np.zeros(C, np.float32))
         self.d_has = dev.to_device(np.zeros(C, np.uint32))
@@ -154,6 +163,8 @@ class DeviceObserver:
                               i32(len(wk)), i32(self.blur_shift), self.d_gblur, label="obs_blur_grey")
         self.k_lab = Launch(dev, P, "obs_lab", g3, l3, self.d_fblur, i32(w), i32(h), self.d_lin, self.d_flab,
                             names=["src", "w", "h", "lin", "dst"])
+        self.k_bins = Launch(dev, P, "obs_colour_bins", g3, l3, self.d_small, i32(w), i32(h), i32(3), self.d_lin,
+                             self.d_bins, names=["src", "w", "h", "nch", "lin", "bins"])
         self.k_rhist = Launch(dev, P, "obs_ratio_hist", g3, l3, self.d_flab, self.d_bg, i32(w), i32(h), i32(3),
                               self.d_rhist, cl.LocalMemory(RATIO_BINS * 4),
                               names=["f", "b", "w", "h", "nch", "hist", "lh"])
@@ -247,6 +258,7 @@ class DeviceObserver:
                              "or use observe_masks()", field="background")
         imgs, nch = self._raw(frames, "frames")
         self._upload_resize(imgs, nch)
+        self._colour_bins(nch)
         self._set_background(nch)
         colour = self._colour and nch == 3
         if colour:
@@ -286,7 +298,7 @@ class DeviceObserver:
         self.k_thr.rebind("d", self.d_d)
         self.k_thr.set("mode", 0)
         self.k_thr()
-        return self._clean_and_finish(with_canny=True)
+        return self._clean_and_finish(with_canny=True, with_bins=True)
 
     def observe_masks(self, masks, frames=None) -> Observation:
         """Like :meth:`Observer.observe_masks` (full-resolution masks are resized on the device)."""
@@ -317,9 +329,15 @@ class DeviceObserver:
         if use_frames:
             imgs, nch = self._raw(frames, "frames")
             self._upload_resize(imgs, nch)            # d_grey: the frames' grey for the Canny of the edges
-        return self._clean_and_finish(with_canny=use_frames)
+            self._colour_bins(nch)
+        return self._clean_and_finish(with_canny=use_frames, with_bins=use_frames)
 
-    def _clean_and_finish(self, with_canny: bool) -> Observation:
+    def _colour_bins(self, nch: int):
+        """d_small's colour classes (the frames as resized, before the blur, as the OpenCV path) -> d_bins."""
+        self.k_bins.set("nch", nch)
+        self.k_bins()
+
+    def _clean_and_finish(self, with_canny: bool, with_bins: bool) -> Observation:
         ob, C, h, w = self.obs, self.C, self.h, self.w
         if ob.open_px > 1:
             self.k_morph[0]()
@@ -347,7 +365,8 @@ class DeviceObserver:
         images = None
         if with_canny:
             images = self.dev.from_device(self.d_grey, (C, h, w), np.float32).astype(np.uint8)
-        return Observation(silhouettes=sil, edge_dist=dist, edges=edges, images=images)
+        bins = self.dev.from_device(self.d_bins, (C, h, w), np.uint16) if with_bins else None
+        return Observation(silhouettes=sil, edge_dist=dist, edges=edges, images=images, colour_bins=bins)
 
     def _hysteresis(self, sweeps_per_check: int = 2):
         zero = np.zeros(1, np.uint32)

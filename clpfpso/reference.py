@@ -1112,6 +1112,17 @@ def obs_lab(src, lin):
     return np.clip(np.rint(out), 0, 255).astype(_F32)
 
 
+def obs_colour_bins(src, lin):
+    """(C, h, w) uint16 colour classes (clpfpso.appearance.lab_classes) of obs_lab of (C, h, w, 3) BGR or
+    (C, h, w) grey integers (grey as B = G = R, cv2's GRAY2BGR)."""
+    from .appearance import lab_classes
+    a = np.asarray(src)
+    if a.ndim == 3:
+        a = np.repeat(a[..., None], 3, axis=-1)
+    lab = obs_lab(a, lin).astype(np.uint8)
+    return lab_classes(lab[..., 0], lab[..., 1], lab[..., 2])
+
+
 def obs_ratio_hist(f, b, bins: int = 1024):
     """(C, bins) histogram of log2((f_L + 1) / (b_L + 1)), bin i centred on -1 + 2 i / bins (clamped), channel 0
     of (C, h, w[, ch])."""

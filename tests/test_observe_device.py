@@ -11,8 +11,8 @@ from clpfpso import reference as ref
 from clpfpso.errors import InputError
 from clpfpso.launch import Launch, cover
 from clpfpso.observe import Observer, _ellipse
-from clpfpso.observe_device import (DIFF_BINS, RATIO_BINS, DeviceObserver, blur_weights, hist_median,
-                                    srgb_table)
+from clpfpso.observe_device import DeviceObserver, blur_weights, hist_median, program_defines, srgb_table
+from clpfpso.observe_device import DIFF_BINS, RATIO_BINS
 
 import tolerances as tol
 
@@ -22,8 +22,7 @@ LOCAL = (3, 2, 1)                             # forced small, odd work-groups
 
 
 def _prg(dev):
-    return dev.program(("observe.cl",), {"RATIO_BINS": RATIO_BINS, "DIFF_BINS": DIFF_BINS,
-                                         "DIFF_BIN_SCALE": "16.0f"})
+    return dev.program(("observe.cl",), program_defines())
 
 
 def _run(dev, name, w, h, C, *args, lsize=LOCAL):
@@ -103,6 +102,32 @@ def test_lab_matches_twin_and_cv2(dev, w, h):
     assert diff.max() <= 1 and (diff > 0).mean() < 0.01
     for c in range(C):
         assert np.abs(twin[c] - cv2.cvtColor(src[c], cv2.COLOR_BGR2LAB)).max() <= tol.OBS_LAB_UNITS
+
+
+@pytest.mark.parametrize("w,h", SIZES)
+@pytest.mark.parametrize("nch", [1, 3])
+def test_colour_bins_match_twin_and_the_kernels_own_lab(dev, w, h, nch):
+    """obs_colour_bins = the classes of obs_lab's output bit for bit (the binning is integer arithmetic), and the
+    twin's classes but where the float Lab rounds across a class border (as obs_lab against its twin)."""
+    from clpfpso.appearance import NBINS, colour_bins, lab_classes
+    rng = np.random.default_rng([SEED, w, nch, 5])
+    C = 2
+    shape = (C, h, w, 3) if nch == 3 else (C, h, w)
+    src = rng.integers(0, 256, shape, dtype=np.uint8)
+    d_src, d_bins, d_lab = dev.to_device(src.astype(np.float32).reshape(-1)), dev.empty(C * h * w * 2), None
+    lin = dev.to_device(srgb_table())
+    _run(dev, "obs_colour_bins", w, h, C, d_src, i32(w), i32(h), i32(nch), lin, d_bins)
+    got = _get(dev, d_bins, (C, h, w), np.uint16)
+    bgr = src if nch == 3 else np.repeat(src[..., None], 3, axis=-1)
+    d_lab = _f(dev, bgr.size)
+    _run(dev, "obs_lab", w, h, C, dev.to_device(bgr.astype(np.float32).reshape(-1)), i32(w), i32(h), lin, d_lab)
+    lab = _get(dev, d_lab, bgr.shape).astype(np.uint8)
+    assert np.array_equal(got, lab_classes(lab[..., 0], lab[..., 1], lab[..., 2]))
+    twin = ref.obs_colour_bins(src, srgb_table())
+    assert twin.dtype == np.uint16 and twin.max() < NBINS
+    assert (got != twin).mean() < 0.01
+    for c in range(C):  # the twin against the OpenCV path's classes (cv2's Lab tables)
+        assert (twin[c] != colour_bins(src[c])).mean() < tol.OBS_COLOUR_BINS_MISMATCH
 
 
 @pytest.mark.parametrize("w,h", SIZES)
@@ -222,6 +247,12 @@ def _compare(o_ref, o_dev, d_max, min_iou=0.99):
         err_px = np.abs(o_ref.edge_dist[c] - o_dev.edge_dist[c]) * d_max
         # within 1 pixel except where the two silhouettes' outlines differ
         assert np.quantile(err_px, 0.99) <= 1.0 and (err_px > 1.0).mean() < 0.01
+    if o_ref.colour_bins is None:
+        assert o_dev.colour_bins is None
+    else:  # the classes of the same frames: cv2's Lab tables against the float formula (OBS_LAB_UNITS)
+        assert o_dev.colour_bins.dtype == np.uint16 and o_dev.colour_bins.shape == o_ref.colour_bins.shape
+        for c in range(o_ref.n_cameras):
+            assert (o_dev.colour_bins[c] != o_ref.colour_bins[c]).mean() < tol.OBS_COLOUR_BINS_MISMATCH
     assert o_dev.silhouettes.dtype == np.uint8 and o_dev.edges.dtype == np.uint8
     assert o_dev.edge_dist.dtype == np.float32 and 0 <= o_dev.edge_dist.min() and o_dev.edge_dist.max() <= 1
 

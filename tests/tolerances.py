@@ -103,6 +103,11 @@ FITNESS_CV2_MIN_IOU = 0.99
 OBS_AREA_LEVELS = 1
 # cv2's 8-bit Lab uses interpolated tables (fixed point); the float formula rounded differs by up to this.
 OBS_LAB_UNITS = 2
+# the colour classes (clpfpso.appearance, 4 x 12 x 12 Lab bins) of that float Lab against cv2's: a pixel within
+# OBS_LAB_UNITS of a class border (every 21.3 units of a and b) may land in the neighbouring class.  Measured:
+# 0.8 % of uniformly random colours; 1.0-1.4 % of the pixels of the synthetic walk's frames, device observer
+# against the OpenCV one (the INTER_AREA resize's rounding ties add a little).
+OBS_COLOUR_BINS_MISMATCH = 0.03
 # cv2.distanceTransform(DIST_L2, DIST_MASK_PRECISE) is exact Euclidean in float32; the twin is float64.
 OBS_EDT_PX = 1e-3
 

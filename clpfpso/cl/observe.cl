@@ -14,6 +14,8 @@
  *                     kernels 3, 5, 7 (OpenCV's fixed tables are dyadic).
  *   obs_lab           BGR (blurred, integers 0..255) -> CIE Lab scaled like cv2's 8-bit Lab (L * 255/100,
  *                     a + 128, b + 128), rounded; sRGB linearisation from a 256-entry table.
+ *   obs_colour_bins   the colour class of each working pixel (clpfpso.appearance.colour_bins; the fitness's colour
+ *                     term): obs_lab of the un-blurred resized frame, binned COLOUR_L_BINS x COLOUR_AB_BINS^2.
  *   obs_ratio_hist    histogram of log2((f_L + 1) / (b_L + 1)) (the gain's median), local then global atomics.
  *   obs_diff          d = |f - g b| (grey) or sqrt(w_L^2 (f_L - g b_L)^2 + da^2 + db^2) (Lab), plus the
  *                     histogram of d (the noise median).
@@ -43,6 +45,12 @@
 #endif
 #ifndef DIFF_BIN_SCALE      /* bins per unit of d */
 #define DIFF_BIN_SCALE 16.0f
+#endif
+#ifndef COLOUR_L_BINS       /* colour classes: lightness bins (clpfpso.appearance.L_BINS) */
+#define COLOUR_L_BINS 4
+#endif
+#ifndef COLOUR_AB_BINS      /* colour classes: bins of each chroma axis (clpfpso.appearance.AB_BINS) */
+#define COLOUR_AB_BINS 12
 #endif
 #ifndef BLUR_MAX_K          /* largest blur kernel */
 #define BLUR_MAX_K 15
@@ -152,21 +160,47 @@ inline float obs_labf(float t)
     return t > 0.008856f ? obs_cbrt(t) : 7.787f * t + 16.0f / 116.0f;
 }
 
+/* one pixel's 8-bit-scaled Lab (x: L * 255/100, y: a + 128, z: b + 128), rounded and clamped to 0..255, of
+ * BGR integers 0..255; lin: sRGB table */
+inline float3 obs_lab_px(int b, int g, int r, __global const float *lin)
+{
+    const float B = lin[b], G = lin[g], R = lin[r];
+    const float X = (0.412453f * R + 0.357580f * G + 0.180423f * B) / 0.950456f;
+    const float Y = 0.212671f * R + 0.715160f * G + 0.072169f * B;
+    const float Z = (0.019334f * R + 0.119193f * G + 0.950227f * B) / 1.088754f;
+    const float fX = obs_labf(X), fY = obs_labf(Y), fZ = obs_labf(Z);
+    const float L = Y > 0.008856f ? 116.0f * fY - 16.0f : 903.3f * Y;  /* fY is the cube root there */
+    return (float3)(clamp(rint(L * (255.0f / 100.0f)), 0.0f, 255.0f),
+                    clamp(rint(500.0f * (fX - fY) + 128.0f), 0.0f, 255.0f),
+                    clamp(rint(200.0f * (fY - fZ) + 128.0f), 0.0f, 255.0f));
+}
+
 /* src (C, h, w, 3) BGR float integers -> dst (C, h, w, 3) Lab, 8-bit scaling, rounded; lin: sRGB table. */
 __kernel void obs_lab(__global const float *src, int w, int h, __global const float *lin, __global float *dst)
 {
     const int x = get_global_id(0), y = get_global_id(1), c = get_global_id(2);
     if (x >= w || y >= h) return;
     const size_t p = (((size_t)c * h + y) * w + x) * 3;
-    const float B = lin[(int)src[p]], G = lin[(int)src[p + 1]], R = lin[(int)src[p + 2]];
-    const float X = (0.412453f * R + 0.357580f * G + 0.180423f * B) / 0.950456f;
-    const float Y = 0.212671f * R + 0.715160f * G + 0.072169f * B;
-    const float Z = (0.019334f * R + 0.119193f * G + 0.950227f * B) / 1.088754f;
-    const float fX = obs_labf(X), fY = obs_labf(Y), fZ = obs_labf(Z);
-    const float L = Y > 0.008856f ? 116.0f * fY - 16.0f : 903.3f * Y;  /* fY is the cube root there */
-    dst[p] = clamp(rint(L * (255.0f / 100.0f)), 0.0f, 255.0f);
-    dst[p + 1] = clamp(rint(500.0f * (fX - fY) + 128.0f), 0.0f, 255.0f);
-    dst[p + 2] = clamp(rint(200.0f * (fY - fZ) + 128.0f), 0.0f, 255.0f);
+    const float3 v = obs_lab_px((int)src[p], (int)src[p + 1], (int)src[p + 2], lin);
+    dst[p] = v.x;
+    dst[p + 1] = v.y;
+    dst[p + 2] = v.z;
+}
+
+/* src (C, h, w, nch) BGR (nch 3) or grey (nch 1: B = G = R, cv2's GRAY2BGR) float integers -> bins (C, h, w)
+ * the colour class of each pixel's Lab (clpfpso.appearance.colour_bins): (L COLOUR_L_BINS / 256 * COLOUR_AB_BINS
+ * + a COLOUR_AB_BINS / 256) * COLOUR_AB_BINS + b COLOUR_AB_BINS / 256, integer divisions. */
+__kernel void obs_colour_bins(__global const float *src, int w, int h, int nch, __global const float *lin,
+                              __global ushort *bins)
+{
+    const int x = get_global_id(0), y = get_global_id(1), c = get_global_id(2);
+    if (x >= w || y >= h) return;
+    const size_t q = ((size_t)c * h + y) * w + x, p = q * nch;
+    const int b = (int)src[p], g = nch == 3 ? (int)src[p + 1] : b, r = nch == 3 ? (int)src[p + 2] : b;
+    const float3 v = obs_lab_px(b, g, r, lin);
+    const int L = (int)v.x * COLOUR_L_BINS / 256, A = (int)v.y * COLOUR_AB_BINS / 256;
+    const int B = (int)v.z * COLOUR_AB_BINS / 256;
+    bins[q] = (ushort)((L * COLOUR_AB_BINS + A) * COLOUR_AB_BINS + B);
 }
 
 inline int obs_ratio_bin(float f, float b)

@@ -102,7 +102,7 @@ PARTICLES = 300
 # the trackers' default weight of the colour term (w3; clpfpso.appearance).  PF-PSO 100x30, nine subjects,
 # 2-core PoCL (README, Accuracy, nineteenth session): without loose clothes (6 seeds) 74.9 -> 57.5 mm, every
 # motion better; dressed (4 seeds) 194.1 -> 154.6 mm; w3 = 2 dressed 186.2 (the colours then outweigh the
-# shape).  Without colour frames (masks alone, the device observer) the default term is neutral (f3 = 1); a
+# shape).  Without colour frames (masks alone) the default term is neutral (f3 = 1); a
 # w3 given > 0 is then an error.
 COLOUR_WEIGHT = 1.0
 
