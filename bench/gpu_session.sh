@@ -139,7 +139,7 @@ s12)
         "tests/test_trackers.py::test_limb_refine_on_the_device_adopts_what_the_host_driver_adopts" \
         "tests/test_fitness.py::test_exposed_outline_full_pipeline_matches_the_oracle" \
         tests/test_appearance.py tests/test_observe_device.py "tests/test_fitness.py::test_colour_term_matches_the_oracle_on_the_kernels_ranks" \
-        "tests/test_fitness.py::test_colour_term_full_pipeline_matches_the_oracle" 2>&1 | tail -12; \
+        "tests/test_fitness.py::test_colour_term_full_pipeline_matches_the_oracle" "tests/test_fitness.py::test_colour_planes_kernel_matches_the_twin" 2>&1 | tail -12; \
       echo "rc=${PIPESTATUS[0]}" ) | tee -a "$log" "$OUT/tests-nvidia.log" || true
     timeout "${BENCH_TIMEOUT:-70}" python3 bench/fused.py --device nvidia --paths norefine,refine,refine-host \
         --frames 12 --rounds 5 --json "fused-refine-s12-nvidia" 2>&1 | grep -v warning | tail -4 | tee -a "$log" || true

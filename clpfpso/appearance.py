@@ -23,8 +23,9 @@ trousers, bare forearms and a face, a skirt over tights), and they stay the same
   inside the silhouette, each labelled with its front-most part, the mean of ``levels[group, class] /
   LEVELS``: ``f3`` in [0, 1], 1 when every visible part shows only colours it showed at the start.
   ``f_cam = 1 - f1^w1 f2^w2 f3^w3``.  On the device the levels arrive as bit planes ``levels[g, class] > j``
-  for ``j < LEVELS``, already and-ed with the silhouette (:meth:`ColourModel.planes`), so the kernel sums
-  popcounts.
+  for ``j < LEVELS``, already and-ed with the silhouette (made on the device from the classes and
+  :attr:`ColourModel.plane_bits` by colour.cl; twin :func:`clpfpso.reference.colour_planes`), so the kernel
+  sums popcounts.
 
 The model is learned from the start pose and never updated: a model that followed the estimates would learn
 the tracker's mistakes.  Measured (bench/colour_cue.py, the estimates of PF-PSO without the term on the
@@ -51,7 +52,7 @@ assert len(GROUPS) == NGROUPS and max(SEGMENT_GROUP) == NGROUPS - 1
 L_BINS, AB_BINS = 4, 12
 NBINS = L_BINS * AB_BINS * AB_BINS
 #: quantisation of the relative likelihoods: raster.cl FIT_COLOUR (bit planes per group; NGROUPS * LEVELS = 32, one
-#: word per pixel in ColourModel.planes)
+#: word per pixel of ColourModel.plane_bits)
 LEVELS = 4
 assert NGROUPS * LEVELS == 32
 #: a group needs this many start-frame pixels (all cameras) for its own histogram
@@ -142,57 +143,12 @@ class ColourModel:
         levels[pooled] = levels[seen].max(0)
         return cls(levels, counts, pooled)
 
-    def planes(self, bins, silhouettes) -> np.ndarray:
-        """Bit planes ``(C, NGROUPS * LEVELS, ceil(H / 32), W)`` uint32 for raster.cl: plane ``g * LEVELS + j``
-        of camera c holds the silhouette pixels whose class has ``levels[g, class] > j`` (pack_columns' bit
-        order: bit b of word ``[w, x]`` is row ``32 w + b``)."""
-        b = np.asarray(bins)
-        s = np.asarray(silhouettes) != 0
-        if b.ndim != 3 or b.shape != s.shape:
-            raise InputError(f"colour bins {b.shape} do not match the silhouettes {s.shape}", field="colour_bins")
-        if b.size and int(b.max()) >= NBINS:
-            raise InputError(f"colour classes must be < {NBINS}, got {int(b.max())}", field="colour_bins")
-        C, H, W = s.shape
-        nw = (H + 31) // 32
-        out = np.zeros((C, NGROUPS * LEVELS, nw, W), np.uint32)
-        table = self.plane_bits
-        for c in range(C):
-            rows, cols = np.flatnonzero(s[c].any(axis=1)), np.flatnonzero(s[c].any(axis=0))
-            if not rows.size:
-                continue
-            # only the silhouette's bounding box (the planes are 0 off the silhouette): its words and columns
-            w0, w1, x0, x1 = rows[0] // 32, rows[-1] // 32 + 1, cols[0], cols[-1] + 1
-            y0, y1 = 32 * w0, min(32 * w1, H)
-            # every pixel's 32 plane bits in one word (bit g * LEVELS + j: level of group g > j), 0 off the
-            # silhouette; each 32-row block of a column is then a 32 x 32 bit matrix whose transpose holds the
-            # planes' words (clpfpso.fitness.pack_columns' layout): ~30x faster than packing 32 boolean planes
-            v = np.zeros((w1 - w0, 32, x1 - x0), np.uint32)
-            v.reshape(-1, x1 - x0)[:y1 - y0] = np.where(s[c, y0:y1, x0:x1], np.take(table, b[c, y0:y1, x0:x1]),
-                                                         np.uint32(0))
-            t = transpose32(v.transpose(0, 2, 1).reshape(-1, 32))  # [(w, x), plane]
-            out[c, :, w0:w1, x0:x1] = t.reshape(w1 - w0, x1 - x0, 32).transpose(2, 0, 1)
-        return out
-
     @property
     def plane_bits(self) -> np.ndarray:
         """``(NBINS,)`` uint32: bit ``g * LEVELS + j`` of entry ``k`` set when ``levels[g, k] > j``."""
         j = np.arange(LEVELS)[None, :, None]
         on = (self.levels[:, None, :] > j).reshape(NGROUPS * LEVELS, NBINS).astype(np.uint32)
         return (on << np.arange(NGROUPS * LEVELS, dtype=np.uint32)[:, None]).sum(0, dtype=np.uint32)
-
-
-def transpose32(a: np.ndarray) -> np.ndarray:
-    """Bit-matrix transpose of ``(N, 32)`` uint32 rows: bit r of ``out[:, c]`` is bit c of ``a[:, r]`` (the
-    recursive block swap of Hacker's Delight 7-3, on all N matrices at once)."""
-    a = np.array(a, dtype=np.uint32).reshape(-1, 32)
-    for j, m in ((16, 0x0000FFFF), (8, 0x00FF00FF), (4, 0x0F0F0F0F), (2, 0x33333333), (1, 0x55555555)):
-        # rows k and k + j for every k with bit j clear: the two halves of each block of 2j rows (views)
-        blocks = a.reshape(a.shape[0], 32 // (2 * j), 2, j)
-        lo, hi = blocks[:, :, 0], blocks[:, :, 1]
-        t = ((lo >> np.uint32(j)) ^ hi) & np.uint32(m)
-        hi ^= t
-        lo ^= t << np.uint32(j)
-    return a
 
 
 def segment_maps(body, cameras, state, width: int, height: int) -> np.ndarray:

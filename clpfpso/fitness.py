@@ -95,6 +95,7 @@ import numpy as np
 import pyopencl as cl
 
 from clpfpso.appearance import LEVELS as COLOUR_LEVELS
+from clpfpso.appearance import NBINS as COLOUR_NBINS
 from clpfpso.appearance import NGROUPS as COLOUR_GROUPS
 from clpfpso.errors import InputError
 from clpfpso.launch import Launch, batched, cover
@@ -150,6 +151,7 @@ from clpfpso.layout import NDOF as N_DOF  # noqa: E402
 
 PROJECT_FILES = ("kinematics.cl", "project.cl", "fitness_project.cl")
 RASTER_FILES = ("raster.cl",)
+COLOUR_FILES = ("colour.cl",)
 # fused launches (issue 11 item 4): particle moves + projection (fused.cl, which lists PROJECT_FILES among its
 # requirements) and the raster with an epilogue (raster.cl's FIT_EPILOGUE after trackers.cl)
 FUSED_PROJECT_FILES = ("fused.cl",)
@@ -404,6 +406,15 @@ class FitnessEvaluator:
         self._d_fit = dev_.empty(mp * 4)
         self._d_sil = dev_.empty(Bt * self.ncam * self.sil_planes * self.nwords * W * 4)
         self.colour_models = [None] * Bt  # set_colour_model
+        if self.colour:  # the colour planes are made on the device from the classes (colour.cl), per frame
+            self._k_planes = dev_.kernel(COLOUR_FILES, "colour_planes", {"COLOUR_PLANES": self.sil_planes - 1,
+                                                                         "COLOUR_NBINS": COLOUR_NBINS})
+            self._d_bins = dev_.to_device(np.zeros(self.ncam * H * W, np.uint16))  # one frame's, any block's
+            self._d_ctable = dev_.empty(COLOUR_NBINS * 4)
+            self._planes = Launch(dev_, self._k_planes, "colour_planes", (W, self.nwords, self.ncam), None,
+                                  self._d_bins, self._d_ctable, np.int32(W), np.int32(H), np.int32(self.nwords),
+                                  np.uint32(0), self._d_sil, names=("bins", "table", "W", "H", "nwords", "base",
+                                                                     "silbits"))
         self._d_edt = dev_.empty(Bt * self.ncam * W * self.nwords * 32 * 4)
         self._d_silarea = dev_.empty(Bt * self.ncam * 4)
         self.camera_weights = np.ones(self.ncam, np.float32)
@@ -560,15 +571,25 @@ class FitnessEvaluator:
             raise InputError("must be finite and within [0, 1] (normalised edge distance)", field="edge_dist")
         if not 0 <= int(seq) < self.batch:
             raise InputError(f"seq must be in 0..{self.batch - 1}, got {seq}", field="seq")
-        bits = pack_columns(sil)
-        if self.colour:
-            bits = np.concatenate([bits[:, None], self._colour_planes(obs, sil, bits, int(seq))], axis=1)
+        bits = np.ascontiguousarray(pack_columns(sil))
+        s = int(seq)
+        colour = self._colour_inputs(obs, s) if self.colour else None  # checked before anything is uploaded
         self.silhouette_area = np.count_nonzero(sil.reshape(self.ncam, -1), axis=1).astype(np.int64)
         q = self.dev.queue
-        bits, edp = np.ascontiguousarray(bits), edge_prefix(edt)
+        edp = edge_prefix(edt)
         area = self.silhouette_area.astype(np.float32)
-        s = int(seq)
-        cl.enqueue_copy(q, self._d_sil, bits, dst_offset=s * bits.nbytes)
+        cam_words = self.sil_planes * self.nwords * self.width  # one camera's planes
+        if self.colour:  # plane 0 of each camera, then its colour planes from the classes on the device
+            for c in range(self.ncam):
+                cl.enqueue_copy(q, self._d_sil, bits[c], dst_offset=((s * self.ncam + c) * cam_words) * 4)
+            bins, table = colour
+            if bins is not None:
+                cl.enqueue_copy(q, self._d_bins, bins)
+            cl.enqueue_copy(q, self._d_ctable, table)
+            self._planes.set("base", s * self.ncam * cam_words)
+            self._planes()
+        else:
+            cl.enqueue_copy(q, self._d_sil, bits, dst_offset=s * bits.nbytes)
         cl.enqueue_copy(q, self._d_edt, edp, dst_offset=s * edp.nbytes)
         cl.enqueue_copy(q, self._d_silarea, area, dst_offset=s * area.nbytes)
         self._has_obs = True
@@ -589,14 +610,15 @@ class FitnessEvaluator:
                 raise InputError(f"seq must be in 0..{self.batch - 1}, got {s}", field="seq")
             self.colour_models[s] = model
 
-    def _colour_planes(self, obs, sil: np.ndarray, sil_bits: np.ndarray, seq: int) -> np.ndarray:
-        """The colour planes ``(ncam, sil_planes - 1, nwords, W)`` of this evaluator's cameras of ``obs``
-        (``sil`` their silhouettes, ``sil_bits`` those packed): the model's
-        (:meth:`clpfpso.appearance.ColourModel.planes`), or without a model (or with a neutral one) the
-        silhouette in every plane (every pixel at the top level: f3 = 1)."""
+    def _colour_inputs(self, obs, seq: int):
+        """``(classes, table)`` of the colour planes of ``obs`` (colour.cl; twin reference.colour_planes):
+        the classes ``(ncam, H, W)`` uint16 of this evaluator's cameras and the model's plane bits
+        (:attr:`clpfpso.appearance.ColourModel.plane_bits`); without a model (or with a neutral one) every bit
+        set, so every plane is the silhouette (f3 = 1), and no classes needed (None: the buffer keeps valid
+        classes of an earlier frame or zeros)."""
         model = self.colour_models[seq]
         if model is None or model.neutral_levels:  # every level at the top: no colour classes needed
-            return np.repeat(sil_bits[:, None], COLOUR_GROUPS * COLOUR_LEVELS, axis=1)
+            return None, np.full(COLOUR_NBINS, 0xFFFFFFFF, np.uint32)
         bins = None if isinstance(obs, tuple) else getattr(obs, "colour_bins", None)
         if bins is None:
             raise InputError("the colour term (w3 > 0) needs observations with colour_bins (colour frames); "
@@ -605,7 +627,13 @@ class FitnessEvaluator:
         if bins.ndim != 3 or bins.shape[1:] != (self.height, self.width) or bins.shape[0] <= max(self.camera_index):
             raise InputError(f"expected shape (>= {max(self.camera_index) + 1}, {self.height}, {self.width}), got "
                              f"{bins.shape}", field="colour_bins")
-        return model.planes(bins[self.camera_index], sil)
+        if bins.dtype.kind not in "iu":
+            raise InputError(f"colour classes must be integers, got {bins.dtype}", field="colour_bins")
+        bins = bins[self.camera_index]
+        if bins.size and (int(bins.max()) >= COLOUR_NBINS or int(bins.min()) < 0):
+            raise InputError(f"colour classes must be in 0..{COLOUR_NBINS - 1}, got {int(bins.min())}.."
+                             f"{int(bins.max())}", field="colour_bins")
+        return np.ascontiguousarray(bins, np.uint16), model.plane_bits
 
     # ----- device API --------------------------------------------------------------------------------------
     def enqueue(self, states_buf, n: int, out_fitness_buf, wait_for=None):

@@ -608,6 +608,18 @@ def fitness_colour(segments, silhouettes, colour_bins, levels) -> np.ndarray:
     return np.where(on, val, 0).sum((-2, -1)).astype(np.int64)
 
 
+def colour_planes(colour_bins, silhouettes, table) -> np.ndarray:
+    """colour.cl colour_planes: ``(C, P, ceil(H / 32), W)`` uint32, plane p of camera c the per-column bit words
+    (clpfpso.fitness.pack_columns' order: bit b of word ``[w, x]`` is row ``32 w + b``) of the silhouette pixels
+    whose class k has bit p of ``table[k]`` set (``table`` ``(NBINS,)`` uint32: ColourModel.plane_bits, P = 32)."""
+    from .fitness import pack_columns
+    bins = np.asarray(colour_bins, dtype=np.int64)
+    sil = np.asarray(silhouettes) != 0
+    t = np.asarray(table, dtype=np.uint32)
+    word = np.where(sil & (bins < t.size), t[np.minimum(bins, t.size - 1)], np.uint32(0)).astype(np.uint32)
+    return np.stack([pack_columns((word >> np.uint32(p)) & np.uint32(1)) for p in range(32)], axis=1)
+
+
 def fitness_from_terms(area, overlap, outline, edge, silhouette_area, w1: float = 1.0, w2: float = 1.0,
                        balance: float = 0.5, colour=None, w3: float = 0.0, n_levels: int = 1):
     """f_cam = 1 - f1^w1 f2^w2 f3^w3 (float64), f1 = balance |M&S|/|M| + (1 - balance) |M&S|/|S|, with the edge

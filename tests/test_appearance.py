@@ -53,37 +53,26 @@ def test_colour_bins_are_the_quantised_lab_values():
         ap.colour_bins(img.astype(np.float32))
 
 
-def test_transpose32_is_the_bit_matrix_transpose():
-    rng = np.random.default_rng(SEED + 1)
-    a = rng.integers(0, 2**32, (7, 32), dtype=np.uint64).astype(np.uint32)
-    t = ap.transpose32(a)
-    bits_a = (a[:, :, None] >> np.arange(32, dtype=np.uint32)) & 1   # [n, row, bit]
-    bits_t = (t[:, :, None] >> np.arange(32, dtype=np.uint32)) & 1
-    np.testing.assert_array_equal(bits_t, bits_a.transpose(0, 2, 1))
-    np.testing.assert_array_equal(ap.transpose32(t), a)
-
-
 @pytest.mark.parametrize("H,W", [(31, 5), (32, 8), (33, 3), (70, 17)])
-def test_planes_are_the_packed_level_masks(H, W):
-    """plane g * LEVELS + j of camera c = pack_columns((levels[g, class] > j) & silhouette)."""
+def test_plane_twin_is_the_packed_level_masks(H, W):
+    """reference.colour_planes with the model's plane bits: plane g * LEVELS + j of camera c =
+    pack_columns((levels[g, class] > j) & silhouette) (the kernel is tested against this twin in test_fitness)."""
+    from clpfpso.reference import colour_planes
     rng = np.random.default_rng(SEED + H * W)
     m = ap.ColourModel(rng.integers(0, ap.LEVELS + 1, (ap.NGROUPS, ap.NBINS)))
     bins = rng.integers(0, ap.NBINS, (2, H, W)).astype(np.uint16)
     sil = (rng.random((2, H, W)) < 0.6).astype(np.uint8)
-    boxed = np.zeros_like(sil)  # a silhouette in a corner box (the planes are built over its box only), none
-    boxed[0, H // 3:H - 1, W // 2:] = sil[0, H // 3:H - 1, W // 2:]
-    for sl in (sil, boxed):
-        got = m.planes(bins, sl)
-        assert got.shape == (2, ap.NGROUPS * ap.LEVELS, (H + 31) // 32, W) and got.dtype == np.uint32
-        for c in range(2):
-            lv = m.levels[:, bins[c]]
-            want = np.stack([(lv[g] > j) & (sl[c] != 0) for g in range(ap.NGROUPS) for j in range(ap.LEVELS)])
-            np.testing.assert_array_equal(got[c], pack_columns(want))
+    sil[1] = 0
+    got = colour_planes(bins, sil, m.plane_bits)
+    assert got.shape == (2, ap.NGROUPS * ap.LEVELS, (H + 31) // 32, W) and got.dtype == np.uint32
+    for c in range(2):
+        lv = m.levels[:, bins[c]]
+        want = np.stack([(lv[g] > j) & (sil[c] != 0) for g in range(ap.NGROUPS) for j in range(ap.LEVELS)])
+        np.testing.assert_array_equal(got[c], pack_columns(want))
     assert not got[1].any() and got[0].any()
-    with pytest.raises(InputError, match="colour_bins"):
-        m.planes(bins[:, :-1], sil)
-    with pytest.raises(InputError, match="colour classes"):
-        m.planes(np.full_like(bins, ap.NBINS), sil)
+    # a neutral model's bits (all set): every plane is the silhouette
+    full = colour_planes(bins, sil, ap.ColourModel.neutral().plane_bits)
+    np.testing.assert_array_equal(full, np.repeat(pack_columns(sil)[:, None], ap.NGROUPS * ap.LEVELS, axis=1))
 
 
 def test_model_from_counts_is_the_quantised_posterior():

@@ -1027,6 +1027,67 @@ def test_colour_term_full_pipeline_matches_the_oracle(dev):
                                atol=FITNESS_COLOUR_NEUTRAL_ATOL)
 
 
+@pytest.mark.parametrize("W,H,local", [(31, 31, (3, 1, 1)), (32, 32, (4, 2, 1)), (33, 33, (5, 2, 2)),
+                                         (17, 65, (1, 1, 1)), (64, 96, None)])
+def test_colour_planes_kernel_matches_the_twin(dev, W, H, local):
+    """colour.cl colour_planes = reference.colour_planes bit for bit (sizes around powers of two, forced small
+    work-groups, a camera with no silhouette, words at the block offset of a second sequence); plane 0 and the
+    first block are left as they were."""
+    from clpfpso import appearance as ap
+    from clpfpso.launch import Launch, cover
+    rng = np.random.default_rng([SEED, 95, W, H])
+    C, nw, P = 3, (H + 31) // 32, ap.NGROUPS * ap.LEVELS
+    model, bins = _colour_case(rng, C, H, W)
+    sil = (rng.random((C, H, W)) < 0.5).astype(np.uint8)
+    sil[1] = 0
+    sil[2, :H // 2] = 0                            # words of the top half empty
+    block = C * (1 + P) * nw * W
+    buf = rng.integers(0, 2**32, 2 * block, dtype=np.uint64).astype(np.uint32)  # garbage the kernel must overwrite
+    view = buf[block:].reshape(C, 1 + P, nw, W)
+    view[:, 0] = pack_columns(sil)
+    before = buf.copy()
+    d_sil, d_bins, d_table = dev.to_device(buf), dev.to_device(bins), dev.to_device(model.plane_bits)
+    k = dev.kernel(("colour.cl",), "colour_planes", {"COLOUR_PLANES": P, "COLOUR_NBINS": ap.NBINS})
+    g = (W, nw, C) if local is None else tuple(cover(n, lz) for n, lz in zip((W, nw, C), local))
+    Launch(dev, k, "colour_planes", g, local, d_bins, d_table, np.int32(W), np.int32(H), np.int32(nw),
+           np.uint32(block), d_sil)()
+    got = dev.from_device(d_sil, buf.shape, np.uint32)
+    np.testing.assert_array_equal(got[:block], before[:block])
+    out = got[block:].reshape(C, 1 + P, nw, W)
+    np.testing.assert_array_equal(out[:, 0], pack_columns(sil))
+    want = ref.colour_planes(bins, sil, model.plane_bits)
+    assert want[0].any() and not want[1].any()
+    np.testing.assert_array_equal(out[:, 1:], want)
+
+
+def test_colour_planes_of_set_observation_are_the_twins(dev):
+    """set_observation with the colour term writes each sequence block's planes (silhouette, then the twin's
+    colour planes of that block's model) into the raster's buffer; a neutral model gives the silhouette in
+    every plane; out-of-range classes are refused before anything is written."""
+    from clpfpso import appearance as ap
+    W, H = 40, 33
+    rng = np.random.default_rng(SEED + 96)
+    cams, obs = _two_camera_case(rng, W, H)
+    model, obs.colour_bins = _colour_case(rng, 2, H, W)
+    ev = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=4, w3=1.0, batch=2)
+    ev.set_colour_model(model, seq=1)
+    ev.set_colour_model(ap.ColourModel.neutral(), seq=0)
+    ev.set_observation(obs, seq=0)
+    ev.set_observation(obs, seq=1)
+    P, nw = ap.NGROUPS * ap.LEVELS, (H + 31) // 32
+    got = dev.from_device(ev._d_sil, (2, 2, 1 + P, nw, W), np.uint32)
+    packed = pack_columns(obs.silhouettes)
+    np.testing.assert_array_equal(got[0], np.repeat(packed[:, None], 1 + P, axis=1))
+    np.testing.assert_array_equal(got[1, :, 0], packed)
+    np.testing.assert_array_equal(got[1, :, 1:], ref.colour_planes(obs.colour_bins, obs.silhouettes,
+                                                                   model.plane_bits))
+    bad = Obs(obs.silhouettes, obs.edge_dist)
+    bad.colour_bins = np.full_like(obs.colour_bins, ap.NBINS)
+    with pytest.raises(InputError, match="colour classes"):
+        ev.set_observation(bad, seq=1)
+    np.testing.assert_array_equal(dev.from_device(ev._d_sil, got.shape, np.uint32), got)
+
+
 def test_colour_term_needs_colour_bins(dev):
     from clpfpso import appearance as ap
     W, H = 32, 24
