@@ -239,3 +239,28 @@ def test_prop_is_drawn_near_the_path(tmp_path):
                if (a / "bg" / f"c{k}.png").read_bytes() != (b / "bg" / f"c{k}.png").read_bytes()]
     assert len(changed) >= 3                                          # it stands in the scene, seen by the cameras
     assert (a / "body.json").exists() and (b / "body.json").exists()
+
+
+def test_colour_cast_scales_each_cameras_channels_by_its_gains(tmp_path):
+    """colour_cast: every camera's frames and background are the uncast ones times that camera's BGR gains
+    (before the sensor noise, so within the noise and rounding), the gains are recorded and differ between
+    cameras, 0 leaves the files as they were, and a bad value is refused."""
+    from clpfpso.errors import InputError
+    kw = dict(clip="walk", frames=1, width=WS, height=HS, seed=4, video=False)
+    plain = make_sequence(tmp_path / "plain", **kw)
+    assert _digest(make_sequence(tmp_path / "zero", colour_cast=0.0, **kw)) == _digest(plain)
+    cast = make_sequence(tmp_path / "cast", colour_cast=0.2, **kw)
+    gains = json.loads((cast / "sequence.json").read_text())["meta"]["model_mismatch"]["colour_cast"]["gains_bgr"]
+    a, b = load_sequence(plain), load_sequence(cast)
+    assert len({tuple(g) for g in gains.values()}) == 4
+    for cam, fa, fb, ba, bb in zip(a.cameras, a.frames(0), b.frames(0), a.backgrounds, b.backgrounds):
+        g = np.asarray(gains[cam.name])
+        assert np.all((g >= 0.8) & (g <= 1.2))
+        for x, y in ((fa, fb), (ba, bb)):
+            ok = (x > 20) & (x < 200)                        # away from black and from clipping
+            ratios = [y[..., ch][ok[..., ch]].astype(float).sum() / x[..., ch][ok[..., ch]].astype(float).sum()
+                      for ch in range(3)]
+            np.testing.assert_allclose(ratios, g, atol=0.01)
+    for bad in (-0.1, 0.5, True, "0.1"):
+        with pytest.raises(InputError, match="colour_cast"):
+            make_sequence(tmp_path / "bad", colour_cast=bad, **kw)

@@ -40,6 +40,9 @@ def add_arguments(p) -> None:
     m.add_argument("--prop", action="store_true", default=None, help="a pole or a chair near the path")
     m.add_argument("--rig-jitter", action="store_true", default=None,
                    help="camera heights 1.2-3 m, distances 2.5-5 m and aims varied per camera")
+    m.add_argument("--colour-cast", type=float, default=0.0, metavar="C",
+                   help="each camera's blue, green and red gains drawn in [1-C, 1+C]: a rig of differently "
+                        "white-balanced cameras (default 0, also with --mismatch)")
 
 
 def run(args) -> int:
@@ -58,7 +61,7 @@ def run(args) -> int:
                         seed=args.seed, fps=args.fps, video=args.video, shadows=args.shadows, holes=args.holes,
                         occluder=args.occluder, calib_error=args.calib_error, tsai=args.tsai, progress=True,
                         mismatch=args.mismatch, shape_jitter=args.shape_jitter, clothing=args.clothing,
-                        prop=args.prop, rig_jitter=args.rig_jitter)
+                        prop=args.prop, rig_jitter=args.rig_jitter, colour_cast=args.colour_cast)
     print(f"wrote {out} ({args.frames} frames x 4 cameras, {args.width}x{args.height}) in "
           f"{time.perf_counter() - t0:.1f} s")
     return 0

@@ -61,6 +61,11 @@ def _place_occluder(cams, pelvis_xy: np.ndarray, rng) -> render.Occluder:
     return render.Occluder(center=c, size=size, color=np.array([60.0, 110.0, 150.0]) + rng.normal(0, 10, 3))
 
 
+def _cast(img: np.ndarray, gains: np.ndarray) -> np.ndarray:
+    """``img`` (BGR uint8) with each channel times its gain, rounded and clipped."""
+    return np.clip(np.rint(img.astype(np.float32) * gains.astype(np.float32)), 0, 255).astype(np.uint8)
+
+
 def _written(future) -> None:
     if not future.result():
         raise InputError("OpenCV could not write a PNG frame", field="out")
@@ -70,7 +75,8 @@ def make_sequence(out_dir, clip: str = "walk", frames: int = 200, width: int = 1
                   seed: int = 0, fps: float = 25.0, video: bool | None = None, shadows: bool = False,
                   holes: bool = False, occluder: bool = False, calib_error=None, tsai: bool = False,
                   progress: bool = False, mismatch: bool = False, shape_jitter: float | None = None,
-                  clothing: str | None = None, prop: bool | None = None, rig_jitter: bool | None = None) -> Path:
+                  clothing: str | None = None, prop: bool | None = None, rig_jitter: bool | None = None,
+                  colour_cast: float = 0.0) -> Path:
     """Render a synthetic 4-camera sequence into ``out_dir`` (created; existing files are overwritten).
 
     ``clip``: a clip name or a '+'-joined list, e.g. "walk", "cartwheel", "walk+kick+turn"
@@ -84,7 +90,10 @@ def make_sequence(out_dir, clip: str = "walk", frames: int = 200, width: int = 1
     scaled by factors in [1 - j, 1 + j]; ``clothing``: "none" or "loose"; ``prop``: a pole or a chair near the
     path; ``rig_jitter``: varied camera heights, distances and aims; ``mismatch``: all of these (None = the
     mismatch default: 0.15, "loose", True, True; otherwise 0, "none", False, False), no body.json, an ``init``
-    entry.  Returns the folder path.
+    entry.  ``colour_cast`` c in [0, 0.5): each camera's colour response differs, as in a rig of mixed or
+    differently white-balanced cameras: its blue, green and red gains are drawn in [1 - c, 1 + c] (the frames
+    and that camera's background alike, before the sensor noise); 0 (the default, also with ``mismatch``)
+    leaves the files as they were.  Returns the folder path.
     """
     frames, width, height = int(frames), int(width), int(height)
     if frames < 1:
@@ -100,6 +109,9 @@ def make_sequence(out_dir, clip: str = "walk", frames: int = 200, width: int = 1
     rig_jitter = mismatch if rig_jitter is None else bool(rig_jitter)
     if not 0.0 <= jitter < 0.5:
         raise InputError(f"must be in [0, 0.5), got {jitter!r}", field="shape_jitter")
+    if isinstance(colour_cast, bool) or not isinstance(colour_cast, (int, float)) or not 0.0 <= colour_cast < 0.5:
+        raise InputError(f"must be a number in [0, 0.5), got {colour_cast!r}", field="colour_cast")
+    colour_cast = float(colour_cast)
     mm_err, deg_err = rig.parse_calib_error(calib_error)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -157,12 +169,20 @@ def make_sequence(out_dir, clip: str = "walk", frames: int = 200, width: int = 1
     png = [cv2.IMWRITE_PNG_COMPRESSION, 1]
     (out / "bg").mkdir(exist_ok=True)
     rooms, banks = [], []
+    # per-camera colour response (colour_cast): BGR gains of each camera, from their own stream of the seed
+    casts = [np.random.default_rng([int(seed), 0xCA57, k]).uniform(1.0 - colour_cast, 1.0 + colour_cast, 3)
+             for k in range(len(cams))] if colour_cast else None
+    if casts is not None:
+        mism["colour_cast"] = {"range": colour_cast, "gains_bgr": {c.name: [round(float(v), 4) for v in g]
+                                                                   for c, g in zip(cams, casts)}}
     for k, c in enumerate(cams):
         room = render.room_image(c, seed, half=room_half)
         crng = np.random.default_rng([int(seed), 0xC0, k])
         bank = render.NoiseBank(width, height, SENSOR_NOISE_DN, crng)
         bg = room.copy()
         render.draw_scene(bg, c, [], look, box, props=props)
+        if casts is not None:
+            bg = _cast(bg, casts[k])
         cv2.imwrite(str(out / "bg" / f"{c.name}.png"), bank.apply(bg, crng), png)
         rooms.append(room)
         banks.append((bank, crng))
@@ -207,6 +227,8 @@ def make_sequence(out_dir, clip: str = "walk", frames: int = 200, width: int = 1
                 sel = (hm > 0) & (pmask > 0)
                 img[sel] = base[sel]
             bank, crng = banks[k]
+            if casts is not None:
+                img = _cast(img, casts[k])
             img = bank.apply(img, crng)
             if video:
                 writers[c.name].write(img)
