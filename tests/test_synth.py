@@ -264,3 +264,23 @@ def test_colour_cast_scales_each_cameras_channels_by_its_gains(tmp_path):
     for bad in (-0.1, 0.5, True, "0.1"):
         with pytest.raises(InputError, match="colour_cast"):
             make_sequence(tmp_path / "bad", colour_cast=bad, **kw)
+
+
+def test_light_ramp_brightens_the_scene_over_the_sequence(tmp_path):
+    """light_ramp r: the first frame and the backgrounds are those without it, the last frame's light is 1 + r
+    times (within the sensor noise and rounding); it is recorded, and a bad value is refused."""
+    from clpfpso.errors import InputError
+    kw = dict(clip="walk", frames=2, width=WS, height=HS, seed=4, video=False)
+    a = load_sequence(make_sequence(tmp_path / "plain", **kw))
+    out = make_sequence(tmp_path / "ramp", light_ramp=0.25, **kw)
+    b = load_sequence(out)
+    assert json.loads((out / "sequence.json").read_text())["meta"]["model_mismatch"]["light_ramp"] == 0.25
+    for i in range(4):
+        np.testing.assert_array_equal(a.backgrounds[i], b.backgrounds[i])
+        np.testing.assert_array_equal(a.frames(0)[i], b.frames(0)[i])
+        x, y = a.frames(1)[i].astype(float), b.frames(1)[i].astype(float)
+        ok = (x > 20) & (x < 180)
+        assert abs(y[ok].sum() / x[ok].sum() - 1.25) < 0.01
+    for bad in (0.5, -0.5, False, None):
+        with pytest.raises(InputError, match="light_ramp"):
+            make_sequence(tmp_path / "bad", light_ramp=bad, **kw)

@@ -43,6 +43,8 @@ def add_arguments(p) -> None:
     m.add_argument("--colour-cast", type=float, default=0.0, metavar="C",
                    help="each camera's blue, green and red gains drawn in [1-C, 1+C]: a rig of differently "
                         "white-balanced cameras (default 0, also with --mismatch)")
+    m.add_argument("--light-ramp", type=float, default=0.0, metavar="R",
+                   help="the scene's light changes by the factor 1+R from the first frame to the last (default 0)")
 
 
 def run(args) -> int:
@@ -61,7 +63,8 @@ def run(args) -> int:
                         seed=args.seed, fps=args.fps, video=args.video, shadows=args.shadows, holes=args.holes,
                         occluder=args.occluder, calib_error=args.calib_error, tsai=args.tsai, progress=True,
                         mismatch=args.mismatch, shape_jitter=args.shape_jitter, clothing=args.clothing,
-                        prop=args.prop, rig_jitter=args.rig_jitter, colour_cast=args.colour_cast)
+                        prop=args.prop, rig_jitter=args.rig_jitter, colour_cast=args.colour_cast,
+                        light_ramp=args.light_ramp)
     print(f"wrote {out} ({args.frames} frames x 4 cameras, {args.width}x{args.height}) in "
           f"{time.perf_counter() - t0:.1f} s")
     return 0

@@ -76,7 +76,7 @@ def make_sequence(out_dir, clip: str = "walk", frames: int = 200, width: int = 1
                   holes: bool = False, occluder: bool = False, calib_error=None, tsai: bool = False,
                   progress: bool = False, mismatch: bool = False, shape_jitter: float | None = None,
                   clothing: str | None = None, prop: bool | None = None, rig_jitter: bool | None = None,
-                  colour_cast: float = 0.0) -> Path:
+                  colour_cast: float = 0.0, light_ramp: float = 0.0) -> Path:
     """Render a synthetic 4-camera sequence into ``out_dir`` (created; existing files are overwritten).
 
     ``clip``: a clip name or a '+'-joined list, e.g. "walk", "cartwheel", "walk+kick+turn"
@@ -92,8 +92,10 @@ def make_sequence(out_dir, clip: str = "walk", frames: int = 200, width: int = 1
     mismatch default: 0.15, "loose", True, True; otherwise 0, "none", False, False), no body.json, an ``init``
     entry.  ``colour_cast`` c in [0, 0.5): each camera's colour response differs, as in a rig of mixed or
     differently white-balanced cameras: its blue, green and red gains are drawn in [1 - c, 1 + c] (the frames
-    and that camera's background alike, before the sensor noise); 0 (the default, also with ``mismatch``)
-    leaves the files as they were.  Returns the folder path.
+    and that camera's background alike, before the sensor noise); ``light_ramp`` r in (-0.5, 0.5): the light on
+    the scene changes by the factor 1 + r from the first frame to the last, linearly (a cloud, a dimmer; the
+    backgrounds keep the first frame's light); 0 (the defaults, also with ``mismatch``) leave the files as they
+    were.  Returns the folder path.
     """
     frames, width, height = int(frames), int(width), int(height)
     if frames < 1:
@@ -112,6 +114,9 @@ def make_sequence(out_dir, clip: str = "walk", frames: int = 200, width: int = 1
     if isinstance(colour_cast, bool) or not isinstance(colour_cast, (int, float)) or not 0.0 <= colour_cast < 0.5:
         raise InputError(f"must be a number in [0, 0.5), got {colour_cast!r}", field="colour_cast")
     colour_cast = float(colour_cast)
+    if isinstance(light_ramp, bool) or not isinstance(light_ramp, (int, float)) or not -0.5 < light_ramp < 0.5:
+        raise InputError(f"must be a number in (-0.5, 0.5), got {light_ramp!r}", field="light_ramp")
+    light_ramp = float(light_ramp)
     mm_err, deg_err = rig.parse_calib_error(calib_error)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -192,6 +197,9 @@ def make_sequence(out_dir, clip: str = "walk", frames: int = 200, width: int = 1
     phase = lrng.uniform(0, 2 * math.pi)
     gains = 1.0 + 0.015 * np.sin(2 * math.pi * np.arange(frames) / (3.1 * fps) + phase) \
         + lrng.normal(0.0, 0.006, frames)
+    if light_ramp:
+        gains = gains * (1.0 + light_ramp * np.arange(frames) / max(1, frames - 1))
+        mism["light_ramp"] = light_ramp
     hrng = np.random.default_rng([int(seed), 0x401E])
     hole_parts = [n for n, *_ in render.BODY_SHAPES if n in ("chest", "abdomen", "pelvis", "luleg", "ruleg")]
     # PNG encoding of noisy frames is most of the time: encode in threads (cv2 releases the GIL); the bytes
