@@ -6,7 +6,9 @@ trousers, bare forearms and a face, a skirt over tights), and they stay the same
 
 * **Colour classes** (:func:`colour_bins`): every working-resolution pixel gets one of :data:`NBINS` classes of
   CIE Lab, coarse in lightness (:data:`L_BINS`, shading changes it most) and finer in the two chroma axes
-  (:data:`AB_BINS` each).  The observer computes them per frame (``Observation.colour_bins``).
+  (:data:`AB_BINS` each).  The observer computes them per frame (``Observation.colour_bins``), at the
+  background's light: the frame's Lab is divided back by the light gain the background subtraction measures
+  (:func:`relit_lab`), so a lighting change or a camera's auto-exposure leaves the classes as they were.
 * **Part groups** (:data:`GROUPS`): the 11 segments and the skirt panel in 8 groups; a left and a right limb
   share a group (they are dressed alike, so colour cannot tell them apart, and pretending it could would
   pull limbs to the wrong side).
@@ -64,9 +66,13 @@ PRIOR_PIXELS = 5.0
 PRIOR_COUNT = PRIOR_PIXELS / NBINS
 
 
-def colour_bins(image: np.ndarray) -> np.ndarray:
+def colour_bins(image: np.ndarray, gain: float = 1.0) -> np.ndarray:
     """Colour classes ``(H, W)`` uint16 in ``0..NBINS-1`` of a BGR (or grey) uint8 image.  Grey images give
-    the lightness classes only (a and b at their neutral bins)."""
+    the lightness classes only (a and b at their neutral bins).  ``gain``: the frame's light relative to the
+    background's (the observer's ``median((f_L + 1) / (b_L + 1))``); the lightness is taken back to the
+    background's light (:func:`relit_lab`) before it is binned, so a global change of light (a cloud, a
+    camera's auto-exposure) leaves the classes, and the colour model learned at the first frame, nearly as they
+    were."""
     a = np.asarray(image)
     if a.dtype != np.uint8 or a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (1, 3)):
         raise InputError(f"expected an (H, W) or (H, W, 3) uint8 image, got {a.shape} {a.dtype}", field="image")
@@ -74,7 +80,25 @@ def colour_bins(image: np.ndarray) -> np.ndarray:
         a = a[..., 0]
     if a.ndim == 2:
         a = cv2.cvtColor(a, cv2.COLOR_GRAY2BGR)
-    return lab_classes(*cv2.split(cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_BGR2LAB)))
+    return lab_classes(*relit_lab(*cv2.split(cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_BGR2LAB)), gain))
+
+
+def relit_lab(L, a, b, gain: float):
+    """8-bit Lab planes taken back to the background's light: ``L' = rint((L + 1) / gain - 1)``, ``a' =
+    rint((a - 128) / gain + 128)``, ``b'`` alike, clipped to 0..255, in float32 (observe.cl obs_colour_bins
+    computes the same); the planes themselves for a gain of 1.  Why the chroma too: light scaled by k scales
+    every cube root of Lab by k^(1/3), so L (nearly), a and b scale alike, and the observer's gain measures that
+    factor on L."""
+    g = np.float32(gain)
+    if not np.isfinite(g) or g <= 0:
+        raise InputError(f"gain must be a positive number, got {gain!r}", field="gain")
+    planes = [np.asarray(p, np.uint8) for p in (L, a, b)]
+    if g == 1:
+        return tuple(planes)
+    one, mid = np.float32(1), np.float32(128)
+    out = [(planes[0].astype(np.float32) + one) / g - one] + [(p.astype(np.float32) - mid) / g + mid
+                                                              for p in planes[1:]]
+    return tuple(np.clip(np.rint(v), 0, 255).astype(np.uint8) for v in out)
 
 
 def lab_classes(L, a, b) -> np.ndarray:

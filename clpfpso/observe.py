@@ -16,9 +16,10 @@ Pipeline of :meth:`Observer.observe` (one full-resolution frame per camera, BGR 
    * a static background per camera (``background={name: image}`` or ``"median"`` fitted by
      :meth:`Observer.fit_background` from frames, see :func:`median_background`).  Both images are blurred
      (Gaussian, ``blur_px``) against sensor noise, a global gain ``median(frame_L / background_L)`` is
-     divided out (automatic exposure and slow lighting changes), and the difference is measured in CIE Lab
-     with the lightness term weighted by ``luma_weight`` (0.5: shadows and shading change L far more than
-     they change a, b) -- grey frames use the lightness difference alone.  A pixel is foreground when the
+     divided out (automatic exposure and slow lighting changes; :attr:`Observer.gains` keeps the last frame's,
+     and the colour classes are taken back to the background's light by it), and the difference is measured in
+     CIE Lab with the lightness term weighted by ``luma_weight`` (0.5: shadows and shading change L far more
+     than they change a, b) -- grey frames use the lightness difference alone.  A pixel is foreground when the
      difference exceeds ``max(threshold, noise_k * sigma)``, ``sigma`` a robust noise scale of this
      frame's difference image, ``median(d) / 0.6745`` (the median of ``|N(0, sigma)|``; valid while the
      person covers less than half the image), so a noisier camera gets a higher threshold by itself;
@@ -87,7 +88,9 @@ class Observation:
     float32 in [0, 1] (normalised distance to the nearest edge pixel); ``images`` (C, H, W) uint8 grey
     working-resolution frames when frames were observed (for overlays), else None; ``colour_bins`` (C, H, W)
     uint16 colour classes of the working-resolution frames (clpfpso.appearance.colour_bins; the fitness's
-    colour term reads them) when frames were observed, else None; ``sizes``: each camera's
+    colour term reads them) when frames were observed, else None -- with a static background taken back to
+    the background's light by the frame's gain (:attr:`Observer.gains`), so a change of light or a camera's
+    auto-exposure does not change them; ``sizes``: each camera's
     ``(width, height)`` when a rig mixes sizes (its image is the top left of the canvas, the rest padding:
     silhouette and edges 0, edge distance 1, colour class 0), else None.
     """
@@ -296,6 +299,7 @@ class Observer:
         if self.d_max <= 0:
             raise InputError(f"must be > 0, got {self.d_max}", field="d_max")
         self._mog2_args = (int(mog2_history), float(mog2_var_threshold))
+        self.gains = np.ones(len(cameras), np.float32)  # the last observed frame's light gains (observe)
         self._backgrounds: list[np.ndarray] | None = None
         self._bg_cache: dict = {}  # fast path: id(background) -> (background, its blurred Lab / grey, float32)
         self._mog2: list | None = None
@@ -422,9 +426,10 @@ class Observer:
         if self.mode is None or (self.mode == "median" and self._backgrounds is None):
             raise InputError("no background model: give background=..., call fit_background(frames) first, "
                              "or use observe_masks()", field="background")
-        sils, greys = [], []
+        sils, greys, gains = [], [], []
         for i, small in enumerate(smalls):
             grey = small if small.ndim == 2 else cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+            self._last_gain = 1.0  # MOG2 measures no light gain
             if self.mode == "mog2":
                 m = self._mog2[i].apply(small)
                 fg = (m == 255).astype(np.uint8)  # 127 = shadow: background
@@ -434,7 +439,9 @@ class Observer:
                 fg = self._difference_mask(small, self._backgrounds[i])
             sils.append(self.clean(fg))
             greys.append(grey)
-        return self._finish(sils, greys, smalls)
+            gains.append(self._last_gain)
+        self.gains = np.array(gains, np.float32)  # each camera's light gain of this frame (the colour classes')
+        return self._finish(sils, greys, smalls, self.gains)
 
     def observe_masks(self, masks, frames=None) -> Observation:
         """An :class:`Observation` from ready-made foreground masks (any nonzero pixel is foreground), at full
@@ -476,15 +483,18 @@ class Observer:
             b = bg if bg.ndim == 2 else cv2.cvtColor(bg, cv2.COLOR_BGR2GRAY)
             f = cv2.GaussianBlur(f, k, 0).astype(np.float32)
             b = cv2.GaussianBlur(b, k, 0).astype(np.float32)
-            b *= self._gain(f, b)
+            g = self._gain(f, b)
+            b *= g
             d = np.abs(f - b)
         else:
             f = cv2.cvtColor(cv2.GaussianBlur(small, k, 0), cv2.COLOR_BGR2LAB).astype(np.float32)
             b = cv2.cvtColor(cv2.GaussianBlur(bg, k, 0), cv2.COLOR_BGR2LAB).astype(np.float32)
-            b[..., 0] *= self._gain(f[..., 0], b[..., 0])
+            g = self._gain(f[..., 0], b[..., 0])
+            b[..., 0] *= g
             diff = f - b
             diff[..., 0] *= self.luma_weight
             d = np.sqrt(np.sum(diff * diff, axis=2))
+        self._last_gain = float(np.float32(g))
         return (d > self.threshold_for(d, 1 if small.ndim == 2 or bg.ndim == 2 else 3)).astype(np.uint8)
 
     @staticmethod
@@ -610,6 +620,7 @@ class Observer:
             d += da * da
             d += db * db
             d = np.sqrt(d, out=d)
+        self._last_gain = float(g)
         return (d > self._threshold_fast(d, 1 if grey else 3)).astype(np.uint8)
 
     def _threshold_fast(self, d: np.ndarray, channels: int) -> float:
@@ -694,13 +705,14 @@ class Observer:
         return out
 
     def _finish(self, sils: list[np.ndarray], greys: list[np.ndarray] | None,
-                smalls: list[np.ndarray] | None = None) -> Observation:
+                smalls: list[np.ndarray] | None = None, gains=None) -> Observation:
         from .appearance import colour_bins
         edges = [self.edges_for(s, None if greys is None else greys[i]) for i, s in enumerate(sils)]
         dist = [self.edge_distance(e) for e in edges]
         pad = self.pad
         mixed = len(set(self.sizes)) > 1
-        bins = None if smalls is None else pad([colour_bins(f) for f in smalls], 0, np.uint16)
+        g = np.ones(len(sils), np.float32) if gains is None else gains  # masks: no background, no light gain
+        bins = None if smalls is None else pad([colour_bins(f, g[i]) for i, f in enumerate(smalls)], 0, np.uint16)
         return Observation(silhouettes=pad(sils, 0, np.uint8), edge_dist=pad(dist, 1.0, np.float32),
                            edges=pad(edges, 0, np.uint8), images=None if greys is None else pad(greys, 0, np.uint8),
                            sizes=tuple(self.sizes) if mixed else None, colour_bins=bins)

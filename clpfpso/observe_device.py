@@ -22,7 +22,8 @@ frame in one launch per step:
 6. exact Euclidean distance transform (Felzenszwalb-Huttenlocher, two passes), normalised ``min(d, d_max) /
    d_max``; all ones for a camera without a silhouette;
 7. with frames, the colour classes of the resized frames (``colour_bins``, the fitness's colour term; the float
-   Lab above, so a pixel whose cv2 Lab lies within a unit of a class border may land in the neighbouring class).
+   Lab above, so a pixel whose cv2 Lab lies within a unit of a class border may land in the neighbouring class),
+   the lightness taken back to the background's light by the frame's gain (with a background model).
 
 Device buffers of the last observation stay on the device (:attr:`DeviceObserver.d_silhouettes` uint32,
 :attr:`DeviceObserver.d_edge_dist` float32, both (C, H, W)) for a fitness that reads them without a round trip.
@@ -164,7 +165,8 @@ class DeviceObserver:
         self.k_lab = Launch(dev, P, "obs_lab", g3, l3, self.d_fblur, i32(w), i32(h), self.d_lin, self.d_flab,
                             names=["src", "w", "h", "lin", "dst"])
         self.k_bins = Launch(dev, P, "obs_colour_bins", g3, l3, self.d_small, i32(w), i32(h), i32(3), self.d_lin,
-                             self.d_bins, names=["src", "w", "h", "nch", "lin", "bins"])
+                             self.d_gain, i32(0), self.d_bins,
+                             names=["src", "w", "h", "nch", "lin", "gain", "use_gain", "bins"])
         self.k_rhist = Launch(dev, P, "obs_ratio_hist", g3, l3, self.d_flab, self.d_bg, i32(w), i32(h), i32(3),
                               self.d_rhist, cl.LocalMemory(RATIO_BINS * 4),
                               names=["f", "b", "w", "h", "nch", "hist", "lh"])
@@ -258,7 +260,6 @@ class DeviceObserver:
                              "or use observe_masks()", field="background")
         imgs, nch = self._raw(frames, "frames")
         self._upload_resize(imgs, nch)
-        self._colour_bins(nch)
         self._set_background(nch)
         colour = self._colour and nch == 3
         if colour:
@@ -287,6 +288,7 @@ class DeviceObserver:
             gains[~(np.isfinite(gains) & (gains > 0))] = 1.0
             self.gains = gains
             self.dev.write(self.d_gain, gains)
+        self._colour_bins(nch, use_gain=True)   # the classes at the background's light, as the OpenCV path
         self.k_diff()
         if update:
             dh = self.dev.from_device(self.d_dhist, (self.C, DIFF_BINS), np.uint32)
@@ -329,12 +331,14 @@ class DeviceObserver:
         if use_frames:
             imgs, nch = self._raw(frames, "frames")
             self._upload_resize(imgs, nch)            # d_grey: the frames' grey for the Canny of the edges
-            self._colour_bins(nch)
+            self._colour_bins(nch, use_gain=False)  # no background: no light gain
         return self._clean_and_finish(with_canny=use_frames, with_bins=use_frames)
 
-    def _colour_bins(self, nch: int):
-        """d_small's colour classes (the frames as resized, before the blur, as the OpenCV path) -> d_bins."""
+    def _colour_bins(self, nch: int, use_gain: bool):
+        """d_small's colour classes (the frames as resized, before the blur, as the OpenCV path) -> d_bins,
+        with ``use_gain`` at the background's light (the frame's gains, d_gain)."""
         self.k_bins.set("nch", nch)
+        self.k_bins.set("use_gain", int(use_gain))
         self.k_bins()
 
     def _clean_and_finish(self, with_canny: bool, with_bins: bool) -> Observation:

@@ -1124,15 +1124,18 @@ def obs_lab(src, lin):
     return np.clip(np.rint(out), 0, 255).astype(_F32)
 
 
-def obs_colour_bins(src, lin):
+def obs_colour_bins(src, lin, gains=None):
     """(C, h, w) uint16 colour classes (clpfpso.appearance.lab_classes) of obs_lab of (C, h, w, 3) BGR or
-    (C, h, w) grey integers (grey as B = G = R, cv2's GRAY2BGR)."""
-    from .appearance import lab_classes
+    (C, h, w) grey integers (grey as B = G = R, cv2's GRAY2BGR), camera c's lightness first taken back by its
+    gain ``gains[c]`` (clpfpso.appearance.relit_lab; None: 1)."""
+    from .appearance import lab_classes, relit_lab
     a = np.asarray(src)
     if a.ndim == 3:
         a = np.repeat(a[..., None], 3, axis=-1)
     lab = obs_lab(a, lin).astype(np.uint8)
-    return lab_classes(lab[..., 0], lab[..., 1], lab[..., 2])
+    g = np.ones(len(a), np.float32) if gains is None else np.asarray(gains, np.float32)
+    return np.stack([lab_classes(*relit_lab(lab[c, ..., 0], lab[c, ..., 1], lab[c, ..., 2], g[c]))
+                     for c in range(len(a))])
 
 
 def obs_ratio_hist(f, b, bins: int = 1024):

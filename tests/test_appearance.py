@@ -53,6 +53,32 @@ def test_colour_bins_are_the_quantised_lab_values():
         ap.colour_bins(img.astype(np.float32))
 
 
+def test_colour_bins_at_the_backgrounds_light():
+    """colour_bins(image, gain): the lightness taken back by the frame's light gain before binning, so the same
+    scene lit brighter by g gives (nearly) the classes of the original with gain g, and far fewer changed
+    classes than without it; gain 1 is the plain classes; a bad gain is refused."""
+    rng = np.random.default_rng(SEED + 5)
+    img = rng.integers(30, 170, (40, 60, 3), dtype=np.uint8)
+    lab = cv2.cvtColor(img, cv2.COLOR_BGR2LAB)
+    np.testing.assert_array_equal(ap.colour_bins(img, 1.0), ap.colour_bins(img))
+    L, A, B = (lab[..., i].astype(np.float32) for i in range(3))
+    g = np.float32(1.25)
+    want = [np.clip(np.rint((L + 1) / g - 1), 0, 255), np.clip(np.rint((A - 128) / g + 128), 0, 255),
+            np.clip(np.rint((B - 128) / g + 128), 0, 255)]
+    for got, w in zip(ap.relit_lab(lab[..., 0], lab[..., 1], lab[..., 2], 1.25), want):
+        np.testing.assert_array_equal(got, w)
+    # the same colours 25 % brighter (lightness and chroma scaled alike, as a change of light does)
+    bright = np.stack([np.rint((L + 1) * g - 1), np.rint((A - 128) * g + 128), np.rint((B - 128) * g + 128)],
+                      axis=-1).clip(0, 255).astype(np.uint8)
+    b_img = cv2.cvtColor(bright, cv2.COLOR_LAB2BGR)
+    plain, relit = ap.colour_bins(b_img), ap.colour_bins(b_img, 1.25)
+    base = ap.colour_bins(cv2.cvtColor(cv2.cvtColor(img, cv2.COLOR_BGR2LAB), cv2.COLOR_LAB2BGR))
+    assert (relit != base).mean() < 0.5 * (plain != base).mean()
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(InputError, match="gain"):
+            ap.colour_bins(img, bad)
+
+
 @pytest.mark.parametrize("H,W", [(31, 5), (32, 8), (33, 3), (70, 17)])
 def test_plane_twin_is_the_packed_level_masks(H, W):
     """reference.colour_planes with the model's plane bits: plane g * LEVELS + j of camera c =

@@ -95,6 +95,26 @@ def test_lighting_and_noise_do_not_create_foreground():
     assert o.edge_dist.dtype == np.float32 and np.all(o.edge_dist == 1.0)
 
 
+@pytest.mark.parametrize("fast", [True, False])
+def test_colour_classes_are_taken_to_the_backgrounds_light(fast):
+    """The same scene lit 20 % brighter: the observer's gain (> 1) takes the classes' lightness back to the
+    background's light (lightness and chroma), so the person's classes change at far fewer pixels than without
+    it."""
+    from clpfpso.appearance import colour_bins
+    rng = np.random.default_rng(SEED + 7)
+    bg, frame, _ = _scene(rng, colour=True, gain=1.0, noise=2.0)
+    bright = np.clip(np.rint(frame.astype(np.float32) * 1.2), 0, 255).astype(np.uint8)
+    ob = Observer(_cams(1), working_width=WORK_W, background={"c0": bg}, fast=fast)
+    o1, o2 = ob.observe([frame]), ob.observe([bright])
+    assert ob.gains.shape == (1,) and ob.gains[0] > 1.05
+    sil = (o1.silhouettes[0] > 0) & (o2.silhouettes[0] > 0)
+    assert sil.sum() > 100
+    plain = colour_bins(cv2.resize(bright, (WORK_W, o1.size[1]), interpolation=cv2.INTER_AREA))
+    moved = (o2.colour_bins[0] != o1.colour_bins[0])[sil].mean()
+    unmoved = (plain != o1.colour_bins[0])[sil].mean()
+    assert moved < 0.15 and moved < 0.25 * unmoved  # measured 5 % against 97 %
+
+
 def test_edge_distance_map_is_normalised_euclidean():
     obs = Observer(_cams(1), working_width=WORK_W, d_max=10.0)
     edges = np.zeros((180, WORK_W), np.uint8)

@@ -114,20 +114,28 @@ def test_colour_bins_match_twin_and_the_kernels_own_lab(dev, w, h, nch):
     C = 2
     shape = (C, h, w, 3) if nch == 3 else (C, h, w)
     src = rng.integers(0, 256, shape, dtype=np.uint8)
-    d_src, d_bins, d_lab = dev.to_device(src.astype(np.float32).reshape(-1)), dev.empty(C * h * w * 2), None
+    from clpfpso.appearance import relit_lab
+    d_src, d_bins = dev.to_device(src.astype(np.float32).reshape(-1)), dev.empty(C * h * w * 2)
     lin = dev.to_device(srgb_table())
-    _run(dev, "obs_colour_bins", w, h, C, d_src, i32(w), i32(h), i32(nch), lin, d_bins)
-    got = _get(dev, d_bins, (C, h, w), np.uint16)
+    gains = np.array([1.0, 1.23], np.float32)              # camera 1's frame lit 23 % brighter than its background
+    d_gain = dev.to_device(gains)
     bgr = src if nch == 3 else np.repeat(src[..., None], 3, axis=-1)
     d_lab = _f(dev, bgr.size)
     _run(dev, "obs_lab", w, h, C, dev.to_device(bgr.astype(np.float32).reshape(-1)), i32(w), i32(h), lin, d_lab)
     lab = _get(dev, d_lab, bgr.shape).astype(np.uint8)
-    assert np.array_equal(got, lab_classes(lab[..., 0], lab[..., 1], lab[..., 2]))
-    twin = ref.obs_colour_bins(src, srgb_table())
-    assert twin.dtype == np.uint16 and twin.max() < NBINS
-    assert (got != twin).mean() < 0.01
-    for c in range(C):  # the twin against the OpenCV path's classes (cv2's Lab tables)
-        assert (twin[c] != colour_bins(src[c])).mean() < tol.OBS_COLOUR_BINS_MISMATCH
+    for use in (0, 1):
+        _run(dev, "obs_colour_bins", w, h, C, d_src, i32(w), i32(h), i32(nch), lin, d_gain, i32(use), d_bins)
+        got = _get(dev, d_bins, (C, h, w), np.uint16)
+        g = gains if use else np.ones(C, np.float32)
+        own = np.stack([lab_classes(*relit_lab(lab[c, ..., 0], lab[c, ..., 1], lab[c, ..., 2], g[c]))
+                        for c in range(C)])
+        assert np.array_equal(got, own)
+        twin = ref.obs_colour_bins(src, srgb_table(), g)
+        assert twin.dtype == np.uint16 and twin.max() < NBINS
+        assert (got != twin).mean() < 0.01
+        for c in range(C):  # the twin against the OpenCV path's classes (cv2's Lab tables)
+            assert (twin[c] != colour_bins(src[c], g[c])).mean() < tol.OBS_COLOUR_BINS_MISMATCH
+    assert np.any(got[1] != ref.obs_colour_bins(src, srgb_table())[1])   # the gain did change classes
 
 
 @pytest.mark.parametrize("w,h", SIZES)

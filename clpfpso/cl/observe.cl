@@ -189,15 +189,22 @@ __kernel void obs_lab(__global const float *src, int w, int h, __global const fl
 
 /* src (C, h, w, nch) BGR (nch 3) or grey (nch 1: B = G = R, cv2's GRAY2BGR) float integers -> bins (C, h, w)
  * the colour class of each pixel's Lab (clpfpso.appearance.colour_bins): (L COLOUR_L_BINS / 256 * COLOUR_AB_BINS
- * + a COLOUR_AB_BINS / 256) * COLOUR_AB_BINS + b COLOUR_AB_BINS / 256, integer divisions. */
+ * + a COLOUR_AB_BINS / 256) * COLOUR_AB_BINS + b COLOUR_AB_BINS / 256, integer divisions; with use_gain the
+ * Lab is first taken back to the background's light, L' = rint((L + 1) / gain[c] - 1), a' = rint((a - 128) /
+ * gain[c] + 128), b' alike, clamped (clpfpso.appearance.relit_lab). */
 __kernel void obs_colour_bins(__global const float *src, int w, int h, int nch, __global const float *lin,
-                              __global ushort *bins)
+                              __global const float *gain, int use_gain, __global ushort *bins)
 {
     const int x = get_global_id(0), y = get_global_id(1), c = get_global_id(2);
     if (x >= w || y >= h) return;
     const size_t q = ((size_t)c * h + y) * w + x, p = q * nch;
     const int b = (int)src[p], g = nch == 3 ? (int)src[p + 1] : b, r = nch == 3 ? (int)src[p + 2] : b;
-    const float3 v = obs_lab_px(b, g, r, lin);
+    float3 v = obs_lab_px(b, g, r, lin);
+    if (use_gain && gain[c] != 1.0f) {
+        const float k = gain[c];
+        v = clamp(rint((float3)((v.x + 1.0f) / k - 1.0f, (v.y - 128.0f) / k + 128.0f, (v.z - 128.0f) / k + 128.0f)),
+                  0.0f, 255.0f);
+    }
     const int L = (int)v.x * COLOUR_L_BINS / 256, A = (int)v.y * COLOUR_AB_BINS / 256;
     const int B = (int)v.z * COLOUR_AB_BINS / 256;
     bins[q] = (ushort)((L * COLOUR_AB_BINS + A) * COLOUR_AB_BINS + B);
