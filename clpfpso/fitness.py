@@ -409,12 +409,13 @@ class FitnessEvaluator:
         if self.colour:  # the colour planes are made on the device from the classes (colour.cl), per frame
             self._k_planes = dev_.kernel(COLOUR_FILES, "colour_planes", {"COLOUR_PLANES": self.sil_planes - 1,
                                                                          "COLOUR_NBINS": COLOUR_NBINS})
-            self._d_bins = dev_.to_device(np.zeros(self.ncam * H * W, np.uint16))  # one frame's, any block's
-            self._d_ctable = dev_.empty(COLOUR_NBINS * 4)
+            # each block's classes (valid ones before any frame: zeros) and plane bits (all set: f3 = 1)
+            self._d_bins = dev_.to_device(np.zeros(Bt * self.ncam * H * W, np.uint16))
+            self._d_ctable = dev_.to_device(np.full(Bt * COLOUR_NBINS, 0xFFFFFFFF, np.uint32))
             self._planes = Launch(dev_, self._k_planes, "colour_planes", (W, self.nwords, self.ncam), None,
                                   self._d_bins, self._d_ctable, np.int32(W), np.int32(H), np.int32(self.nwords),
-                                  np.uint32(0), self._d_sil, names=("bins", "table", "W", "H", "nwords", "base",
-                                                                     "silbits"))
+                                  np.int32(self.ncam), np.int32(0), self._d_sil,
+                                  names=("bins", "table", "W", "H", "nwords", "ncam", "first", "silbits"))
         self._d_edt = dev_.empty(Bt * self.ncam * W * self.nwords * 32 * 4)
         self._d_silarea = dev_.empty(Bt * self.ncam * 4)
         self.camera_weights = np.ones(self.ncam, np.float32)
@@ -548,13 +549,15 @@ class FitnessEvaluator:
         cl.enqueue_copy(self.dev.queue, self._d_camw, w, is_blocking=True)
 
     # ----- observation -------------------------------------------------------------------------------------
-    def set_observation(self, obs, seq: int = 0) -> None:
+    def set_observation(self, obs, seq: int = 0, *, planes: bool = True) -> None:
         """Upload one frame: ``obs.silhouettes`` ``(C, H, W)`` (non-zero = person) and ``obs.edge_dist``
         ``(C, H, W)`` float in [0, 1], at the working size (an :class:`clpfpso.observe.Observation`, or a
         ``(silhouettes, edge_dist)`` tuple); this evaluator uses cameras ``camera_index`` of them.
         Silhouettes are packed to per-column bitmasks and the edge maps to per-word prefix sums
         (:func:`edge_prefix`) on the host, and the silhouette areas are counted once.  ``seq``: the sequence's
-        block of a batched evaluator (``batch`` > 1; its fused launches read sequence s's block)."""
+        block of a batched evaluator (``batch`` > 1; its fused launches read sequence s's block).  With the
+        colour term the colour planes are made on the device (colour.cl, one launch); ``planes=False`` leaves
+        them to :meth:`make_colour_planes` (a batch makes every block's in one launch)."""
         sil = np.asarray(getattr(obs, "silhouettes", None) if not isinstance(obs, tuple) else obs[0])
         edt = np.asarray(getattr(obs, "edge_dist", None) if not isinstance(obs, tuple) else obs[1])
         W, H = self.width, self.height
@@ -584,15 +587,27 @@ class FitnessEvaluator:
                 cl.enqueue_copy(q, self._d_sil, bits[c], dst_offset=((s * self.ncam + c) * cam_words) * 4)
             bins, table = colour
             if bins is not None:
-                cl.enqueue_copy(q, self._d_bins, bins)
-            cl.enqueue_copy(q, self._d_ctable, table)
-            self._planes.set("base", s * self.ncam * cam_words)
-            self._planes()
+                cl.enqueue_copy(q, self._d_bins, bins, dst_offset=s * bins.nbytes)
+            cl.enqueue_copy(q, self._d_ctable, table, dst_offset=s * table.nbytes)
+            if planes:
+                self.make_colour_planes(s, 1)
         else:
             cl.enqueue_copy(q, self._d_sil, bits, dst_offset=s * bits.nbytes)
         cl.enqueue_copy(q, self._d_edt, edp, dst_offset=s * edp.nbytes)
         cl.enqueue_copy(q, self._d_silarea, area, dst_offset=s * area.nbytes)
         self._has_obs = True
+
+    def make_colour_planes(self, first: int = 0, count: int | None = None) -> None:
+        """The colour planes of sequence blocks ``first .. first + count - 1`` (None: to the last) from their
+        uploaded silhouettes, classes and plane bits, in one launch (colour.cl); nothing without the colour
+        term."""
+        if not self.colour:
+            return
+        n = self.batch - int(first) if count is None else int(count)
+        if not (0 <= int(first) and n >= 1 and int(first) + n <= self.batch):
+            raise InputError(f"blocks {first}..{int(first) + n - 1} are not within 0..{self.batch - 1}", field="seq")
+        self._planes.set("first", int(first))
+        self._planes(gsize=(self.width, self.nwords, n * self.ncam))
 
     def set_colour_model(self, model, seq: int | None = None) -> None:
         """The colour model (:class:`clpfpso.appearance.ColourModel`) of the colour term, read by the next

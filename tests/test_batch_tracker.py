@@ -128,10 +128,8 @@ def test_launches_per_frame_do_not_depend_on_B(dev, algorithm):
         bt.step([obs[0] for _, obs in seqs])
         with launch.record() as rec:
             bt.step([obs[1] for _, obs in seqs])
-        # each sequence's observation upload makes its colour planes (colour.cl, one launch per
-        # set_observation, as its copies); the frame's search launches are shared
-        assert rec.counts["colour_planes"] == (B if bt.trk.colour else 0)
-        counts[B] = rec.kernels - rec.counts["colour_planes"]
+        assert bt.trk.colour and rec.counts["colour_planes"] == 1   # every sequence's colour planes at once
+        counts[B] = rec.kernels
     # one single-sequence tracker's frame, the same settings
     init, obs = _sequences(dev, body, cams, 1)[0]
     t = Tracker(body, cams, device=dev, size=(W, H), seed=0, **kw)
@@ -139,8 +137,7 @@ def test_launches_per_frame_do_not_depend_on_B(dev, algorithm):
     t.step(obs[0])
     with launch.record() as rec:
         t.step(obs[1])
-    single = rec.kernels - rec.counts["colour_planes"]
-    assert counts[1] == counts[2] == counts[5] == single > 0, (counts, single)
+    assert counts[1] == counts[2] == counts[5] == rec.kernels > 0, (counts, rec.kernels)
 
 
 def test_batch_input_errors(dev):

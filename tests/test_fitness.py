@@ -1046,11 +1046,14 @@ def test_colour_planes_kernel_matches_the_twin(dev, W, H, local):
     view = buf[block:].reshape(C, 1 + P, nw, W)
     view[:, 0] = pack_columns(sil)
     before = buf.copy()
-    d_sil, d_bins, d_table = dev.to_device(buf), dev.to_device(bins), dev.to_device(model.plane_bits)
+    other, _ = _colour_case(rng, C, H, W)           # block 0's model and classes: must not be read for block 1
+    d_sil = dev.to_device(buf)
+    d_bins = dev.to_device(np.concatenate([rng.integers(0, ap.NBINS, bins.shape).astype(np.uint16), bins]))
+    d_table = dev.to_device(np.concatenate([other.plane_bits, model.plane_bits]))
     k = dev.kernel(("colour.cl",), "colour_planes", {"COLOUR_PLANES": P, "COLOUR_NBINS": ap.NBINS})
     g = (W, nw, C) if local is None else tuple(cover(n, lz) for n, lz in zip((W, nw, C), local))
     Launch(dev, k, "colour_planes", g, local, d_bins, d_table, np.int32(W), np.int32(H), np.int32(nw),
-           np.uint32(block), d_sil)()
+           np.int32(C), np.int32(1), d_sil)()
     got = dev.from_device(d_sil, buf.shape, np.uint32)
     np.testing.assert_array_equal(got[:block], before[:block])
     out = got[block:].reshape(C, 1 + P, nw, W)
@@ -1081,6 +1084,19 @@ def test_colour_planes_of_set_observation_are_the_twins(dev):
     np.testing.assert_array_equal(got[1, :, 0], packed)
     np.testing.assert_array_equal(got[1, :, 1:], ref.colour_planes(obs.colour_bins, obs.silhouettes,
                                                                    model.plane_bits))
+    # deferred: both blocks' planes in one launch give the same buffer
+    from clpfpso import launch
+    ev2 = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=4, w3=1.0, batch=2)
+    ev2.set_colour_model(model, seq=1)
+    ev2.set_colour_model(ap.ColourModel.neutral(), seq=0)
+    with launch.record() as rec:
+        ev2.set_observation(obs, seq=0, planes=False)
+        ev2.set_observation(obs, seq=1, planes=False)
+        ev2.make_colour_planes()
+    assert rec.counts["colour_planes"] == 1
+    np.testing.assert_array_equal(dev.from_device(ev2._d_sil, got.shape, np.uint32), got)
+    with pytest.raises(InputError, match="blocks"):
+        ev2.make_colour_planes(1, 2)
     bad = Obs(obs.silhouettes, obs.edge_dist)
     bad.colour_bins = np.full_like(obs.colour_bins, ap.NBINS)
     with pytest.raises(InputError, match="colour classes"):

@@ -5,8 +5,9 @@
  *                   of table[class] (the colour model's plane bits, ColourModel.plane_bits: bit g * LEVELS + j
  *                   set when group g's level of that class is above j) where the silhouette bit (plane 0 of
  *                   the same buffer, already uploaded) is set, else 0.  The planes are written after the
- *                   silhouette plane of each camera: silbits is (ncam, FIT_SIL_PLANES, nwords, W) from word
- *                   offset `base` (a batched evaluator's sequence block).
+ *                   silhouette plane of each camera: silbits is (blocks, ncam, 1 + COLOUR_PLANES, nwords, W),
+ *                   bins (blocks, ncam, H, W), table (blocks, COLOUR_NBINS) (a batched evaluator's sequence
+ *                   blocks); the launch covers the blocks first .. first + get_global_size(2) / ncam - 1.
  *
  * One work-item per (x, word, camera): 32 class reads, and a 32 x 32 bit transpose done as "for every set plane
  * bit of the pixel, set the row bit of that plane".  A word without silhouette pixels writes zeros without reading
@@ -23,12 +24,14 @@
 #endif
 
 __kernel void colour_planes(__global const ushort *bins, __global const uint *table, int W, int H, int nwords,
-                            uint base, __global uint *silbits)
+                            int ncam, int first, __global uint *silbits)
 {
-    const int x = get_global_id(0), wi = get_global_id(1), c = get_global_id(2);
+    const int x = get_global_id(0), wi = get_global_id(1);
+    const int c = first * ncam + (int)get_global_id(2);     /* camera of all blocks; its block c / ncam */
     if (x >= W || wi >= nwords) return;
     const size_t plane = (size_t)nwords * W;
-    __global uint *cam = silbits + base + (size_t)c * (1 + COLOUR_PLANES) * plane;
+    __global uint *cam = silbits + (size_t)c * (1 + COLOUR_PLANES) * plane;
+    table += (size_t)(c / ncam) * COLOUR_NBINS;
     const uint sil = cam[(size_t)wi * W + x];
     uint out[COLOUR_PLANES];
     for (int p = 0; p < COLOUR_PLANES; ++p) out[p] = 0u;

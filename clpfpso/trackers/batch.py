@@ -173,10 +173,11 @@ class BatchTracker:
                 model, q.colour_note = t._learn_colour(obs)
                 t.fitness.set_colour_model(model, seq=s)
                 q.colour_model = model
-            t.fitness.set_observation(obs, seq=s)
+            t.fitness.set_observation(obs, seq=s, planes=False)
             if q.boost > 1.0 and t.recover_mm > 0:
                 self._swap_in(s)
-                q.corr = t._hull_correction(obs)
+                q.corr = t._hull_correction(obs)   # the numpy oracle's: needs no device planes
+        t.fitness.make_colour_planes()             # every sequence's colour planes in one launch
         start = self._write_frames()
         t._c_motion()
         t._enqueue_frame(self._seqs[0].frame)
