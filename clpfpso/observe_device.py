@@ -26,7 +26,8 @@ frame in one launch per step:
    the lightness taken back to the background's light by the frame's gain (with a background model).
 
 Device buffers of the last observation stay on the device (:attr:`DeviceObserver.d_silhouettes` uint32,
-:attr:`DeviceObserver.d_edge_dist` float32, both (C, H, W)) for a fitness that reads them without a round trip.
+:attr:`DeviceObserver.d_edge_dist` float32, :attr:`DeviceObserver.d_bins` uint16 colour classes, all (C, H, W))
+for a fitness that reads them without a round trip.
 Supported: static / fitted median backgrounds and ready-made masks (MOG2 stays on the host path), working size
 not larger than the frames.
 """
