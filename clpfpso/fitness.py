@@ -414,8 +414,9 @@ class FitnessEvaluator:
             self._d_ctable = dev_.to_device(np.full(Bt * COLOUR_NBINS, 0xFFFFFFFF, np.uint32))
             self._planes = Launch(dev_, self._k_planes, "colour_planes", (W, self.nwords, self.ncam), None,
                                   self._d_bins, self._d_ctable, np.int32(W), np.int32(H), np.int32(self.nwords),
-                                  np.int32(self.ncam), np.int32(0), self._d_sil,
-                                  names=("bins", "table", "W", "H", "nwords", "ncam", "first", "silbits"))
+                                  np.int32(self.ncam), np.int32(0), np.int32(1), self._d_sil,
+                                  names=("bins", "table", "W", "H", "nwords", "ncam", "first", "count",
+                                         "silbits"))
         self._d_edt = dev_.empty(Bt * self.ncam * W * self.nwords * 32 * 4)
         self._d_silarea = dev_.empty(Bt * self.ncam * 4)
         self.camera_weights = np.ones(self.ncam, np.float32)
@@ -607,6 +608,7 @@ class FitnessEvaluator:
         if not (0 <= int(first) and n >= 1 and int(first) + n <= self.batch):
             raise InputError(f"blocks {first}..{int(first) + n - 1} are not within 0..{self.batch - 1}", field="seq")
         self._planes.set("first", int(first))
+        self._planes.set("count", n)
         self._planes(gsize=(self.width, self.nwords, n * self.ncam))
 
     def set_colour_model(self, model, seq: int | None = None) -> None:

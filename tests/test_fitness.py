@@ -1031,8 +1031,9 @@ def test_colour_term_full_pipeline_matches_the_oracle(dev):
                                          (17, 65, (1, 1, 1)), (64, 96, None)])
 def test_colour_planes_kernel_matches_the_twin(dev, W, H, local):
     """colour.cl colour_planes = reference.colour_planes bit for bit (sizes around powers of two, forced small
-    work-groups, a camera with no silhouette, words at the block offset of a second sequence); plane 0 and the
-    first block are left as they were."""
+    work-groups, a camera with no silhouette, words at the block offset of a second sequence); plane 0, the
+    first block and a third block after it are left as they were (a work-group range rounded up past the
+    cameras writes nothing)."""
     from clpfpso import appearance as ap
     from clpfpso.launch import Launch, cover
     rng = np.random.default_rng([SEED, 95, W, H])
@@ -1042,21 +1043,23 @@ def test_colour_planes_kernel_matches_the_twin(dev, W, H, local):
     sil[1] = 0
     sil[2, :H // 2] = 0                            # words of the top half empty
     block = C * (1 + P) * nw * W
-    buf = rng.integers(0, 2**32, 2 * block, dtype=np.uint64).astype(np.uint32)  # garbage the kernel must overwrite
-    view = buf[block:].reshape(C, 1 + P, nw, W)
+    buf = rng.integers(0, 2**32, 3 * block, dtype=np.uint64).astype(np.uint32)  # garbage the kernel must overwrite
+    view = buf[block:2 * block].reshape(C, 1 + P, nw, W)
     view[:, 0] = pack_columns(sil)
     before = buf.copy()
     other, _ = _colour_case(rng, C, H, W)           # block 0's model and classes: must not be read for block 1
     d_sil = dev.to_device(buf)
-    d_bins = dev.to_device(np.concatenate([rng.integers(0, ap.NBINS, bins.shape).astype(np.uint16), bins]))
-    d_table = dev.to_device(np.concatenate([other.plane_bits, model.plane_bits]))
+    noise = lambda: rng.integers(0, ap.NBINS, bins.shape).astype(np.uint16)  # noqa: E731
+    d_bins = dev.to_device(np.concatenate([noise(), bins, noise()]))
+    d_table = dev.to_device(np.concatenate([other.plane_bits, model.plane_bits, other.plane_bits]))
     k = dev.kernel(("colour.cl",), "colour_planes", {"COLOUR_PLANES": P, "COLOUR_NBINS": ap.NBINS})
     g = (W, nw, C) if local is None else tuple(cover(n, lz) for n, lz in zip((W, nw, C), local))
     Launch(dev, k, "colour_planes", g, local, d_bins, d_table, np.int32(W), np.int32(H), np.int32(nw),
-           np.int32(C), np.int32(1), d_sil)()
+           np.int32(C), np.int32(1), np.int32(1), d_sil)()
     got = dev.from_device(d_sil, buf.shape, np.uint32)
     np.testing.assert_array_equal(got[:block], before[:block])
-    out = got[block:].reshape(C, 1 + P, nw, W)
+    np.testing.assert_array_equal(got[2 * block:], before[2 * block:])
+    out = got[block:2 * block].reshape(C, 1 + P, nw, W)
     np.testing.assert_array_equal(out[:, 0], pack_columns(sil))
     want = ref.colour_planes(bins, sil, model.plane_bits)
     assert want[0].any() and not want[1].any()

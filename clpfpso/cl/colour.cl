@@ -7,7 +7,8 @@
  *                   the same buffer, already uploaded) is set, else 0.  The planes are written after the
  *                   silhouette plane of each camera: silbits is (blocks, ncam, 1 + COLOUR_PLANES, nwords, W),
  *                   bins (blocks, ncam, H, W), table (blocks, COLOUR_NBINS) (a batched evaluator's sequence
- *                   blocks); the launch covers the blocks first .. first + get_global_size(2) / ncam - 1.
+ *                   blocks); the launch covers the blocks first .. first + count - 1 (work-items past them,
+ *                   of a range rounded up to the work-group size, return).
  *
  * One work-item per (x, word, camera): 32 class reads, and a 32 x 32 bit transpose done as "for every set plane
  * bit of the pixel, set the row bit of that plane".  A word without silhouette pixels writes zeros without reading
@@ -24,11 +25,11 @@
 #endif
 
 __kernel void colour_planes(__global const ushort *bins, __global const uint *table, int W, int H, int nwords,
-                            int ncam, int first, __global uint *silbits)
+                            int ncam, int first, int count, __global uint *silbits)
 {
-    const int x = get_global_id(0), wi = get_global_id(1);
-    const int c = first * ncam + (int)get_global_id(2);     /* camera of all blocks; its block c / ncam */
-    if (x >= W || wi >= nwords) return;
+    const int x = get_global_id(0), wi = get_global_id(1), z = get_global_id(2);
+    const int c = first * ncam + z;                         /* camera of all blocks; its block c / ncam */
+    if (x >= W || wi >= nwords || z >= count * ncam) return;  /* a rounded-up range covers no more */
     const size_t plane = (size_t)nwords * W;
     __global uint *cam = silbits + (size_t)c * (1 + COLOUR_PLANES) * plane;
     table += (size_t)(c / ncam) * COLOUR_NBINS;
