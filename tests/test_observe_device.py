@@ -107,14 +107,14 @@ def test_lab_matches_twin_and_cv2(dev, w, h):
 @pytest.mark.parametrize("w,h", SIZES)
 @pytest.mark.parametrize("nch", [1, 3])
 def test_colour_bins_match_twin_and_the_kernels_own_lab(dev, w, h, nch):
-    """obs_colour_bins = the classes of obs_lab's output bit for bit (the binning is integer arithmetic), and the
-    twin's classes but where the float Lab rounds across a class border (as obs_lab against its twin)."""
-    from clpfpso.appearance import NBINS, colour_bins, lab_classes
+    """obs_colour_bins = the classes of obs_lab's output bit for bit (the binning and the light gain's division
+    are float32 ops on integers), with and without the per-camera light gain, and the twin's classes but where
+    the float Lab rounds across a class border (as obs_lab against its twin)."""
+    from clpfpso.appearance import NBINS, colour_bins, lab_classes, relit_lab
     rng = np.random.default_rng([SEED, w, nch, 5])
     C = 2
     shape = (C, h, w, 3) if nch == 3 else (C, h, w)
     src = rng.integers(0, 256, shape, dtype=np.uint8)
-    from clpfpso.appearance import relit_lab
     d_src, d_bins = dev.to_device(src.astype(np.float32).reshape(-1)), dev.empty(C * h * w * 2)
     lin = dev.to_device(srgb_table())
     gains = np.array([1.0, 1.23], np.float32)              # camera 1's frame lit 23 % brighter than its background
