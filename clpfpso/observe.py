@@ -299,7 +299,7 @@ class Observer:
         if self.d_max <= 0:
             raise InputError(f"must be > 0, got {self.d_max}", field="d_max")
         self._mog2_args = (int(mog2_history), float(mog2_var_threshold))
-        self.gains = np.ones(len(cameras), np.float32)  # the last observed frame's light gains (observe)
+        self.gains = np.ones(len(cameras), np.float32)  # the last observed frame's light gains
         self._backgrounds: list[np.ndarray] | None = None
         self._bg_cache: dict = {}  # fast path: id(background) -> (background, its blurred Lab / grey, float32)
         self._mog2: list | None = None
@@ -441,13 +441,15 @@ class Observer:
             greys.append(grey)
             gains.append(self._last_gain)
         self.gains = np.array(gains, np.float32)  # each camera's light gain of this frame (the colour classes')
-        return self._finish(sils, greys, smalls, self.gains)
+        return self._finish(sils, greys, smalls)
 
     def observe_masks(self, masks, frames=None) -> Observation:
         """An :class:`Observation` from ready-made foreground masks (any nonzero pixel is foreground), at full
         or working resolution; with ``frames`` the Canny edges of the frames are used too, else the
-        silhouette contours alone.  Masks get the same clean-up as computed ones."""
+        silhouette contours alone.  Masks get the same clean-up as computed ones.  No background, so no light
+        gain: :attr:`gains` are 1 and the colour classes the frames' own."""
         masks = self._per_camera(masks, "masks")
+        self.gains = np.ones(len(self.full_cameras), np.float32)
         greys = smalls = None
         if frames is not None:
             smalls = self._frames(frames)
@@ -705,14 +707,15 @@ class Observer:
         return out
 
     def _finish(self, sils: list[np.ndarray], greys: list[np.ndarray] | None,
-                smalls: list[np.ndarray] | None = None, gains=None) -> Observation:
+                smalls: list[np.ndarray] | None = None) -> Observation:
         from .appearance import colour_bins
         edges = [self.edges_for(s, None if greys is None else greys[i]) for i, s in enumerate(sils)]
         dist = [self.edge_distance(e) for e in edges]
         pad = self.pad
         mixed = len(set(self.sizes)) > 1
-        g = np.ones(len(sils), np.float32) if gains is None else gains  # masks: no background, no light gain
-        bins = None if smalls is None else pad([colour_bins(f, g[i]) for i, f in enumerate(smalls)], 0, np.uint16)
+        # the classes at the background's light (observe's gains; 1 for masks)
+        bins = None if smalls is None else pad([colour_bins(f, self.gains[i]) for i, f in enumerate(smalls)], 0,
+                                               np.uint16)
         return Observation(silhouettes=pad(sils, 0, np.uint8), edge_dist=pad(dist, 1.0, np.float32),
                            edges=pad(edges, 0, np.uint8), images=None if greys is None else pad(greys, 0, np.uint8),
                            sizes=tuple(self.sizes) if mixed else None, colour_bins=bins)

@@ -40,8 +40,8 @@ from clpfpso.errors import InputError
 from clpfpso.launch import Launch, copy, cover
 from clpfpso.observe import Observation, Observer, _ellipse
 
-__all__ = ["DeviceObserver", "program_defines", "srgb_table", "blur_weights", "hist_median", "RATIO_BINS", "DIFF_BINS",
-           "DIFF_BIN_SCALE"]
+__all__ = ["DeviceObserver", "program_defines", "srgb_table", "blur_weights", "hist_median", "RATIO_BINS",
+           "DIFF_BINS", "DIFF_BIN_SCALE"]
 
 RATIO_BINS = 1024        # observe.cl defaults (passed as -D so they cannot drift)
 DIFF_BINS = 1024

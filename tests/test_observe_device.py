@@ -11,8 +11,8 @@ from clpfpso import reference as ref
 from clpfpso.errors import InputError
 from clpfpso.launch import Launch, cover
 from clpfpso.observe import Observer, _ellipse
-from clpfpso.observe_device import DeviceObserver, blur_weights, hist_median, program_defines, srgb_table
-from clpfpso.observe_device import DIFF_BINS, RATIO_BINS
+from clpfpso.observe_device import (DIFF_BINS, RATIO_BINS, DeviceObserver, blur_weights, hist_median,
+                                    program_defines, srgb_table)
 
 import tolerances as tol
 
