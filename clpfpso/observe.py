@@ -299,7 +299,7 @@ class Observer:
         if self.d_max <= 0:
             raise InputError(f"must be > 0, got {self.d_max}", field="d_max")
         self._mog2_args = (int(mog2_history), float(mog2_var_threshold))
-        self.gains = np.ones(len(cameras), np.float32)  # the last observed frame's light gains
+        self.gains = np.ones(len(cameras), np.float32)  # the last observed frame's light gains (to read, not shared)
         self._backgrounds: list[np.ndarray] | None = None
         self._bg_cache: dict = {}  # fast path: id(background) -> (background, its blurred Lab / grey, float32)
         self._mog2: list | None = None
@@ -429,19 +429,21 @@ class Observer:
         sils, greys, gains = [], [], []
         for i, small in enumerate(smalls):
             grey = small if small.ndim == 2 else cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
-            self._last_gain = 1.0  # MOG2 measures no light gain
             if self.mode == "mog2":
                 m = self._mog2[i].apply(small)
-                fg = (m == 255).astype(np.uint8)  # 127 = shadow: background
+                fg, g = (m == 255).astype(np.uint8), 1.0  # 127 = shadow: background; MOG2 measures no light gain
             elif self.fast:
-                fg = self._difference_mask_fast(small, self._backgrounds[i], i)
+                fg, g = self._difference_fast(small, self._backgrounds[i], i)
             else:
-                fg = self._difference_mask(small, self._backgrounds[i])
+                fg, g = self._difference(small, self._backgrounds[i])
             sils.append(self.clean(fg))
             greys.append(grey)
-            gains.append(self._last_gain)
-        self.gains = np.array(gains, np.float32)  # each camera's light gain of this frame (the colour classes')
-        return self._finish(sils, greys, smalls)
+            gains.append(g)
+        # each camera's light gain of this frame (its colour classes'); passed on, not read back from self, so
+        # that frames observed in threads with one observer (bench/accuracy.py) never take another's gains
+        gains = np.array(gains, np.float32)
+        self.gains = gains
+        return self._finish(sils, greys, smalls, gains)
 
     def observe_masks(self, masks, frames=None) -> Observation:
         """An :class:`Observation` from ready-made foreground masks (any nonzero pixel is foreground), at full
@@ -449,7 +451,7 @@ class Observer:
         silhouette contours alone.  Masks get the same clean-up as computed ones.  No background, so no light
         gain: :attr:`gains` are 1 and the colour classes the frames' own."""
         masks = self._per_camera(masks, "masks")
-        self.gains = np.ones(len(self.full_cameras), np.float32)
+        gains = self.gains = np.ones(len(self.full_cameras), np.float32)
         greys = smalls = None
         if frames is not None:
             smalls = self._frames(frames)
@@ -475,10 +477,15 @@ class Observer:
             # area averaging then majority: a working pixel is foreground when most of its area is
             fg = (self._resize(fg, i) >= 128).astype(np.uint8)
             sils.append(self.clean(fg))
-        return self._finish(sils, greys, smalls)
+        return self._finish(sils, greys, smalls, gains)
 
     # ----- steps (public so callers and tests can run them alone) -----------------------------------------
     def _difference_mask(self, small: np.ndarray, bg: np.ndarray) -> np.ndarray:
+        """The {0, 1} foreground of ``small`` against background ``bg`` (the reference of the fast path)."""
+        return self._difference(small, bg)[0]
+
+    def _difference(self, small: np.ndarray, bg: np.ndarray) -> tuple[np.ndarray, float]:
+        """:meth:`_difference_mask` and the light gain it divided out (the frame's over the background's)."""
         k = (self.blur_px, self.blur_px)
         if small.ndim == 2 or bg.ndim == 2:
             f = small if small.ndim == 2 else cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
@@ -496,8 +503,8 @@ class Observer:
             diff = f - b
             diff[..., 0] *= self.luma_weight
             d = np.sqrt(np.sum(diff * diff, axis=2))
-        self._last_gain = float(np.float32(g))
-        return (d > self.threshold_for(d, 1 if small.ndim == 2 or bg.ndim == 2 else 3)).astype(np.uint8)
+        fg = (d > self.threshold_for(d, 1 if small.ndim == 2 or bg.ndim == 2 else 3)).astype(np.uint8)
+        return fg, float(np.float32(g))
 
     @staticmethod
     def _gain(f: np.ndarray, b: np.ndarray) -> float:
@@ -604,6 +611,10 @@ class Observer:
         """:meth:`_difference_mask`, bit-identical: the background's blur and Lab conversion cached, the gain's
         median from a histogram of (frame, background) level pairs, and the noise median taken only when it
         can matter (see :meth:`_threshold_fast`)."""
+        return self._difference_fast(small, bg, i)[0]
+
+    def _difference_fast(self, small: np.ndarray, bg: np.ndarray, i: int) -> tuple[np.ndarray, float]:
+        """:meth:`_difference_mask_fast` and its light gain (:meth:`_difference`'s, bit-identical)."""
         k = (self.blur_px, self.blur_px)
         grey = small.ndim == 2 or bg.ndim == 2
         planes = self._background_planes(bg, i, grey)
@@ -622,8 +633,7 @@ class Observer:
             d += da * da
             d += db * db
             d = np.sqrt(d, out=d)
-        self._last_gain = float(g)
-        return (d > self._threshold_fast(d, 1 if grey else 3)).astype(np.uint8)
+        return (d > self._threshold_fast(d, 1 if grey else 3)).astype(np.uint8), float(g)
 
     def _threshold_fast(self, d: np.ndarray, channels: int) -> float:
         """:meth:`threshold_for`, exactly, without the median where it cannot matter: the noise term
@@ -707,14 +717,14 @@ class Observer:
         return out
 
     def _finish(self, sils: list[np.ndarray], greys: list[np.ndarray] | None,
-                smalls: list[np.ndarray] | None = None) -> Observation:
+                smalls: list[np.ndarray] | None, gains: np.ndarray) -> Observation:
         from .appearance import colour_bins
         edges = [self.edges_for(s, None if greys is None else greys[i]) for i, s in enumerate(sils)]
         dist = [self.edge_distance(e) for e in edges]
         pad = self.pad
         mixed = len(set(self.sizes)) > 1
         # the classes at the background's light (observe's gains; 1 for masks)
-        bins = None if smalls is None else pad([colour_bins(f, self.gains[i]) for i, f in enumerate(smalls)], 0,
+        bins = None if smalls is None else pad([colour_bins(f, gains[i]) for i, f in enumerate(smalls)], 0,
                                                np.uint16)
         return Observation(silhouettes=pad(sils, 0, np.uint8), edge_dist=pad(dist, 1.0, np.float32),
                            edges=pad(edges, 0, np.uint8), images=None if greys is None else pad(greys, 0, np.uint8),

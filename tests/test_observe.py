@@ -115,6 +115,25 @@ def test_colour_classes_are_taken_to_the_backgrounds_light(fast):
     assert moved < 0.15 and moved < 0.25 * unmoved  # measured 5 % against 97 %
 
 
+@pytest.mark.parametrize("fast", [True, False])
+def test_frames_observed_in_threads_keep_their_own_gains(fast):
+    """One observer, frames of different light observed at once in threads (as bench/accuracy.py observes a
+    sequence): every observation is the one the frame gets alone, colour classes included (the gain of one
+    frame once reached another's classes through the observer's state)."""
+    from concurrent.futures import ThreadPoolExecutor
+    rng = np.random.default_rng(SEED + 8)
+    bg, frame, _ = _scene(rng, colour=True, gain=1.0, noise=2.0)
+    lit = [np.clip(np.rint(frame.astype(np.float32) * k), 0, 255).astype(np.uint8) for k in (0.8, 1.0, 1.25)]
+    ob = Observer(_cams(1), working_width=WORK_W, background={"c0": bg}, fast=fast)
+    alone = [ob.observe([f]) for f in lit]
+    assert len({o.colour_bins.tobytes() for o in alone}) == 3
+    with ThreadPoolExecutor(8) as pool:
+        got = list(pool.map(lambda i: ob.observe([lit[i % 3]]), range(48)))
+    for i, o in enumerate(got):
+        ref = alone[i % 3]
+        assert np.array_equal(o.colour_bins, ref.colour_bins) and np.array_equal(o.silhouettes, ref.silhouettes)
+
+
 def test_edge_distance_map_is_normalised_euclidean():
     obs = Observer(_cams(1), working_width=WORK_W, d_max=10.0)
     edges = np.zeros((180, WORK_W), np.uint8)
