@@ -33,7 +33,8 @@ def tracking_setup(seq, start: int = 0, observer=None, device=None, shape: str =
     """``(body, init_joints, body_shape)`` as :func:`clpfpso.trackers.run.track` builds them for ``seq``
     tracked from frame ``start``: the sequence's body.json, else a body sized from the initial joints, and then,
     where this checkout's track() has the silhouette shape hook (``clpfpso.shape.estimate_at_start``) and
-    ``shape="auto"`` (or ``"skirt"``, with a skirt panel), that body refitted to the start frame's observation by
+    ``shape="auto"`` (radii and a skirt cone; ``"skirt"``: a skirt panel too; ``"radii"``: no garment), that body
+    refitted to the start frame's observation by
     ``observer`` on ``device``
     (skipped without an observer: ``body_shape`` then says ``"joints"``).  ``body_shape`` mirrors the
     report's ``settings["body_shape"]``.  bench/accuracy.py checks the result against track() itself."""
@@ -47,11 +48,11 @@ def tracking_setup(seq, start: int = 0, observer=None, device=None, shape: str =
         from .shape import estimate_at_start
     except ImportError:  # a checkout without the shape hook: track() sizes the body from the joints only
         estimate_at_start = None
-    if shape not in ("auto", "skirt") or observer is None or estimate_at_start is None:
+    if shape not in ("auto", "skirt", "radii") or observer is None or estimate_at_start is None:
         return body, init, {"method": "joints"}
     _, body, info = estimate_at_start(body, observer.cameras, observe_frame(seq, observer, start), init,
                                       device=device, size=observer.working_size, w1=w1, w2=w2,
-                                      balance=balance, skirt=shape == "skirt")
+                                      balance=balance, skirt=shape == "skirt", cone=shape != "radii")
     return body, init, info
 
 

@@ -70,7 +70,8 @@ Packed layout (``BodyModel.packed()``, float32, read by kinematics.cl and fused 
 ``[0]`` hip_width/2, ``[1]`` pelvis_length, ``[2]`` torso_length, ``[3]`` head_length, ``[4]`` shoulder_width/2,
 ``[5]`` shoulder_drop, ``[6]`` shoulder_forward, ``[7:15]`` limb lengths luarm, llarm, ruarm, rlarm, luleg, llleg,
 ruleg, rlleg, ``[15]`` 0, ``[16 + 2 s]`` / ``[17 + 2 s]`` r1 / r2 of segment s, ``[38]`` the skirt hem
-(:attr:`BodyModel.skirt_hem`, 0: no skirt), ``[39]`` 0; 40 floats in all (:data:`PACKED_SIZE`, offsets
+(:attr:`BodyModel.skirt_hem`, 0: no skirt), ``[39]`` the skirt cone's hem radius (:attr:`BodyModel.skirt_flare`, 0:
+the flat panel); 40 floats in all (:data:`PACKED_SIZE`, offsets
 :data:`PACKED_RADII`, :data:`PACKED_HEM` etc.).
 
 Skirt panel: clothes that hang between the legs (a skirt, a dress, a long coat) make a silhouette that no pose
@@ -82,6 +83,15 @@ legs (a skirt drapes from the hips over both thighs), adds no DOF, and is drawn 
 and the kinematics are unchanged).  :func:`clpfpso.shape.estimate_shape` picks it from the start frame's
 silhouettes when asked to (``shape="skirt"``); 0 (the default) draws nothing: the record's panel slot stays
 empty.
+
+Skirt cone: the panel above widens as the legs spread (its corners are on the legs), so a wide garment still
+pays the fitness to splay the legs into its outline (the dressed run's legs were spread across the dress).
+``skirt_flare`` R > 0 (mm, with ``skirt_hem`` h > 0) draws in the panel's slot a truncated cone that hangs from
+the hips instead: from the hips' midpoint, with the hips' half distance plus the thighs' mean r1 as its top
+radius and R at its hem, along the pelvis's down axis plus the thighs' mean direction (a skirt falls from the
+waist over the thighs), as long as h of the thighs (h <= 1) or the thighs and h - 1 of the shanks (h > 1).
+Legs spread or together under it draw the same garment, so what decides them is what shows below the hem.
+clpfpso/cl/fitness_project.cl "Skirt cone" is the definition; ``reference.skirt_cone_axis`` its twin.
 """
 from __future__ import annotations
 
@@ -96,7 +106,8 @@ from clpfpso.errors import InputError
 
 __all__ = [
     "BodyModel", "SEGMENT_NAMES", "SEGMENT_PARENT", "JOINT_NAMES", "DOF_NAMES", "JOINT_ENDPOINTS", "LOWER", "UPPER",
-    "DEFAULT_DIMS", "PACKED_SIZE", "PACKED_LIMBS", "PACKED_RADII", "PACKED_HEM", "SKIRT_HEM_MAX", "forward_packed",
+    "DEFAULT_DIMS", "PACKED_SIZE", "PACKED_LIMBS", "PACKED_RADII", "PACKED_HEM", "PACKED_FLARE", "SKIRT_HEM_MAX",
+    "SKIRT_FLARE_MAX", "forward_packed",
     "forward_on_device", "validate_skirt_hem",
 ]
 
@@ -187,7 +198,9 @@ PACKED_SIZE = 40
 PACKED_LIMBS = 7
 PACKED_RADII = 16
 PACKED_HEM = 38        # kinematics.cl BODY_HEM
+PACKED_FLARE = 39      # kinematics.cl BODY_FLARE
 SKIRT_HEM_MAX = 2.0    # the hem at the ankles
+SKIRT_FLARE_MAX = 1500.0  # mm: a hem 3 m across
 
 
 # ---- rotations (vectorised over a leading axis, float64) -----------------------------------------------------
@@ -329,6 +342,18 @@ def validate_skirt_hem(h, path=None, field: str = "skirt_hem") -> float:
     return float(h)
 
 
+def validate_skirt_flare(r, hem: float, path=None, field: str = "skirt_flare") -> float:
+    """``r`` as a float when it is a skirt cone's hem radius (mm in [0, SKIRT_FLARE_MAX], and 0 unless the hem
+    ``hem`` > 0), else InputError."""
+    if isinstance(r, bool) or not isinstance(r, (int, float, np.integer, np.floating)) or not math.isfinite(r) \
+            or not 0.0 <= float(r) <= SKIRT_FLARE_MAX:
+        raise InputError(f"must be a hem radius in [0, {SKIRT_FLARE_MAX:g}] mm (0: the flat skirt panel), got {r!r}",
+                         path=path, field=field)
+    if float(r) > 0 and not hem > 0:
+        raise InputError(f"a skirt cone ({r!r} mm) needs a skirt_hem > 0 (its length)", path=path, field=field)
+    return float(r)
+
+
 def _stature(dims: Mapping[str, float]) -> float:
     leg = 0.5 * (dims["luleg_length"] + dims["llleg_length"] + dims["ruleg_length"] + dims["rlleg_length"])
     modelled = leg + dims["pelvis_length"] + dims["torso_length"] + dims["head_length"]
@@ -338,11 +363,11 @@ def _stature(dims: Mapping[str, float]) -> float:
 class BodyModel:
     """The 11-cone, 26-DOF body (see the module docstring for every convention).
 
-    ``BodyModel(dims=None, *, skirt_hem=0.0)``: ``dims`` overrides any subset of :data:`DEFAULT_DIMS` (mm);
+    ``BodyModel(dims=None, *, skirt_hem=0.0, skirt_flare=0.0)``: ``dims`` overrides any subset of :data:`DEFAULT_DIMS` (mm);
     unknown names, non-numbers, non-finite values or non-positive sizes raise
     :class:`~clpfpso.errors.InputError`, and so does a stature outside 0.3-3.5 m (numbers that are not
     millimetres).  ``skirt_hem``: the skirt panel the fitness draws between the legs (module docstring), 0 for
-    none.  Instances are immutable.
+    none; ``skirt_flare`` > 0 makes it the skirt cone with that hem radius (mm).  Instances are immutable.
     """
 
     segment_names = SEGMENT_NAMES
@@ -352,9 +377,10 @@ class BodyModel:
     upper = UPPER
     n_dof = N_DOF
 
-    def __init__(self, dims: Mapping[str, float] | None = None, *, skirt_hem: float = 0.0, _path=None,
-                 _prefix: str = "dims."):
+    def __init__(self, dims: Mapping[str, float] | None = None, *, skirt_hem: float = 0.0, skirt_flare: float = 0.0,
+                 _path=None, _prefix: str = "dims."):
         self._skirt_hem = validate_skirt_hem(skirt_hem, _path)
+        self._skirt_flare = validate_skirt_flare(skirt_flare, self._skirt_hem, _path)
         merged = dict(DEFAULT_DIMS)
         if dims is not None:
             merged.update(_validate_dims(dims, _path, _prefix, partial=True))
@@ -377,9 +403,15 @@ class BodyModel:
         """The skirt panel's hem (module docstring "Skirt panel"); 0: none."""
         return self._skirt_hem
 
-    def with_skirt(self, hem: float) -> "BodyModel":
-        """This body with the skirt panel's hem at ``hem`` (0: none)."""
-        return BodyModel(self._dims, skirt_hem=hem)
+    @property
+    def skirt_flare(self) -> float:
+        """The skirt cone's hem radius in mm (module docstring "Skirt cone"); 0: the flat panel (or none)."""
+        return self._skirt_flare
+
+    def with_skirt(self, hem: float, flare: float = 0.0) -> "BodyModel":
+        """This body with the skirt panel's hem at ``hem`` (0: none), a skirt cone with hem radius ``flare`` mm
+        when ``flare`` > 0."""
+        return BodyModel(self._dims, skirt_hem=hem, skirt_flare=flare)
 
     @property
     def radii(self) -> np.ndarray:
@@ -407,33 +439,36 @@ class BodyModel:
 
     def __repr__(self) -> str:
         skirt = f", skirt hem {self._skirt_hem:g}" if self._skirt_hem else ""
+        skirt += f" cone {self._skirt_flare:g} mm" if self._skirt_flare else ""
         return f"<clpfpso.BodyModel stature {self.stature:.0f} mm{skirt}>"
 
     def __eq__(self, other) -> bool:
         return (isinstance(other, BodyModel) and self._dims == other._dims
-                and self._skirt_hem == other._skirt_hem)
+                and self._skirt_hem == other._skirt_hem and self._skirt_flare == other._skirt_flare)
 
     def __hash__(self) -> int:
-        return hash(tuple(self._dims.values()) + (self._skirt_hem,))
+        return hash(tuple(self._dims.values()) + (self._skirt_hem, self._skirt_flare))
 
     # ---- serialisation ------------------------------------------------------------------------------------
     def to_dict(self) -> dict:
-        """``{"dims": {...}}`` (and ``"skirt_hem"`` when there is a skirt panel): a sequence's body.json."""
-        return {"dims": self.dims, **({"skirt_hem": self._skirt_hem} if self._skirt_hem else {})}
+        """``{"dims": {...}}`` (and ``"skirt_hem"`` when there is a skirt panel, ``"skirt_flare"`` when it is a
+        cone): a sequence's body.json."""
+        return {"dims": self.dims, **({"skirt_hem": self._skirt_hem} if self._skirt_hem else {}),
+                **({"skirt_flare": self._skirt_flare} if self._skirt_flare else {})}
 
     @classmethod
     def from_dict(cls, d, path=None) -> "BodyModel":
         """Inverse of :meth:`to_dict`.  Every dimension must be present; errors name ``path`` and the field."""
         if not isinstance(d, Mapping):
             raise InputError(f"expected a JSON object with a 'dims' object, got {type(d).__name__}", path=path)
-        extra = sorted(set(d) - {"dims", "skirt_hem"})
+        extra = sorted(set(d) - {"dims", "skirt_hem", "skirt_flare"})
         if extra:
             raise InputError(f"unknown key(s) {', '.join(map(str, extra))}; a body file holds 'dims' and "
-                             "optionally 'skirt_hem'", path=path, field=str(extra[0]))
+                             "optionally 'skirt_hem' and 'skirt_flare'", path=path, field=str(extra[0]))
         if "dims" not in d:
             raise InputError("missing 'dims' object", path=path, field="dims")
         dims = _validate_dims(d["dims"], path, "dims.", partial=False)
-        return cls(dims, skirt_hem=d.get("skirt_hem", 0.0), _path=path)
+        return cls(dims, skirt_hem=d.get("skirt_hem", 0.0), skirt_flare=d.get("skirt_flare", 0.0), _path=path)
 
     def save(self, path) -> None:
         """Write :meth:`to_dict` as JSON (a sequence's body.json)."""
@@ -463,6 +498,7 @@ class BodyModel:
         p[PACKED_LIMBS:PACKED_LIMBS + 8] = [d[k] for k in _LIMB_KEYS]
         p[PACKED_RADII:PACKED_RADII + 2 * N_SEGMENTS] = self.radii.reshape(-1)
         p[PACKED_HEM] = self._skirt_hem
+        p[PACKED_FLARE] = self._skirt_flare
         p.setflags(write=False)
         return p
 

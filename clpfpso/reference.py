@@ -385,6 +385,43 @@ def skirt_panel_points(E, hem: float) -> np.ndarray:
     return np.stack([E[:, 7, 0], E[:, 9, 0], hem_point(9, 10), hem_point(7, 8)], axis=1)
 
 
+def skirt_cone_axis(E, hem: float, radii) -> tuple:
+    """The skirt cone's ``(c0 (n, 3), c1 (n, 3), rtop (n,))`` (top centre, hem centre, top radius; clpfpso/body.py
+    "Skirt cone", fitness_project.cl fit_skirt_cone) from segment endpoints ``E`` ``(n, 11, 2, 3)`` and the body's
+    ``radii`` ``(11, 2)``."""
+    A, B = E[:, :, 0], E[:, :, 1]
+    seg = np.linalg.norm(B - A, axis=-1)  # (n, 11)
+    lt, ls = 0.5 * (seg[:, 7] + seg[:, 9]), 0.5 * (seg[:, 8] + seg[:, 10])
+    L = hem * lt if hem <= 1.0 else lt + (hem - 1.0) * ls
+
+    def unit(v):
+        return v / np.linalg.norm(v, axis=-1, keepdims=True)
+    down = unit(A[:, 0] - B[:, 0])
+    v = down + 0.5 * (unit(B[:, 7] - A[:, 7]) + unit(B[:, 9] - A[:, 9]))
+    vv = np.sum(v * v, -1, keepdims=True)
+    u = np.where(vv > 1e-6, v / np.sqrt(np.where(vv > 0, vv, 1.0)), down)
+    c0 = 0.5 * (A[:, 7] + A[:, 9])
+    rtop = 0.5 * np.linalg.norm(A[:, 9] - A[:, 7], axis=-1) + 0.5 * (radii[7][0] + radii[9][0])
+    return c0, c0 + L[:, None] * u, rtop
+
+
+def _cone_corners(A, B, r1, r2, center):
+    """fitness_project.cl fit_cone_corners: the world corners ``(..., 4, 3)`` ``A + r1 n, A - r1 n, B - r2 n,
+    B + r2 n`` of cones ``A -> B`` (``(..., 3)``; radii broadcast as ``(..., 1)``) seen from ``center``."""
+    ab = B - A
+    ac = np.asarray(center, dtype=np.float64) - A
+    nn = np.cross(ab, ac)
+    deg = ~(np.sum(nn * nn, -1) > 1e-12 * np.sum(ab * ab, -1) * np.sum(ac * ac, -1))
+    if deg.any():  # cone pointing at the camera: n along AC x (world axis least aligned with AC)
+        m = np.abs(ac)
+        axis = np.where(m[..., 0] <= np.minimum(m[..., 1], m[..., 2]), 0,
+                        np.where(m[..., 1] <= m[..., 2], 1, 2))
+        e = np.eye(3)[axis]
+        nn = np.where(deg[..., None], np.cross(ac, e), nn)
+    nrm = nn / np.linalg.norm(nn, axis=-1, keepdims=True)
+    return np.stack([A + r1 * nrm, A - r1 * nrm, B - r2 * nrm, B + r2 * nrm], axis=-2)
+
+
 def _bounds(uv, cw: int, ch: int):
     """fitness_project.cl fit_trap_range: column range and whether the corners' box holds a pixel centre."""
     umin, umax = np.nanmin(uv[..., 0], -1), np.nanmax(uv[..., 0], -1)
@@ -400,7 +437,8 @@ def fitness_trapezoids(body, cameras, states, width: int, height: int) -> dict:
     """Twin of fitness_project.cl in float64: the projected trapezoids of every (particle, camera, slot).
 
     Returns a dict of arrays with leading shape ``(n, C, 12)`` in slot order (not sorted): the 11 segments,
-    then the skirt panel (slot 11; empty unless ``body.skirt_hem`` > 0).
+    then the skirt panel (slot 11; empty unless ``body.skirt_hem`` > 0; the skirt cone when ``body.skirt_flare``
+    > 0, :func:`skirt_cone_axis`, its corners by the segments' rule).
     ``corners`` ``(..., 4, 2)`` pixels of ``A + r1 n, A - r1 n, B - r2 n, B + r2 n`` (the panel's: its four
     points in a convex order, :func:`fitness_convex_quad`; NaN where a corner is invalid), ``ok`` (every corner
     valid for the camera; an empty panel is ok), ``x0``, ``x1`` (column range; x0 > x1 when empty),
@@ -419,23 +457,15 @@ def fitness_trapezoids(body, cameras, states, width: int, height: int) -> dict:
         ("corners", (4, 2), np.float64), ("ok", (), bool), ("x0", (), np.int64), ("x1", (), np.int64),
         ("drawable", (), bool), ("depth", (), np.float64), ("order", (), np.int64))}
     out["ok"][..., FITNESS_NSEG] = True  # an empty panel slot: not drawable, not dropped
-    panel = skirt_panel_points(E, hem) if hem > 0 else None
-    ab = B - A
+    flare = float(getattr(body, "skirt_flare", 0.0))
+    panel = skirt_panel_points(E, hem) if hem > 0 and not flare > 0 else None
+    cone = skirt_cone_axis(E, hem, r) if hem > 0 and flare > 0 else None
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN corners of a non-finite state
         for c, cam in enumerate(cameras):
-            ac = np.asarray(cam.center, dtype=np.float64) - A
-            nn = np.cross(ab, ac)
-            deg = ~(np.sum(nn * nn, -1) > 1e-12 * np.sum(ab * ab, -1) * np.sum(ac * ac, -1))
-            if deg.any():  # cone pointing at the camera: n along AC x (world axis least aligned with AC)
-                m = np.abs(ac)
-                axis = np.where(m[..., 0] <= np.minimum(m[..., 1], m[..., 2]), 0,
-                                np.where(m[..., 1] <= m[..., 2], 1, 2))
-                e = np.eye(3)[axis]
-                nn = np.where(deg[..., None], np.cross(ac, e), nn)
-            nrm = nn / np.linalg.norm(nn, axis=-1, keepdims=True)
-            r1, r2 = r[None, :, 0:1], r[None, :, 1:2]
-            P = np.stack([A + r1 * nrm, A - r1 * nrm, B - r2 * nrm, B + r2 * nrm], axis=-2)  # (n, 11, 4, 3)
+            P = _cone_corners(A, B, r[None, :, 0:1], r[None, :, 1:2], cam.center)  # (n, 11, 4, 3)
+            if cone is not None:
+                panel = _cone_corners(cone[0], cone[1], cone[2][:, None], flare, cam.center)  # (n, 4, 3)
             uv, valid = cam.project(P, return_valid=True)
             ok = valid.all(-1)
             # the camera's own size on the canvas (a mixed rig; fitness_project.cl's cw, ch)

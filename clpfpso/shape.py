@@ -2,8 +2,7 @@
 
 ``estimate_shape(body, cameras, observations, states, device=None, size=None, groups=DEFAULT_GROUPS,
 bounds=(0.6, 1.8), lengths=(), length_bounds=(0.85, 1.2), refine_pose=True, rounds=3, seed=0, w1=None, w2=None,
-balance=None)
--> (BodyModel, info)``
+balance=None, hems=(), hem_margin=None, flares=(0.0,)) -> (BodyModel, info)``
 
 Why: a body sized from joints alone (:meth:`clpfpso.body.BodyModel.from_joints`) has default radii scaled by
 stature; a clothed or differently built person is thicker or thinner than those cones, and the fitness then
@@ -19,7 +18,11 @@ Parameters searched (all relative to the input body, as log scale factors):
 * optional length corrections ``lengths`` (within ``length_bounds``): ``"pelvis_split"`` moves the waist along
   the spine (pelvis length scaled, torso length changed so that their sum stays: the joints do not move),
   ``"head_length"`` scales the head cone (this moves the model's head joint, so it is off by default: a
-  user's head joint follows its own definition, and the limb lengths always come from the joints).
+  user's head joint follows its own definition, and the limb lengths always come from the joints);
+* with ``hems``, a garment the cones cannot describe: at each hem, the skirt shapes of ``flares`` (the flat
+  panel, 0, or a skirt cone of that many :func:`cone_top_radius`; clpfpso/body.py "Skirt panel", "Skirt cone"),
+  picked once the radii are found, kept when it beats no garment by ``hem_margin``, the radii then searched
+  again with it.  track()'s default tries the cones of :data:`SKIRT_CONE_FLARES` (``estimate_at_start``).
 
 Optimiser (derivative-free, deterministic): the fitness is a sum of pixel counts, piecewise constant in the
 parameters, so gradients are useless; a compass (coordinate) search in log-scale space with halving steps,
@@ -42,10 +45,11 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from clpfpso.body import DIM_KEYS, SEGMENT_NAMES, BodyModel, validate_skirt_hem
+from clpfpso.body import DIM_KEYS, SEGMENT_NAMES, SKIRT_FLARE_MAX, BodyModel, validate_skirt_hem
 from clpfpso.errors import InputError
 
-__all__ = ["estimate_shape", "DEFAULT_GROUPS", "SKIRT_HEMS", "HEM_MARGIN", "LENGTH_PARAMS"]
+__all__ = ["estimate_shape", "DEFAULT_GROUPS", "SKIRT_HEMS", "SKIRT_CONE_FLARES", "SKIRT_FLARES", "HEM_MARGIN",
+           "LENGTH_PARAMS", "cone_top_radius"]
 
 #: radius groups: name -> radius names (``<segment>_r1`` / ``_r2``) or segment names (both radii).  The trunk
 #: is split at its natural landmarks (hips, waist, chest) because people differ most there and the default
@@ -72,6 +76,12 @@ _POSE_GENERATIONS = 12
 #: the skirt panel hems that ``shape="skirt"`` tries (clpfpso.body "Skirt panel"): above the knee, at it,
 #: mid-shank, near the ankles
 SKIRT_HEMS = (0.6, 1.0, 1.4, 1.8)
+#: the skirt cones that track's default ``shape="auto"`` tries at each hem, as hem radii in units of the cone's
+#: top radius (the hips' half distance + the thighs' r1; clpfpso.body "Skirt cone"): a straight skirt to a wide
+#: dress
+SKIRT_CONE_FLARES = (1.2, 1.6, 2.0)
+#: what ``shape="skirt"`` tries at each hem: the flat panel (0) and the cones
+SKIRT_FLARES = (0.0,) + SKIRT_CONE_FLARES
 #: the mean fitness a panel must gain over none to be kept
 HEM_MARGIN = 0.003
 # body search: first step x1.25, stop below x1.01 (about a pixel of radius at 480 px)
@@ -108,6 +118,7 @@ class _Problem:
     def __init__(self, body: BodyModel, groups, lengths, bounds, length_bounds):
         self.base = body
         self.hem = body.skirt_hem
+        self.flare = body.skirt_flare
         self.names = list(groups) + list(lengths)
         self.keys = [groups[g] for g in groups]
         self.lengths = list(lengths)
@@ -130,7 +141,13 @@ class _Problem:
                 new["pelvis_length"], new["torso_length"] = pl, spine - pl
             else:  # head_length
                 new["head_length"] = d["head_length"] * f
-        return BodyModel({**d, **new}, skirt_hem=self.hem)
+        return BodyModel({**d, **new}, skirt_hem=self.hem, skirt_flare=self.flare)
+
+
+def cone_top_radius(body: BodyModel) -> float:
+    """The skirt cone's top radius for ``body`` (mm): the hips' half distance plus the thighs' mean r1."""
+    d = body.dims
+    return 0.5 * d["hip_width"] + 0.5 * (d["luleg_r1"] + d["ruleg_r1"])
 
 
 def _pose_sigma(n: int = 26) -> np.ndarray:
@@ -143,7 +160,8 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
                    groups: Mapping[str, Sequence[str]] | None = None, bounds=(0.6, 1.8),
                    lengths: Sequence[str] = (), length_bounds=(0.85, 1.2), refine_pose: bool = True,
                    rounds: int = 3, seed: int = 0, w1: float | None = None, w2: float | None = None,
-                   balance: float | None = None, hems: Sequence[float] = (), hem_margin: float | None = None):
+                   balance: float | None = None, hems: Sequence[float] = (), hem_margin: float | None = None,
+                   flares: Sequence[float] = (0.0,)):
     """The body (radius scales per group, optional length corrections) that best explains the silhouettes.
 
     * ``body``: the starting :class:`~clpfpso.body.BodyModel` (e.g. ``BodyModel.from_joints``); the result
@@ -163,14 +181,16 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
       the final poses; the best one is kept when it lowers the mean fitness by more than ``hem_margin`` (default
       :data:`HEM_MARGIN`) against no panel (a panel must explain garment pixels, not a pixel or two of the
       legs' outline), and then the radii are searched once more with it (a dress no longer has to be
-      explained by fat thighs) and the hem picked again.
+      explained by fat thighs) and the hem picked again.  ``flares``: at each hem, the skirt shapes to try, as
+      hem radii in units of :func:`cone_top_radius` (0: the flat panel; > 0: the skirt cone,
+      :attr:`clpfpso.body.BodyModel.skirt_flare`; e.g. :data:`SKIRT_FLARES`).
 
     Returns ``(body, info)``; ``info``: ``fitness_before`` (mean over frames of the fitness of the input body
     at the input poses), ``fitness_input_body`` (input body at the input poses refined for it, the baseline
     of the guard), ``fitness_after`` (returned body at the final poses), ``scales`` {group: factor}, ``lengths`` {name: factor}, ``at_bound`` (parameter
     names that ended on a bound: the data wanted more), ``states`` (F, 26) final poses, ``evaluations``
     (fitness calls), ``seconds``, ``changed`` (bool), ``warning`` (None, or why the input body was kept) and
-    ``skirt_hem`` with ``hem_fitness`` {hem: mean fitness} of the last pick.
+    ``skirt_hem``, ``skirt_flare`` with ``hem_fitness`` {hem or "hem/flare mm": mean fitness} of the last pick.
     """
     from clpfpso.device import DeviceSet, open_device
     from clpfpso.fitness import FitnessEvaluator
@@ -208,6 +228,10 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
                          field="observations")
     X = body.clip(X)
     hems = tuple(validate_skirt_hem(h, field="hems") for h in hems)
+    flares = tuple(flares)
+    if not flares or any(isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or f < 0
+                         for f in flares):
+        raise InputError(f"must be a non-empty list of numbers >= 0, got {flares!r}", field="flares")
     hem_margin = HEM_MARGIN if hem_margin is None else float(hem_margin)
     if not (math.isfinite(hem_margin) and hem_margin >= 0):
         raise InputError(f"must be a number >= 0, got {hem_margin!r}", field="hem_margin")
@@ -306,20 +330,23 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
         margin = hem_margin * F
 
         def pick():
-            scores = {h: total(prob.body(u).with_skirt(h), X) for h in sorted(set(hems) | {0.0})}
-            h = min(scores, key=lambda k: (scores[k], k))
-            return (h if scores[h] < scores[0.0] - margin else 0.0), scores
+            b = prob.body(u)
+            rtop = cone_top_radius(b)
+            shapes = sorted({(0.0, 0.0)} | {(h, min(fl * rtop, SKIRT_FLARE_MAX)) for h in hems for fl in flares})
+            scores = {k: total(b.with_skirt(*k), X) for k in shapes}
+            k = min(scores, key=lambda k: (scores[k], k))
+            return (k if scores[k] < scores[(0.0, 0.0)] - margin else (0.0, 0.0)), scores
 
-        h, scores = pick()
-        if h != prob.hem:
-            prob.hem, f = h, scores[h]
-            if h > 0:  # the radii again, with the panel explaining the garment
+        k, scores = pick()
+        if k != (prob.hem, prob.flare):
+            (prob.hem, prob.flare), f = k, scores[k]
+            if k[0] > 0:  # the radii again, with the panel explaining the garment
                 u, f = search(u, f, _STEP0 / 2)
-                h, scores = pick()
-                prob.hem, f = h, scores[h]
-        hem_fitness = {k: v / F for k, v in scores.items()}
+                k, scores = pick()
+                (prob.hem, prob.flare), f = k, scores[k]
+        hem_fitness = {(f"{h:g}/{fl:.0f}" if fl else h): v / F for (h, fl), v in scores.items()}
     best = prob.body(u)
-    info.update(skirt_hem=best.skirt_hem, hem_fitness=hem_fitness)
+    info.update(skirt_hem=best.skirt_hem, skirt_flare=best.skirt_flare, hem_fitness=hem_fitness)
     info.update(fitness_input_body=f_input / F, fitness_after=f / F, states=X.copy(),
                 scales={g: float(s) for g, s in zip(gkeys, np.exp(u[:len(gkeys)]))},
                 lengths={n: float(s) for n, s in zip(lengths, np.exp(u[len(gkeys):]))},
@@ -335,31 +362,34 @@ def estimate_shape(body: BodyModel, cameras, observations, states, device=None, 
         info["scales"] = {g: 1.0 for g in gkeys}
         info["lengths"] = {n: 1.0 for n in lengths}
         info["at_bound"] = []
-        info["skirt_hem"] = body.skirt_hem
+        info["skirt_hem"], info["skirt_flare"] = body.skirt_hem, body.skirt_flare
         return body, info
     info["changed"] = True
     return best, info
 
 
 def estimate_at_start(body: BodyModel, cameras, observation, joints, device=None, size=None, skirt: bool = False,
-                      **kw):
+                      cone: bool = True, **kw):
     """The hook of :func:`clpfpso.trackers.run.track`: fit the start pose to ``joints`` with ``body``, run
-    :func:`estimate_shape` on that one frame (with ``skirt``, trying :data:`SKIRT_HEMS` too: track's
-    ``shape="skirt"``), and return ``(device, body, summary)``: the opened device (so the tracker reuses its
+    :func:`estimate_shape` on that one frame, trying the skirt cones of :data:`SKIRT_CONE_FLARES` (``cone``;
+    track's ``shape="auto"``) and the flat panel (``skirt``; ``shape="skirt"``) at :data:`SKIRT_HEMS`
+    (neither: ``shape="radii"``), and return ``(device, body, summary)``: the opened device (so the tracker reuses its
     context and program cache), the body to track with, and a JSON-ready summary for the report's
     ``settings["body_shape"]``.  ``kw`` goes to :func:`estimate_shape` (``w1``/``w2``/``balance`` included)."""
     from clpfpso.device import DeviceSet, open_device
 
     dev = device if isinstance(device, DeviceSet) else open_device(device)
     state = body.fit_state(joints)
+    flares = ((0.0,) if skirt else ()) + (SKIRT_CONE_FLARES if cone else ())
     new, info = estimate_shape(body, cameras, [observation], state, device=dev, size=size,
-                               hems=SKIRT_HEMS if skirt else (), **kw)
+                               hems=SKIRT_HEMS if flares else (), flares=flares or (0.0,), **kw)
     summary = {"method": "silhouettes at the start frame" if info["changed"] else "joints",
                "scales": {k: round(v, 4) for k, v in info["scales"].items()},
                "lengths": {k: round(v, 4) for k, v in info["lengths"].items()},
                "at_bound": info["at_bound"], "fitness_before": round(info["fitness_before"], 5),
                "fitness_input_body": round(info["fitness_input_body"], 5),
                "fitness_after": round(info["fitness_after"], 5), "seconds": round(info["seconds"], 3),
-               "warning": info["warning"], "skirt_hem": new.skirt_hem,
-               "hem_fitness": {f"{k:g}": round(v, 5) for k, v in info.get("hem_fitness", {}).items()}}
+               "warning": info["warning"], "skirt_hem": new.skirt_hem, "skirt_flare": round(new.skirt_flare, 1),
+               "hem_fitness": {(k if isinstance(k, str) else f"{k:g}"): round(v, 5)
+                    for k, v in info.get("hem_fitness", {}).items()}}
     return dev, new, summary

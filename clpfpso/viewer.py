@@ -27,7 +27,7 @@ title (starting ``clpfpso viewer: ERROR``), so ``chromium --headless --dump-dom`
 Data (``data`` JSON; millimetres, world z up, rounded to :data:`DECIMALS` = 0.1 mm)
 --------------------------------------------------------------------------------
 ``first`` (frame number of index 0), ``n``, ``fps``, ``title``, ``segments`` (11 names), ``radii`` (11 x
-[r1, r2]), ``skirt_hem`` (the body's skirt panel, drawn between the legs when > 0), ``endpoints`` (per frame
+[r1, r2]), ``skirt_hem`` (the body's skirt panel, drawn between the legs when > 0), ``skirt_flare`` (> 0: the skirt cone instead), ``endpoints`` (per frame
 66 numbers, segment-major A xyz then B xyz, or null for an untracked frame), ``errors`` (per frame mm or null;
 absent without ground truth), ``flags`` ({index: [kinds]}),
 ``cameras`` ([{name, width, height, R (world -> camera rows), t, fx, fy, cx, cy, center, corners (4 x xyz:
@@ -128,6 +128,7 @@ def viewer_data(body: BodyModel, cameras, states, errors=None, fps: float = 25.0
           ([float(np.max(np.linalg.norm(pts - center, axis=1)))] if len(pts) else []) + [1500.0]
     data = {"version": 1, "title": str(title), "first": int(fr[0]), "n": int(n), "fps": float(fps),
             "segments": list(SEGMENT_NAMES), "radii": _r(body.radii), "skirt_hem": float(body.skirt_hem),
+            "skirt_flare": float(body.skirt_flare),
             "endpoints": [(_r(e.reshape(-1)) if k else None) for e, k in zip(E, ok)],
             "cameras": cam_data, "center": _r(center), "extent": _r(max(far)),
             "grid": {"min": _r(lo), "max": _r(hi), "step": GRID_STEP_MM}, "flags": {}}

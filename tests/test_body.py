@@ -238,6 +238,27 @@ def test_skirt_hem_is_packed_compared_saved_and_checked(tmp_path):
         assert e.value.field == "skirt_hem" and "bad.json" in str(e.value)
 
 
+def test_skirt_flare_is_packed_saved_and_checked(tmp_path):
+    cone = BodyModel().with_skirt(1.2, 280.0)
+    assert cone.skirt_flare == 280.0 and BodyModel().with_skirt(1.2).skirt_flare == 0.0
+    p = cone.packed()
+    assert p[B.PACKED_HEM] == np.float32(1.2) and p[B.PACKED_FLARE] == np.float32(280.0)
+    assert cone != BodyModel().with_skirt(1.2) and hash(cone) != hash(BodyModel().with_skirt(1.2))
+    cone.save(tmp_path / "body.json")
+    assert json.loads((tmp_path / "body.json").read_text())["skirt_flare"] == 280.0
+    assert BodyModel.load(tmp_path / "body.json") == cone
+    assert "skirt_flare" not in BodyModel().with_skirt(1.2).to_dict()
+    for bad, hem in ((-1.0, 1.2), (2000.0, 1.2), (float("nan"), 1.2), ("300", 1.2), (300.0, 0.0)):
+        d = cone.to_dict()
+        d["skirt_flare"], d["skirt_hem"] = bad, hem
+        if not hem:
+            del d["skirt_hem"]
+        (tmp_path / "bad.json").write_text(json.dumps(d))
+        with pytest.raises(InputError) as e:
+            BodyModel.load(tmp_path / "bad.json")
+        assert e.value.field == "skirt_flare" and "bad.json" in str(e.value)
+
+
 def _custom_body(rng):
     d = dict(B.DEFAULT_DIMS)
     scale = rng.uniform(0.85, 1.1)

@@ -834,24 +834,14 @@ def test_convex_quad_twin_orders_bowties_and_drops_inner_points():
     assert ref.fitness_rasterize(out[None], 6, 6).sum() == ref.fitness_rasterize(dart[[0, 1, 3, 3]][None], 6, 6).sum()
 
 
-@pytest.mark.parametrize("hem", [0.5, 1.0, 1.9])
-def test_skirt_panel_matches_oracle(dev, hem):
-    """The panel's record slot, masks and fitness against the float64 twin, on poses whose legs cross (so
-    that the convex ordering is exercised); the panel only adds pixels."""
-    W, H = 160, 90
-    rng = np.random.default_rng(SEED + 40 + int(10 * hem))
-    cams = cameras(W, H)
-    body = BODY.with_skirt(hem)
-    st = poses(rng, 12)
-    st[::2, 18] = rng.uniform(0.3, 0.5, 6)    # left hip adducted, right abducted: the legs cross
-    st[::2, 22] = rng.uniform(-0.5, -0.3, 6)
-    obs = observation(cams, W, H, rng)
+def _skirt_slot_matches_oracle(dev, body, cams, st, obs, W, H):
+    """The skirt slot (panel or cone) of every record against the float64 twin, then the masks and fitness
+    against the oracle, and that the slot only adds pixels to the bare body's; returns the twin's trapezoids."""
     ev = FitnessEvaluator(dev, body, cams, (W, H), work_group_size=16)
     ev.set_observation(obs)
     rec = ev.records(st)
     tz = ref.fitness_trapezoids(body, cams, st, W, H)
-    raw = np.stack([cam.project(ref.skirt_panel_points(body.forward(st), hem)) for cam in cams], 1)
-    reordered = 0
+    assert tz["drawable"][:, :, 11].any()
     for p in range(len(st)):
         for c in range(len(cams)):
             t = rec[p, c, HDR_FLOATS:].reshape(12, TRAP_FLOATS)
@@ -860,8 +850,6 @@ def test_skirt_panel_matches_oracle(dev, hem):
             if tz["drawable"][p, c, 11]:
                 np.testing.assert_allclose(t[k, :8].reshape(4, 2), tz["corners"][p, c, 11], atol=FITNESS_UV_ATOL_PX)
                 np.testing.assert_allclose(t[k, 10], tz["depth"][p, c, 11], rtol=1e-5)
-                reordered += not np.allclose(tz["corners"][p, c, 11], raw[p, c])
-    assert reordered > 0  # some panels were bowties or darts in the image
     r = ref.fitness_reference(body, cams, st, obs.silhouettes, obs.edge_dist)
     masks = ev.render(st)
     mism = np.count_nonzero(masks != r["masks"], axis=(2, 3))
@@ -871,7 +859,62 @@ def test_skirt_panel_matches_oracle(dev, hem):
     plain = FitnessEvaluator(dev, BODY, cams, (W, H), work_group_size=16)
     plain.set_observation(obs)
     bare = plain.render(st)
-    assert np.all(masks >= bare) and masks.sum() > bare.sum()  # the panel adds pixels, removes none
+    assert np.all(masks >= bare) and masks.sum() > bare.sum()  # the slot adds pixels, removes none
+    return tz
+
+
+def _crossed_legs(rng, n):
+    st = poses(rng, n)
+    m = (n + 1) // 2
+    st[::2, 18] = rng.uniform(0.3, 0.5, m)    # the left hip abducted, the right adducted: the legs cross
+    st[::2, 22] = rng.uniform(-0.5, -0.3, m)
+    return st
+
+
+@pytest.mark.parametrize("hem", [0.5, 1.0, 1.9])
+def test_skirt_panel_matches_oracle(dev, hem):
+    """The panel's record slot, masks and fitness against the float64 twin, on poses whose legs cross (so
+    that the convex ordering is exercised); the panel only adds pixels."""
+    W, H = 160, 90
+    rng = np.random.default_rng(SEED + 40 + int(10 * hem))
+    cams = cameras(W, H)
+    body = BODY.with_skirt(hem)
+    st = _crossed_legs(rng, 12)
+    obs = observation(cams, W, H, rng)
+    tz = _skirt_slot_matches_oracle(dev, body, cams, st, obs, W, H)
+    raw = np.stack([cam.project(ref.skirt_panel_points(body.forward(st), hem)) for cam in cams], 1)
+    drawn = tz["drawable"][:, :, 11]
+    assert not np.allclose(tz["corners"][:, :, 11][drawn], raw[drawn])  # some panels were bowties or darts
+
+
+@pytest.mark.parametrize("hem,flare", [(0.6, 200.0), (1.0, 320.0), (1.7, 150.0)])
+def test_skirt_cone_matches_oracle(dev, hem, flare):
+    """The skirt cone's record slot, masks and fitness against the float64 twin (clpfpso/body.py "Skirt cone"), on
+    poses with the legs spread and crossed; the cone only adds pixels."""
+    W, H = 160, 90
+    rng = np.random.default_rng(SEED + 60 + int(10 * hem))
+    cams = cameras(W, H)
+    st = _crossed_legs(rng, 13)
+    _skirt_slot_matches_oracle(dev, BODY.with_skirt(hem, flare), cams, st, observation(cams, W, H, rng), W, H)
+
+
+def test_skirt_cone_does_not_widen_with_the_legs_spread():
+    """The point of the cone (clpfpso/body.py "Skirt cone"): spreading both hips by the same angle leaves its
+    axis and radii where they were, while the flat panel's hem corners move apart with the knees; its length
+    follows the hem and the thighs' direction tilts it."""
+    body = BODY.with_skirt(1.0, 300.0)
+    st = body.neutral_state()[None].repeat(3, 0)
+    st[1, 18] = st[1, 22] = 0.4             # both hips abducted
+    st[2, 19] = st[2, 23] = 0.5             # both thighs flexed
+    E = body.forward(st)
+    c0, c1, rtop = ref.skirt_cone_axis(E, 1.0, body.radii)
+    np.testing.assert_allclose(c1[1], c1[0], atol=1e-6)
+    np.testing.assert_allclose(rtop, rtop[0])
+    assert np.linalg.norm(c1[2] - c1[0]) > 100.0   # thighs forward: the skirt falls forward with them
+    thigh = body.segment_lengths[7]
+    np.testing.assert_allclose(np.linalg.norm(c1[0] - c0[0]), thigh, rtol=1e-6)
+    panel = ref.skirt_panel_points(E, 1.0)
+    assert np.linalg.norm(panel[1, 2] - panel[1, 3]) > np.linalg.norm(panel[0, 2] - panel[0, 3]) + 200.0
 
 
 def test_no_skirt_panel_is_the_body_without_it(dev):

@@ -14,7 +14,8 @@ from clpfpso.camera import Camera
 from clpfpso.errors import InputError
 from clpfpso.fitness import FitnessEvaluator
 from clpfpso.observe import Observation, Observer
-from clpfpso.shape import DEFAULT_GROUPS, SKIRT_HEMS, estimate_shape
+from clpfpso.shape import (DEFAULT_GROUPS, SKIRT_CONE_FLARES, SKIRT_FLARES, SKIRT_HEMS, cone_top_radius,
+                           estimate_shape)
 
 SEED = 20240923
 W, H = 256, 192
@@ -193,11 +194,19 @@ def test_track_hook_records_the_shape(dev, tmp_path):
     s = auto.report["settings"]["body_shape"]
     assert s["method"] == "silhouettes at the start frame" and set(s["scales"]) == set(DEFAULT_GROUPS)
     assert s["fitness_after"] < s["fitness_before"]
-    assert s["skirt_hem"] == 0.0 and s["hem_fitness"] == {}  # no panel unless asked for
+    # the default tries the skirt cones (not the panel) at every hem; this walker in tights wears none
+    assert s["skirt_hem"] == 0.0 and s["skirt_flare"] == 0.0 and auto.body.skirt_hem == 0.0
+    assert set(s["hem_fitness"]) == {"0"} | {k for k in s["hem_fitness"] if "/" in k}
+    assert len(s["hem_fitness"]) == 1 + len(SKIRT_HEMS) * len(SKIRT_CONE_FLARES)
+    radii = track(seq, shape="radii", **kw).report["settings"]["body_shape"]
+    assert radii["hem_fitness"] == {} and radii["scales"] == s["scales"]
     res = track(seq, shape="skirt", **kw)
     skirt = res.report["settings"]["body_shape"]
-    assert set(skirt["hem_fitness"]) == {"0", "0.6", "1", "1.4", "1.8"}  # every hem tried, the kept one tracked
+    # every hem tried as a panel and as each cone, the kept one tracked
+    panels = {f"{h:g}" for h in (0.0,) + SKIRT_HEMS}
+    assert panels <= set(skirt["hem_fitness"]) and len(skirt["hem_fitness"]) == 1 + len(SKIRT_HEMS) * len(SKIRT_FLARES)
     assert skirt["skirt_hem"] == res.body.skirt_hem in (0.0,) + SKIRT_HEMS
+    assert skirt["skirt_flare"] == round(res.body.skirt_flare, 1)
     joints = track(seq, shape="joints", **kw)
     assert joints.report["settings"]["body_shape"] == {"method": "joints"}
     with pytest.raises(InputError, match="shape"):
@@ -223,3 +232,26 @@ def test_skirt_hem_is_found_and_not_invented(dev):
     assert none.skirt_hem == 0.0 and info["hem_fitness"] == {}
     with pytest.raises(InputError, match="hems"):
         estimate_shape(body, cams, [observe(dev, body, cams, x[0])], x, device=dev, hems=(3.0,))
+
+
+def test_skirt_cone_is_found_and_told_from_the_panel(dev):
+    """Silhouettes of a body in a skirt cone give a cone back, near its hem radius, and not the flat panel; the
+    panel's own silhouettes still give the panel; bad flares are refused by name."""
+    rng = np.random.default_rng(SEED + 7)
+    cams = cameras(3)
+    body = BodyModel()
+    x = poses(body, rng, 1)
+    x[:, 19], x[:, 23] = 0.3, -0.2
+    rtop = cone_top_radius(body)
+    truth = body.with_skirt(1.0, 1.6 * rtop)
+    got, info = estimate_shape(body, cams, [observe(dev, truth, cams, x[0])], x, device=dev, rounds=1,
+                               refine_pose=False, hems=SKIRT_HEMS, flares=SKIRT_FLARES)
+    assert got.skirt_hem == 1.0 and got.skirt_flare == pytest.approx(1.6 * cone_top_radius(got), rel=1e-6), info
+    x[:, 19], x[:, 23] = 0.45, -0.35
+    panel, info = estimate_shape(body, cams, [observe(dev, body.with_skirt(1.4), cams, x[0])], x, device=dev,
+                                 rounds=1, refine_pose=False, hems=SKIRT_HEMS, flares=SKIRT_FLARES)
+    assert panel.skirt_hem == 1.4 and panel.skirt_flare == 0.0, info["hem_fitness"]
+    for bad in ((), (-1.0,), (float("nan"),), ("1",)):
+        with pytest.raises(InputError, match="flares"):
+            estimate_shape(body, cams, [observe(dev, body, cams, x[0])], x, device=dev, hems=SKIRT_HEMS,
+                           flares=bad)

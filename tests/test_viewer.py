@@ -263,18 +263,21 @@ def test_page_loads_draws_and_the_slider_changes_the_frame(browser_page):
     print(f"chromium page loads: {a.seconds:.2f} s, {b.seconds:.2f} s")
 
 
-def test_a_skirt_panel_is_drawn_between_the_legs(browser_page):
+@pytest.mark.parametrize("flare", [0.0, 300.0])
+def test_a_skirt_panel_is_drawn_between_the_legs(browser_page, flare):
     """A body with a skirt panel draws one face more than the same body without it (the panel's side that
-    faces the viewer; the other is culled like a back face), in the panel's colour."""
+    faces the viewer; the other is culled like a back face), in the panel's colour; a skirt cone (flare > 0)
+    draws its front sides and one end, in the same colour."""
     exe, page, tmp, body, st = browser_page
-    skirt = body.with_skirt(1.5)
-    (tmp / "skirt").mkdir(exist_ok=True)
-    sp = write_viewer(tmp / "skirt", skirt, rig(), st, fps=25, frames=np.arange(FIRST, FIRST + len(st)))
-    assert page_data(sp.read_text())["skirt_hem"] == 1.5
+    skirt = body.with_skirt(1.5, flare)
+    (tmp / f"skirt{flare:g}").mkdir(exist_ok=True)
+    sp = write_viewer(tmp / f"skirt{flare:g}", skirt, rig(), st, fps=25, frames=np.arange(FIRST, FIRST + len(st)))
+    assert page_data(sp.read_text())["skirt_hem"] == 1.5 and page_data(sp.read_text())["skirt_flare"] == flare
     plain = Shot(exe, page, f"frame={FIRST + 8}", tmp, curve=True)
-    with_panel = Shot(exe, sp, f"frame={FIRST + 8}", tmp / "skirt", curve=False)
+    with_panel = Shot(exe, sp, f"frame={FIRST + 8}", tmp / f"skirt{flare:g}", curve=False)
     check_loaded(with_panel, FIRST + 8)
-    assert int(with_panel.attrs["faces"]) == int(plain.attrs["faces"]) + 1
+    extra = int(with_panel.attrs["faces"]) - int(plain.attrs["faces"])
+    assert extra == 1 if not flare else 4 <= extra <= 12, extra
 
     def panel_coloured(shot):  # the panel's colour, RGB (120, 90, 150) times a shade: R - G = R / 4, B well over G
         px = shot.scene.reshape(-1, 3).astype(int)

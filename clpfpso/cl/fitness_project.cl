@@ -25,6 +25,13 @@
  * order (fit_convex_quad: legs that cross in the image would give a self-intersecting quad, which the
  * half-plane raster cannot draw); its depth is the camera z of the four points' mean.  With h = 0 the slot
  * is empty: not drawable, not dropped, corners 0.
+ * Skirt cone (clpfpso/body.py "Skirt cone"): with h > 0 and the hem radius R = body[BODY_FLARE] > 0 the slot
+ * holds a truncated cone that hangs from the hips instead, drawn as the segments are (fit_cone_corners): top
+ * centre c0 = the hips' midpoint, top radius half the hips' distance + the thighs' mean r1, axis u = the
+ * pelvis's down axis plus the thighs' mean unit direction, normalised (the pelvis's alone when that sum is
+ * near zero), length L = h times the thighs' mean length (h <= 1) or the thighs' plus (h - 1) times the
+ * shanks' (h > 1).  Spreading the legs does not widen it, as it widens the panel: a garment's outline no
+ * longer pays legs to splay into it.
  *
  * Depth: the camera z of the trapezoid's centre (A + B) / 2, used only for the front-to-back order (ties keep
  * segment order).
@@ -134,6 +141,39 @@ void fit_convex_quad(float2 *q)
     q[0] = p0; q[1] = p1; q[2] = p2; q[3] = p3;  /* not reached for finite points */
 }
 
+/* the world corners of a cone a -> b with radii r1, r2 as camera centre c sees it: a + r1 n, a - r1 n,
+ * b - r2 n, b + r2 n with n = normalize((b - a) x (c - a)), or, for a cone pointing at the camera, n along
+ * (c - a) x the world axis least aligned with c - a */
+inline void fit_cone_corners(float3 a, float3 b, float r1, float r2, float3 c, float3 *w)
+{
+    const float3 ab = b - a, ac = c - a;
+    float3 nn = cross(ab, ac);
+    if (!(dot(nn, nn) > 1e-12f * dot(ab, ab) * dot(ac, ac))) {
+        const float3 m = fabs(ac);
+        const float3 e = (m.x <= m.y && m.x <= m.z) ? (float3)(1.0f, 0.0f, 0.0f)
+                       : ((m.y <= m.z) ? (float3)(0.0f, 1.0f, 0.0f) : (float3)(0.0f, 0.0f, 1.0f));
+        nn = cross(ac, e);
+    }
+    const float3 n = nn * rsqrt(dot(nn, nn));  /* non-finite only for non-finite input: then dropped */
+    w[0] = a + r1 * n; w[1] = a - r1 * n; w[2] = b - r2 * n; w[3] = b + r2 * n;
+}
+
+/* the skirt cone's axis ends and top radius (header comment, "Skirt cone") from the segment endpoints */
+inline void fit_skirt_cone(const float3 *A, const float3 *B, __constant const float *body, float h,
+                           float3 *c0, float3 *c1, float *rtop)
+{
+    const float3 hip_l = A[7], hip_r = A[9];
+    const float lt = 0.5f * (length(B[7] - A[7]) + length(B[9] - A[9]));
+    const float ls = 0.5f * (length(B[8] - A[8]) + length(B[10] - A[10]));
+    const float L = (h <= 1.0f) ? h * lt : lt + (h - 1.0f) * ls;
+    const float3 down = normalize(A[0] - B[0]);
+    const float3 v = down + 0.5f * (normalize(B[7] - A[7]) + normalize(B[9] - A[9]));
+    const float3 u = (dot(v, v) > 1e-6f) ? normalize(v) : down;  /* thighs straight up (a handstand): the pelvis's */
+    *c0 = 0.5f * (hip_l + hip_r);
+    *c1 = *c0 + L * u;
+    *rtop = 0.5f * length(hip_r - hip_l) + 0.5f * (body[BODY_R1(7)] + body[BODY_R1(9)]);
+}
+
 /* the skirt panel's hem point on a leg: hip + h (knee - hip) for h <= 1, else knee + (h - 1) (ankle - knee) */
 inline float3 fit_hem_point(float3 hip, float3 knee, float3 ankle, float h)
 {
@@ -174,19 +214,11 @@ void fit_project_camera(const float3 *A, const float3 *B, __constant const float
     for (int s = 0; s < FIT_NSEG; ++s) {
         const float3 a = A[s], b = B[s];
         const float r1 = body[BODY_R1(s)], r2 = body[BODY_R2(s)];  /* kinematics.cl's packed layout */
-        const float3 ab = b - a, ac = k.center - a;
-        float3 nn = cross(ab, ac);
-        if (!(dot(nn, nn) > 1e-12f * dot(ab, ab) * dot(ac, ac))) {
-            const float3 m = fabs(ac);
-            const float3 e = (m.x <= m.y && m.x <= m.z) ? (float3)(1.0f, 0.0f, 0.0f)
-                           : ((m.y <= m.z) ? (float3)(0.0f, 1.0f, 0.0f) : (float3)(0.0f, 0.0f, 1.0f));
-            nn = cross(ac, e);
-        }
-        const float3 n = nn * rsqrt(dot(nn, nn));  /* non-finite only for non-finite input: then dropped */
-        /* the corners P0..P3 in the world */
-        const float3 w0 = a + r1 * n, w1 = a - r1 * n, w2 = b - r2 * n, w3 = b + r2 * n;
-        const int ok = all(camera_project4(&k, (float4)(w0.x, w1.x, w2.x, w3.x), (float4)(w0.y, w1.y, w2.y, w3.y),
-                                           (float4)(w0.z, w1.z, w2.z, w3.z), q[s]));
+        float3 w[4];  /* the corners P0..P3 in the world */
+        fit_cone_corners(a, b, r1, r2, k.center, w);
+        const int ok = all(camera_project4(&k, (float4)(w[0].x, w[1].x, w[2].x, w[3].x),
+                                           (float4)(w[0].y, w[1].y, w[2].y, w[3].y),
+                                           (float4)(w[0].z, w[1].z, w[2].z, w[3].z), q[s]));
         const float3 mid = 0.5f * (a + b);
         float d = dot(k.r2, mid) + k.t.z;
         depth[s] = isfinite(d) ? d : 0.0f;
@@ -208,12 +240,21 @@ void fit_project_camera(const float3 *A, const float3 *B, __constant const float
         for (int j = 0; j < 4; ++j) q[s][j] = (float2)(0.0f, 0.0f);
         depth[s] = 0.0f;
         if (h > 0.0f) {
-            const float3 hip_l = A[7], hip_r = A[9];  /* the thighs' bases (segments luleg, ruleg) */
-            const float3 hem_r = fit_hem_point(A[9], B[9], B[10], h), hem_l = fit_hem_point(A[7], B[7], B[8], h);
-            const int ok = all(camera_project4(&k, (float4)(hip_l.x, hip_r.x, hem_r.x, hem_l.x),
-                                               (float4)(hip_l.y, hip_r.y, hem_r.y, hem_l.y),
-                                               (float4)(hip_l.z, hip_r.z, hem_r.z, hem_l.z), q[s]));
-            const float d = dot(k.r2, 0.25f * (hip_l + hip_r + hem_r + hem_l)) + k.t.z;
+            float3 w[4];
+            const float flare = body[BODY_FLARE];
+            if (flare > 0.0f) {  /* the skirt cone */
+                float3 c0, c1;
+                float rtop;
+                fit_skirt_cone(A, B, body, h, &c0, &c1, &rtop);
+                fit_cone_corners(c0, c1, rtop, flare, k.center, w);
+            } else {  /* the flat panel: the thighs' bases (segments luleg, ruleg) and the hem points */
+                w[0] = A[7]; w[1] = A[9];
+                w[2] = fit_hem_point(A[9], B[9], B[10], h); w[3] = fit_hem_point(A[7], B[7], B[8], h);
+            }
+            const int ok = all(camera_project4(&k, (float4)(w[0].x, w[1].x, w[2].x, w[3].x),
+                                               (float4)(w[0].y, w[1].y, w[2].y, w[3].y),
+                                               (float4)(w[0].z, w[1].z, w[2].z, w[3].z), q[s]));
+            const float d = dot(k.r2, 0.25f * (w[0] + w[1] + w[2] + w[3])) + k.t.z;
             depth[s] = isfinite(d) ? d : 0.0f;
             if (ok) {
                 fit_convex_quad(q[s]);

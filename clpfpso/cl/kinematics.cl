@@ -30,6 +30,7 @@
 #define BODY_R1(s) (BODY_RADII + 2 * (s))
 #define BODY_R2(s) (BODY_RADII + 2 * (s) + 1)
 #define BODY_HEM 38           /* the skirt panel's hem (clpfpso.body PACKED_HEM; 0: no panel) */
+#define BODY_FLARE 39         /* the skirt cone's hem radius, mm (clpfpso.body PACKED_FLARE; 0: the flat panel) */
 /* clpfpso/layout.py passes its values to every build: they must be the ones this file is written for */
 #ifndef NDOF
 #define NDOF BODY_N_DOF

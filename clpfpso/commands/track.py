@@ -24,10 +24,11 @@ def add_tracking_arguments(p) -> None:
                         "images' width when they are narrower)")
     p.add_argument("--partition", default=None, metavar="SPEC",
                    help="search stages of pso/pfpso: 'none', 'hierarchical' or e.g. 'all:4,arms:3,legs:3'")
-    p.add_argument("--shape", choices=["auto", "skirt", "joints"], default="auto",
-                   help="body radii without body.json: fitted to the start frame's silhouettes (auto, default), "
-                        "the same and a skirt panel between the legs when it explains them (skirt: a subject "
-                        "in a skirt, a dress or a long coat), or scaled from the joints")
+    p.add_argument("--shape", choices=["auto", "skirt", "radii", "joints"], default="auto",
+                   help="body without body.json: radii fitted to the start frame's silhouettes and a skirt cone "
+                        "when one explains them (auto, default: a skirt, a dress or a long coat), the same with "
+                        "the flat skirt panel as another candidate (skirt), the radii only (radii), or scaled "
+                        "from the joints (joints)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any tracker setting (e.g. motion_gain=0, lost_delta=0, swap_legs=0.05; see the "
                         "algorithm's docstring); repeat for several")

@@ -7,8 +7,9 @@ frames=None, out=None, working_width=480, overlays=True, progress=None, **tuning
 * The initial pose: the sequence's ``init`` joints, else its ground truth at the first tracked frame; the body:
   the sequence's body.json, else sized from those joints (BodyModel.from_joints) with, when ``shape="auto"``
   (the default; ``"joints"`` keeps the joint-sized radii), radii fitted to the start frame's silhouettes
-  (clpfpso.shape.estimate_at_start), and with ``shape="skirt"`` a skirt panel too; the report's
-  ``settings["body_shape"]`` says which, the scales and the hem.
+  (clpfpso.shape.estimate_at_start) and a skirt cone where one explains them (``"radii"``: the radii only),
+  and with ``shape="skirt"`` the flat skirt panel as another candidate; the report's
+  ``settings["body_shape"]`` says which, the scales, the hem and the cone's hem radius.
 * Observations: the sequence's masks when it ships them, else background subtraction against its
   background images, else a per-camera median background estimated from (up to 100 of) its frames.
 * ``frames``: ``(start, stop)`` half-open, or None for all. Tracking starts at ``start`` from the initial pose
@@ -34,6 +35,9 @@ import numpy as np
 from ..errors import InputError
 from ..output import AsyncWriter, ResultWriter, error_summary, joint_error
 from ..sequence import get_unless_dead, lower_priority, put_unless_halted
+
+#: track()'s ``shape`` choices (its docstring; clpfpso.shape.estimate_at_start)
+SHAPES = ("auto", "skirt", "radii", "joints")
 
 
 @dataclass
@@ -204,8 +208,9 @@ def track(sequence, algorithm: str = "pfpso", particles: int | None = None, iter
     truth there, else finds it (clpfpso.autoinit: visual hull, global heading and pose search, PSO
     refinement); ``init="auto"`` always finds it.  ``height_mm``: the subject's stature, a hint for the
     automatic start (default: the visual hull's height).  ``shape="auto"`` fits the body's radii to the start
-    frame's silhouettes when the sequence has no body.json; ``shape="skirt"`` also fits a skirt panel
-    (clpfpso/body.py "Skirt panel": for a subject in a skirt, a dress or a long coat) when one explains them.
+    frame's silhouettes when the sequence has no body.json, and a skirt cone (clpfpso/body.py "Skirt cone": a
+    skirt, a dress or a long coat) when one explains them; ``shape="skirt"`` tries the flat skirt panel too
+    (clpfpso/body.py "Skirt panel"), ``shape="radii"`` neither.
     ``settle_frames`` (default clpfpso.autoinit.SETTLE_FRAMES, 8; 0: off): a found start pose is tracked
     through that many frames from the start and back, and the pose it comes back with is kept when it fits the
     start frame better (clpfpso.autoinit.settle_start; the report's ``auto_init.settle``).
@@ -520,8 +525,8 @@ class _TrialRun:
                                       path=seq.path)
             init_joints, init_source, auto_info = found.joints, "auto", found.info
         body = seq.body if seq.body is not None else BodyModel.from_joints(init_joints)
-        if shape not in ("auto", "skirt", "joints"):
-            raise InputError(f"must be 'auto', 'skirt' or 'joints', got {shape!r}", field="shape")
+        if shape not in SHAPES:
+            raise InputError(f"must be one of {', '.join(map(repr, SHAPES))}, got {shape!r}", field="shape")
         body_shape = {"method": "body.json" if seq.body is not None else "joints"}
         if saved is not None:
             body, body_shape = saved["body"], saved["settings"].get("body_shape", body_shape)
@@ -530,7 +535,7 @@ class _TrialRun:
             device, body, body_shape = estimate_at_start(
                 body, observer.cameras, observe_frame(seq, observer, start), init_joints, device=device,
                 size=size, w1=tuning.get("w1"), w2=tuning.get("w2"), balance=tuning.get("balance"),
-                skirt=shape == "skirt")
+                skirt=shape == "skirt", cone=shape != "radii")
         tracker_kw = dict(algorithm=algorithm, particles=particles, iterations=iterations, swarms=swarms,
                           seed=seed, fps=seq.fps, size=size, **tuning)
         # a found start, checked by tracking there and back (clpfpso.autoinit.settle_start)
