@@ -363,8 +363,8 @@ def _stature(dims: Mapping[str, float]) -> float:
 class BodyModel:
     """The 11-cone, 26-DOF body (see the module docstring for every convention).
 
-    ``BodyModel(dims=None, *, skirt_hem=0.0, skirt_flare=0.0)``: ``dims`` overrides any subset of :data:`DEFAULT_DIMS` (mm);
-    unknown names, non-numbers, non-finite values or non-positive sizes raise
+    ``BodyModel(dims=None, *, skirt_hem=0.0, skirt_flare=0.0)``: ``dims`` overrides any subset of
+    :data:`DEFAULT_DIMS` (mm); unknown names, non-numbers, non-finite values or non-positive sizes raise
     :class:`~clpfpso.errors.InputError`, and so does a stature outside 0.3-3.5 m (numbers that are not
     millimetres).  ``skirt_hem``: the skirt panel the fitness draws between the legs (module docstring), 0 for
     none; ``skirt_flare`` > 0 makes it the skirt cone with that hem radius (mm).  Instances are immutable.
