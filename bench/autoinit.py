@@ -1,7 +1,7 @@
 """How often the automatic start (clpfpso.autoinit) finds the true pose (issue 12 item 2).
 
   python bench/autoinit.py [--device gpu] [--motions walk,run,...] [--starts 0,30,60] [--width 480]
-                           [--no-mismatch] [--tag NAME]
+                           [--no-mismatch] [--vary-subject] [--tag NAME]
 
 For every motion of the accuracy test set (bench/accuracy.py's cached 960x540 renders, with model mismatch by
 default: a body, clothes, prop and rig the tracker's model does not match) and every start frame: the
@@ -11,6 +11,8 @@ error, whether the heading is within 45 degrees, the time, and the share of star
 target: >= 95 %) and within 100 mm, and per start whether a miss is the search's or the fitness's (the truth,
 fitted with the body the start was tracked with, scored against the found pose at the start frame, as
 clpfpso.attribution does for the trackers).  Writes bench/results/autoinit[-TAG]-<device>.json and .md.
+Every motion shows subject 0 (one build and outfit: a jacket over wide trousers) unless ``--vary-subject`` gives
+each its own, as bench/accuracy.py's ``--vary-subject`` does (skirts, dresses, other builds).
 """
 from __future__ import annotations
 
@@ -56,6 +58,8 @@ def main(argv=None) -> int:
     ap.add_argument("--starts", default="0,30,60")
     ap.add_argument("--width", type=int, default=480, help="working width")
     ap.add_argument("--no-mismatch", action="store_true")
+    ap.add_argument("--vary-subject", action="store_true",
+                    help="each motion its own subject (bench/accuracy.py's --vary-subject: other builds and outfits)")
     ap.add_argument("--tag", default="")
     ap.add_argument("--via-track", action="store_true",
                     help="measure what clpfpso track does: the automatic start, then the body's radii fitted to "
@@ -69,8 +73,10 @@ def main(argv=None) -> int:
     dev = clpfpso.open_device(args.device)
     starts = [int(s) for s in args.starts.split(",")]
     rows = []
-    for m in args.motions.split(","):
-        d = A.build_sequence(m, 100, 960, 540, 0, {"fps": 25.0, "mismatch": not args.no_mismatch})
+    motions = args.motions.split(",")
+    for m in motions:
+        subject = A.subject_index(m, motions) if args.vary_subject else 0
+        d = A.build_sequence(m, 100, 960, 540, subject, {"fps": 25.0, "mismatch": not args.no_mismatch})
         seq = clpfpso.load_sequence(d)
         obs = make_observer(seq, args.width)
         gt = np.asarray(seq.ground_truth, float)
@@ -90,7 +96,7 @@ def main(argv=None) -> int:
             cause = start_cause(seq, obs, dev, res.body if args.via_track else r.body,
                                 res.states[0] if args.via_track else r.state, s)
             turn = abs((heading(r.joints) - heading(gt[s]) + math.pi) % (2 * math.pi) - math.pi)
-            row = {"motion": m, "start": s, "error_mm": err, "pelvis_mm": float(np.linalg.norm(r.joints[0] - gt[s][0])),
+            row = {"motion": m, "start": s, "subject": subject, "error_mm": err, "pelvis_mm": float(np.linalg.norm(r.joints[0] - gt[s][0])),
                    "heading_off_deg": math.degrees(turn), "fitness": r.fitness, "seconds": dt, **cause,
                    "info": r.info}
             rows.append(row)
@@ -106,6 +112,7 @@ def main(argv=None) -> int:
     name = (f"autoinit{'-nomismatch' if args.no_mismatch else ''}{'-track' if args.via_track else ''}"
             f"{'-' + args.tag if args.tag else ''}-{device_slug(dev)}")
     out = {"environment": environment(), "device": dev.describe(), "mismatch": not args.no_mismatch,
+           "vary_subject": bool(args.vary_subject),
            "working_width": args.width, "rows": rows, "summary": summary}
     save_json(f"{name}.json", out)
     what = "the first tracked frame of `clpfpso track` without init" if args.via_track else "the automatic start"
