@@ -2,8 +2,8 @@
 
 ``auto_initial_pose(cameras, observations, *, device=None, size=None, height_mm=None, body=None, seed=0,
 fps=25.0, headings=36, keep=4, rounds=8, particles=600, radius_scales=(1.0, 1.3, 1.6, 1.9), finalists=3,
-limb_restarts=2, restart_rounds=3, restart_passes=2, skirt_cone=True) -> AutoInit``  (``observations``: the start
-frame's observation, or a list of it and the frames that follow)
+limb_restarts=2, restart_rounds=3, restart_passes=2) -> AutoInit``  (``observations``: the start frame's
+observation, or a list of it and the frames that follow)
 
 1. **Where and how tall**: the visual hull of the silhouettes (:mod:`clpfpso.hull`) gives the pelvis position
    (the hull's centroid on the floor plane), the stature (the hull's top; ``height_mm`` overrides it) and the
@@ -20,10 +20,9 @@ frame's observation, or a list of it and the frames that follow)
    on this one frame with a wide search spread (``noise_scale`` 3).
 5. **Finalists**: the ``finalists`` best of those (headings 45 degrees apart, one facing the other way among
    them), each in two rounds: the body ``clpfpso.track`` will build from the pose's joints
-   (``BodyModel.from_joints``) with its radii fitted to the silhouettes (:func:`clpfpso.shape.estimate_shape`)
-   and, with ``skirt_cone``, a skirt cone where one explains them (as track's default shape), then the pose
-   refined for that body (trunk, arms and legs in turn: the hierarchical partition, with 10 % of the particles'
-   legs or arms swapped left for right).  Between the rounds the body is put on the floor:
+   (``BodyModel.from_joints``) with its radii fitted to the silhouettes (:func:`clpfpso.shape.estimate_shape`),
+   then the pose refined for that body (trunk, arms and legs in turn: the hierarchical partition, with 10 %
+   of the particles' legs or arms swapped left for right).  Between the rounds the body is put on the floor:
    the model has no feet and the fitness lets it sink until its shanks cover them, so the body's lengths are
    scaled to span the hull (lower sole at the hull's bottom, highest point at its top; not when the stature
    is given), the root is placed so, and the second round refines trunk and limbs with the root held.  The
@@ -328,14 +327,13 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
                       body: BodyModel | None = None, seed: int = 0, fps: float = 25.0, headings: int = 36,
                       keep: int = 4, rounds: int = 8, particles: int = 600, radius_scales=(1.0, 1.3, 1.6, 1.9),
                       finalists: int = 3, limb_restarts: int = 2, restart_rounds: int = 3, restart_passes: int = 2,
-                      skirt_cone: bool = True, frame: int | None = None, path=None) -> AutoInit:
+                      frame: int | None = None, path=None) -> AutoInit:
     """See the module docstring.  ``cameras`` at the observation's working size; ``observations`` a
     :class:`clpfpso.observe.Observation` of the start frame or a list of it and the following frames;
-    ``skirt_cone``: the finalists' bodies may get a skirt cone, as track's default body shape does
-    (clpfpso.shape.estimate_at_start); ``frame``/``path`` only name the frame and sequence in errors."""
+    ``frame``/``path`` only name the frame and sequence in errors."""
     from .fitness import FitnessEvaluator
     from .hull import visual_hull
-    from .shape import SKIRT_CONE_FLARES, SKIRT_HEMS, estimate_shape
+    from .shape import estimate_shape
     from .trackers import Tracker
 
     cams = list(cameras)
@@ -426,11 +424,7 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
                 if height_mm is not None:  # the hint is the stature
                     b = with_lengths(b, float(height_mm) / b.stature)
                 st = b.fit_state(J)
-                # with the garment track() will find for it (its default shape="auto": a skirt cone where one
-                # explains the silhouettes), so that the pose is not spread into a dress here either
-                b, sinfo = estimate_shape(b, cams, [observation], st, device=device, size=size, seed=int(seed) + i,
-                                          hems=SKIRT_HEMS if skirt_cone else (),
-                                          flares=SKIRT_CONE_FLARES if skirt_cone else (0.0,))
+                b, sinfo = estimate_shape(b, cams, [observation], st, device=device, size=size, seed=int(seed) + i)
                 st = np.asarray(sinfo["states"][0], np.float64)
             part = "hierarchical"
             if it > 0:
