@@ -114,13 +114,13 @@ def _is_radius(k: str) -> bool:
 
 
 def with_radii(body: BodyModel, scale: float) -> BodyModel:
-    """``body`` with every cone radius times ``scale`` (lengths and skirt panel kept): a clothed or heavier build."""
+    """``body`` with every cone radius times ``scale`` (lengths and skirt kept): a clothed or heavier build."""
     return BodyModel({k: v * scale if _is_radius(k) else v for k, v in body.dims.items()},
                      skirt_hem=body.skirt_hem, skirt_flare=body.skirt_flare)
 
 
 def with_lengths(body: BodyModel, scale: float) -> BodyModel:
-    """``body`` with every length and width times ``scale`` (radii and skirt panel kept): a taller or shorter
+    """``body`` with every length and width times ``scale`` (radii and skirt kept): a taller or shorter
     person."""
     return BodyModel({k: v if _is_radius(k) else v * scale for k, v in body.dims.items()},
                      skirt_hem=body.skirt_hem, skirt_flare=body.skirt_flare)

@@ -27,9 +27,9 @@ title (starting ``clpfpso viewer: ERROR``), so ``chromium --headless --dump-dom`
 Data (``data`` JSON; millimetres, world z up, rounded to :data:`DECIMALS` = 0.1 mm)
 --------------------------------------------------------------------------------
 ``first`` (frame number of index 0), ``n``, ``fps``, ``title``, ``segments`` (11 names), ``radii`` (11 x
-[r1, r2]), ``skirt_hem`` (the body's skirt panel, drawn between the legs when > 0), ``skirt_flare`` (> 0: the skirt cone instead), ``endpoints`` (per frame
-66 numbers, segment-major A xyz then B xyz, or null for an untracked frame), ``errors`` (per frame mm or null;
-absent without ground truth), ``flags`` ({index: [kinds]}),
+[r1, r2]), ``skirt_hem`` (the body's skirt panel, drawn between the legs when > 0), ``skirt_flare`` (> 0: the
+skirt cone instead), ``endpoints`` (per frame 66 numbers, segment-major A xyz then B xyz, or null for an
+untracked frame), ``errors`` (per frame mm or null; absent without ground truth), ``flags`` ({index: [kinds]}),
 ``cameras`` ([{name, width, height, R (world -> camera rows), t, fx, fy, cx, cy, center, corners (4 x xyz:
 image corners at the frustum depth, clockwise from top-left)}]), ``center`` (scene centre), ``extent`` (scene
 radius), ``grid`` ({min: [x, y], max: [x, y], step}).  A 1000-frame run is about 0.5 MB.
