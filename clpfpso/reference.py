@@ -460,12 +460,15 @@ def fitness_trapezoids(body, cameras, states, width: int, height: int) -> dict:
     flare = float(getattr(body, "skirt_flare", 0.0))
     panel = skirt_panel_points(E, hem) if hem > 0 and not flare > 0 else None
     cone = skirt_cone_axis(E, hem, r) if hem > 0 and flare > 0 else None
+
+    def skirt_points(cam):
+        """The skirt slot's four world points (n, 4, 3) as ``cam`` sees them (a cone's depend on the camera),
+        None without a skirt."""
+        return panel if cone is None else _cone_corners(cone[0], cone[1], cone[2][:, None], flare, cam.center)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN corners of a non-finite state
         for c, cam in enumerate(cameras):
             P = _cone_corners(A, B, r[None, :, 0:1], r[None, :, 1:2], cam.center)  # (n, 11, 4, 3)
-            if cone is not None:
-                panel = _cone_corners(cone[0], cone[1], cone[2][:, None], flare, cam.center)  # (n, 4, 3)
             uv, valid = cam.project(P, return_valid=True)
             ok = valid.all(-1)
             # the camera's own size on the canvas (a mixed rig; fitness_project.cl's cw, ch)
@@ -479,13 +482,14 @@ def fitness_trapezoids(body, cameras, states, width: int, height: int) -> dict:
             out["x1"][:, c, :FITNESS_NSEG] = np.where(drawable, x1, -1)
             out["drawable"][:, c, :FITNESS_NSEG] = drawable
             out["depth"][:, c, :FITNESS_NSEG] = np.where(np.isfinite(depth), depth, 0.0)
-            if panel is not None:
-                puv, pvalid = cam.project(panel, return_valid=True)  # (n, 4, 2)
+            pts = skirt_points(cam)
+            if pts is not None:
+                puv, pvalid = cam.project(pts, return_valid=True)  # (n, 4, 2)
                 pok = pvalid.all(-1)
                 puv = np.where(pok[:, None, None], fitness_convex_quad(np.nan_to_num(puv)), puv)
                 px0, px1, pin = _bounds(puv, cw, ch)
                 pdraw = pok & pin
-                pdepth = cam.depth(panel.mean(axis=1))
+                pdepth = cam.depth(pts.mean(axis=1))
                 s_ = FITNESS_NSEG
                 out["corners"][:, c, s_] = puv
                 out["ok"][:, c, s_] = pok
