@@ -308,12 +308,14 @@ def _refine(body, cams, observation, start, *, seed, rounds, particles, device, 
     """The PSO tracker run ``rounds`` times on this one frame from ``start``: ``(fitness, state)``."""
     from .trackers import Tracker
     # limb_refine=0: the search here is tuned without the trackers' limb refinement; with it (its default) the
-    # first tracked frame's error on the accuracy test set rose (walk start 0: 57 -> 158 mm, jump 56 -> 252)
+    # first tracked frame's error on the accuracy test set rose (walk start 0: 57 -> 158 mm, jump 56 -> 252);
+    # limb_propose=0 likewise (the limb restarts, step 6, place the limbs here)
     # w3 = 0 unless given (reacquire passes the tracker's, with its colour model): a colour model learned from a
     # candidate start would score every candidate by its own colours
     tr = Tracker(body, cams, algorithm="pso", particles=int(particles), iterations=10, seed=int(seed),
                  device=device, fps=fps, size=size, noise_scale=float(noise_scale), partition=partition,
-                 swap_legs=float(swap), swap_arms=float(swap), limb_refine=0, **{"w3": 0.0, **fitness_kw})
+                 swap_legs=float(swap), swap_arms=float(swap), limb_refine=0, limb_propose=0,
+                 **{"w3": 0.0, **fitness_kw})
     tr.initialize(state=start, frame=0)
     best = None
     for _ in range(max(1, int(rounds))):
@@ -481,7 +483,7 @@ def auto_initial_pose(cameras, observations, *, device=None, size=None, height_m
             def track_mean(r, k):
                 tr = Tracker(r[3], cams, algorithm="pso", particles=int(particles), iterations=10,
                              seed=int(seed) + 1000 + k, device=device, fps=fps, size=size, limb_refine=0,
-                             w3=0.0)  # both starts scored by one fitness, not each by its own colours
+                             limb_propose=0, w3=0.0)  # both starts scored by one fitness, not each by its own colours
                 tr.initialize(state=r[2], frame=0)
                 return float(np.mean([tr.step(o).fitness for o in follow]))
             m_best, m_run = track_mean(win, 0), track_mean(runner, 1)

@@ -50,9 +50,9 @@ def time_config(dev, body, cameras, observations, ground_truth, init_joints, alg
     from .output import joint_error
     from .trackers import Tracker
     W, H = cameras[0].width, cameras[0].height
-    # the paper's two-cue fitness unless w3 is given: Table 1 is the paper's speed (the colour term's cost is
-    # measured in README, Accuracy)
-    tuning = {"w3": 0.0, **tuning}
+    # the paper's two-cue fitness unless w3 is given, and no limb proposals (a host stage): Table 1 is the
+    # paper's speed (the colour term's and the proposals' costs are measured in README, Accuracy)
+    tuning = {"w3": 0.0, "limb_propose": 0, **tuning}
     tr = Tracker(body, cameras, algorithm=algorithm, particles=particles, iterations=iterations, seed=seed,
                  device=dev, size=(W, H), **tuning)
     tr.initialize(joints=init_joints)

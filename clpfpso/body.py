@@ -260,6 +260,28 @@ def _geometry_from_packed(packed: np.ndarray) -> np.ndarray:
     return p
 
 
+def _trunk(x: np.ndarray, g: np.ndarray):
+    """The trunk of ``(n, 26)`` states for body geometry ``g``: ``((root, waist, thorax, head), chains)``, each
+    point (n, 3); ``chains`` per limb (left arm, right arm, left leg, right leg): (parent rotation (n, 3, 3),
+    attachment point (n, 3), first DOF, right side, bend sign, upper segment, limb-length index).  Bend sign:
+    elbows flex about the upper arm's -y (forearm forward), knees about +y (shank backward)."""
+    hh, pl, tl, hl, sh, drop, fwd = g[:7]
+    Rp = _rot_axis(x[:, 3], 2) @ _rot_axis(x[:, 4], 1) @ _rot_axis(x[:, 5], 0)
+    Rt = Rp @ _rot_axis(x[:, 6], 1) @ _rot_axis(x[:, 7], 0) @ _rot_axis(x[:, 8], 2)
+    Rh = Rt @ _rot_axis(x[:, 9], 1)
+    root = x[:, 0:3]
+    waist = root + pl * Rp[:, :, 2]
+    thorax = waist + tl * Rt[:, :, 2]
+    head = thorax + hl * Rh[:, :, 2]
+    chains = (
+        (Rt, thorax + Rt @ np.array([fwd, sh, -drop]), 10, False, -1.0, 3, 0),
+        (Rt, thorax + Rt @ np.array([fwd, -sh, -drop]), 14, True, -1.0, 5, 2),
+        (Rp, root + hh * Rp[:, :, 1], 18, False, 1.0, 7, 4),
+        (Rp, root - hh * Rp[:, :, 1], 22, True, 1.0, 9, 6),
+    )
+    return (root, waist, thorax, head), chains
+
+
 def forward_packed(states: np.ndarray, packed: np.ndarray) -> np.ndarray:
     """Segment endpoints ``(n, 11, 2, 3)`` float64 of ``(n, 26)`` states for a packed body (float64 maths).
 
@@ -270,30 +292,13 @@ def forward_packed(states: np.ndarray, packed: np.ndarray) -> np.ndarray:
     if x.ndim != 2 or x.shape[1] != N_DOF:
         raise InputError(f"states must have shape (n, {N_DOF}), got {x.shape}", field="states")
     n = x.shape[0]
-    hh, pl, tl, hl, sh, drop, fwd = g[:7]
     L = g[PACKED_LIMBS:PACKED_LIMBS + 8]
-
-    Rp = _rot_axis(x[:, 3], 2) @ _rot_axis(x[:, 4], 1) @ _rot_axis(x[:, 5], 0)
-    Rt = Rp @ _rot_axis(x[:, 6], 1) @ _rot_axis(x[:, 7], 0) @ _rot_axis(x[:, 8], 2)
-    Rh = Rt @ _rot_axis(x[:, 9], 1)
-    root = x[:, 0:3]
-    waist = root + pl * Rp[:, :, 2]
-    thorax = waist + tl * Rt[:, :, 2]
-    head = thorax + hl * Rh[:, :, 2]
+    (root, waist, thorax, head), chains = _trunk(x, g)
 
     E = np.empty((n, N_SEGMENTS, 2, 3))
     E[:, 0, 0], E[:, 0, 1] = root, waist
     E[:, 1, 0], E[:, 1, 1] = waist, thorax
     E[:, 2, 0], E[:, 2, 1] = thorax, head
-
-    # (parent rotation, attachment point, first DOF, right side, bend sign, segment, limb-length index)
-    # bend sign: elbows flex about the upper arm's -y (forearm forward), knees about +y (shank backward).
-    chains = (
-        (Rt, thorax + Rt @ np.array([fwd, sh, -drop]), 10, False, -1.0, 3, 0),
-        (Rt, thorax + Rt @ np.array([fwd, -sh, -drop]), 14, True, -1.0, 5, 2),
-        (Rp, root + hh * Rp[:, :, 1], 18, False, 1.0, 7, 4),
-        (Rp, root - hh * Rp[:, :, 1], 22, True, 1.0, 9, 6),
-    )
     for Rparent, top, d, right, bend, s, li in chains:
         Ru = Rparent @ _rotvec(_limb_rotvec(x[:, d:d + 3], right))
         mid = top - L[li] * Ru[:, :, 2]
@@ -528,6 +533,15 @@ class BodyModel:
         E = self.forward(states)
         seg, end = zip(*JOINT_ENDPOINTS)
         return E[:, list(seg), list(end)]
+
+    def limb_parents(self, state) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per limb (left arm, right arm, left leg, right leg) of one state: ``(R, top)``, the rotation (3, 3)
+        of the segment it hangs from (torso, pelvis) and its attachment point (3,) mm.  A limb's joints are
+        ``top + R @ d``, ``d`` their offsets from the attachment point at the same limb angles and zero pelvis and
+        torso angles (where R = I): the limb's shape depends on its own 4 DOFs only."""
+        x = self._as_states(state)[:1].astype(np.float64)
+        _, chains = _trunk(x, _geometry_from_packed(self._packed64))
+        return [(R[0], top[0]) for R, top, *_ in chains]
 
     def neutral_state(self, position=(0.0, 0.0), heading: float = 0.0) -> np.ndarray:
         """The zero pose at ``position`` facing ``heading`` (rad, 0 = world +x, counter-clockwise).

@@ -35,6 +35,7 @@ STREAM_SYNTH = 8         # synthetic data generation (clpfpso.synth)
 STREAM_SWAP = 9          # left/right limb swaps of predicted particles (trackers.cl swap_sides)
 STREAM_PSO_STAGE = 10    # velocities at the start of a partitioned-search stage
 STREAM_LIMB_REFINE = 11  # limb refinement candidates (refine.cl limb_candidates)
+STREAM_LIMB_PROPOSE = 12  # the limb proposals' table of configurations (trackers/propose.py, host)
 STREAMS = {k: v for k, v in dict(globals()).items() if k.startswith("STREAM_") and isinstance(v, int)}
 
 # ---- resampling scheme codes (search.cl RESAMPLE_*) and weight flag bits (reduce.cl REDUCE_FLAG_*) ---------

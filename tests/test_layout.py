@@ -49,7 +49,7 @@ def test_python_modules_use_the_layout_values():
     assert (primitives.FLAG_NAN, primitives.FLAG_POSINF, primitives.FLAG_ALL_NEGINF) == (
         reference.REDUCE_FLAG_NAN, reference.REDUCE_FLAG_POSINF, reference.REDUCE_FLAG_ALL_NEGINF)
     assert reference.TRK_ITER_STRIDE == base.ITER_STRIDE == layout.ITER_STRIDE
-    assert len(set(primitives.STREAMS.values())) == len(primitives.STREAMS) == 12  # no two uses share a stream
+    assert len(set(primitives.STREAMS.values())) == len(primitives.STREAMS) == 13  # no two uses share a stream
 
 
 def test_camera_and_body_blocks_have_the_layout_sizes():

@@ -87,6 +87,12 @@ REACQUIRE_GAP = 5
 # evaluations a frame, 13 % of PF-PSO 300x10).  PF-PSO 300x10, 2-core PoCL, nine subjects, 2 seeds (README,
 # Accuracy): without loose clothes 139.8 -> 82.3 mm, dressed 194.9 -> 196.7 mm (within the runs' spread).
 LIMB_REFINE = 32
+# limb_propose: proposals per limb from the frame's silhouettes (clpfpso.trackers.propose; ~260 evaluations a
+# frame and ~40 ms of host numpy on one core), the value measured: PF-PSO 100x30, 2-core PoCL, nine subjects
+# (README, Accuracy, twenty-second session): without loose clothes (6 seeds) 54.0 -> 45.5 mm, dressed (4 seeds)
+# 121.8 -> 110.8 mm.  Off by default (0): the stage runs on the host per sequence and is not batched, and a
+# batch (BatchTracker, track_batch) gives each sequence the bits of its own Tracker run with the same settings.
+LIMB_PROPOSE = 32
 # particles x iterations of the swarm trackers when neither is given, both at the paper's budget of 3000
 # evaluations a frame (the limb refinement's ~390 besides).  PF-PSO spends it on fewer particles and more
 # iterations: without loose clothes (nine motions, 6 seeds, 2-core PoCL, 2026-12-18; README, Accuracy) 600x5
@@ -178,6 +184,13 @@ class TrackerBase:
         includes these evaluations, ``evaluations_per_frame`` does not (it is the swarm's budget); the rounds
         run on the device (refine.cl) when one FitnessEvaluator holds the cameras, else on the host
         (``limb_on_device=False`` forces the host driver: the same rounds, one round trip per evaluation);
+        ``limb_propose`` (PSO and PF-PSO of one sequence: proposals per limb, default 0 = off;
+        :data:`LIMB_PROPOSE` is the value measured, see its comment for why it is not the default): after the limb
+        refinement, each limb is also tried at ``limb_propose`` places that the frame's silhouettes suggest and
+        the rest of the estimate does not explain, and the best few of them polished
+        (clpfpso.trackers.propose; host round trips of about 8 limb_propose evaluations); the best, chosen by
+        the same robust gain, is adopted as the limb refinement's is (``limb_margin``, ``limb_share``;
+        ``info["limb_proposed"]`` is its fitness gain);
         ``camera_weighting`` (each frame, cameras whose view the predicted pose explains much worse than the
         others' count less: clpfpso.trackers.model.camera_weights; needs 3+ cameras; default off: it silenced
         the very view that showed an error, mismatched walk 94 vs 79 mm, jump 69 vs 68, 2 seeds, PoCL,
@@ -272,6 +285,9 @@ class TrackerBase:
         self._limb_gain = None     # this frame's fitness gain from limb_refine
         limb_on_device = bool(t.setdefault("limb_on_device", True))
         self.limb_share = bool(t.setdefault("limb_share", True))
+        limb_propose = t.setdefault("limb_propose", 0)
+        self._proposer = None      # the LimbProposer, made at the first frame that uses it
+        self._proposed_gain = None  # this frame's fitness gain from limb_propose
         # fused launches (issue 11 item 4): moves fused with the projection, the raster with its epilogue; the
         # same bits as the un-fused launches.  Only over one FitnessEvaluator holding all particles (not with
         # cameras split over devices); algorithms switch it off where their stages cannot fuse.
@@ -298,6 +314,17 @@ class TrackerBase:
             raise InputError("reacquire needs a swarm tracker (PSO, PF-PSO) of one sequence", field="reacquire")
         if self.tilt_refine and not (swarm and self.B == 1):
             raise InputError("tilt_refine needs a swarm tracker (PSO, PF-PSO) of one sequence", field="tilt_refine")
+        from .propose import PROPOSE_TABLE
+        if isinstance(limb_propose, bool) or int(limb_propose) != limb_propose \
+                or not 0 <= int(limb_propose) <= PROPOSE_TABLE:
+            raise InputError(f"limb_propose must be an integer in 0..{PROPOSE_TABLE}, got {limb_propose!r}",
+                             field="limb_propose")
+        self.limb_propose = t["limb_propose"] = int(limb_propose)
+        if self.limb_propose and not (swarm and self.B == 1):
+            raise InputError("limb_propose needs a swarm tracker (PSO, PF-PSO) of one sequence", field="limb_propose")
+        if self.limb_propose and prior:
+            raise InputError("limb_propose scores bare fitness, the motion prior (prior_weight) adds to the "
+                             "swarm's: use one of them", field="limb_propose")
         if self.limb_refine and not limbs_ok:
             raise InputError("limb_refine needs a swarm tracker (PSO, PF-PSO)" if not swarm else
                              "limb_refine in a batch runs on the device: it needs one FitnessEvaluator and "
@@ -564,12 +591,14 @@ class TrackerBase:
                 self.last_frame_events = (start, self._read_event)
         if self.limb_refine and limbs is None:
             rec = self._refine_limbs(rec)
-        if self.tilt_refine or (self.limb_refine and limbs is None):
+        if limbs is not None:
+            self._limb_gain = limbs.outcome()
+        if self.limb_propose:
+            rec = self._propose_limbs(rec)
+        if self.tilt_refine or (self.limb_refine and limbs is None) or self.limb_propose:
             end = cl.enqueue_marker(q)   # the frame's device time includes the refinements' evaluations
             end.wait()
             self.last_frame_events = (start, end)
-        if limbs is not None:
-            self._limb_gain = limbs.outcome()
         return self._finish_frame(rec)
 
     def _read_estimate(self) -> np.ndarray:
@@ -594,6 +623,28 @@ class TrackerBase:
         if not fb < float(rec[NDOF]) - self.limb_margin:
             return rec
         self._limb_gain = float(rec[NDOF]) - fb
+        return self._adopt(rec, best, fb, share_from=s if self.limb_share else None)
+
+    def _propose_limbs(self, rec: np.ndarray) -> np.ndarray:
+        """limb_propose: the estimate record ``rec`` with the limbs that the frame's silhouettes propose
+        (clpfpso.trackers.propose.propose_limbs) when that fits better by ``limb_margin``, else ``rec``; it needs
+        the frame's silhouettes, so a frame run by :meth:`track_frame` alone (not :meth:`step`) skips it."""
+        from .propose import LimbProposer, propose_limbs
+        s = rec[:NDOF]
+        if not np.all(np.isfinite(s)) or self._observation is None:
+            return rec
+        if self._proposer is None:
+            ev = self._evaluator()
+            self._proposer = LimbProposer(self.body, self.cameras, (ev.width, ev.height), self.lower, self.upper,
+                                          self.seed, self.limb_propose)
+        best, changed = propose_limbs(self._proposer, s, self._observation, self.fitness.evaluate_per_camera,
+                                      self.seed, self.frame)
+        if not changed:
+            return rec
+        fb = float(self.fitness.evaluate(best[None])[0])
+        if not fb < float(rec[NDOF]) - self.limb_margin:
+            return rec
+        self._proposed_gain = float(rec[NDOF]) - fb
         return self._adopt(rec, best, fb, share_from=s if self.limb_share else None)
 
     def _adopt_rows(self) -> int:
@@ -685,6 +736,9 @@ class TrackerBase:
         if self._limb_gain is not None:
             info["limb_gain"] = self._limb_gain
             self._limb_gain = None
+        if self._proposed_gain is not None:
+            info["limb_proposed"] = self._proposed_gain
+            self._proposed_gain = None
         if self._colour_note is not None:  # the frame whose colours became the colour model (or why none did)
             info["colour_model"] = self._colour_note
             self._colour_note = None
@@ -765,10 +819,13 @@ class TrackerBase:
 
     @property
     def limb_evaluations_per_frame(self) -> int:
-        """The limb refinement's evaluations a frame, besides :attr:`evaluations_per_frame` (the swarm's budget):
-        per round the base, 4 limbs x ``limb_refine`` candidates and the combination (clpfpso.trackers.refine)."""
+        """The limb refinement's and the limb proposals' evaluations a frame (at most), besides
+        :attr:`evaluations_per_frame` (the swarm's budget): per refinement round the base, 4 limbs x
+        ``limb_refine`` candidates and the combination (clpfpso.trackers.refine); the proposals, their polish,
+        the combination and the pose adopted (clpfpso.trackers.propose.evaluations)."""
+        from .propose import evaluations
         k = getattr(self, "limb_refine", 0)
-        return len(LIMB_SPREADS) * (round_rows(k) + 1) if k else 0
+        return (len(LIMB_SPREADS) * (round_rows(k) + 1) if k else 0) + evaluations(getattr(self, "limb_propose", 0))
 
     # ----- to implement ------------------------------------------------------------------------------------
     def _reset(self, state: np.ndarray) -> None:

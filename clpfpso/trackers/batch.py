@@ -87,7 +87,7 @@ class BatchTracker:
         seeds = [int(s) for s in seeds]
         if len(seeds) != self.B:
             raise InputError(f"{len(seeds)} seeds for {self.B} sequences", field="seeds")
-        for name in ("camera_weighting", "tilt_refine"):
+        for name in ("camera_weighting", "tilt_refine", "limb_propose"):
             if tuning.get(name):
                 raise InputError(f"{name} is not batched", field=name)
         self.seeds = seeds
