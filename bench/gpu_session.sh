@@ -138,7 +138,7 @@ s12)
     ( timeout "${TEST_TIMEOUT:-80}" python3 -m pytest -q -p no:cacheprovider -rf $T \
         "tests/test_trackers.py::test_limb_refine_on_the_device_adopts_what_the_host_driver_adopts" \
         "tests/test_fitness.py::test_exposed_outline_full_pipeline_matches_the_oracle" \
-        tests/test_appearance.py tests/test_observe_device.py "tests/test_fitness.py::test_colour_term_matches_the_oracle_on_the_kernels_ranks" \
+        tests/test_appearance.py tests/test_observe_device.py tests/test_propose.py "tests/test_fitness.py::test_colour_term_matches_the_oracle_on_the_kernels_ranks" \
         "tests/test_fitness.py::test_colour_term_full_pipeline_matches_the_oracle" "tests/test_fitness.py::test_colour_planes_kernel_matches_the_twin" 2>&1 | tail -12; \
       echo "rc=${PIPESTATUS[0]}" ) | tee -a "$log" "$OUT/tests-nvidia.log" || true
     timeout "${BENCH_TIMEOUT:-70}" python3 bench/fused.py --device nvidia --paths norefine,refine,refine-host \

@@ -113,6 +113,19 @@ def test_unbatchable_settings_run_one_after_the_other(dev, trials, tmp_path):
         assert _files(tmp_path / n) == _files(tmp_path / "ref" / n)
     with pytest.raises(InputError, match="cannot resume"):
         track_batch([trials / "a"], device=dev, resume=True, **TRACK)
+
+
+def test_trials_with_limb_proposals_run_one_after_the_other_as_track_does(dev, trials, tmp_path):
+    """limb_propose is a host stage per sequence that the batched tracker does not run: such trials are tracked
+    one after the other, each with the files of its own track()."""
+    kw = dict(TRACK, limb_propose=8)
+    got = track_batch([trials / "a", trials / "b"], [tmp_path / "a", tmp_path / "b"], device=dev,
+                      overlays=False, **kw)
+    for n, res in zip("ab", got):
+        assert not isinstance(res, Exception), res
+        assert res.report["batch"]["sequences"] == 1 and "limb_propose" in res.report["batch"]["why"]
+        clpfpso.track(trials / n, out=tmp_path / "ref" / n, device=dev, overlays=False, **kw)
+        assert _files(tmp_path / n) == _files(tmp_path / "ref" / n)
     with pytest.raises(InputError, match="2 output folders for 1"):
         track_batch([trials / "a"], [tmp_path / "x", tmp_path / "y"], device=dev, **TRACK)
 
