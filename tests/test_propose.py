@@ -98,6 +98,12 @@ def test_the_proposals_hold_a_lost_arm_and_the_fitness_picks_it(scene):
     assert changed
     assert np.linalg.norm(body.joints(best.astype(np.float64))[0, RWRIST] - want) < 120.0
     assert ev.evaluate(best[None])[0] < ev.evaluate(lost[None].astype(np.float32))[0]
+    # empty silhouettes (the subject left every view): proposals still, each limb's rows within the limits
+    from clpfpso.observe import Observation
+    empty = Observation(silhouettes=np.zeros_like(obs.silhouettes), edge_dist=np.ones_like(obs.edge_dist),
+                        edges=np.zeros_like(obs.edges))
+    r0 = p.rows(lost, empty)
+    assert r0.shape == rows.shape and np.all(np.isfinite(r0)) and np.array_equal(r0[0], rows[0])
     # the same frame and seed propose the same rows
     assert np.array_equal(rows, LimbProposer(body, cams, (W, H), LOWER, UPPER, seed=0, k=k).rows(lost, obs))
 

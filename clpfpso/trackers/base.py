@@ -42,6 +42,8 @@ from .. import launch as L
 from ..device import DeviceSet, open_device
 from ..errors import InputError
 from ..layout import ITER_STRIDE, NDOF
+from .propose import PROPOSE_TABLE, LimbProposer, propose_limbs
+from .propose import evaluations as proposal_evaluations
 from .refine import LIMB_SPREADS, DeviceLimbRefiner, refine_limbs, round_rows, trk_limb_share
 from .model import LostTrackDetector, MotionModel, camera_weights
 
@@ -314,7 +316,6 @@ class TrackerBase:
             raise InputError("reacquire needs a swarm tracker (PSO, PF-PSO) of one sequence", field="reacquire")
         if self.tilt_refine and not (swarm and self.B == 1):
             raise InputError("tilt_refine needs a swarm tracker (PSO, PF-PSO) of one sequence", field="tilt_refine")
-        from .propose import PROPOSE_TABLE
         if isinstance(limb_propose, bool) or int(limb_propose) != limb_propose \
                 or not 0 <= int(limb_propose) <= PROPOSE_TABLE:
             raise InputError(f"limb_propose must be an integer in 0..{PROPOSE_TABLE}, got {limb_propose!r}",
@@ -629,7 +630,6 @@ class TrackerBase:
         """limb_propose: the estimate record ``rec`` with the limbs that the frame's silhouettes propose
         (clpfpso.trackers.propose.propose_limbs) when that fits better by ``limb_margin``, else ``rec``; it needs
         the frame's silhouettes, so a frame run by :meth:`track_frame` alone (not :meth:`step`) skips it."""
-        from .propose import LimbProposer, propose_limbs
         s = rec[:NDOF]
         if not np.all(np.isfinite(s)) or self._observation is None:
             return rec
@@ -823,9 +823,9 @@ class TrackerBase:
         :attr:`evaluations_per_frame` (the swarm's budget): per refinement round the base, 4 limbs x
         ``limb_refine`` candidates and the combination (clpfpso.trackers.refine); the proposals, their polish,
         the combination and the pose adopted (clpfpso.trackers.propose.evaluations)."""
-        from .propose import evaluations
         k = getattr(self, "limb_refine", 0)
-        return (len(LIMB_SPREADS) * (round_rows(k) + 1) if k else 0) + evaluations(getattr(self, "limb_propose", 0))
+        return ((len(LIMB_SPREADS) * (round_rows(k) + 1) if k else 0)
+                + proposal_evaluations(getattr(self, "limb_propose", 0)))
 
     # ----- to implement ------------------------------------------------------------------------------------
     def _reset(self, state: np.ndarray) -> None:

@@ -160,6 +160,8 @@ class LimbProposer:
         nslot = tz["corners"].shape[2]
         # the estimate's segments drawn per camera: the trunk's (with a skirt) and each limb's
         trunk = [s for s in range(nslot) if not any(s in seg for seg in _LIMB_SEGMENTS)]
+        # the other segments grown by 2 px: a silhouette's rim around them (the cones are not the person's
+        # shape) is not body they leave unexplained
         grow = np.ones((5, 5), np.uint8)
         drawn = []
         for c, (sil, _) in enumerate(views):
