@@ -10,7 +10,7 @@ from clpfpso.body import JOINT_NAMES, LOWER, UPPER, BodyModel
 from clpfpso.errors import InputError
 from clpfpso.fitness import FitnessEvaluator
 from clpfpso.layout import NDOF
-from clpfpso.observe import Observer
+from clpfpso.observe import Observation, Observer
 from clpfpso.reference import LIMB_FIRST, trk_robust_gain
 from clpfpso.synth.rig import default_rig
 from clpfpso.trackers import Tracker
@@ -64,7 +64,6 @@ def scene():
     lost[10:18] = 0.0                                      # both arms down
     lost[[13, 17]] = 0.2
     ev = FitnessEvaluator(dev, body, cams, size=(W, H), max_particles=128, w3=0.0)
-    from clpfpso.observe import Observation
     C = len(cams)
     ev.set_observation(Observation(silhouettes=np.zeros((C, H, W), np.uint8),
                                    edge_dist=np.ones((C, H, W), np.float32), edges=np.zeros((C, H, W), np.uint8)))
@@ -98,8 +97,7 @@ def test_the_proposals_hold_a_lost_arm_and_the_fitness_picks_it(scene):
     assert changed
     assert np.linalg.norm(body.joints(best.astype(np.float64))[0, RWRIST] - want) < 120.0
     assert ev.evaluate(best[None])[0] < ev.evaluate(lost[None].astype(np.float32))[0]
-    # empty silhouettes (the subject left every view): proposals still, each limb's rows within the limits
-    from clpfpso.observe import Observation
+    # empty silhouettes (the subject left every view): finite proposals still, the estimate first
     empty = Observation(silhouettes=np.zeros_like(obs.silhouettes), edge_dist=np.ones_like(obs.edge_dist),
                         edges=np.zeros_like(obs.edges))
     r0 = p.rows(lost, empty)
