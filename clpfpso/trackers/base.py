@@ -288,7 +288,6 @@ class TrackerBase:
         limb_on_device = bool(t.setdefault("limb_on_device", True))
         self.limb_share = bool(t.setdefault("limb_share", True))
         limb_propose = t.setdefault("limb_propose", 0)
-        self._proposer = None      # the LimbProposer, made at the first frame that uses it
         self._proposed_gain = None  # this frame's fitness gain from limb_propose
         # fused launches (issue 11 item 4): moves fused with the projection, the raster with its epilogue; the
         # same bits as the un-fused launches.  Only over one FitnessEvaluator holding all particles (not with
@@ -326,6 +325,9 @@ class TrackerBase:
         if self.limb_propose and prior:
             raise InputError("limb_propose scores bare fitness, the motion prior (prior_weight) adds to the "
                              "swarm's: use one of them", field="limb_propose")
+        ev = self._evaluator()
+        self._proposer = (LimbProposer(self.body, self.cameras, (ev.width, ev.height), self.lower, self.upper,
+                                       self.seed, self.limb_propose) if self.limb_propose else None)
         if self.limb_refine and not limbs_ok:
             raise InputError("limb_refine needs a swarm tracker (PSO, PF-PSO)" if not swarm else
                              "limb_refine in a batch runs on the device: it needs one FitnessEvaluator and "
@@ -620,11 +622,8 @@ class TrackerBase:
                                self.limb_refine)
         if np.array_equal(best, s):
             return rec
-        fb = float(self.fitness.evaluate(best[None].astype(np.float32))[0])
-        if not fb < float(rec[NDOF]) - self.limb_margin:
-            return rec
-        self._limb_gain = float(rec[NDOF]) - fb
-        return self._adopt(rec, best, fb, share_from=s if self.limb_share else None)
+        rec, self._limb_gain = self._adopt_limbs(rec, best)
+        return rec
 
     def _propose_limbs(self, rec: np.ndarray) -> np.ndarray:
         """limb_propose: the estimate record ``rec`` with the limbs that the frame's silhouettes propose
@@ -633,19 +632,22 @@ class TrackerBase:
         s = rec[:NDOF]
         if not np.all(np.isfinite(s)) or self._observation is None:
             return rec
-        if self._proposer is None:
-            ev = self._evaluator()
-            self._proposer = LimbProposer(self.body, self.cameras, (ev.width, ev.height), self.lower, self.upper,
-                                          self.seed, self.limb_propose)
         best, changed = propose_limbs(self._proposer, s, self._observation, self.fitness.evaluate_per_camera,
                                       self.seed, self.frame)
         if not changed:
             return rec
-        fb = float(self.fitness.evaluate(best[None])[0])
+        rec, self._proposed_gain = self._adopt_limbs(rec, best)
+        return rec
+
+    def _adopt_limbs(self, rec: np.ndarray, best) -> tuple:
+        """``(record, gain)`` for ``best``, the estimate of ``rec`` with some limbs moved (the host limb
+        refinement's or the proposals'): adopted (:meth:`_adopt`, with ``limb_share`` the changed limbs into the
+        other p_best rows) with its fitness gain when it fits better by ``limb_margin``, else ``(rec, None)``."""
+        fb = float(self.fitness.evaluate(np.asarray(best, np.float32)[None])[0])
         if not fb < float(rec[NDOF]) - self.limb_margin:
-            return rec
-        self._proposed_gain = float(rec[NDOF]) - fb
-        return self._adopt(rec, best, fb, share_from=s if self.limb_share else None)
+            return rec, None
+        share = rec[:NDOF] if self.limb_share else None
+        return self._adopt(rec, best, fb, share_from=share), float(rec[NDOF]) - fb
 
     def _adopt_rows(self) -> int:
         """How many p_best rows take a refinement's adopted pose (the first quarter; refine.cl's limb_finish and

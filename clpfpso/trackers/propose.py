@@ -11,8 +11,10 @@ silhouette pixels that the rest of the estimated body does not explain.  For eac
    (:meth:`clpfpso.body.BodyModel.limb_parents`: moving them onto this frame's trunk is one rotation);
 2. scores each configuration on the frame: a point is *consistent* when every camera that images it but at
    most one sees it within :data:`PROPOSE_TOL_PX` of the silhouette (a prop or a hole may hide it in one view),
-   and *new* in a camera where it falls on silhouette that the estimate's other segments (drawn as the
-   fitness draws them, reference.fitness_trapezoids) leave unexplained;
+   and *new* in a camera where it falls on silhouette that the estimate's other segments leave unexplained
+   (their trapezoids are the fitness's, reference.fitness_trapezoids, filled by OpenCV: its pixel rule differs
+   from the fitness's, reference.fitness_rasterize, by at most a pixel at the rims, which the 2 px grow
+   covers; the oracle's rule would cost ~9 ms a frame more);
 3. ranks the configurations by consistent points, then by new (camera, point) hits, keeps the best
    :data:`PROPOSE_POOL` x ``k`` and picks ``k`` of them far apart (farthest-point sampling of the elbow and
    wrist positions, from the best), so that the ``k`` proposals cover the places the limb could be.
